@@ -1,0 +1,233 @@
+//! Blob format v1: the policy as it sits in flash. See `docs/blob-format.md`.
+//!
+//! ```text
+//! offset 0   magic "SFPB"
+//!        4   format version, u16 LE (1)
+//!        6   reserved, u16 LE (0)
+//!        8   total length in bytes incl. the CRC, u32 LE
+//!       12   header length in bytes, u32 LE
+//!       16   postcard: BlobHeader, then `tensor_count` × TensorEntry
+//!            zero padding to a 16-byte boundary
+//!            data section: tensors, each at a 16-byte-aligned offset
+//! total-4    CRC-32 (ISO-HDLC, as zlib) of bytes [0, total-4), u32 LE
+//! ```
+//! The fixed prefix is read before any postcard decoding, so a newer blob is reported as an
+//! unsupported version rather than as a garbled header. Tensor bytes live outside postcard
+//! because postcard's byte strings carry no alignment; here every f32 tensor is 4-aligned
+//! when the blob is, so weights are borrowed from flash as `&[f32]` without a copy.
+
+use serde::{Deserialize, Serialize};
+
+use crate::tensor::{Shape, TensorPath, TensorSource};
+use crate::{Error, ModelConfig};
+
+/// First four bytes of every blob.
+pub const MAGIC: [u8; 4] = *b"SFPB";
+/// The format version this runtime writes and reads.
+pub const FORMAT_VERSION: u16 = 1;
+/// Bytes of the fixed prefix before the postcard header.
+pub const PREFIX_LEN: usize = 16;
+/// Alignment of the data section and of every tensor in it.
+pub const DATA_ALIGN: usize = 16;
+/// The CRC used over the blob.
+pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// Numeric format of a blob's network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Precision {
+    /// f32 weights and activations.
+    F32 = 0,
+}
+
+impl Precision {
+    /// Decodes a precision code; unknown codes are a typed error, so later formats
+    /// (int8 weights with 16- or 8-bit activations) are refused by name, not garbled.
+    pub fn from_code(code: u8) -> Result<Self, Error> {
+        match code {
+            0 => Ok(Precision::F32),
+            _ => Err(Error::UnsupportedPrecision { code }),
+        }
+    }
+}
+
+/// Element type of a tensor in the data section.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum DType {
+    /// Little-endian IEEE-754 f32.
+    F32 = 0,
+}
+
+/// The postcard-encoded header that follows the fixed prefix.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BlobHeader {
+    /// [`Precision`] code.
+    pub precision: u8,
+    /// The policy's hyper-parameters.
+    pub config: ModelConfig,
+    /// f32 words of working memory a [`crate::Policy`] over this blob needs.
+    pub arena_words: u32,
+    /// Number of [`TensorEntry`] records after the header.
+    pub tensor_count: u32,
+}
+
+/// Where one tensor lies in the data section; records follow the header in the order the
+/// architecture consumes them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TensorEntry {
+    /// [`DType`] code.
+    pub dtype: u8,
+    /// Number of valid entries in `dims`.
+    pub rank: u8,
+    /// Dimensions, outermost first.
+    pub dims: [u32; 3],
+    /// Byte offset from the start of the blob (a multiple of [`DATA_ALIGN`]).
+    pub offset: u32,
+    /// Length in bytes.
+    pub byte_len: u32,
+}
+
+/// A checked blob borrowed from memory (typically flash).
+#[derive(Clone, Copy, Debug)]
+pub struct Blob<'a> {
+    bytes: &'a [u8],
+    header: BlobHeader,
+    entries: &'a [u8],
+    data_start: usize,
+}
+
+fn read_u32(bytes: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]])
+}
+
+impl<'a> Blob<'a> {
+    /// Validates magic, version, length, checksum and header; `bytes` may be longer than
+    /// the blob (a flash partition), never shorter. Nothing is copied.
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
+        let available = bytes.len() as u32;
+        if bytes.len() < PREFIX_LEN + 4 {
+            return Err(Error::Truncated { needed: (PREFIX_LEN + 4) as u32, available });
+        }
+        let magic = [bytes[0], bytes[1], bytes[2], bytes[3]];
+        if magic != MAGIC {
+            return Err(Error::BadMagic { found: magic });
+        }
+        let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+        if version != FORMAT_VERSION {
+            return Err(Error::UnsupportedVersion { found: version, supported: FORMAT_VERSION });
+        }
+        let total = read_u32(bytes, 8);
+        if (total as usize) < PREFIX_LEN + 4 {
+            return Err(Error::MalformedHeader);
+        }
+        if total > available {
+            return Err(Error::Truncated { needed: total, available });
+        }
+        let bytes = &bytes[..total as usize];
+        let body_end = bytes.len() - 4;
+        let stored = read_u32(bytes, body_end);
+        let computed = CRC.checksum(&bytes[..body_end]);
+        if stored != computed {
+            return Err(Error::ChecksumMismatch { stored, computed });
+        }
+        let header_len = read_u32(bytes, 12) as usize;
+        let header_end = PREFIX_LEN.checked_add(header_len).filter(|&e| e <= body_end).ok_or(Error::MalformedHeader)?;
+        let (header, entries) =
+            postcard::take_from_bytes::<BlobHeader>(&bytes[PREFIX_LEN..header_end]).map_err(|_| Error::MalformedHeader)?;
+        Precision::from_code(header.precision)?;
+        header.config.validate()?;
+        if bytes.as_ptr() as usize % 4 != 0 {
+            return Err(Error::Misaligned);
+        }
+        let data_start = header_end.next_multiple_of(DATA_ALIGN);
+        Ok(Self { bytes, header, entries, data_start })
+    }
+
+    /// The decoded header.
+    pub fn header(&self) -> &BlobHeader {
+        &self.header
+    }
+
+    /// The policy's configuration.
+    pub fn config(&self) -> &ModelConfig {
+        &self.header.config
+    }
+
+    /// Blob length in bytes.
+    pub fn len(&self) -> usize {
+        self.bytes.len()
+    }
+
+    /// Whether the blob is empty (never, once parsed).
+    pub fn is_empty(&self) -> bool {
+        self.bytes.is_empty()
+    }
+
+    /// The tensors, in the order the architecture takes them.
+    pub fn tensors(&self) -> BlobTensors<'a> {
+        BlobTensors { blob: *self, rest: self.entries, remaining: self.header.tensor_count }
+    }
+}
+
+/// Iterates a blob's tensor table; the [`TensorSource`] the model is built from.
+#[derive(Clone, Copy, Debug)]
+pub struct BlobTensors<'a> {
+    blob: Blob<'a>,
+    rest: &'a [u8],
+    remaining: u32,
+}
+
+impl<'a> BlobTensors<'a> {
+    /// Decodes the next table entry, if any.
+    pub fn next_entry(&mut self) -> Option<Result<TensorEntry, Error>> {
+        if self.remaining == 0 {
+            return None;
+        }
+        self.remaining -= 1;
+        Some(match postcard::take_from_bytes::<TensorEntry>(self.rest) {
+            Ok((entry, rest)) => {
+                self.rest = rest;
+                Ok(entry)
+            }
+            Err(_) => Err(Error::MalformedHeader),
+        })
+    }
+
+    /// Errors if entries are left over once the architecture has taken its tensors.
+    pub fn finish(&self) -> Result<(), Error> {
+        match self.remaining {
+            0 => Ok(()),
+            count => Err(Error::UnexpectedTensors { count }),
+        }
+    }
+
+    /// Bytes of a checked entry.
+    fn bytes_of(&self, path: TensorPath, entry: &TensorEntry) -> Result<&'a [u8], Error> {
+        let start = entry.offset as usize;
+        let end = start.checked_add(entry.byte_len as usize).ok_or(Error::TensorBounds { path })?;
+        let data_end = self.blob.bytes.len() - 4;
+        if start < self.blob.data_start || end > data_end || start % DATA_ALIGN != 0 {
+            return Err(Error::TensorBounds { path });
+        }
+        Ok(&self.blob.bytes[start..end])
+    }
+}
+
+impl<'a> TensorSource<'a> for BlobTensors<'a> {
+    fn take(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [f32], Error> {
+        let entry = self.next_entry().ok_or(Error::MissingTensor { path })??;
+        let found = Shape::from_dims(&entry.dims[..(entry.rank as usize).min(3)]).ok_or(Error::MalformedHeader)?;
+        if found != shape {
+            return Err(Error::TensorShape { path, expected: shape, found });
+        }
+        if entry.dtype != DType::F32 as u8 {
+            return Err(Error::TensorDtype { path, code: entry.dtype });
+        }
+        let bytes = self.bytes_of(path, &entry)?;
+        if bytes.len() != shape.numel() * 4 {
+            return Err(Error::TensorBounds { path });
+        }
+        bytemuck::try_cast_slice(bytes).map_err(|_| Error::Misaligned)
+    }
+}

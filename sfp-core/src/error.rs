@@ -1,0 +1,261 @@
+//! The one error type of `sfp-core`. Every variant names what is wrong, so a bad blob or a
+//! bad input is reported, never a panic.
+
+use core::fmt;
+
+use crate::tensor::{Shape, TensorPath};
+
+/// A configuration that breaks SPEC §4 "Valid shapes" or this runtime's maxima.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// `down_dims` is empty or longer than [`crate::MAX_LEVELS`].
+    Levels {
+        /// Number of levels given.
+        found: u32,
+    },
+    /// A size field is zero or above its maximum.
+    OutOfRange {
+        /// The config field.
+        field: &'static str,
+        /// Its value.
+        value: u32,
+        /// The largest accepted value.
+        max: u32,
+    },
+    /// A `down_dims` entry is zero or too large.
+    Channels {
+        /// Level index.
+        level: u32,
+        /// Its channel count.
+        channels: u32,
+    },
+    /// A group count does not divide a channel count.
+    GroupsDivide {
+        /// GroupNorm groups.
+        groups: u32,
+        /// Channels it must divide.
+        channels: u32,
+    },
+    /// `window` is not divisible by `2^(levels-1)`.
+    WindowNotDivisible {
+        /// Window size.
+        window: u32,
+        /// Number of UNet levels.
+        levels: u32,
+    },
+    /// `kernel_size` is even.
+    EvenKernel {
+        /// The kernel size.
+        kernel_size: u32,
+    },
+    /// `diffusion_step_embed_dim` is odd or below 4.
+    EmbedDim {
+        /// The embedding size.
+        dim: u32,
+    },
+    /// `time_embed_scale` is NaN or infinite.
+    TimeScale,
+}
+
+/// Which caller-supplied buffer has the wrong length.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(missing_docs)]
+pub enum Buffer {
+    Sample,
+    Timestep,
+    GlobalCond,
+    Velocity,
+    Observation,
+    Action,
+    Scratch,
+}
+
+/// Everything that can go wrong in `sfp-core`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum Error {
+    /// The blob ends before `needed` bytes (it has `available`).
+    Truncated {
+        /// Bytes the blob needs.
+        needed: u32,
+        /// Bytes present.
+        available: u32,
+    },
+    /// The blob does not start with the `SFPB` magic.
+    BadMagic {
+        /// The first four bytes found.
+        found: [u8; 4],
+    },
+    /// The blob's format version is not one this runtime reads.
+    UnsupportedVersion {
+        /// Version in the blob.
+        found: u16,
+        /// Version this runtime reads.
+        supported: u16,
+    },
+    /// The CRC-32 over the blob does not match the stored one: the blob is corrupted.
+    ChecksumMismatch {
+        /// CRC stored in the blob.
+        stored: u32,
+        /// CRC computed over the bytes.
+        computed: u32,
+    },
+    /// The postcard header could not be decoded.
+    MalformedHeader,
+    /// The blob's bytes do not start on a 4-byte boundary, so f32 weights cannot be borrowed.
+    Misaligned,
+    /// The blob's numeric format (f32, int8, …) is not one this runtime runs.
+    UnsupportedPrecision {
+        /// The precision code in the header.
+        code: u8,
+    },
+    /// The configuration is invalid.
+    Config(ConfigError),
+    /// The tensor table ends before this tensor.
+    MissingTensor {
+        /// The tensor expected next.
+        path: TensorPath,
+    },
+    /// A tensor has the wrong shape.
+    TensorShape {
+        /// The tensor.
+        path: TensorPath,
+        /// Shape the architecture needs.
+        expected: Shape,
+        /// Shape found.
+        found: Shape,
+    },
+    /// A tensor has an element type the runtime cannot use there.
+    TensorDtype {
+        /// The tensor.
+        path: TensorPath,
+        /// Element-type code found.
+        code: u8,
+    },
+    /// A tensor's bytes lie outside the blob's data section, or are misaligned.
+    TensorBounds {
+        /// The tensor.
+        path: TensorPath,
+    },
+    /// The tensor table holds more entries than the architecture uses.
+    UnexpectedTensors {
+        /// Entries left over.
+        count: u32,
+    },
+    /// The blob header's working-memory figure disagrees with its config.
+    ArenaMismatch {
+        /// Words the header states.
+        stated: u32,
+        /// Words the config needs.
+        needed: u32,
+    },
+    /// The working memory handed to the runtime is too small.
+    ArenaTooSmall {
+        /// f32 words needed.
+        needed: u32,
+        /// f32 words given.
+        available: u32,
+    },
+    /// A caller buffer has the wrong length.
+    BufferLength {
+        /// Which buffer.
+        buffer: Buffer,
+        /// Length needed.
+        expected: u32,
+        /// Length given.
+        found: u32,
+    },
+    /// An observation value is NaN or infinite; the step was not taken.
+    NonFiniteObservation {
+        /// Index of the offending value within the observation.
+        index: u32,
+    },
+    /// An injected noise stream has no rows left.
+    NoiseExhausted,
+}
+
+impl From<ConfigError> for Error {
+    fn from(e: ConfigError) -> Self {
+        Error::Config(e)
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            ConfigError::Levels { found } => write!(
+                f,
+                "down_dims has {found} levels; 1 to {} are supported",
+                crate::MAX_LEVELS
+            ),
+            ConfigError::OutOfRange { field, value, max } => {
+                write!(f, "{field} = {value} is outside 1..={max}")
+            }
+            ConfigError::Channels { level, channels } => {
+                write!(f, "down_dims[{level}] = {channels} is outside 1..={}", crate::config::MAX_DIM)
+            }
+            ConfigError::GroupsDivide { groups, channels } => {
+                write!(f, "{groups} GroupNorm groups do not divide {channels} channels")
+            }
+            ConfigError::WindowNotDivisible { window, levels } => write!(
+                f,
+                "window {window} is not divisible by 2^(levels-1) = {} for {levels} levels",
+                1u32 << (levels.clamp(1, 31) - 1)
+            ),
+            ConfigError::EvenKernel { kernel_size } => write!(f, "kernel_size {kernel_size} is even; it must be odd"),
+            ConfigError::EmbedDim { dim } => {
+                write!(f, "diffusion_step_embed_dim {dim} must be even and at least 4")
+            }
+            ConfigError::TimeScale => f.write_str("time_embed_scale is not finite"),
+        }
+    }
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Error::Truncated { needed, available } => {
+                write!(f, "blob truncated: needs {needed} bytes, has {available}")
+            }
+            Error::BadMagic { found } => write!(f, "not an sfp blob: magic is {found:02x?}, expected \"SFPB\""),
+            Error::UnsupportedVersion { found, supported } => write!(
+                f,
+                "blob format version {found} is not supported (this runtime reads version {supported})"
+            ),
+            Error::ChecksumMismatch { stored, computed } => write!(
+                f,
+                "blob corrupted: CRC-32 is {computed:#010x}, header says {stored:#010x}"
+            ),
+            Error::MalformedHeader => f.write_str("blob header could not be decoded"),
+            Error::Misaligned => f.write_str("blob bytes must start on a 4-byte boundary"),
+            Error::UnsupportedPrecision { code } => write!(f, "blob precision code {code} is not supported"),
+            Error::Config(e) => write!(f, "invalid config: {e}"),
+            Error::MissingTensor { path } => write!(f, "missing tensor {path}"),
+            Error::TensorShape { path, expected, found } => {
+                write!(f, "tensor {path} has shape {found}, expected {expected}")
+            }
+            Error::TensorDtype { path, code } => write!(f, "tensor {path} has unsupported element type code {code}"),
+            Error::TensorBounds { path } => write!(f, "tensor {path} lies outside the blob's data or is misaligned"),
+            Error::UnexpectedTensors { count } => write!(f, "blob has {count} tensors the architecture does not use"),
+            Error::ArenaMismatch { stated, needed } => write!(
+                f,
+                "blob header states {stated} words of working memory but its config needs {needed}"
+            ),
+            Error::ArenaTooSmall { needed, available } => write!(
+                f,
+                "working memory too small: needs {needed} f32 words, got {available}"
+            ),
+            Error::BufferLength { buffer, expected, found } => {
+                write!(f, "{buffer:?} buffer has length {found}, expected {expected}")
+            }
+            Error::NonFiniteObservation { index } => {
+                write!(f, "observation value {index} is NaN or infinite; step rejected")
+            }
+            Error::NoiseExhausted => f.write_str("the injected noise stream has no rows left"),
+        }
+    }
+}
+
+impl core::error::Error for Error {}
+impl core::error::Error for ConfigError {}

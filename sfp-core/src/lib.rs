@@ -1,0 +1,51 @@
+//! `sfp-core`: the on-device runtime of a Shifted Flow Policy.
+//!
+//! A Shifted Flow Policy keeps a window of `W` future actions at staggered flow times, so each
+//! control step costs **one** network evaluation and always sees the newest observation.
+//! This crate runs that policy on a microcontroller:
+//!
+//! - `#![no_std]`, no `alloc`: weights are borrowed from the blob in flash ([`Model::from_blob`]),
+//!   and all working memory is one caller-owned `&mut [f32]` whose size the blob states
+//!   ([`Model::arena_len`]). Nothing else is allocated, on any path.
+//! - Bounded time: a [`Policy::step`] after the warm-up runs exactly one forward pass whose
+//!   work depends only on the shapes; there are no data-dependent loops.
+//! - Bad input never panics: every failure is an [`Error`] naming what is wrong.
+//!
+//! The maths is `SPEC.md` of the project; module docs cite its sections.
+//!
+//! ```no_run
+//! use sfp_core::{GaussianNoise, Model, Policy};
+//! # fn flash() -> &'static [u8] { &[] }
+//! let model = Model::from_blob(flash())?;           // checks magic, version, CRC, shapes
+//! let mut arena = [0.0f32; 16 * 1024];              // sized from model.arena_len()
+//! let mut policy = Policy::new(&model, &mut arena)?;
+//! let mut noise = GaussianNoise::new(1);
+//! let mut action = [0.0f32; 2];
+//! policy.step(&[0.0; 20], &mut noise, &mut action)?;
+//! # Ok::<(), sfp_core::Error>(())
+//! ```
+#![no_std]
+#![forbid(unsafe_code)]
+
+#[cfg(target_endian = "big")]
+compile_error!("sfp-core borrows little-endian weights in place; big-endian targets are not supported");
+
+pub mod blob;
+pub mod config;
+mod error;
+mod model;
+pub mod network;
+pub mod noise;
+mod normalizer;
+pub mod ops;
+mod sampler;
+pub mod schedule;
+pub mod tensor;
+pub mod window;
+
+pub use config::{ModelConfig, MAX_LEVELS};
+pub use error::{Buffer, ConfigError, Error};
+pub use model::Model;
+pub use noise::{GaussianNoise, NoiseSource, StreamNoise};
+pub use normalizer::Normalizer;
+pub use sampler::{ArenaPlan, Policy};

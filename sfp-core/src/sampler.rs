@@ -1,0 +1,194 @@
+//! The shifted-flow sampler of SPEC §3: a W-evaluation warm-up on the first observation,
+//! then exactly one network evaluation per control step.
+
+use crate::error::Buffer;
+use crate::model::Model;
+use crate::network::ScratchPlan;
+use crate::noise::NoiseSource;
+use crate::schedule::tau_vector;
+use crate::window::Ring;
+use crate::{Error, ModelConfig};
+
+/// How a policy's working memory is divided, in f32 words.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ArenaPlan {
+    /// The action window, `W·D` (a ring buffer).
+    pub window: usize,
+    /// The normalised observation history, `H·O` (a ring buffer).
+    pub history: usize,
+    /// Network output, `W·D`; also stages the incoming noise row.
+    pub velocity: usize,
+    /// The time vector handed to the network, `W`.
+    pub timestep: usize,
+    /// The flattened history handed to the network, `H·O`.
+    pub global_cond: usize,
+    /// Network scratch.
+    pub scratch: usize,
+}
+
+impl ArenaPlan {
+    /// The plan for `config`.
+    pub fn new(config: &ModelConfig) -> Self {
+        let history = config.global_cond_dim() as usize;
+        Self {
+            window: config.window_len(),
+            history,
+            velocity: config.window_len(),
+            timestep: config.window as usize,
+            global_cond: history,
+            scratch: ScratchPlan::new(config).total(),
+        }
+    }
+
+    /// Total words.
+    pub fn total(&self) -> usize {
+        self.window + self.history + self.velocity + self.timestep + self.global_cond + self.scratch
+    }
+}
+
+/// A running policy: the window state of SPEC §3 over caller-owned memory.
+///
+/// ```
+/// # fn demo(model: &sfp_core::Model<'_>, arena: &mut [f32], obs: &[f32]) -> Result<(), sfp_core::Error> {
+/// use sfp_core::{GaussianNoise, Policy};
+/// let mut policy = Policy::new(model, arena)?;
+/// let mut noise = GaussianNoise::new(42);
+/// let mut action = [0.0f32; 2];
+/// policy.step(obs, &mut noise, &mut action)?; // first call: warm-up (W evaluations)
+/// policy.step(obs, &mut noise, &mut action)?; // then one evaluation per action
+/// # Ok(()) }
+/// ```
+///
+/// Non-finite observations are rejected with [`Error::NonFiniteObservation`] before any state
+/// changes, so the caller can hold its last action and retry with the next observation.
+pub struct Policy<'m, 'w> {
+    model: &'m Model<'m>,
+    window: Ring<'w>,
+    history: Ring<'w>,
+    velocity: &'w mut [f32],
+    timestep: &'w mut [f32],
+    global_cond: &'w mut [f32],
+    scratch: &'w mut [f32],
+    steps: u32,
+}
+
+impl<'m, 'w> Policy<'m, 'w> {
+    /// Lays the policy's state out in `arena` (at least [`Model::arena_len`] words).
+    pub fn new(model: &'m Model<'m>, arena: &'w mut [f32]) -> Result<Self, Error> {
+        let cfg = model.config();
+        let plan = ArenaPlan::new(cfg);
+        if arena.len() < plan.total() {
+            return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: arena.len() as u32 });
+        }
+        let (window, rest) = arena.split_at_mut(plan.window);
+        let (history, rest) = rest.split_at_mut(plan.history);
+        let (velocity, rest) = rest.split_at_mut(plan.velocity);
+        let (timestep, rest) = rest.split_at_mut(plan.timestep);
+        let (global_cond, rest) = rest.split_at_mut(plan.global_cond);
+        let scratch = &mut rest[..plan.scratch];
+        Ok(Self {
+            model,
+            window: Ring::new(window, cfg.action_dim as usize),
+            history: Ring::new(history, cfg.obs_dim as usize),
+            velocity,
+            timestep,
+            global_cond,
+            scratch,
+            steps: 0,
+        })
+    }
+
+    /// Forgets the episode: the next [`Policy::step`] warms up again.
+    pub fn reset(&mut self) {
+        self.steps = 0;
+    }
+
+    /// Control steps taken since the last reset.
+    pub fn steps_taken(&self) -> u32 {
+        self.steps
+    }
+
+    /// Network evaluations the next [`Policy::step`] will run (`W` for the warm-up, then 1).
+    pub fn evaluations_next_step(&self) -> u32 {
+        if self.steps == 0 {
+            self.model.config().window
+        } else {
+            1
+        }
+    }
+
+    /// Takes one raw observation and writes the raw action to execute now.
+    pub fn step(&mut self, observation: &[f32], noise: &mut impl NoiseSource, action: &mut [f32]) -> Result<(), Error> {
+        let cfg = *self.model.config();
+        let (d, o) = (cfg.action_dim as usize, cfg.obs_dim as usize);
+        if observation.len() != o {
+            return Err(Error::BufferLength { buffer: Buffer::Observation, expected: o as u32, found: observation.len() as u32 });
+        }
+        if action.len() != d {
+            return Err(Error::BufferLength { buffer: Buffer::Action, expected: d as u32, found: action.len() as u32 });
+        }
+        if let Some(index) = observation.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFiniteObservation { index: index as u32 });
+        }
+        let normalizer = *self.model.normalizer();
+        let w_len = cfg.window as usize;
+        if self.steps == 0 {
+            noise.fill(self.window.storage_mut())?;
+            self.record_observation(observation, true);
+            self.history.copy_ordered(self.global_cond);
+            for i in 0..cfg.window {
+                tau_vector(i, self.timestep);
+                self.evaluate()?;
+                for w in 0..w_len {
+                    let dt = crate::schedule::tau(i + 1, w as u32, cfg.window) - self.timestep[w];
+                    let v = &self.velocity[w * d..(w + 1) * d];
+                    for (a, &vi) in self.window.row_mut(w).iter_mut().zip(v) {
+                        *a += vi * dt;
+                    }
+                }
+            }
+        } else {
+            // Draw the new noise row before touching any state, so a failing source leaves
+            // the policy as it was.
+            noise.fill(&mut self.velocity[..d])?;
+            self.record_observation(observation, false);
+            self.history.copy_ordered(self.global_cond);
+            // The shift: position 0 (just executed) drops out, fresh noise enters at W-1.
+            let fresh = &self.velocity[..d];
+            self.window.push(fresh);
+            tau_vector(cfg.window - 1, self.timestep);
+            self.evaluate()?;
+            let dt = 1.0 / cfg.window as f32;
+            for w in 0..w_len {
+                let v = &self.velocity[w * d..(w + 1) * d];
+                for (a, &vi) in self.window.row_mut(w).iter_mut().zip(v) {
+                    *a += vi * dt;
+                }
+            }
+        }
+        normalizer.unnormalize_action(self.window.view().row(0), action);
+        self.steps = self.steps.saturating_add(1);
+        Ok(())
+    }
+
+    /// Normalises `observation` into the history as its newest row. Before the episode has
+    /// H observations, the first one stands in for the missing older ones (SPEC §2).
+    fn record_observation(&mut self, observation: &[f32], first: bool) {
+        let normalizer = *self.model.normalizer();
+        if first {
+            for row in self.history.storage_mut().chunks_exact_mut(observation.len()) {
+                normalizer.normalize_obs(observation, row);
+            }
+        } else {
+            self.history.advance();
+            let newest = self.history.len() - 1;
+            normalizer.normalize_obs(observation, self.history.row_mut(newest));
+        }
+    }
+
+    fn evaluate(&mut self) -> Result<(), Error> {
+        self.model
+            .network()
+            .forward(self.window.view(), self.timestep, self.global_cond, self.scratch, self.velocity)
+    }
+}

@@ -1,0 +1,180 @@
+//! Tensor identities and shapes: every weight of the network has a [`TensorPath`] whose
+//! `Display` is its SPEC §5 checkpoint name, so errors on the device and in the exporter
+//! name the same tensor the same way.
+
+use core::fmt;
+
+/// Shape of a weight tensor, rank 1 to 3.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Shape {
+    rank: u8,
+    dims: [u32; 3],
+}
+
+impl Shape {
+    /// A vector of `n` values.
+    pub const fn d1(n: u32) -> Self {
+        Self { rank: 1, dims: [n, 1, 1] }
+    }
+    /// A matrix `[a, b]`.
+    pub const fn d2(a: u32, b: u32) -> Self {
+        Self { rank: 2, dims: [a, b, 1] }
+    }
+    /// A 3-tensor `[a, b, c]`.
+    pub const fn d3(a: u32, b: u32, c: u32) -> Self {
+        Self { rank: 3, dims: [a, b, c] }
+    }
+    /// Builds a shape from up to three dimensions; `None` for rank 0 or above 3.
+    pub fn from_dims(dims: &[u32]) -> Option<Self> {
+        match *dims {
+            [a] => Some(Self::d1(a)),
+            [a, b] => Some(Self::d2(a, b)),
+            [a, b, c] => Some(Self::d3(a, b, c)),
+            _ => None,
+        }
+    }
+    /// The dimensions, outermost first.
+    pub fn dims(&self) -> &[u32] {
+        &self.dims[..self.rank as usize]
+    }
+    /// Number of elements (saturating, so a corrupt shape cannot overflow).
+    pub fn numel(&self) -> usize {
+        self.dims().iter().fold(1usize, |n, &d| n.saturating_mul(d as usize))
+    }
+}
+
+impl fmt::Display for Shape {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("[")?;
+        for (i, d) in self.dims().iter().enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            write!(f, "{d}")?;
+        }
+        f.write_str("]")
+    }
+}
+
+/// `weight` or `bias` (GroupNorm's affine `weight`/`bias` too).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[allow(missing_docs)]
+pub enum Param {
+    Weight,
+    Bias,
+}
+
+/// Which UNet stage a residual block belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[allow(missing_docs)]
+pub enum Stage {
+    Down,
+    Mid,
+    Up,
+}
+
+/// A part of a `ConditionalResidualBlock1D`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ResPart {
+    /// Convolution of `blocks.{n}` (n = 0, 1).
+    Conv(u8),
+    /// GroupNorm of `blocks.{n}`.
+    Norm(u8),
+    /// The FiLM Linear (`cond_encoder.1`).
+    Film,
+    /// The 1×1 residual convolution (present only when in ≠ out channels).
+    Residual,
+}
+
+/// Which normaliser parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[allow(missing_docs)]
+pub enum NormParam {
+    ObsScale,
+    ObsOffset,
+    ActionScale,
+    ActionOffset,
+}
+
+/// Identity of one weight tensor; `Display` gives its SPEC §5 state-dict name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum TensorPath {
+    /// `normalizer.params_dict.{obs,action}.{scale,offset}`.
+    Normalizer(NormParam),
+    /// `model.diffusion_step_encoder.{1,3}.*`: the two time-encoder Linears (index 1 or 3).
+    TimeEncoder(u8, Param),
+    /// A tensor of a residual block: `stage`, level (0 for mid), block (0 or 1), part.
+    Res {
+        /// UNet stage.
+        stage: Stage,
+        /// Level within the stage (always 0 for mid).
+        level: u8,
+        /// Block within the level (0 or 1).
+        block: u8,
+        /// Which part of the block.
+        part: ResPart,
+        /// Weight or bias.
+        param: Param,
+    },
+    /// `model.down_modules.{l}.2.conv.*` (Downsample).
+    Downsample(u8, Param),
+    /// `model.up_modules.{u}.2.conv.*` (Upsample, a transposed convolution).
+    Upsample(u8, Param),
+    /// `model.final_conv.0.block.0.*`: the final block's convolution.
+    FinalBlockConv(Param),
+    /// `model.final_conv.0.block.1.*`: the final block's GroupNorm (8 groups).
+    FinalBlockNorm(Param),
+    /// `model.final_conv.1.*`: the output 1×1 convolution.
+    FinalConv(Param),
+}
+
+impl fmt::Display for Param {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Param::Weight => "weight",
+            Param::Bias => "bias",
+        })
+    }
+}
+
+impl fmt::Display for TensorPath {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            TensorPath::Normalizer(p) => {
+                let (group, field) = match p {
+                    NormParam::ObsScale => ("obs", "scale"),
+                    NormParam::ObsOffset => ("obs", "offset"),
+                    NormParam::ActionScale => ("action", "scale"),
+                    NormParam::ActionOffset => ("action", "offset"),
+                };
+                write!(f, "normalizer.params_dict.{group}.{field}")
+            }
+            TensorPath::TimeEncoder(i, p) => write!(f, "model.diffusion_step_encoder.{i}.{p}"),
+            TensorPath::Res { stage, level, block, part, param } => {
+                match stage {
+                    Stage::Down => write!(f, "model.down_modules.{level}.{block}.")?,
+                    Stage::Mid => write!(f, "model.mid_modules.{block}.")?,
+                    Stage::Up => write!(f, "model.up_modules.{level}.{block}.")?,
+                }
+                match part {
+                    ResPart::Conv(n) => write!(f, "blocks.{n}.block.0.{param}"),
+                    ResPart::Norm(n) => write!(f, "blocks.{n}.block.1.{param}"),
+                    ResPart::Film => write!(f, "cond_encoder.1.{param}"),
+                    ResPart::Residual => write!(f, "residual_conv.{param}"),
+                }
+            }
+            TensorPath::Downsample(l, p) => write!(f, "model.down_modules.{l}.2.conv.{p}"),
+            TensorPath::Upsample(u, p) => write!(f, "model.up_modules.{u}.2.conv.{p}"),
+            TensorPath::FinalBlockConv(p) => write!(f, "model.final_conv.0.block.0.{p}"),
+            TensorPath::FinalBlockNorm(p) => write!(f, "model.final_conv.0.block.1.{p}"),
+            TensorPath::FinalConv(p) => write!(f, "model.final_conv.1.{p}"),
+        }
+    }
+}
+
+/// Supplies the weights of a network in architecture order; implemented by the blob reader
+/// (borrowing from flash) and by the exporter (borrowing from a checkpoint).
+pub trait TensorSource<'a> {
+    /// Returns the f32 tensor at `path`, which must have `shape`.
+    fn take(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [f32], crate::Error>;
+}
