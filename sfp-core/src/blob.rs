@@ -8,7 +8,7 @@
 //!       12   header length in bytes, u32 LE
 //!       16   postcard: BlobHeader, then `tensor_count` × TensorEntry
 //!            zero padding to a 16-byte boundary
-//!            data section: tensors, each at a 16-byte-aligned offset
+//!            data section: tensors, each at a 16-byte-aligned offset within it
 //! total-4    CRC-32 (ISO-HDLC, as zlib) of bytes [0, total-4), u32 LE
 //! ```
 //! The fixed prefix is read before any postcard decoding, so a newer blob is reported as an
@@ -82,7 +82,7 @@ pub struct TensorEntry {
     pub rank: u8,
     /// Dimensions, outermost first.
     pub dims: [u32; 3],
-    /// Byte offset from the start of the blob (a multiple of [`DATA_ALIGN`]).
+    /// Byte offset from the start of the data section (a multiple of [`DATA_ALIGN`]).
     pub offset: u32,
     /// Length in bytes.
     pub byte_len: u32,
@@ -204,10 +204,10 @@ impl<'a> BlobTensors<'a> {
 
     /// Bytes of a checked entry.
     fn bytes_of(&self, path: TensorPath, entry: &TensorEntry) -> Result<&'a [u8], Error> {
-        let start = entry.offset as usize;
+        let start = self.blob.data_start + entry.offset as usize;
         let end = start.checked_add(entry.byte_len as usize).ok_or(Error::TensorBounds { path })?;
         let data_end = self.blob.bytes.len() - 4;
-        if start < self.blob.data_start || end > data_end || start % DATA_ALIGN != 0 {
+        if end > data_end || start % DATA_ALIGN != 0 {
             return Err(Error::TensorBounds { path });
         }
         Ok(&self.blob.bytes[start..end])

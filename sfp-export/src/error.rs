@@ -1,0 +1,79 @@
+//! Host-side errors: each names the file, field or tensor at fault.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while exporting or evaluating a policy.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ExportError {
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// `config.json` is not valid JSON or not an object.
+    #[error("config.json: {0}")]
+    ConfigJson(String),
+    /// A `config.json` field is missing or has the wrong type or value.
+    #[error("config.json: field `{field}` {problem}")]
+    ConfigField {
+        /// The field.
+        field: &'static str,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// A safetensors file could not be parsed.
+    #[error("{file}: {message}")]
+    Safetensors {
+        /// Which file.
+        file: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A tensor the policy needs has the wrong element type or rank.
+    #[error("tensor {name}: {problem}")]
+    Tensor {
+        /// The tensor's name.
+        name: String,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// The checkpoint has a `model.*` tensor the architecture of `config.json` does not use.
+    #[error("unexpected tensor {name}: config.json's architecture has no such parameter")]
+    UnexpectedTensor {
+        /// The tensor's name.
+        name: String,
+    },
+    /// A golden I/O tensor has the wrong shape for the blob's config.
+    #[error("io file: {name} has shape {found:?}, expected {expected:?}")]
+    IoShape {
+        /// The tensor's name.
+        name: String,
+        /// Shape the blob's config implies.
+        expected: Vec<usize>,
+        /// Shape found.
+        found: Vec<usize>,
+    },
+    /// A golden I/O file is unusable for another reason.
+    #[error("io file: {0}")]
+    IoFile(String),
+    /// The runtime rejected the blob or an input.
+    #[error(transparent)]
+    Core(#[from] sfp_core::Error),
+}
+
+/// Result alias for the exporter.
+pub type Result<T> = std::result::Result<T, ExportError>;
+
+/// Reads a whole file, naming it on failure.
+pub fn read_file(path: &std::path::Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|source| ExportError::Io { path: path.to_path_buf(), source })
+}
+
+/// Writes a whole file, naming it on failure.
+pub fn write_file(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    std::fs::write(path, bytes).map_err(|source| ExportError::Io { path: path.to_path_buf(), source })
+}

@@ -1,0 +1,18 @@
+//! `sfp-export`: the host side of sfp. Reads the checkpoint bundle desktop training wrote
+//! (SPEC §5), checks it with the device's own loader, writes the flash blob, summarises blobs
+//! and evaluates them on SPEC §6 golden files.
+
+pub mod bundle;
+mod error;
+pub mod golden;
+pub mod inspect;
+pub mod synthetic;
+mod tensors;
+pub mod writer;
+
+pub use bundle::Bundle;
+pub use error::{read_file, write_file, ExportError, Result};
+pub use golden::{eval_golden, GoldenFile, GoldenOutputs};
+pub use inspect::BlobSummary;
+pub use tensors::serialize_f32;
+pub use writer::{convert_f32, AlignedBytes};

@@ -1,0 +1,87 @@
+//! Writes blob format v1 (layout in `sfp_core::blob` and `docs/blob-format.md`).
+
+use sfp_core::blob::{BlobHeader, DType, Precision, TensorEntry, CRC, DATA_ALIGN, FORMAT_VERSION, MAGIC, PREFIX_LEN};
+use sfp_core::{ArenaPlan, Model, ModelConfig};
+
+use crate::bundle::{Bundle, TakenTensor};
+use crate::error::{ExportError, Result};
+
+/// Serialises an f32 blob of `config` with `tensors` in architecture order.
+pub fn write_f32_blob(config: &ModelConfig, tensors: &[TakenTensor<'_>]) -> Result<Vec<u8>> {
+    let encode_err = |e: postcard::Error| ExportError::IoFile(format!("blob header encoding failed: {e}"));
+    let header = BlobHeader {
+        precision: Precision::F32 as u8,
+        config: *config,
+        arena_words: ArenaPlan::new(config).total() as u32,
+        tensor_count: tensors.len() as u32,
+    };
+    let mut table = postcard::to_allocvec(&header).map_err(encode_err)?;
+    let mut offset = 0usize;
+    for t in tensors {
+        let dims = t.shape.dims();
+        let mut padded = [1u32; 3];
+        padded[..dims.len()].copy_from_slice(dims);
+        let entry = TensorEntry {
+            dtype: DType::F32 as u8,
+            rank: dims.len() as u8,
+            dims: padded,
+            offset: offset as u32,
+            byte_len: (t.values.len() * 4) as u32,
+        };
+        table.extend(postcard::to_allocvec(&entry).map_err(encode_err)?);
+        offset = (offset + t.values.len() * 4).next_multiple_of(DATA_ALIGN);
+    }
+    let data_start = (PREFIX_LEN + table.len()).next_multiple_of(DATA_ALIGN);
+    let total = data_start + offset + 4;
+    let mut blob = Vec::with_capacity(total);
+    blob.extend_from_slice(&MAGIC);
+    blob.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    blob.extend_from_slice(&0u16.to_le_bytes());
+    blob.extend_from_slice(&(total as u32).to_le_bytes());
+    blob.extend_from_slice(&(table.len() as u32).to_le_bytes());
+    blob.extend_from_slice(&table);
+    for t in tensors {
+        blob.resize(blob.len().next_multiple_of(DATA_ALIGN).max(data_start), 0);
+        blob.extend(t.values.iter().flat_map(|v| v.to_le_bytes()));
+    }
+    blob.resize(total - 4, 0);
+    let crc = CRC.checksum(&blob);
+    blob.extend_from_slice(&crc.to_le_bytes());
+    Ok(blob)
+}
+
+/// Converts a bundle to an f32 blob and proves it loads (the device's own checks, run here).
+pub fn convert_f32(bundle: &Bundle) -> Result<Vec<u8>> {
+    let (_, tensors) = bundle.model()?;
+    let blob = write_f32_blob(&bundle.config, &tensors)?;
+    let aligned = AlignedBytes::new(&blob);
+    Model::from_blob(aligned.as_bytes())?;
+    Ok(blob)
+}
+
+/// Bytes kept in 4-byte-aligned storage, as a blob needs to be for its f32 weights to be
+/// borrowed in place (flash images are linked aligned; host buffers must be made so).
+#[derive(Clone, Debug)]
+pub struct AlignedBytes {
+    words: Vec<u32>,
+    len: usize,
+}
+
+impl AlignedBytes {
+    /// Copies `bytes` into aligned storage.
+    pub fn new(bytes: &[u8]) -> Self {
+        let mut words = vec![0u32; bytes.len().div_ceil(4)];
+        bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+        Self { words, len: bytes.len() }
+    }
+
+    /// Reads a file into aligned storage.
+    pub fn read(path: &std::path::Path) -> Result<Self> {
+        Ok(Self::new(&crate::error::read_file(path)?))
+    }
+
+    /// The bytes.
+    pub fn as_bytes(&self) -> &[u8] {
+        &bytemuck::cast_slice::<u32, u8>(&self.words)[..self.len]
+    }
+}

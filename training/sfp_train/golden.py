@@ -1,0 +1,195 @@
+"""Golden fixtures: random-init bundles plus `io.safetensors` (SPEC §6) the Rust runtime must reproduce.
+
+Run as `python -m sfp_train.golden [--out DIR]`. Everything is seeded, so a rerun with
+the same torch gives the same files (up to last-bit float differences across CPUs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from safetensors.torch import save_file
+from torch import nn
+
+from .bundle import save_bundle
+from .config import SfpConfig
+from .policy import SfpPolicy
+from .schedule import tau
+
+DEFAULT_OUT = Path(__file__).resolve().parents[2] / "tests" / "fixtures"
+IO_FILE = "io.safetensors"
+NET_BATCH = 8
+EXTRA_STEPS = 8  # T = W + 8, so the ring buffer wraps at least once
+
+
+@dataclass(frozen=True)
+class Fixture:
+    name: str
+    seed: int
+    config: SfpConfig
+    purpose: str
+
+
+FIXTURES: tuple[Fixture, ...] = (
+    Fixture("default", 1001, SfpConfig(2, 20, 2, 16, (32, 64, 128), 3, 8, 32, 100.0),
+            "the SPEC §5 example shape: three levels, kernel 3, n_groups 8"),
+    Fixture("small_w8_k5", 1002, SfpConfig(3, 5, 3, 8, (16, 32), 5, 4, 16, 50.0),
+            "two levels, kernel 5, n_groups 4 (final GroupNorm still 8), H = 3"),
+    Fixture("deep_h1", 1003, SfpConfig(4, 7, 1, 16, (16, 24, 32, 40), 3, 4, 8, 10.0),
+            "four levels down to length 2, non-power-of-two channels, H = 1"),
+    Fixture("single_level_w5_k7", 1004, SfpConfig(1, 3, 2, 5, (8,), 7, 2, 4, 1.0),
+            "one level: no Downsample, no up level; odd window 5, kernel 7 > W, dsed 4"),
+)
+
+
+@torch.no_grad()
+def perturb(policy: SfpPolicy, gen: torch.Generator) -> None:
+    """Move every parameter off its trivial default so any affine bug on the Rust side shows."""
+    for module in policy.model.modules():
+        if isinstance(module, nn.GroupNorm):
+            module.weight.copy_(1.0 + 0.1 * torch.randn(module.weight.shape, generator=gen))
+            module.bias.copy_(0.1 * torch.randn(module.bias.shape, generator=gen))
+    for name, p in policy.model.named_parameters():
+        if name.endswith("bias"):  # default biases are small; make them clearly non-zero
+            p.add_(0.05 * torch.randn(p.shape, generator=gen))
+
+
+@torch.no_grad()
+def random_normalizer(policy: SfpPolicy, gen: torch.Generator) -> None:
+    """Non-identity "limits" normaliser with a distinct range per dimension."""
+    c = policy.config
+    for key, dim in (("obs", c.obs_dim), ("action", c.action_dim)):
+        lo = 2.0 * torch.randn(dim, generator=gen)
+        span = 0.5 + 3.5 * torch.rand(dim, generator=gen)
+        mean = lo + span * (0.3 + 0.4 * torch.rand(dim, generator=gen))
+        std = span * (0.1 + 0.2 * torch.rand(dim, generator=gen))
+        policy.normalizer.set_limits(key, lo, lo + span, mean, std)
+
+
+def random_policy(config: SfpConfig, seed: int) -> SfpPolicy:
+    """A seeded random-init policy, perturbed and with a random normaliser, in eval mode."""
+    torch.manual_seed(seed)
+    policy = SfpPolicy(config)
+    gen = torch.Generator().manual_seed(seed + 1)
+    perturb(policy, gen)
+    random_normalizer(policy, gen)
+    return policy.eval()
+
+
+def smooth_obs(policy: SfpPolicy, steps: int, gen: torch.Generator) -> torch.Tensor:
+    """Raw observations `[T,O]`: a smooth random walk kept strictly inside the normaliser range."""
+    stats = policy.normalizer.params_dict["obs"]["input_stats"]
+    lo, hi = stats["min"], stats["max"]
+    walk = torch.cumsum(0.4 * torch.randn(steps, lo.shape[0], generator=gen), dim=0)
+    walk = walk + torch.randn(1, lo.shape[0], generator=gen)
+    return lo + (hi - lo) * (0.5 + 0.45 * torch.tanh(walk))
+
+
+def net_timesteps(window: int, batch: int, gen: torch.Generator) -> torch.Tensor:
+    """Half the batch schedule vectors (incl. tau^0 and tau^{W-1}), half uniform random."""
+    n_sched = batch // 2
+    idx = sorted({0, 1, window // 2, window - 1})
+    while len(idx) < n_sched:
+        idx.append(idx[-1])
+    rows = [tau(i, window) for i in idx[:n_sched]]
+    rows.append(torch.rand(batch - n_sched, window, generator=gen))
+    return torch.cat([r.view(-1, window) for r in rows])
+
+
+@torch.no_grad()
+def make_io(policy: SfpPolicy, seed: int) -> dict[str, torch.Tensor]:
+    """All SPEC §6 tensors for one policy, reference outputs computed in float32."""
+    c = policy.config
+    gen = torch.Generator().manual_seed(seed + 2)
+    steps = c.window + EXTRA_STEPS
+    io = {
+        "net.sample": torch.randn(NET_BATCH, c.window, c.action_dim, generator=gen),
+        "net.timestep": net_timesteps(c.window, NET_BATCH, gen),
+        "net.global_cond": torch.randn(NET_BATCH, c.n_obs_steps * c.obs_dim, generator=gen),
+        "roll.obs": smooth_obs(policy, steps, gen),
+        "roll.noise": torch.randn(c.window + steps - 1, c.action_dim, generator=gen),
+    }
+    io["net.velocity"] = policy.model(io["net.sample"], io["net.timestep"], io["net.global_cond"])
+    io["roll.action"] = policy.rollout(io["roll.obs"], io["roll.noise"])
+    return {k: v.to(torch.float32).contiguous() for k, v in io.items()}
+
+
+@torch.no_grad()
+def f64_deviation(policy: SfpPolicy, io: dict[str, torch.Tensor]) -> tuple[float, float]:
+    """Max |f32 - f64| of the velocity and the rollout: how much float error the goldens carry."""
+    p64 = copy.deepcopy(policy).double()
+    d = {k: v.double() for k, v in io.items()}
+    v64 = p64.model(d["net.sample"], d["net.timestep"], d["net.global_cond"])
+    a64 = p64.rollout(d["roll.obs"], d["roll.noise"])
+    return (float((v64 - d["net.velocity"]).abs().max()), float((a64 - d["roll.action"]).abs().max()))
+
+
+def readme(rows: list[str]) -> str:
+    return "\n".join([
+        "# Golden fixtures",
+        "",
+        "Written by `training/sfp_train/golden.py`; do not edit by hand. Regenerate from the repo root",
+        "(after `pip install -e 'training[test]'` into `.venv`) with",
+        "",
+        "```sh",
+        ".venv/bin/python -m sfp_train.golden",
+        "```",
+        "",
+        "which writes here by default (`--out DIR` writes elsewhere). Seeded: a rerun reproduces the",
+        "files, up to last-bit float differences between CPUs or torch builds.",
+        "",
+        "Each directory is a checkpoint bundle (SPEC §5: `config.json`, `model.safetensors`) of a",
+        "seeded random-init policy, plus `io.safetensors` (SPEC §6) with PyTorch float32 reference",
+        "outputs. Every parameter is moved off its trivial default (GroupNorm weight `1 + 0.1·randn`,",
+        "bias `0.1·randn`, all biases shifted) and the normaliser is non-identity per dimension, so a",
+        "bug in any affine part shows. `net.*`: batch 8, the first 4 time vectors are schedule",
+        "vectors `tau^i` (including `tau^0` and `tau^{W-1}`), the last 4 uniform random. `roll.*`:",
+        f"`T = W + {EXTRA_STEPS}` control steps (the ring buffer wraps), raw observations a smooth",
+        "random walk inside the normaliser's range.",
+        "",
+        "| fixture | D | O | H | W | down_dims | k | n_groups | dsed | time_embed_scale | params | f64 dev. velocity / action | what it covers |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        *rows,
+        "",
+        "\"f64 dev.\" is the largest difference between the float32 reference and the same",
+        "computation in float64: a floor for any tolerance a comparison uses.",
+        "",
+    ])
+
+
+def generate(out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for fx in FIXTURES:
+        policy = random_policy(fx.config, fx.seed)
+        target = save_bundle(policy, fx.config, out / fx.name)
+        io = make_io(policy, fx.seed)
+        save_file(io, str(target / IO_FILE))
+        dv, da = f64_deviation(policy, io)
+        c = fx.config
+        n_params = sum(p.numel() for p in policy.model.parameters())
+        rows.append(
+            f"| `{fx.name}` | {c.action_dim} | {c.obs_dim} | {c.n_obs_steps} | {c.window} | "
+            f"{list(c.down_dims)} | {c.kernel_size} | {c.n_groups} | {c.diffusion_step_embed_dim} | "
+            f"{c.time_embed_scale} | {n_params} | {dv:.1e} / {da:.1e} | {fx.purpose} |"
+        )
+        vmax = float(io["net.velocity"].abs().max())
+        print(f"{fx.name}: {n_params} params, max|velocity| {vmax:.3f}, f64 deviation {dv:.2e} / {da:.2e}")
+        assert math.isfinite(vmax)
+    (out / "README.md").write_text(readme(rows))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output directory (default {DEFAULT_OUT})")
+    args = parser.parse_args()
+    generate(args.out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,198 @@
+"""SfpPolicy: normaliser + velocity network, the SPEC §2 loss and the SPEC §3 sampler."""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .config import SfpConfig
+from .model import ConditionalUnet1D
+from .schedule import shifted_time, steady_state_tau, tau, warmup_dt
+
+STAT_NAMES = ("min", "max", "mean", "std")
+
+
+def _frozen(value: torch.Tensor) -> nn.Parameter:
+    return nn.Parameter(value, requires_grad=False)
+
+
+def _field(dim: int) -> nn.ParameterDict:
+    return nn.ParameterDict({
+        "scale": _frozen(torch.ones(dim)),
+        "offset": _frozen(torch.zeros(dim)),
+        "input_stats": nn.ParameterDict({k: _frozen(torch.zeros(dim)) for k in STAT_NAMES}),
+    })
+
+
+class LinearNormalizer(nn.Module):
+    """diffusion_policy-style affine normaliser: `x_norm = x * scale + offset` per dimension.
+
+    State-dict names are `params_dict.{obs,action}.{scale,offset,input_stats.*}`, as in
+    diffusion_policy checkpoints; `input_stats` is carried for provenance only.
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int) -> None:
+        super().__init__()
+        self.params_dict = nn.ParameterDict({"obs": _field(obs_dim), "action": _field(action_dim)})
+
+    def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        p = self.params_dict[key]
+        return x * p["scale"] + p["offset"]
+
+    def unnormalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        p = self.params_dict[key]
+        return (x - p["offset"]) / p["scale"]
+
+    @torch.no_grad()
+    def set_limits(self, key: str, x_min: torch.Tensor, x_max: torch.Tensor,
+                   mean: torch.Tensor | None = None, std: torch.Tensor | None = None,
+                   range_eps: float = 1e-4) -> None:
+        """"limits" mode: map [min, max] onto [-1, 1]; a (near-)constant dimension is only centred."""
+        p = self.params_dict[key]
+        x_min = x_min.to(p["scale"])
+        x_max = x_max.to(p["scale"])
+        span = x_max - x_min
+        flat = span < range_eps
+        span = torch.where(flat, torch.full_like(span, 2.0), span)
+        scale = 2.0 / span
+        offset = torch.where(flat, -x_min, -1.0 - scale * x_min)
+        p["scale"].copy_(scale)
+        p["offset"].copy_(offset)
+        stats = p["input_stats"]
+        stats["min"].copy_(x_min)
+        stats["max"].copy_(x_max)
+        stats["mean"].copy_((x_min + x_max) / 2 if mean is None else mean)
+        stats["std"].copy_(span / 4 if std is None else std)
+
+    def fit(self, key: str, data: torch.Tensor) -> None:
+        """Fit "limits" mode from samples `[N, dim]` (or any shape ending in dim)."""
+        flat = data.reshape(-1, data.shape[-1])
+        self.set_limits(key, flat.amin(0), flat.amax(0), flat.mean(0), flat.std(0, unbiased=False))
+
+
+class LossTerms(NamedTuple):
+    total: torch.Tensor
+    cfm: torch.Tensor
+    window: torch.Tensor
+
+
+class SfpPolicy(nn.Module):
+    """A Shifted Flow Policy in the checkpoint layout `sfp-export` reads (`model.*`, `normalizer.*`)."""
+
+    def __init__(self, config: SfpConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.model = ConditionalUnet1D(config.net_shape, config.time_embed_scale)
+        self.normalizer = LinearNormalizer(config.obs_dim, config.action_dim)
+
+    # ---- conditioning -------------------------------------------------------------------
+    def global_cond(self, obs_hist_norm: torch.Tensor) -> torch.Tensor:
+        """Flatten normalised histories `[B, H, O]` (oldest first) into `[B, H*O]`."""
+        c = self.config
+        if obs_hist_norm.shape[1:] != (c.n_obs_steps, c.obs_dim):
+            raise ValueError(
+                f"obs history must be [B, {c.n_obs_steps}, {c.obs_dim}], got {list(obs_hist_norm.shape)}"
+            )
+        return obs_hist_norm.reshape(obs_hist_norm.shape[0], -1)
+
+    # ---- training (SPEC §2) -------------------------------------------------------------
+    def compute_loss(self, actions: torch.Tensor, obs_hist: torch.Tensor,
+                     noise: torch.Tensor | None = None, t: torch.Tensor | None = None,
+                     generator: torch.Generator | None = None) -> LossTerms:
+        """`L_CFM + L_Window` for normalised action windows `[B,W,D]` and obs histories `[B,H,O]`.
+
+        `noise` (A^0, `[B,W,D]`) and `t` (`[B]`) are drawn from `generator` when not given;
+        both loss terms use the same noise sample.
+        """
+        c = self.config
+        b = actions.shape[0]
+        if actions.shape[1:] != (c.window, c.action_dim):
+            raise ValueError(f"actions must be [B, {c.window}, {c.action_dim}], got {list(actions.shape)}")
+        opts = dict(dtype=actions.dtype, device=actions.device)
+        if noise is None:
+            noise = torch.randn(actions.shape, generator=generator, **opts)
+        if t is None:
+            t = torch.rand((b,), generator=generator, **opts)
+        cond = self.global_cond(obs_hist)
+        target = actions - noise
+
+        def term(t_w: torch.Tensor) -> torch.Tensor:
+            tw = t_w.unsqueeze(-1)
+            a_t = (1.0 - tw) * noise + tw * actions
+            return F.mse_loss(self.model(a_t, t_w, cond), target)
+
+        cfm = term(shifted_time(t, c.window))
+        win = term(steady_state_tau(c.window, actions.dtype).to(actions.device).expand(b, c.window))
+        return LossTerms(cfm + win, cfm, win)
+
+    # ---- sampling (SPEC §3) -------------------------------------------------------------
+    def warmup(self, a: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """W Euler steps along tau^0..tau^W from noise `a [B,W,D]`; position 0 ends at t = 1."""
+        w = self.config.window
+        dt = warmup_dt(w, a.dtype).to(a.device)
+        for i in range(w):
+            t_i = tau(i, w, a.dtype).to(a.device).expand(a.shape[0], w)
+            a = a + self.model(a, t_i, cond) * dt[i].unsqueeze(-1)
+        return a
+
+    def steady_step(self, a: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """One network evaluation at tau^{W-1} and the Euler update `A += v / W`."""
+        w = self.config.window
+        t = steady_state_tau(w, a.dtype).to(a.device).expand(a.shape[0], w)
+        return a + self.model(a, t, cond) * (1.0 / w)
+
+    @torch.no_grad()
+    def rollout(self, obs_seq: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Raw observations `[T,O]` and noise stream `[W+T-1,D]` -> raw actions `[T,D]`."""
+        c = self.config
+        steps = obs_seq.shape[0]
+        if obs_seq.ndim != 2 or obs_seq.shape[1] != c.obs_dim or steps < 1:
+            raise ValueError(f"obs_seq must be [T>=1, {c.obs_dim}], got {list(obs_seq.shape)}")
+        if noise.shape != (c.window + steps - 1, c.action_dim):
+            raise ValueError(
+                f"noise must be [{c.window + steps - 1}, {c.action_dim}], got {list(noise.shape)}"
+            )
+        sampler = SfpSampler(self)
+        out = [sampler.start(obs_seq[0], noise[: c.window])]
+        for k in range(1, steps):
+            out.append(sampler.step(obs_seq[k], noise[c.window + k - 1]))
+        return torch.stack(out)
+
+
+class SfpSampler:
+    """Stateful SPEC §3 control loop over one episode (batch of one), raw in, raw out."""
+
+    def __init__(self, policy: SfpPolicy) -> None:
+        self.policy = policy
+        self.history: deque[torch.Tensor] = deque(maxlen=policy.config.n_obs_steps)
+        self.a: torch.Tensor | None = None
+
+    def _cond(self) -> torch.Tensor:
+        hist = torch.stack(list(self.history)).unsqueeze(0)  # [1, H, O], oldest first
+        return self.policy.global_cond(self.policy.normalizer.normalize("obs", hist))
+
+    def _emit(self) -> torch.Tensor:
+        assert self.a is not None
+        return self.policy.normalizer.unnormalize("action", self.a[0, 0])
+
+    @torch.no_grad()
+    def start(self, obs0: torch.Tensor, noise_window: torch.Tensor) -> torch.Tensor:
+        """Warm-up from `noise_window [W,D]` with O_0 (obs0 repeated H times)."""
+        self.history.clear()
+        self.history.extend([obs0] * self.policy.config.n_obs_steps)
+        self.a = self.policy.warmup(noise_window.unsqueeze(0), self._cond())
+        return self._emit()
+
+    @torch.no_grad()
+    def step(self, obs: torch.Tensor, noise_row: torch.Tensor) -> torch.Tensor:
+        """Shift the window left, append fresh noise, one evaluation, emit position 0."""
+        if self.a is None:
+            raise RuntimeError("call start() before step()")
+        self.history.append(obs)
+        self.a = torch.cat([self.a[:, 1:], noise_row.view(1, 1, -1)], dim=1)
+        self.a = self.policy.steady_step(self.a, self._cond())
+        return self._emit()

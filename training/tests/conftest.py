@@ -1,0 +1,30 @@
+"""Shared helpers for the sfp_train tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from sfp_train import SfpConfig
+
+FIXTURES_DIR = Path(__file__).resolve().parents[2] / "tests" / "fixtures"
+
+# Shapes the tests sweep: (D, O, H, W, down_dims, k, n_groups, dsed, time_embed_scale).
+SHAPES = [
+    SfpConfig(2, 20, 2, 16, (32, 64, 128), 3, 8, 32, 100.0),
+    SfpConfig(3, 5, 3, 8, (16, 32), 5, 4, 16, 50.0),
+    SfpConfig(4, 7, 1, 16, (16, 24, 32, 40), 3, 4, 8, 10.0),
+    SfpConfig(1, 3, 2, 5, (8,), 7, 2, 4, 1.0),
+    SfpConfig(8, 2, 2, 4, (8, 8), 3, 8, 6, 3.0),  # down_dims[0] == D is not required; equal dims: no residual_conv
+]
+
+
+@pytest.fixture(autouse=True)
+def _seed() -> None:
+    torch.manual_seed(0)
+
+
+def small_config() -> SfpConfig:
+    return SfpConfig(2, 3, 2, 8, (8, 16), 3, 4, 8, 20.0)
