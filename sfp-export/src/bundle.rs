@@ -125,10 +125,10 @@ fn field<'v>(obj: &'v Map<String, Value>, field: &'static str) -> Result<&'v Val
 
 fn uint(obj: &Map<String, Value>, name: &'static str) -> Result<u32> {
     let value = field(obj, name)?;
-    value
-        .as_u64()
-        .and_then(|v| u32::try_from(v).ok())
-        .ok_or_else(|| ExportError::ConfigField { field: name, problem: format!("must be a non-negative integer, got {value}") })
+    value.as_u64().and_then(|v| u32::try_from(v).ok()).ok_or_else(|| ExportError::ConfigField {
+        field: name,
+        problem: format!("must be a non-negative integer, got {value}"),
+    })
 }
 
 /// Parses SPEC §5 `config.json`; every missing or ill-typed field is named.
@@ -137,21 +137,31 @@ pub fn parse_config(text: &str) -> Result<ModelConfig> {
     let obj = value.as_object().ok_or_else(|| ExportError::ConfigJson("top level is not an object".into()))?;
     let format = field(obj, "format")?;
     if format.as_str() != Some("sfp-policy") {
-        return Err(ExportError::ConfigField { field: "format", problem: format!("must be \"sfp-policy\", got {format}") });
+        return Err(ExportError::ConfigField {
+            field: "format",
+            problem: format!("must be \"sfp-policy\", got {format}"),
+        });
     }
     let version = uint(obj, "version")?;
     if version != 1 {
-        return Err(ExportError::ConfigField { field: "version", problem: format!("{version} is not supported (expected 1)") });
+        return Err(ExportError::ConfigField {
+            field: "version",
+            problem: format!("{version} is not supported (expected 1)"),
+        });
     }
     let dims = field(obj, "down_dims")?;
     let down_dims: Vec<u32> = dims
         .as_array()
         .and_then(|a| a.iter().map(|d| d.as_u64().and_then(|d| u32::try_from(d).ok())).collect::<Option<Vec<_>>>())
-        .ok_or_else(|| ExportError::ConfigField { field: "down_dims", problem: format!("must be a list of integers, got {dims}") })?;
+        .ok_or_else(|| ExportError::ConfigField {
+            field: "down_dims",
+            problem: format!("must be a list of integers, got {dims}"),
+        })?;
     let scale = field(obj, "time_embed_scale")?;
-    let time_embed_scale = scale
-        .as_f64()
-        .ok_or_else(|| ExportError::ConfigField { field: "time_embed_scale", problem: format!("must be a number, got {scale}") })?;
+    let time_embed_scale = scale.as_f64().ok_or_else(|| ExportError::ConfigField {
+        field: "time_embed_scale",
+        problem: format!("must be a number, got {scale}"),
+    })?;
     Ok(ModelConfig::new(
         uint(obj, "action_dim")?,
         uint(obj, "obs_dim")?,

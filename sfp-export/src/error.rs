@@ -34,7 +34,7 @@ pub enum ExportError {
         message: String,
     },
     /// A tensor the policy needs has the wrong element type or rank.
-    #[error("tensor {name}: {problem}")]
+    #[error("tensor {name} {problem}")]
     Tensor {
         /// The tensor's name.
         name: String,

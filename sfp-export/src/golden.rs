@@ -66,7 +66,8 @@ impl Reader<'_> {
         let found = view.shape().to_vec();
         let fits = found.len() == expected.len() && found.iter().zip(expected).all(|(f, e)| e.is_none_or(|e| e == *f));
         if !fits {
-            let expected = expected.iter().zip(found.iter().chain(std::iter::repeat(&0))).map(|(e, f)| e.unwrap_or(*f)).collect();
+            let expected =
+                expected.iter().zip(found.iter().chain(std::iter::repeat(&0))).map(|(e, f)| e.unwrap_or(*f)).collect();
             return Err(ExportError::IoShape { name: name.into(), expected, found });
         }
         f32_values(name, &view)

@@ -66,7 +66,12 @@ impl BlobSummary {
 impl fmt::Display for BlobSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let c = &self.config;
-        writeln!(f, "format            v{}, precision {}", self.version, if self.precision == 0 { "f32" } else { "?" })?;
+        writeln!(
+            f,
+            "format            v{}, precision {}",
+            self.version,
+            if self.precision == 0 { "f32" } else { "?" }
+        )?;
         writeln!(f, "action_dim        {}", c.action_dim)?;
         writeln!(f, "obs_dim           {} x {} steps", c.obs_dim, c.n_obs_steps)?;
         writeln!(f, "window            {}", c.window)?;

@@ -53,7 +53,9 @@ pub fn random_bundle(config: &ModelConfig, seed: u64) -> Bundle {
         let values: Vec<f32> = match path {
             TensorPath::Normalizer(_) => (0..shape.numel()).map(|_| 0.5 + 0.5 * rng.uniform().abs()).collect(),
             TensorPath::Res { part: sfp_core::tensor::ResPart::Norm(_), param: Param::Weight, .. }
-            | TensorPath::FinalBlockNorm(Param::Weight) => (0..shape.numel()).map(|_| 1.0 + 0.1 * rng.uniform()).collect(),
+            | TensorPath::FinalBlockNorm(Param::Weight) => {
+                (0..shape.numel()).map(|_| 1.0 + 0.1 * rng.uniform()).collect()
+            }
             _ => (0..shape.numel()).map(|_| bound * rng.uniform()).collect(),
         };
         let shape = dims.iter().map(|&d| d as usize).collect();
