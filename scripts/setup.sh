@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Installs everything the build, the tests and the demo need on a fresh Debian machine with
+# rustup's host toolchain: the Cortex-M toolchain and QEMU from Debian, and the Python venv
+# (PyTorch reference) in .venv. Safe to run again; it only adds what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+apt_packages=(gcc-arm-none-eabi qemu-system-arm)
+# Debian's Rust (with the standard library's source) builds `core` for thumbv7em when rustup
+# has no thumbv7em target; a rustup set-up with the target installed does not need it.
+if ! (command -v rustup >/dev/null && rustup target list --installed 2>/dev/null | grep -qx thumbv7em-none-eabihf); then
+    apt_packages+=(rustc-web rust-web-src cargo-web)
+fi
+missing=()
+for p in "${apt_packages[@]}"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+    echo "setup: installing ${missing[*]}"
+    sudo_cmd=""
+    [ "$(id -u)" -eq 0 ] || sudo_cmd=sudo
+    $sudo_cmd apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq "${missing[@]}" >/dev/null
+fi
+
+if [ ! -x .venv/bin/python ]; then
+    python3 -m venv .venv
+fi
+if ! .venv/bin/python -c "import sfp_train, torch, safetensors, pytest" 2>/dev/null; then
+    echo "setup: installing the Python reference (torch, large download) into .venv"
+    .venv/bin/pip install -q -e 'training[test]'
+fi
+echo "setup: done"

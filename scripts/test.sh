@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Every check the project has, in the order CI runs them. Run scripts/setup.sh once first.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+step() { printf '\n=== %s\n' "$*"; }
+
+step "format"
+cargo fmt --all --check
+step "clippy"
+cargo clippy --workspace --all-targets -- -D warnings
+step "Rust tests (unit, golden, bad input, doc)"
+cargo test --workspace --release
+step "PyTorch reference tests (pytest), with the export round trip through the Rust CLI"
+cargo build --release -p sfp-export
+SFP_EXPORT="$PWD/target/release/sfp-export" .venv/bin/python -m pytest -q training/tests
+step "sfp-core builds for thumbv7em-none-eabihf (Cortex-M4F)"
+scripts/thumb-cargo build --release -p sfp-core --target-dir target/thumb
+if [ -x firmware-sim/ci.sh ]; then
+    step "firmware golden runs in QEMU"
+    firmware-sim/ci.sh
+fi
+step "all checks passed"
