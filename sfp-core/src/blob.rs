@@ -133,8 +133,8 @@ impl<'a> Blob<'a> {
         }
         let header_len = read_u32(bytes, 12) as usize;
         let header_end = PREFIX_LEN.checked_add(header_len).filter(|&e| e <= body_end).ok_or(Error::MalformedHeader)?;
-        let (header, entries) =
-            postcard::take_from_bytes::<BlobHeader>(&bytes[PREFIX_LEN..header_end]).map_err(|_| Error::MalformedHeader)?;
+        let (header, entries) = postcard::take_from_bytes::<BlobHeader>(&bytes[PREFIX_LEN..header_end])
+            .map_err(|_| Error::MalformedHeader)?;
         Precision::from_code(header.precision)?;
         header.config.validate()?;
         if bytes.as_ptr() as usize % 4 != 0 {

@@ -184,11 +184,9 @@ impl From<ConfigError> for Error {
 impl fmt::Display for ConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
-            ConfigError::Levels { found } => write!(
-                f,
-                "down_dims has {found} levels; 1 to {} are supported",
-                crate::MAX_LEVELS
-            ),
+            ConfigError::Levels { found } => {
+                write!(f, "down_dims has {found} levels; 1 to {} are supported", crate::MAX_LEVELS)
+            }
             ConfigError::OutOfRange { field, value, max } => {
                 write!(f, "{field} = {value} is outside 1..={max}")
             }
@@ -219,14 +217,12 @@ impl fmt::Display for Error {
                 write!(f, "blob truncated: needs {needed} bytes, has {available}")
             }
             Error::BadMagic { found } => write!(f, "not an sfp blob: magic is {found:02x?}, expected \"SFPB\""),
-            Error::UnsupportedVersion { found, supported } => write!(
-                f,
-                "blob format version {found} is not supported (this runtime reads version {supported})"
-            ),
-            Error::ChecksumMismatch { stored, computed } => write!(
-                f,
-                "blob corrupted: CRC-32 is {computed:#010x}, header says {stored:#010x}"
-            ),
+            Error::UnsupportedVersion { found, supported } => {
+                write!(f, "blob format version {found} is not supported (this runtime reads version {supported})")
+            }
+            Error::ChecksumMismatch { stored, computed } => {
+                write!(f, "blob corrupted: CRC-32 is {computed:#010x}, header says {stored:#010x}")
+            }
             Error::MalformedHeader => f.write_str("blob header could not be decoded"),
             Error::Misaligned => f.write_str("blob bytes must start on a 4-byte boundary"),
             Error::UnsupportedPrecision { code } => write!(f, "blob precision code {code} is not supported"),
@@ -238,14 +234,12 @@ impl fmt::Display for Error {
             Error::TensorDtype { path, code } => write!(f, "tensor {path} has unsupported element type code {code}"),
             Error::TensorBounds { path } => write!(f, "tensor {path} lies outside the blob's data or is misaligned"),
             Error::UnexpectedTensors { count } => write!(f, "blob has {count} tensors the architecture does not use"),
-            Error::ArenaMismatch { stated, needed } => write!(
-                f,
-                "blob header states {stated} words of working memory but its config needs {needed}"
-            ),
-            Error::ArenaTooSmall { needed, available } => write!(
-                f,
-                "working memory too small: needs {needed} f32 words, got {available}"
-            ),
+            Error::ArenaMismatch { stated, needed } => {
+                write!(f, "blob header states {stated} words of working memory but its config needs {needed}")
+            }
+            Error::ArenaTooSmall { needed, available } => {
+                write!(f, "working memory too small: needs {needed} f32 words, got {available}")
+            }
             Error::BufferLength { buffer, expected, found } => {
                 write!(f, "{buffer:?} buffer has length {found}, expected {expected}")
             }

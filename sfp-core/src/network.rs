@@ -394,7 +394,14 @@ impl<'a> Network<'a> {
             }
             let us = &level.upsample;
             let out_len = us.shape.transpose_out_len(len);
-            ops::conv_transpose1d(&us.shape, &x[..channels * len], len, us.weight, us.bias, &mut y[..channels * out_len]);
+            ops::conv_transpose1d(
+                &us.shape,
+                &x[..channels * len],
+                len,
+                us.weight,
+                us.bias,
+                &mut y[..channels * out_len],
+            );
             core::mem::swap(&mut x, &mut y);
             len = out_len;
         }
@@ -412,7 +419,14 @@ impl<'a> Network<'a> {
 
     /// Computes `Mish(g)` with `g = concat(time_encoder(timestep), global_cond)`: every FiLM
     /// Linear starts with that Mish, so it is done once per evaluation.
-    fn condition(&self, timestep: &[f32], global_cond: &[f32], embedding: &mut [f32], hidden: &mut [f32], cond: &mut [f32]) {
+    fn condition(
+        &self,
+        timestep: &[f32],
+        global_cond: &[f32],
+        embedding: &mut [f32],
+        hidden: &mut [f32],
+        cond: &mut [f32],
+    ) {
         let dsed = self.config.diffusion_step_embed_dim as usize;
         for (&t, e) in timestep.iter().zip(embedding.chunks_exact_mut(dsed)) {
             ops::sinusoidal_embedding(t * self.config.time_embed_scale, e);
@@ -442,7 +456,15 @@ fn conv_norm_mish(conv: &Conv<'_>, norm: &Norm<'_>, x: &[f32], len: usize, out: 
 }
 
 /// One residual block from `x` (`[cin, len]`) into `out`; `h` is scratch of the same size.
-fn res_block(blk: &ResBlock<'_>, x: &[f32], len: usize, cond: &[f32], film: &mut [f32], h: &mut [f32], out: &mut [f32]) {
+fn res_block(
+    blk: &ResBlock<'_>,
+    x: &[f32],
+    len: usize,
+    cond: &[f32],
+    film: &mut [f32],
+    h: &mut [f32],
+    out: &mut [f32],
+) {
     let n = blk.cout * len;
     let (h, out) = (&mut h[..n], &mut out[..n]);
     conv_norm_mish(&blk.conv1, &blk.norm1, x, len, h);

@@ -122,7 +122,11 @@ impl<'m, 'w> Policy<'m, 'w> {
         let cfg = *self.model.config();
         let (d, o) = (cfg.action_dim as usize, cfg.obs_dim as usize);
         if observation.len() != o {
-            return Err(Error::BufferLength { buffer: Buffer::Observation, expected: o as u32, found: observation.len() as u32 });
+            return Err(Error::BufferLength {
+                buffer: Buffer::Observation,
+                expected: o as u32,
+                found: observation.len() as u32,
+            });
         }
         if action.len() != d {
             return Err(Error::BufferLength { buffer: Buffer::Action, expected: d as u32, found: action.len() as u32 });
@@ -187,8 +191,6 @@ impl<'m, 'w> Policy<'m, 'w> {
     }
 
     fn evaluate(&mut self) -> Result<(), Error> {
-        self.model
-            .network()
-            .forward(self.window.view(), self.timestep, self.global_cond, self.scratch, self.velocity)
+        self.model.network().forward(self.window.view(), self.timestep, self.global_cond, self.scratch, self.velocity)
     }
 }

@@ -116,7 +116,6 @@ mod tests {
         ring.copy_ordered(&mut out);
         assert_eq!(out, [1.0, 1.0, 2.0, 2.0, 3.0, 3.0]);
         // Physically, only the old row 0 was overwritten.
-        drop(ring);
         assert_eq!(storage, [3.0, 3.0, 1.0, 1.0, 2.0, 2.0]);
     }
 

@@ -35,11 +35,7 @@ pub fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f3
     debug_assert_eq!(x.len(), s.cin * len);
     debug_assert_eq!(weight.len(), s.cout * s.cin * s.kernel);
     debug_assert_eq!(out.len(), s.cout * out_len);
-    for ((row, &b), w_o) in out
-        .chunks_exact_mut(out_len)
-        .zip(bias)
-        .zip(weight.chunks_exact(s.cin * s.kernel))
-    {
+    for ((row, &b), w_o) in out.chunks_exact_mut(out_len).zip(bias).zip(weight.chunks_exact(s.cin * s.kernel)) {
         row.fill(b);
         for (x_i, w_oi) in x.chunks_exact(len).zip(w_o.chunks_exact(s.kernel)) {
             for (j, &w) in w_oi.iter().enumerate() {
