@@ -45,7 +45,7 @@ pub fn random_bundle(config: &ModelConfig, seed: u64) -> Bundle {
     for (path, shape) in tensor_shapes(config) {
         let dims = shape.dims();
         let fan_in = match path {
-            TensorPath::Upsample(..) => dims[1] * dims[2],
+            TensorPath::Upsample(_, Param::Weight) => dims[1] * dims[2],
             _ if dims.len() > 1 => dims[1..].iter().product(),
             _ => 1,
         } as f32;
