@@ -18,7 +18,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::tensor::{Shape, TensorPath, TensorSource};
+use crate::tensor::{Element, Shape, TensorPath, TensorSource};
 use crate::{Error, ModelConfig};
 
 /// First four bytes of every blob.
@@ -38,15 +38,30 @@ pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 pub enum Precision {
     /// f32 weights and activations.
     F32 = 0,
+    /// int8 weights, int16 activations (TFLite Micro's "16x8").
+    Int8x16 = 1,
+    /// int8 weights, int8 activations.
+    Int8x8 = 2,
 }
 
 impl Precision {
-    /// Decodes a precision code; unknown codes are a typed error, so later formats
-    /// (int8 weights with 16- or 8-bit activations) are refused by name, not garbled.
+    /// Decodes a precision code; unknown codes are a typed error, so a format this runtime
+    /// does not implement is refused by name, not garbled.
     pub fn from_code(code: u8) -> Result<Self, Error> {
         match code {
             0 => Ok(Precision::F32),
+            1 => Ok(Precision::Int8x16),
+            2 => Ok(Precision::Int8x8),
             _ => Err(Error::UnsupportedPrecision { code }),
+        }
+    }
+
+    /// Short name for reports (`f32`, `int8x16`, `int8x8`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Int8x16 => "int8x16",
+            Precision::Int8x8 => "int8x8",
         }
     }
 }
@@ -57,6 +72,20 @@ impl Precision {
 pub enum DType {
     /// Little-endian IEEE-754 f32.
     F32 = 0,
+    /// Signed 8-bit integer.
+    I8 = 1,
+    /// Little-endian signed 32-bit integer.
+    I32 = 2,
+}
+
+impl DType {
+    /// Bytes per element.
+    pub fn size(self) -> usize {
+        match self {
+            DType::F32 | DType::I32 => 4,
+            DType::I8 => 1,
+        }
+    }
 }
 
 /// The postcard-encoded header that follows the fixed prefix.
@@ -215,17 +244,17 @@ impl<'a> BlobTensors<'a> {
 }
 
 impl<'a> TensorSource<'a> for BlobTensors<'a> {
-    fn take(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [f32], Error> {
+    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], Error> {
         let entry = self.next_entry().ok_or(Error::MissingTensor { path })??;
         let found = Shape::from_dims(&entry.dims[..(entry.rank as usize).min(3)]).ok_or(Error::MalformedHeader)?;
         if found != shape {
             return Err(Error::TensorShape { path, expected: shape, found });
         }
-        if entry.dtype != DType::F32 as u8 {
+        if entry.dtype != T::DTYPE as u8 {
             return Err(Error::TensorDtype { path, code: entry.dtype });
         }
         let bytes = self.bytes_of(path, &entry)?;
-        if bytes.len() != shape.numel() * 4 {
+        if bytes.len() != shape.numel() * T::DTYPE.size() {
             return Err(Error::TensorBounds { path });
         }
         bytemuck::try_cast_slice(bytes).map_err(|_| Error::Misaligned)

@@ -149,6 +149,41 @@ impl ScratchPlan {
     }
 }
 
+/// A place in the forward pass whose activation a quantised blob stores as integers; the
+/// exporter calibrates one scale per site by observing the f32 forward there.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Site {
+    /// The window handed to the network (`[D, W]`).
+    Input,
+    /// Residual block `k` (walk order: down, mid, up) after its first conv block and FiLM.
+    ResFilm(u16),
+    /// Residual block `k`'s output.
+    ResOut(u16),
+    /// Down level `l`'s Downsample output.
+    Downsample(u8),
+    /// Up level `u`'s `[x; skip]` concatenation.
+    Concat(u8),
+    /// Up level `u`'s Upsample output.
+    Upsample(u8),
+    /// The final `Conv1dBlock`'s output.
+    FinalBlock,
+}
+
+/// Sees every [`Site`]'s values during a forward pass (calibration); [`NoObserver`] compiles
+/// to nothing.
+pub trait Observer {
+    /// Called once per site per evaluation with the site's `[channels, length]` values.
+    fn observe(&mut self, site: Site, values: &[f32]);
+}
+
+/// The observer of ordinary evaluation: does nothing.
+pub struct NoObserver;
+
+impl Observer for NoObserver {
+    #[inline(always)]
+    fn observe(&mut self, _: Site, _: &[f32]) {}
+}
+
 /// Pulls one convolution's weight and bias.
 fn take_conv<'a>(
     src: &mut impl TensorSource<'a>,
@@ -160,12 +195,12 @@ fn take_conv<'a>(
     let w_shape = if transposed { Shape::d3(cin, cout, k) } else { Shape::d3(cout, cin, k) };
     Ok(Conv {
         shape,
-        weight: src.take(path(Param::Weight), w_shape)?,
-        bias: src.take(path(Param::Bias), Shape::d1(cout))?,
+        weight: src.take::<f32>(path(Param::Weight), w_shape)?,
+        bias: src.take::<f32>(path(Param::Bias), Shape::d1(cout))?,
     })
 }
 
-fn take_norm<'a>(
+pub(crate) fn take_norm<'a>(
     src: &mut impl TensorSource<'a>,
     path: impl Fn(Param) -> TensorPath,
     channels: u32,
@@ -173,20 +208,20 @@ fn take_norm<'a>(
 ) -> Result<Norm<'a>, Error> {
     Ok(Norm {
         groups: groups as usize,
-        gamma: src.take(path(Param::Weight), Shape::d1(channels))?,
-        beta: src.take(path(Param::Bias), Shape::d1(channels))?,
+        gamma: src.take::<f32>(path(Param::Weight), Shape::d1(channels))?,
+        beta: src.take::<f32>(path(Param::Bias), Shape::d1(channels))?,
     })
 }
 
-fn take_dense<'a>(
+pub(crate) fn take_dense<'a>(
     src: &mut impl TensorSource<'a>,
     path: impl Fn(Param) -> TensorPath,
     inputs: u32,
     outputs: u32,
 ) -> Result<Dense<'a>, Error> {
     Ok(Dense {
-        weight: src.take(path(Param::Weight), Shape::d2(outputs, inputs))?,
-        bias: src.take(path(Param::Bias), Shape::d1(outputs))?,
+        weight: src.take::<f32>(path(Param::Weight), Shape::d2(outputs, inputs))?,
+        bias: src.take::<f32>(path(Param::Bias), Shape::d1(outputs))?,
     })
 }
 
@@ -326,6 +361,19 @@ impl<'a> Network<'a> {
         scratch: &mut [f32],
         velocity: &mut [f32],
     ) -> Result<(), Error> {
+        self.forward_observed(sample, timestep, global_cond, scratch, velocity, &mut NoObserver)
+    }
+
+    /// [`Network::forward`], showing each quantisation [`Site`]'s values to `observer`.
+    pub fn forward_observed(
+        &self,
+        sample: RingView<'_>,
+        timestep: &[f32],
+        global_cond: &[f32],
+        scratch: &mut [f32],
+        velocity: &mut [f32],
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
         let cfg = &self.config;
         let (w_len, d) = (cfg.window as usize, cfg.action_dim as usize);
         check_len(Buffer::Sample, sample.len() * sample.dim(), cfg.window_len())?;
@@ -357,11 +405,14 @@ impl<'a> Network<'a> {
         }
         let mut channels = d;
         let mut len = w_len;
+        observer.observe(Site::Input, &x[..channels * len]);
+        let mut k = 0u16;
         let mut skip_ends = [0usize; MAX_LEVELS];
         let mut skip_end = 0;
         for (l, level) in self.down.iter().enumerate() {
             for blk in &level.blocks {
-                res_block(blk, &x[..channels * len], len, cond, film, h, y);
+                res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k);
+                k += 1;
                 core::mem::swap(&mut x, &mut y);
                 channels = blk.cout;
             }
@@ -375,10 +426,12 @@ impl<'a> Network<'a> {
                 ops::conv1d(&ds.shape, &x[..channels * len], len, ds.weight, ds.bias, &mut y[..channels * out_len]);
                 core::mem::swap(&mut x, &mut y);
                 len = out_len;
+                observer.observe(Site::Downsample(l as u8), &x[..channels * len]);
             }
         }
         for blk in &self.mid {
-            res_block(blk, &x[..channels * len], len, cond, film, h, y);
+            res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k);
+            k += 1;
             core::mem::swap(&mut x, &mut y);
         }
         let n = self.down.len();
@@ -387,8 +440,10 @@ impl<'a> Network<'a> {
             let skip = &skips[skip_ends[l - 1]..skip_ends[l]];
             x[channels * len..channels * len + skip.len()].copy_from_slice(skip);
             channels += skip.len() / len;
+            observer.observe(Site::Concat(u as u8), &x[..channels * len]);
             for blk in &level.blocks {
-                res_block(blk, &x[..channels * len], len, cond, film, h, y);
+                res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k);
+                k += 1;
                 core::mem::swap(&mut x, &mut y);
                 channels = blk.cout;
             }
@@ -406,6 +461,7 @@ impl<'a> Network<'a> {
             len = out_len;
         }
         conv_norm_mish(&self.final_conv, &self.final_norm, &x[..channels * len], len, &mut y[..channels * len]);
+        observer.observe(Site::FinalBlock, &y[..channels * len]);
         let out = &mut h[..d * len];
         let oc = &self.out_conv;
         ops::conv1d(&oc.shape, &y[..channels * len], len, oc.weight, oc.bias, out);
@@ -455,7 +511,9 @@ fn conv_norm_mish(conv: &Conv<'_>, norm: &Norm<'_>, x: &[f32], len: usize, out: 
     ops::mish_in_place(out);
 }
 
-/// One residual block from `x` (`[cin, len]`) into `out`; `h` is scratch of the same size.
+/// One residual block (number `k` in walk order) from `x` (`[cin, len]`) into `out`; `h` is
+/// scratch of the same size.
+#[allow(clippy::too_many_arguments)]
 fn res_block(
     blk: &ResBlock<'_>,
     x: &[f32],
@@ -464,6 +522,8 @@ fn res_block(
     film: &mut [f32],
     h: &mut [f32],
     out: &mut [f32],
+    observer: &mut impl Observer,
+    k: u16,
 ) {
     let n = blk.cout * len;
     let (h, out) = (&mut h[..n], &mut out[..n]);
@@ -476,6 +536,7 @@ fn res_block(
             *v = s * *v + b;
         }
     }
+    observer.observe(Site::ResFilm(k), h);
     conv_norm_mish(&blk.conv2, &blk.norm2, h, len, out);
     match &blk.residual {
         Some(r) => {
@@ -490,4 +551,5 @@ fn res_block(
             }
         }
     }
+    observer.observe(Site::ResOut(k), out);
 }

@@ -18,10 +18,10 @@ impl<'a> Normalizer<'a> {
         let obs = Shape::d1(config.obs_dim);
         let action = Shape::d1(config.action_dim);
         Ok(Self {
-            obs_scale: source.take(TensorPath::Normalizer(NormParam::ObsScale), obs)?,
-            obs_offset: source.take(TensorPath::Normalizer(NormParam::ObsOffset), obs)?,
-            action_scale: source.take(TensorPath::Normalizer(NormParam::ActionScale), action)?,
-            action_offset: source.take(TensorPath::Normalizer(NormParam::ActionOffset), action)?,
+            obs_scale: source.take::<f32>(TensorPath::Normalizer(NormParam::ObsScale), obs)?,
+            obs_offset: source.take::<f32>(TensorPath::Normalizer(NormParam::ObsOffset), obs)?,
+            action_scale: source.take::<f32>(TensorPath::Normalizer(NormParam::ActionScale), action)?,
+            action_offset: source.take::<f32>(TensorPath::Normalizer(NormParam::ActionOffset), action)?,
         })
     }
 

@@ -56,16 +56,26 @@ impl fmt::Display for Shape {
     }
 }
 
-/// `weight` or `bias` (GroupNorm's affine `weight`/`bias` too).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-#[allow(missing_docs)]
+/// Which parameter of a layer. `Weight` and `Bias` are the checkpoint's own (GroupNorm's
+/// affine too); the rest exist only in quantised blobs and are computed at export.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Param {
+    /// The weight (int8 in quantised blobs).
     Weight,
+    /// The bias (f32, or int32 at the accumulator's scale where the output is requantised).
     Bias,
+    /// Per-output-channel f32 factor turning an integer accumulator into a real value.
+    Dequant,
+    /// Per-output-channel fixed-point requantisation `[multiplier, shift]` pairs (int32).
+    Requant,
+    /// FiLM's time-only part precomputed for the `W` schedule vectors, `[W, 2·channels]` f32.
+    TimeTable,
+    /// Activation scales of a block (f32; the layer's doc says which).
+    Scales,
 }
 
 /// Which UNet stage a residual block belongs to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 #[allow(missing_docs)]
 pub enum Stage {
     Down,
@@ -74,7 +84,7 @@ pub enum Stage {
 }
 
 /// A part of a `ConditionalResidualBlock1D`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum ResPart {
     /// Convolution of `blocks.{n}` (n = 0, 1).
     Conv(u8),
@@ -87,7 +97,7 @@ pub enum ResPart {
 }
 
 /// Which normaliser parameter.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 #[allow(missing_docs)]
 pub enum NormParam {
     ObsScale,
@@ -97,7 +107,7 @@ pub enum NormParam {
 }
 
 /// Identity of one weight tensor; `Display` gives its SPEC §5 state-dict name.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum TensorPath {
     /// `normalizer.params_dict.{obs,action}.{scale,offset}`.
     Normalizer(NormParam),
@@ -126,6 +136,21 @@ pub enum TensorPath {
     FinalBlockNorm(Param),
     /// `model.final_conv.1.*`: the output 1×1 convolution.
     FinalConv(Param),
+    /// Quantised blobs: scales of the network input and of the final block's output.
+    QuantIo,
+    /// Quantised blobs: the Mish lookup table shared by every layer.
+    MishTable,
+    /// Quantised blobs: requantisation of the `[x; skip]` concatenation of up level `u`.
+    Concat(u8),
+    /// Quantised blobs: activation scales of one residual block.
+    ResScales {
+        /// UNet stage.
+        stage: Stage,
+        /// Level within the stage (0 for mid).
+        level: u8,
+        /// Block within the level.
+        block: u8,
+    },
 }
 
 impl fmt::Display for Param {
@@ -133,6 +158,10 @@ impl fmt::Display for Param {
         f.write_str(match self {
             Param::Weight => "weight",
             Param::Bias => "bias",
+            Param::Dequant => "dequant",
+            Param::Requant => "requant",
+            Param::TimeTable => "time_table",
+            Param::Scales => "scales",
         })
     }
 }
@@ -168,13 +197,39 @@ impl fmt::Display for TensorPath {
             TensorPath::FinalBlockConv(p) => write!(f, "model.final_conv.0.block.0.{p}"),
             TensorPath::FinalBlockNorm(p) => write!(f, "model.final_conv.0.block.1.{p}"),
             TensorPath::FinalConv(p) => write!(f, "model.final_conv.1.{p}"),
+            TensorPath::QuantIo => f.write_str("quant.io_scales"),
+            TensorPath::MishTable => f.write_str("quant.mish_table"),
+            TensorPath::Concat(u) => write!(f, "model.up_modules.{u}.concat.requant"),
+            TensorPath::ResScales { stage, level, block } => match stage {
+                Stage::Down => write!(f, "model.down_modules.{level}.{block}.scales"),
+                Stage::Mid => write!(f, "model.mid_modules.{block}.scales"),
+                Stage::Up => write!(f, "model.up_modules.{level}.{block}.scales"),
+            },
         }
     }
+}
+
+/// An element type a blob tensor can have.
+pub trait Element: bytemuck::Pod {
+    /// Its [`crate::blob::DType`] code.
+    const DTYPE: crate::blob::DType;
+}
+
+impl Element for f32 {
+    const DTYPE: crate::blob::DType = crate::blob::DType::F32;
+}
+
+impl Element for i8 {
+    const DTYPE: crate::blob::DType = crate::blob::DType::I8;
+}
+
+impl Element for i32 {
+    const DTYPE: crate::blob::DType = crate::blob::DType::I32;
 }
 
 /// Supplies the weights of a network in architecture order; implemented by the blob reader
 /// (borrowing from flash) and by the exporter (borrowing from a checkpoint).
 pub trait TensorSource<'a> {
-    /// Returns the f32 tensor at `path`, which must have `shape`.
-    fn take(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [f32], crate::Error>;
+    /// Returns the tensor at `path`, which must have `shape` and element type `T`.
+    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error>;
 }

@@ -4,7 +4,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde_json::{Map, Value};
-use sfp_core::tensor::{Shape, TensorPath, TensorSource};
+use sfp_core::blob::DType;
+use sfp_core::tensor::{Element, Shape, TensorPath, TensorSource};
 use sfp_core::{Model, ModelConfig};
 
 use crate::error::{read_file, ExportError, Result};
@@ -105,7 +106,11 @@ struct BundleSource<'a> {
 }
 
 impl<'a> TensorSource<'a> for BundleSource<'a> {
-    fn take(&mut self, path: TensorPath, shape: Shape) -> std::result::Result<&'a [f32], sfp_core::Error> {
+    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> std::result::Result<&'a [T], sfp_core::Error> {
+        if T::DTYPE != DType::F32 {
+            // A checkpoint holds f32 only; asking for anything else is a bug in the caller.
+            return Err(sfp_core::Error::TensorDtype { path, code: DType::F32 as u8 });
+        }
         let name = path.to_string();
         let tensor = self.bundle.tensors.get(&name).ok_or(sfp_core::Error::MissingTensor { path })?;
         let dims: Vec<u32> = tensor.shape.iter().map(|&d| d as u32).collect();
@@ -115,7 +120,7 @@ impl<'a> TensorSource<'a> for BundleSource<'a> {
             return Err(sfp_core::Error::TensorShape { path, expected: shape, found });
         }
         self.taken.push(TakenTensor { path, name, shape, values: &tensor.values });
-        Ok(&tensor.values)
+        Ok(bytemuck::cast_slice(&tensor.values))
     }
 }
 

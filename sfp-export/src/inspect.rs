@@ -3,7 +3,7 @@
 use std::fmt;
 
 use sfp_core::blob::Blob;
-use sfp_core::tensor::{Shape, TensorPath, TensorSource};
+use sfp_core::tensor::{Element, Shape, TensorPath, TensorSource};
 use sfp_core::{Model, ModelConfig};
 
 use crate::error::Result;
@@ -36,8 +36,8 @@ struct Recording<S> {
 }
 
 impl<'a, S: TensorSource<'a>> TensorSource<'a> for Recording<S> {
-    fn take(&mut self, path: TensorPath, shape: Shape) -> std::result::Result<&'a [f32], sfp_core::Error> {
-        let t = self.inner.take(path, shape)?;
+    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> std::result::Result<&'a [T], sfp_core::Error> {
+        let t = self.inner.take::<T>(path, shape)?;
         self.taken.push((path, shape));
         Ok(t)
     }

@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 
-use sfp_core::tensor::{Param, Shape, TensorPath, TensorSource};
+use sfp_core::tensor::{Element, Param, Shape, TensorPath, TensorSource};
 use sfp_core::{Model, ModelConfig};
 
 use crate::bundle::{Bundle, HostTensor};
@@ -27,7 +27,7 @@ impl SplitMix {
 pub fn tensor_shapes(config: &ModelConfig) -> Vec<(TensorPath, Shape)> {
     struct Collect(Vec<(TensorPath, Shape)>);
     impl<'a> TensorSource<'a> for Collect {
-        fn take(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [f32], sfp_core::Error> {
+        fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], sfp_core::Error> {
             self.0.push((path, shape));
             Ok(&[])
         }
