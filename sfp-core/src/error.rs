@@ -173,6 +173,13 @@ pub enum Error {
     },
     /// An injected noise stream has no rows left.
     NoiseExhausted,
+    /// A quantisation parameter (scale, multiplier, shift) is out of its valid range.
+    QuantParam {
+        /// The tensor holding it.
+        path: TensorPath,
+    },
+    /// A quantised blob can only evaluate the `W` schedule time vectors, and this is not one.
+    UnscheduledTime,
 }
 
 impl From<ConfigError> for Error {
@@ -247,6 +254,10 @@ impl fmt::Display for Error {
                 write!(f, "observation value {index} is NaN or infinite; step rejected")
             }
             Error::NoiseExhausted => f.write_str("the injected noise stream has no rows left"),
+            Error::QuantParam { path } => write!(f, "quantisation parameter out of range in {path}"),
+            Error::UnscheduledTime => f.write_str(
+                "a quantised blob evaluates only the schedule time vectors tau^0 … tau^(W-1); this time vector is not one",
+            ),
         }
     }
 }

@@ -33,11 +33,12 @@ compile_error!("sfp-core borrows little-endian weights in place; big-endian targ
 pub mod blob;
 pub mod config;
 mod error;
-mod model;
+pub mod model;
 pub mod network;
 pub mod noise;
 mod normalizer;
 pub mod ops;
+pub mod quant;
 mod sampler;
 pub mod schedule;
 pub mod tensor;
@@ -45,7 +46,7 @@ pub mod window;
 
 pub use config::{ModelConfig, MAX_LEVELS};
 pub use error::{Buffer, ConfigError, Error};
-pub use model::Model;
+pub use model::{Backbone, Model};
 pub use noise::{GaussianNoise, NoiseSource, StreamNoise};
 pub use normalizer::Normalizer;
 pub use sampler::{ArenaPlan, Policy};

@@ -174,6 +174,12 @@ pub enum Site {
 pub trait Observer {
     /// Called once per site per evaluation with the site's `[channels, length]` values.
     fn observe(&mut self, site: Site, values: &[f32]);
+
+    /// Called by quantised networks with the integers stored at `site` and their scale
+    /// (`real = q · scale`), for per-layer error reports. Ignored by default.
+    fn observe_quantized<A: crate::quant::Activation>(&mut self, site: Site, values: &[A], scale: f32) {
+        let _ = (site, values, scale);
+    }
 }
 
 /// The observer of ordinary evaluation: does nothing.
@@ -459,6 +465,7 @@ impl<'a> Network<'a> {
             );
             core::mem::swap(&mut x, &mut y);
             len = out_len;
+            observer.observe(Site::Upsample(u as u8), &x[..channels * len]);
         }
         conv_norm_mish(&self.final_conv, &self.final_norm, &x[..channels * len], len, &mut y[..channels * len]);
         observer.observe(Site::FinalBlock, &y[..channels * len]);
@@ -475,7 +482,10 @@ impl<'a> Network<'a> {
 
     /// Computes `Mish(g)` with `g = concat(time_encoder(timestep), global_cond)`: every FiLM
     /// Linear starts with that Mish, so it is done once per evaluation.
-    fn condition(
+    ///
+    /// `embedding` needs `W·dsed` words, `hidden` `4·dsed`, `cond` `dsed + H·O`. Public so the
+    /// exporter can tabulate the time half for quantised blobs.
+    pub fn condition(
         &self,
         timestep: &[f32],
         global_cond: &[f32],

@@ -32,6 +32,13 @@ impl<'a> Normalizer<'a> {
         }
     }
 
+    /// Network-space observation → raw observation (the inverse of [`Normalizer::normalize_obs`]).
+    pub fn unnormalize_obs(&self, normalized: &[f32], out: &mut [f32]) {
+        for (((o, &x), &s), &b) in out.iter_mut().zip(normalized).zip(self.obs_scale).zip(self.obs_offset) {
+            *o = (x - b) / s;
+        }
+    }
+
     /// Network-space action → raw action.
     pub fn unnormalize_action(&self, normalized: &[f32], out: &mut [f32]) {
         for (((o, &a), &s), &b) in out.iter_mut().zip(normalized).zip(self.action_scale).zip(self.action_offset) {

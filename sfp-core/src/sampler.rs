@@ -3,7 +3,7 @@
 
 use crate::error::Buffer;
 use crate::model::Model;
-use crate::network::ScratchPlan;
+use crate::network::{NoObserver, Observer, ScratchPlan};
 use crate::noise::NoiseSource;
 use crate::schedule::tau_vector;
 use crate::window::Ring;
@@ -27,8 +27,13 @@ pub struct ArenaPlan {
 }
 
 impl ArenaPlan {
-    /// The plan for `config`.
+    /// The plan for an f32 policy of `config`.
     pub fn new(config: &ModelConfig) -> Self {
+        Self::with_scratch(config, ScratchPlan::new(config).total())
+    }
+
+    /// The plan for a policy of `config` whose network needs `scratch` words.
+    pub fn with_scratch(config: &ModelConfig, scratch: usize) -> Self {
         let history = config.global_cond_dim() as usize;
         Self {
             window: config.window_len(),
@@ -36,7 +41,7 @@ impl ArenaPlan {
             velocity: config.window_len(),
             timestep: config.window as usize,
             global_cond: history,
-            scratch: ScratchPlan::new(config).total(),
+            scratch,
         }
     }
 
@@ -76,7 +81,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     /// Lays the policy's state out in `arena` (at least [`Model::arena_len`] words).
     pub fn new(model: &'m Model<'m>, arena: &'w mut [f32]) -> Result<Self, Error> {
         let cfg = model.config();
-        let plan = ArenaPlan::new(cfg);
+        let plan = ArenaPlan::with_scratch(cfg, model.scratch_len());
         if arena.len() < plan.total() {
             return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: arena.len() as u32 });
         }
@@ -119,6 +124,18 @@ impl<'m, 'w> Policy<'m, 'w> {
 
     /// Takes one raw observation and writes the raw action to execute now.
     pub fn step(&mut self, observation: &[f32], noise: &mut impl NoiseSource, action: &mut [f32]) -> Result<(), Error> {
+        self.step_observed(observation, noise, action, &mut NoObserver)
+    }
+
+    /// [`Policy::step`], showing the network's quantisation sites to `observer` (used by the
+    /// exporter to calibrate along the sampler's own path).
+    pub fn step_observed(
+        &mut self,
+        observation: &[f32],
+        noise: &mut impl NoiseSource,
+        action: &mut [f32],
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
         let cfg = *self.model.config();
         let (d, o) = (cfg.action_dim as usize, cfg.obs_dim as usize);
         if observation.len() != o {
@@ -142,7 +159,7 @@ impl<'m, 'w> Policy<'m, 'w> {
             self.history.copy_ordered(self.global_cond);
             for i in 0..cfg.window {
                 tau_vector(i, self.timestep);
-                self.evaluate()?;
+                self.evaluate(i, observer)?;
                 for w in 0..w_len {
                     let dt = crate::schedule::tau(i + 1, w as u32, cfg.window) - self.timestep[w];
                     let v = &self.velocity[w * d..(w + 1) * d];
@@ -161,7 +178,7 @@ impl<'m, 'w> Policy<'m, 'w> {
             let fresh = &self.velocity[..d];
             self.window.push(fresh);
             tau_vector(cfg.window - 1, self.timestep);
-            self.evaluate()?;
+            self.evaluate(cfg.window - 1, observer)?;
             let dt = 1.0 / cfg.window as f32;
             for w in 0..w_len {
                 let v = &self.velocity[w * d..(w + 1) * d];
@@ -190,7 +207,8 @@ impl<'m, 'w> Policy<'m, 'w> {
         }
     }
 
-    fn evaluate(&mut self) -> Result<(), Error> {
-        self.model.network().forward(self.window.view(), self.timestep, self.global_cond, self.scratch, self.velocity)
+    fn evaluate(&mut self, schedule_index: u32, observer: &mut impl Observer) -> Result<(), Error> {
+        let (window, t, gc) = (self.window.view(), &*self.timestep, &*self.global_cond);
+        self.model.evaluate_observed(window, t, Some(schedule_index), gc, self.scratch, self.velocity, observer)
     }
 }

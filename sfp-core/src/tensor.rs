@@ -68,8 +68,6 @@ pub enum Param {
     Dequant,
     /// Per-output-channel fixed-point requantisation `[multiplier, shift]` pairs (int32).
     Requant,
-    /// FiLM's time-only part precomputed for the `W` schedule vectors, `[W, 2·channels]` f32.
-    TimeTable,
     /// Activation scales of a block (f32; the layer's doc says which).
     Scales,
 }
@@ -140,6 +138,8 @@ pub enum TensorPath {
     QuantIo,
     /// Quantised blobs: the Mish lookup table shared by every layer.
     MishTable,
+    /// Quantised blobs: `Mish(time_encoder(τ^i))` for the `W` schedule vectors, `[W, dsed]`.
+    TimeTable,
     /// Quantised blobs: requantisation of the `[x; skip]` concatenation of up level `u`.
     Concat(u8),
     /// Quantised blobs: activation scales of one residual block.
@@ -160,7 +160,6 @@ impl fmt::Display for Param {
             Param::Bias => "bias",
             Param::Dequant => "dequant",
             Param::Requant => "requant",
-            Param::TimeTable => "time_table",
             Param::Scales => "scales",
         })
     }
@@ -199,6 +198,7 @@ impl fmt::Display for TensorPath {
             TensorPath::FinalConv(p) => write!(f, "model.final_conv.1.{p}"),
             TensorPath::QuantIo => f.write_str("quant.io_scales"),
             TensorPath::MishTable => f.write_str("quant.mish_table"),
+            TensorPath::TimeTable => f.write_str("quant.time_table"),
             TensorPath::Concat(u) => write!(f, "model.up_modules.{u}.concat.requant"),
             TensorPath::ResScales { stage, level, block } => match stage {
                 Stage::Down => write!(f, "model.down_modules.{level}.{block}.scales"),

@@ -121,23 +121,34 @@ impl GoldenFile {
     }
 }
 
-/// Runs the network on every batch item; returns `[B, W, D]`.
+/// Runs the network on every batch item; returns `[B, W, D]`. For a quantised blob, items
+/// whose time vector is not one of the schedule vectors `τ^0 … τ^{W-1}` come out as NaN rows
+/// (see [`unscheduled_items`]).
 pub fn eval_network(model: &Model<'_>, net: &NetInputs) -> Result<Vec<f32>> {
     let cfg = model.config();
     let (wd, w, hc) = (cfg.window_len(), cfg.window as usize, cfg.global_cond_dim() as usize);
-    let mut scratch = vec![0.0; model.network().scratch_len()];
+    let mut scratch = vec![0.0; model.scratch_len()];
     let mut out = vec![0.0; net.batch * wd];
     for i in 0..net.batch {
         let sample = sfp_core::window::RingView::contiguous(&net.sample[i * wd..(i + 1) * wd], cfg.action_dim as usize);
-        model.network().forward(
-            sample,
-            &net.timestep[i * w..(i + 1) * w],
-            &net.global_cond[i * hc..(i + 1) * hc],
-            &mut scratch,
-            &mut out[i * wd..(i + 1) * wd],
-        )?;
+        let velocity = &mut out[i * wd..(i + 1) * wd];
+        let (t, gc) = (&net.timestep[i * w..(i + 1) * w], &net.global_cond[i * hc..(i + 1) * hc]);
+        match model.evaluate(sample, t, None, gc, &mut scratch, velocity) {
+            // Quantised blobs tabulate time conditioning for the schedule vectors only.
+            Err(sfp_core::Error::UnscheduledTime) => velocity.fill(f32::NAN),
+            other => other?,
+        }
     }
     Ok(out)
+}
+
+/// Indices of the items a quantised blob cannot evaluate (time vector off the schedule).
+pub fn unscheduled_items(model: &Model<'_>, net: &NetInputs) -> Vec<usize> {
+    if model.precision() == sfp_core::blob::Precision::F32 {
+        return Vec::new();
+    }
+    let w = model.config().window as usize;
+    (0..net.batch).filter(|&i| model.schedule_index(&net.timestep[i * w..(i + 1) * w]).is_err()).collect()
 }
 
 /// Runs the sampler over the observation sequence with the injected noise; returns `[T, D]`.

@@ -6,6 +6,8 @@ pub mod bundle;
 mod error;
 pub mod golden;
 pub mod inspect;
+pub mod quantize;
+pub mod report;
 pub mod synthetic;
 mod tensors;
 pub mod writer;

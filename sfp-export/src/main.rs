@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use sfp_core::blob::Precision;
 use sfp_core::Model;
+use sfp_export::quantize::{quantize_bundle, Calibration};
 use sfp_export::{convert_f32, eval_golden, write_file, AlignedBytes, BlobSummary, Bundle, GoldenFile};
 
 /// Turns a Shifted Flow Policy checkpoint into a flashable blob, and checks blobs against
@@ -23,12 +25,26 @@ enum Command {
     /// Every tensor name and shape is checked against the architecture config.json describes;
     /// the written blob is loaded once more with the device's loader before the command
     /// succeeds.
+    ///
+    /// With --quantize int8: int8 weights (one scale per output channel) and 16-bit
+    /// activations (or 8-bit with --activations 8), calibrated on --calib or, without it, on
+    /// the float sampler's own path over observations inside the normaliser's range.
     Convert {
         /// Directory holding config.json and model.safetensors.
         bundle: PathBuf,
         /// Where to write the blob (conventionally *.sfp).
         #[arg(short, long)]
         output: PathBuf,
+        /// Quantise the network (only `int8` weights are supported).
+        #[arg(long, value_name = "FORMAT", value_parser = ["int8"])]
+        quantize: Option<String>,
+        /// Calibration inputs: a SPEC §6 file with net.sample, net.timestep, net.global_cond.
+        #[arg(long, value_name = "FILE", requires = "quantize")]
+        calib: Option<PathBuf>,
+        /// Activation width of a quantised blob: 16 (default, the accurate choice on
+        /// Cortex-M4/M7) or 8 (half the activation RAM, less accurate).
+        #[arg(long, value_name = "BITS", default_value = "16", value_parser = ["16", "8"], requires = "quantize")]
+        activations: String,
     },
     /// Print a blob's config, parameter count, MACs per step, size and working memory.
     Inspect {
@@ -57,9 +73,39 @@ enum Command {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Convert { bundle, output } => {
+        Command::Convert { bundle, output, quantize, calib, activations } => {
             let bundle = Bundle::load(&bundle)?;
-            let blob = convert_f32(&bundle)?;
+            let blob = match quantize {
+                None => convert_f32(&bundle)?,
+                Some(_) => {
+                    let precision = if activations == "8" { Precision::Int8x8 } else { Precision::Int8x16 };
+                    let (model, _) = bundle.model()?;
+                    let calibration = match calib {
+                        Some(path) => {
+                            let file = GoldenFile::parse(&sfp_export::read_file(&path)?, &bundle.config)?;
+                            let net = file.net.ok_or_else(|| {
+                                anyhow::anyhow!("{}: a calibration file needs net.* inputs", path.display())
+                            })?;
+                            Calibration::from_net_inputs(&model, &net)?
+                        }
+                        None => {
+                            let (episodes, steps) = (8, 2 * bundle.config.window as usize);
+                            println!(
+                                "no --calib given: calibrating on the float sampler's own path \
+                                 ({episodes} episodes × {steps} steps, observations inside the normaliser's range)"
+                            );
+                            Calibration::from_sampler(&model, episodes, steps, 0x5fb)?
+                        }
+                    };
+                    println!("calibration: {} network evaluations observed", calibration.evaluations);
+                    for site in calibration.degenerate_sites() {
+                        eprintln!(
+                            "warning: activation at {site:?} is constantly zero; using the fallback scale (range ±1)"
+                        );
+                    }
+                    quantize_bundle(&bundle, &calibration, precision)?
+                }
+            };
             write_file(&output, &blob)?;
             println!("wrote {} ({} bytes)", output.display(), blob.len());
         }
@@ -68,8 +114,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let summary = BlobSummary::new(bytes.as_bytes())?;
             println!("{summary}");
             if tensors {
-                for (path, shape) in &summary.tensors {
-                    println!("  {path} {shape}");
+                for (path, shape, dtype) in &summary.tensors {
+                    println!("  {path} {shape} {dtype:?}");
                 }
             }
         }
@@ -78,6 +124,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let model = Model::from_blob(bytes.as_bytes())?;
             let file = GoldenFile::parse(&sfp_export::read_file(&io)?, model.config())?;
             let outputs = eval_golden(&model, &file)?;
+            if let Some(net) = &file.net {
+                let skipped = sfp_export::golden::unscheduled_items(&model, net);
+                if !skipped.is_empty() {
+                    eprintln!(
+                        "warning: net items {skipped:?} have time vectors off the schedule tau^0 … tau^(W-1); \
+                         a quantised blob tabulates time conditioning for the schedule only, so their \
+                         net.velocity rows are NaN"
+                    );
+                }
+            }
             write_file(&output, &outputs.to_safetensors(model.config())?)?;
             println!("wrote {}", output.display());
         }

@@ -1,20 +1,33 @@
 //! Writes blob format v1 (layout in `sfp_core::blob` and `docs/blob-format.md`).
 
 use sfp_core::blob::{BlobHeader, DType, Precision, TensorEntry, CRC, DATA_ALIGN, FORMAT_VERSION, MAGIC, PREFIX_LEN};
+use sfp_core::tensor::Shape;
 use sfp_core::{ArenaPlan, Model, ModelConfig};
 
 use crate::bundle::{Bundle, TakenTensor};
 use crate::error::{ExportError, Result};
 
-/// Serialises an f32 blob of `config` with `tensors` in architecture order.
-pub fn write_f32_blob(config: &ModelConfig, tensors: &[TakenTensor<'_>]) -> Result<Vec<u8>> {
+/// One tensor to write: element type, shape, little-endian bytes.
+#[derive(Clone, Copy, Debug)]
+pub struct BlobTensor<'a> {
+    /// Element type.
+    pub dtype: DType,
+    /// Shape.
+    pub shape: Shape,
+    /// Raw little-endian bytes (`numel · dtype.size()`).
+    pub bytes: &'a [u8],
+}
+
+/// Serialises a blob: fixed prefix, postcard header and tensor table, aligned data, CRC.
+pub fn write_blob(
+    precision: Precision,
+    config: &ModelConfig,
+    arena_words: u32,
+    tensors: &[BlobTensor<'_>],
+) -> Result<Vec<u8>> {
     let encode_err = |e: postcard::Error| ExportError::IoFile(format!("blob header encoding failed: {e}"));
-    let header = BlobHeader {
-        precision: Precision::F32 as u8,
-        config: *config,
-        arena_words: ArenaPlan::new(config).total() as u32,
-        tensor_count: tensors.len() as u32,
-    };
+    let header =
+        BlobHeader { precision: precision as u8, config: *config, arena_words, tensor_count: tensors.len() as u32 };
     let mut table = postcard::to_allocvec(&header).map_err(encode_err)?;
     let mut offset = 0usize;
     for t in tensors {
@@ -22,14 +35,14 @@ pub fn write_f32_blob(config: &ModelConfig, tensors: &[TakenTensor<'_>]) -> Resu
         let mut padded = [1u32; 3];
         padded[..dims.len()].copy_from_slice(dims);
         let entry = TensorEntry {
-            dtype: DType::F32 as u8,
+            dtype: t.dtype as u8,
             rank: dims.len() as u8,
             dims: padded,
             offset: offset as u32,
-            byte_len: (t.values.len() * 4) as u32,
+            byte_len: t.bytes.len() as u32,
         };
         table.extend(postcard::to_allocvec(&entry).map_err(encode_err)?);
-        offset = (offset + t.values.len() * 4).next_multiple_of(DATA_ALIGN);
+        offset = (offset + t.bytes.len()).next_multiple_of(DATA_ALIGN);
     }
     let data_start = (PREFIX_LEN + table.len()).next_multiple_of(DATA_ALIGN);
     let total = data_start + offset + 4;
@@ -42,12 +55,21 @@ pub fn write_f32_blob(config: &ModelConfig, tensors: &[TakenTensor<'_>]) -> Resu
     blob.extend_from_slice(&table);
     for t in tensors {
         blob.resize(blob.len().next_multiple_of(DATA_ALIGN).max(data_start), 0);
-        blob.extend(t.values.iter().flat_map(|v| v.to_le_bytes()));
+        blob.extend_from_slice(t.bytes);
     }
     blob.resize(total - 4, 0);
     let crc = CRC.checksum(&blob);
     blob.extend_from_slice(&crc.to_le_bytes());
     Ok(blob)
+}
+
+/// Serialises an f32 blob of `config` with `tensors` in architecture order.
+pub fn write_f32_blob(config: &ModelConfig, tensors: &[TakenTensor<'_>]) -> Result<Vec<u8>> {
+    let entries: Vec<BlobTensor<'_>> = tensors
+        .iter()
+        .map(|t| BlobTensor { dtype: DType::F32, shape: t.shape, bytes: bytemuck::cast_slice(t.values) })
+        .collect();
+    write_blob(Precision::F32, config, ArenaPlan::new(config).total() as u32, &entries)
 }
 
 /// Converts a bundle to an f32 blob and proves it loads (the device's own checks, run here).

@@ -23,7 +23,9 @@ from .schedule import tau
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "tests" / "fixtures"
 IO_FILE = "io.safetensors"
+CALIB_FILE = "calib.safetensors"
 NET_BATCH = 8
+CALIB_BATCH = 32
 EXTRA_STEPS = 8  # T = W + 8, so the ring buffer wraps at least once
 
 
@@ -119,6 +121,21 @@ def make_io(policy: SfpPolicy, seed: int) -> dict[str, torch.Tensor]:
     return {k: v.to(torch.float32).contiguous() for k, v in io.items()}
 
 
+def make_calib(policy: SfpPolicy, seed: int) -> dict[str, torch.Tensor]:
+    """Calibration inputs (SPEC §6 `net.*`, no reference outputs) drawn like `io`'s `net.*`
+    items but from another seed, with schedule time vectors only: what a quantised blob's
+    network sees. The quantisation tests calibrate on these and measure on `io`."""
+    c = policy.config
+    gen = torch.Generator().manual_seed(seed + 3)
+    index = torch.randint(0, c.window, (CALIB_BATCH,), generator=gen)
+    calib = {
+        "net.sample": torch.randn(CALIB_BATCH, c.window, c.action_dim, generator=gen),
+        "net.timestep": torch.stack([tau(int(i), c.window) for i in index]),
+        "net.global_cond": torch.randn(CALIB_BATCH, c.n_obs_steps * c.obs_dim, generator=gen),
+    }
+    return {k: v.to(torch.float32).contiguous() for k, v in calib.items()}
+
+
 @torch.no_grad()
 def f64_deviation(policy: SfpPolicy, io: dict[str, torch.Tensor]) -> tuple[float, float]:
     """Max |f32 - f64| of the velocity and the rollout: how much float error the goldens carry."""
@@ -150,7 +167,9 @@ def readme(rows: list[str]) -> str:
         "bug in any affine part shows. `net.*`: batch 8, the first 4 time vectors are schedule",
         "vectors `tau^i` (including `tau^0` and `tau^{W-1}`), the last 4 uniform random. `roll.*`:",
         f"`T = W + {EXTRA_STEPS}` control steps (the ring buffer wraps), raw observations a smooth",
-        "random walk inside the normaliser's range.",
+        "random walk inside the normaliser's range. `calib.safetensors`: "
+        f"{CALIB_BATCH} `net.*` items drawn like",
+        "`io`'s from another seed, with schedule time vectors only, for calibrating quantised blobs.",
         "",
         "| fixture | D | O | H | W | down_dims | k | n_groups | dsed | time_embed_scale | params | f64 dev. velocity / action | what it covers |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -170,6 +189,7 @@ def generate(out: Path) -> None:
         target = save_bundle(policy, fx.config, out / fx.name)
         io = make_io(policy, fx.seed)
         save_file(io, str(target / IO_FILE))
+        save_file(make_calib(policy, fx.seed), str(target / CALIB_FILE))
         dv, da = f64_deviation(policy, io)
         c = fx.config
         n_params = sum(p.numel() for p in policy.model.parameters())

@@ -47,7 +47,7 @@ fn rust_rows(target: &Path) -> Vec<RustRow> {
                 down_dims: down_dims.to_vec(),
                 kernel_size,
                 params: network_params(&cfg),
-                macs: model.network().macs(),
+                macs: model.macs(),
             }
         })
         .collect()

@@ -1,0 +1,146 @@
+//! Quantised inference: int8 weights (symmetric, one scale per output channel) with int16
+//! ("16x8", the default) or int8 activations (symmetric, one scale per tensor, calibrated at
+//! export).
+//!
+//! Arithmetic contract, bit-exact on every target:
+//! - Convolutions and Linears accumulate `i8 × activation` products exactly in `i64`
+//!   (the scalar references here; faster kernels must give the same integers).
+//! - Where a layer's output is stored as integers directly (Downsample, Upsample, the
+//!   up-level concatenation) it is requantised by a fixed-point multiplier and shift computed
+//!   at export: `q = sat((acc · m + 2^(s-1)) >> s)`, i.e. round half up, with
+//!   `m ∈ [2^14, 2^15]` (or 0) and `s ∈ [1, 62]`; see [`requantize`].
+//! - Where a convolution feeds a GroupNorm (every `Conv1dBlock`), its accumulators are turned
+//!   into f32 (`acc · dequant[o] + bias[o]`), normalised in f32, passed through the Mish table,
+//!   FiLM-modulated or added to the residual, and rounded once to the output scale
+//!   (`roundf`, half away from zero, then saturated). GroupNorm needs per-group statistics
+//!   anyway and the Cortex-M4F has a single-precision FPU; doing this epilogue in f32 keeps
+//!   GroupNorm as accurate as the f32 path, at a per-element (not per-MAC) cost.
+//! - The time encoder depends only on time, and only `W` time vectors ever reach the network:
+//!   its output (through Mish) is a `[W, dsed]` table computed at export, and the device never
+//!   runs it. FiLM's Linear then sees `[table row; Mish(obs)]`, quantised on the fly to int16.
+//!   Tabulating FiLM's time half too would cost `W · Σ 2·channels` floats (114 KiB for the
+//!   default policy, more than the weights it replaces for narrow networks, so the issue's
+//!   flash budget could not hold); keeping it in the int8 Linear costs about 2 % more MACs.
+
+mod kernels;
+mod network;
+
+pub use kernels::{acc_to_f32, conv1d_acc, conv_transpose1d_acc, dot_acc, MishTable};
+pub use network::{QNetwork, QScratchPlan};
+
+/// Storage type of quantised activations: `i16` (16x8) or `i8`.
+pub trait Activation: bytemuck::Pod + Default + core::fmt::Debug {
+    /// Largest magnitude; the range is symmetric, `[-MAX, MAX]`.
+    const MAX: i32;
+    /// Widens to `i32`.
+    fn widen(self) -> i32;
+    /// Narrows with saturation to `[-MAX, MAX]`.
+    fn saturate(v: i64) -> Self;
+}
+
+impl Activation for i16 {
+    const MAX: i32 = i16::MAX as i32;
+    #[inline(always)]
+    fn widen(self) -> i32 {
+        self as i32
+    }
+    #[inline(always)]
+    fn saturate(v: i64) -> Self {
+        v.clamp(-(Self::MAX as i64), Self::MAX as i64) as i16
+    }
+}
+
+impl Activation for i8 {
+    const MAX: i32 = i8::MAX as i32;
+    #[inline(always)]
+    fn widen(self) -> i32 {
+        self as i32
+    }
+    #[inline(always)]
+    fn saturate(v: i64) -> Self {
+        v.clamp(-(Self::MAX as i64), Self::MAX as i64) as i8
+    }
+}
+
+/// Largest fixed-point multiplier mantissa (`2^15`): with `|acc| < 2^47`, which the config
+/// maxima guarantee, `acc · m` cannot overflow `i64`.
+pub const MAX_MULTIPLIER: i32 = 1 << 15;
+/// Largest requantisation shift.
+pub const MAX_SHIFT: i32 = 62;
+
+/// `(acc · multiplier + 2^(shift-1)) >> shift`: multiply by `multiplier · 2^-shift`, rounding
+/// half up. Parameters are validated when the blob is loaded.
+#[inline(always)]
+pub fn requantize(acc: i64, multiplier: i32, shift: i32) -> i64 {
+    (acc * multiplier as i64 + (1i64 << (shift - 1))) >> shift
+}
+
+/// The fixed-point `(multiplier, shift)` closest to `real` with a 15-bit mantissa; `None` when
+/// `real` is negative, not finite, or too large (≥ 2^13) to represent. Reals below `2^-47`
+/// become multiplier 0 (the product rounds to zero anyway).
+pub fn fixed_point(real: f64) -> Option<(i32, i32)> {
+    if !real.is_finite() || real < 0.0 {
+        return None;
+    }
+    if real < libm::ldexp(1.0, -47) {
+        return Some((0, 1));
+    }
+    // real = mantissa · 2^exp with mantissa in [0.5, 1).
+    let (mantissa, exp) = libm::frexp(real);
+    let mut m = libm::round(mantissa * (1u32 << 15) as f64) as i64;
+    let mut shift = 15 - exp;
+    if m == 1 << 15 && shift > 1 {
+        m >>= 1;
+        shift -= 1;
+    }
+    if !(1..=MAX_SHIFT).contains(&shift) {
+        return None;
+    }
+    Some((m as i32, shift))
+}
+
+/// `sat(roundf(v · inv_scale))`: the one rounding of the f32 epilogue (half away from zero;
+/// NaN becomes 0).
+#[inline(always)]
+pub fn quantize<A: Activation>(v: f32, inv_scale: f32) -> A {
+    A::saturate(libm::roundf(v * inv_scale) as i64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_point_is_within_half_an_ulp_of_its_mantissa() {
+        for real in [1e-9, 3.7e-5, 0.001, 0.25, 0.5, 0.999_999, 1.0, 1.5, 7.3, 4095.0] {
+            let (m, s) = fixed_point(real).unwrap();
+            let back = m as f64 / libm::ldexp(1.0, s);
+            assert!((back - real).abs() <= real * 2f64.powi(-15), "{real}: {m} >> {s} = {back}");
+            assert!((0..=MAX_MULTIPLIER).contains(&m) && (1..=MAX_SHIFT).contains(&s));
+        }
+        assert_eq!(fixed_point(-1.0), None);
+        assert_eq!(fixed_point(f64::NAN), None);
+        assert_eq!(fixed_point(1e6), None);
+        assert_eq!(fixed_point(0.0), Some((0, 1)));
+    }
+
+    #[test]
+    fn requantize_rounds_half_up() {
+        // Multiply by 0.5: 3 → 1.5 → 2, -3 → -1.5 → -1, 5 → 2.5 → 3.
+        assert_eq!(requantize(3, 1 << 14, 15), 2);
+        assert_eq!(requantize(-3, 1 << 14, 15), -1);
+        assert_eq!(requantize(5, 1 << 14, 15), 3);
+        // Extreme accumulator and multiplier stay exact.
+        let acc = (1i64 << 47) - 1;
+        assert_eq!(requantize(acc, 1 << 15, 62), ((acc << 15) + (1 << 61)) >> 62);
+    }
+
+    #[test]
+    fn quantize_saturates_and_maps_nan_to_zero() {
+        assert_eq!(quantize::<i8>(1000.0, 1.0), 127);
+        assert_eq!(quantize::<i8>(-1000.0, 1.0), -127);
+        assert_eq!(quantize::<i16>(2.5, 1.0), 3);
+        assert_eq!(quantize::<i16>(-2.5, 1.0), -3);
+        assert_eq!(quantize::<i16>(f32::NAN, 1.0), 0);
+    }
+}

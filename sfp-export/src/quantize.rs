@@ -1,0 +1,415 @@
+//! Calibration and quantisation: f32 bundle → int8-weight blob (int16 or int8 activations).
+//! The arithmetic the device runs is documented in `sfp_core::quant`; this file computes
+//! every constant it needs, once, here.
+
+use std::collections::{BTreeMap, HashMap};
+
+use sfp_core::blob::{DType, Precision};
+use sfp_core::network::{Observer, Site};
+use sfp_core::quant::{fixed_point, MishTable};
+use sfp_core::schedule::tau_vector;
+use sfp_core::tensor::{Element, Param, ResPart, Shape, Stage, TensorPath, TensorSource};
+use sfp_core::{GaussianNoise, Model, ModelConfig, Policy};
+
+use crate::bundle::Bundle;
+use crate::error::{ExportError, Result};
+use crate::golden::NetInputs;
+use crate::writer::{write_blob, BlobTensor};
+
+/// Largest |value| seen at each quantisation site of the f32 network.
+#[derive(Clone, Debug, Default)]
+pub struct Calibration {
+    ranges: BTreeMap<Site, f32>,
+    /// Network evaluations observed.
+    pub evaluations: usize,
+}
+
+impl Observer for Calibration {
+    fn observe(&mut self, site: Site, values: &[f32]) {
+        if site == Site::Input {
+            self.evaluations += 1;
+        }
+        let max = values.iter().fold(0.0f32, |m, v| if v.is_finite() { m.max(v.abs()) } else { m });
+        let entry = self.ranges.entry(site).or_insert(0.0);
+        *entry = entry.max(max);
+    }
+}
+
+impl Calibration {
+    /// Observes the f32 network on every item of a calibration file's `net.*` inputs.
+    pub fn from_net_inputs(model: &Model<'_>, net: &NetInputs) -> Result<Self> {
+        if net.batch == 0 {
+            return Err(ExportError::IoFile("calibration file has no net.* items (batch is 0)".into()));
+        }
+        let cfg = model.config();
+        let (wd, w, hc) = (cfg.window_len(), cfg.window as usize, cfg.global_cond_dim() as usize);
+        let mut calib = Self::default();
+        let mut scratch = vec![0.0; model.scratch_len()];
+        let mut velocity = vec![0.0; wd];
+        for i in 0..net.batch {
+            let sample =
+                sfp_core::window::RingView::contiguous(&net.sample[i * wd..(i + 1) * wd], cfg.action_dim as usize);
+            let (t, gc) = (&net.timestep[i * w..(i + 1) * w], &net.global_cond[i * hc..(i + 1) * hc]);
+            model.evaluate_observed(sample, t, None, gc, &mut scratch, &mut velocity, &mut calib)?;
+        }
+        Ok(calib)
+    }
+
+    /// Runs the float sampler of SPEC §3 for `episodes` episodes of `steps` control steps on
+    /// observations that wander inside the normaliser's range (normalised values in [-1, 1]),
+    /// observing every network evaluation on the way: calibration along the sampler's own path.
+    pub fn from_sampler(model: &Model<'_>, episodes: usize, steps: usize, seed: u64) -> Result<Self> {
+        let cfg = model.config();
+        let (o, d) = (cfg.obs_dim as usize, cfg.action_dim as usize);
+        let mut calib = Self::default();
+        let mut arena = vec![0.0; model.arena_len()];
+        let mut rng = GaussianNoise::new(seed ^ 0x0b5e_7a7e);
+        let mut normalized = vec![0.0f32; o];
+        let mut raw = vec![0.0f32; o];
+        let mut action = vec![0.0f32; d];
+        for episode in 0..episodes {
+            let mut policy = Policy::new(model, &mut arena)?;
+            let mut noise = GaussianNoise::new(seed.wrapping_add(episode as u64));
+            for v in normalized.iter_mut() {
+                *v = (rng.next_gaussian() * 0.5).clamp(-1.0, 1.0);
+            }
+            for _ in 0..steps {
+                for v in normalized.iter_mut() {
+                    *v = (*v + 0.1 * rng.next_gaussian()).clamp(-1.0, 1.0);
+                }
+                model.normalizer().unnormalize_obs(&normalized, &mut raw);
+                policy.step_observed(&raw, &mut noise, &mut action, &mut calib)?;
+            }
+        }
+        Ok(calib)
+    }
+
+    /// Sites whose observed range is zero: they get the fallback scale (range ±1).
+    pub fn degenerate_sites(&self) -> Vec<Site> {
+        self.ranges.iter().filter(|(_, &m)| m == 0.0).map(|(&s, _)| s).collect()
+    }
+
+    /// The symmetric scale of `site` for activations of magnitude up to `qmax`, with
+    /// `headroom` × the observed range so inputs a little outside the calibration set do not
+    /// saturate.
+    fn scale(&self, site: Site, qmax: f32, headroom: f32) -> Result<f32> {
+        let max = *self
+            .ranges
+            .get(&site)
+            .ok_or_else(|| ExportError::IoFile(format!("calibration never reached site {site:?}")))?;
+        // A constant-zero activation has no range; any scale represents it, so take ±1.
+        Ok(if max > 0.0 { headroom * max / qmax } else { 1.0 / qmax })
+    }
+}
+
+/// A quantised tensor waiting to be written.
+struct QTensor {
+    dtype: DType,
+    shape: Shape,
+    words: Vec<u32>,
+    byte_len: usize,
+}
+
+impl QTensor {
+    fn new<T: Element>(shape: Shape, values: &[T]) -> Self {
+        let bytes: &[u8] = bytemuck::cast_slice(values);
+        let mut words = vec![0u32; bytes.len().div_ceil(4)];
+        bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+        Self { dtype: T::DTYPE, shape, words, byte_len: bytes.len() }
+    }
+
+    fn bytes(&self) -> &[u8] {
+        &bytemuck::cast_slice::<u32, u8>(&self.words)[..self.byte_len]
+    }
+}
+
+/// Hands out the prepared tensors and records the order the architecture takes them in.
+struct MapSource<'m> {
+    map: &'m HashMap<TensorPath, QTensor>,
+    order: Vec<TensorPath>,
+}
+
+impl<'m> TensorSource<'m> for MapSource<'m> {
+    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> std::result::Result<&'m [T], sfp_core::Error> {
+        let t = self.map.get(&path).ok_or(sfp_core::Error::MissingTensor { path })?;
+        if t.shape != shape {
+            return Err(sfp_core::Error::TensorShape { path, expected: shape, found: t.shape });
+        }
+        if t.dtype != T::DTYPE {
+            return Err(sfp_core::Error::TensorDtype { path, code: t.dtype as u8 });
+        }
+        self.order.push(path);
+        bytemuck::try_cast_slice(t.bytes()).map_err(|_| sfp_core::Error::Misaligned)
+    }
+}
+
+/// Per-output-channel symmetric int8: `(q, scale)` with `w ≈ q · scale[o]`. `channel_of(i)`
+/// maps a flat index to its output channel.
+fn quantize_weights(w: &[f32], channels: usize, channel_of: impl Fn(usize) -> usize) -> (Vec<i8>, Vec<f32>) {
+    let mut max = vec![0.0f32; channels];
+    for (i, v) in w.iter().enumerate() {
+        let c = channel_of(i);
+        max[c] = max[c].max(v.abs());
+    }
+    let scale: Vec<f32> = max.iter().map(|&m| if m > 0.0 { m / 127.0 } else { 1.0 }).collect();
+    let q = w.iter().enumerate().map(|(i, v)| (v / scale[channel_of(i)]).round().clamp(-127.0, 127.0) as i8).collect();
+    (q, scale)
+}
+
+struct Quantizer<'b> {
+    bundle: &'b Bundle,
+    calib: &'b Calibration,
+    qmax: f32,
+    headroom: f32,
+    out: HashMap<TensorPath, QTensor>,
+    /// `Mish(time feature)` of each schedule vector τ^i, `[W, dsed]`.
+    time_features: Vec<f32>,
+}
+
+impl Quantizer<'_> {
+    fn f32_tensor(&self, path: TensorPath) -> Result<&[f32]> {
+        let name = path.to_string();
+        self.bundle
+            .tensors
+            .get(&name)
+            .map(|t| t.values.as_slice())
+            .ok_or(ExportError::Core(sfp_core::Error::MissingTensor { path }))
+    }
+
+    fn put<T: Element>(&mut self, path: TensorPath, shape: Shape, values: &[T]) {
+        self.out.insert(path, QTensor::new(shape, values));
+    }
+
+    fn copy_f32(&mut self, path: TensorPath, shape: Shape) -> Result<()> {
+        let values = self.f32_tensor(path)?.to_vec();
+        self.put(path, shape, &values);
+        Ok(())
+    }
+
+    fn scale(&self, site: Site) -> Result<f32> {
+        self.calib.scale(site, self.qmax, self.headroom)
+    }
+
+    /// A convolution feeding GroupNorm: int8 weights, f32 dequant and bias.
+    fn conv_f(
+        &mut self,
+        path: impl Fn(Param) -> TensorPath,
+        cout: usize,
+        cin: usize,
+        k: usize,
+        s_in: f32,
+    ) -> Result<()> {
+        let w = self.f32_tensor(path(Param::Weight))?;
+        let (q, s_w) = quantize_weights(w, cout, |i| i / (cin * k));
+        let dequant: Vec<f32> = s_w.iter().map(|s| s_in * s).collect();
+        let bias = self.f32_tensor(path(Param::Bias))?.to_vec();
+        self.put(path(Param::Weight), Shape::d3(cout as u32, cin as u32, k as u32), &q);
+        self.put(path(Param::Dequant), Shape::d1(cout as u32), &dequant);
+        self.put(path(Param::Bias), Shape::d1(cout as u32), &bias);
+        Ok(())
+    }
+
+    /// A (transposed) convolution with fixed-point requantisation from `s_in` to `s_out`.
+    fn conv_q(
+        &mut self,
+        path: impl Fn(Param) -> TensorPath,
+        (cout, cin, k): (usize, usize, usize),
+        (s_in, s_out): (f32, f32),
+        transposed: bool,
+    ) -> Result<()> {
+        let w = self.f32_tensor(path(Param::Weight))?;
+        let (q, s_w) = if transposed {
+            quantize_weights(w, cout, |i| (i / k) % cout)
+        } else {
+            quantize_weights(w, cout, |i| i / (cin * k))
+        };
+        let b = self.f32_tensor(path(Param::Bias))?;
+        let mut bias = Vec::with_capacity(cout);
+        let mut requant = Vec::with_capacity(2 * cout);
+        for o in 0..cout {
+            let acc_scale = s_in as f64 * s_w[o] as f64;
+            let bq = (b[o] as f64 / acc_scale).round();
+            if bq.abs() > i32::MAX as f64 {
+                let name = path(Param::Bias).to_string();
+                return Err(ExportError::Tensor {
+                    name,
+                    problem: format!("bias {} overflows int32 at scale {acc_scale:e}", b[o]),
+                });
+            }
+            bias.push(bq as i32);
+            let (m, s) = fixed_point(acc_scale / s_out as f64).ok_or_else(|| ExportError::Tensor {
+                name: path(Param::Requant).to_string(),
+                problem: format!("requantisation factor {} cannot be represented", acc_scale / s_out as f64),
+            })?;
+            requant.extend([m, s]);
+        }
+        let w_shape = if transposed {
+            Shape::d3(cin as u32, cout as u32, k as u32)
+        } else {
+            Shape::d3(cout as u32, cin as u32, k as u32)
+        };
+        self.put(path(Param::Weight), w_shape, &q);
+        self.put(path(Param::Bias), Shape::d1(cout as u32), &bias);
+        self.put(path(Param::Requant), Shape::d2(cout as u32, 2), &requant);
+        Ok(())
+    }
+
+    /// One residual block; returns its output scale.
+    fn res_block(
+        &mut self,
+        (stage, level, block): (Stage, u8, u8),
+        cin: usize,
+        cout: usize,
+        k: u16,
+        s_in: f32,
+    ) -> Result<f32> {
+        let cfg = self.bundle.config;
+        let ks = cfg.kernel_size as usize;
+        let path = |part| move |param| TensorPath::Res { stage, level, block, part, param };
+        let (s_film, s_out) = (self.scale(Site::ResFilm(k))?, self.scale(Site::ResOut(k))?);
+        self.conv_f(path(ResPart::Conv(0)), cout, cin, ks, s_in)?;
+        for n in 0..2 {
+            for p in [Param::Weight, Param::Bias] {
+                self.copy_f32(path(ResPart::Norm(n))(p), Shape::d1(cout as u32))?;
+            }
+        }
+        self.conv_f(path(ResPart::Conv(1)), cout, cout, ks, s_film)?;
+
+        // FiLM: one int8 Linear over [Mish(time feature); Mish(obs)] (time half from a table).
+        let cond_dim = cfg.cond_dim() as usize;
+        let film = path(ResPart::Film);
+        let w = self.f32_tensor(film(Param::Weight))?;
+        let rows = 2 * cout;
+        let (q, s_w) = quantize_weights(w, rows, |i| i / cond_dim);
+        let bias = self.f32_tensor(film(Param::Bias))?.to_vec();
+        self.put(film(Param::Weight), Shape::d2(rows as u32, cond_dim as u32), &q);
+        self.put(film(Param::Dequant), Shape::d1(rows as u32), &s_w);
+        self.put(film(Param::Bias), Shape::d1(rows as u32), &bias);
+        if cin != cout {
+            self.conv_f(path(ResPart::Residual), cout, cin, 1, s_in)?;
+        }
+        self.put(TensorPath::ResScales { stage, level, block }, Shape::d1(3), &[1.0 / s_film, s_in, 1.0 / s_out]);
+        Ok(s_out)
+    }
+
+    fn run(&mut self) -> Result<()> {
+        let cfg = self.bundle.config;
+        let n = cfg.levels as usize;
+        for p in [
+            sfp_core::tensor::NormParam::ObsScale,
+            sfp_core::tensor::NormParam::ObsOffset,
+            sfp_core::tensor::NormParam::ActionScale,
+            sfp_core::tensor::NormParam::ActionOffset,
+        ] {
+            let values = self.f32_tensor(TensorPath::Normalizer(p))?.to_vec();
+            self.put(TensorPath::Normalizer(p), Shape::d1(values.len() as u32), &values);
+        }
+        let s_input = self.scale(Site::Input)?;
+        let s_final = self.scale(Site::FinalBlock)?;
+        self.put(TensorPath::QuantIo, Shape::d1(2), &[1.0 / s_input, 1.0 / s_final]);
+        let table: Vec<f32> = (0..MishTable::LEN).map(MishTable::entry).collect();
+        self.put(TensorPath::MishTable, Shape::d1(MishTable::LEN as u32), &table);
+        let time = std::mem::take(&mut self.time_features);
+        self.put(TensorPath::TimeTable, Shape::d2(cfg.window, cfg.diffusion_step_embed_dim), &time);
+
+        let mut s = s_input;
+        let mut k = 0u16;
+        let mut skip_scales = Vec::with_capacity(n);
+        for l in 0..n {
+            let (cin, cout) = (cfg.dim(l) as usize, cfg.dim(l + 1) as usize);
+            s = self.res_block((Stage::Down, l as u8, 0), cin, cout, k, s)?;
+            s = self.res_block((Stage::Down, l as u8, 1), cout, cout, k + 1, s)?;
+            k += 2;
+            skip_scales.push(s);
+            if l + 1 < n {
+                let s_out = self.scale(Site::Downsample(l as u8))?;
+                self.conv_q(|p| TensorPath::Downsample(l as u8, p), (cout, cout, 3), (s, s_out), false)?;
+                s = s_out;
+            }
+        }
+        let c = cfg.dim(n) as usize;
+        s = self.res_block((Stage::Mid, 0, 0), c, c, k, s)?;
+        s = self.res_block((Stage::Mid, 0, 1), c, c, k + 1, s)?;
+        k += 2;
+        for u in 0..n - 1 {
+            let l = n - 1 - u;
+            let s_cat = self.scale(Site::Concat(u as u8))?;
+            let mut concat = Vec::new();
+            for ratio in [s / s_cat, skip_scales[l] / s_cat] {
+                let (m, sh) = fixed_point(ratio as f64).ok_or_else(|| ExportError::Tensor {
+                    name: TensorPath::Concat(u as u8).to_string(),
+                    problem: format!("rescale factor {ratio} cannot be represented"),
+                })?;
+                concat.extend([m, sh]);
+            }
+            self.put(TensorPath::Concat(u as u8), Shape::d2(2, 2), &concat);
+            let (cin, cout) = (2 * cfg.dim(n - u) as usize, cfg.dim(n - u - 1) as usize);
+            s = self.res_block((Stage::Up, u as u8, 0), cin, cout, k, s_cat)?;
+            s = self.res_block((Stage::Up, u as u8, 1), cout, cout, k + 1, s)?;
+            k += 2;
+            let s_out = self.scale(Site::Upsample(u as u8))?;
+            self.conv_q(|p| TensorPath::Upsample(u as u8, p), (cout, cout, 4), (s, s_out), true)?;
+            s = s_out;
+        }
+        let d0 = cfg.dim(1) as usize;
+        self.conv_f(TensorPath::FinalBlockConv, d0, d0, cfg.kernel_size as usize, s)?;
+        for p in [Param::Weight, Param::Bias] {
+            self.copy_f32(TensorPath::FinalBlockNorm(p), Shape::d1(d0 as u32))?;
+        }
+        self.conv_f(TensorPath::FinalConv, cfg.action_dim as usize, d0, 1, s_final)?;
+        Ok(())
+    }
+}
+
+/// `Mish(time_encoder(τ^i))` for every schedule vector, `[W, dsed]`, from the f32 model.
+fn schedule_time_features(model: &Model<'_>) -> Result<Vec<f32>> {
+    let cfg = model.config();
+    let sfp_core::model::Backbone::F32(net) = model.backbone() else {
+        return Err(ExportError::IoFile("quantisation starts from an f32 model".into()));
+    };
+    let (w, dsed, hc) = (cfg.window as usize, cfg.diffusion_step_embed_dim as usize, cfg.global_cond_dim() as usize);
+    let mut t = vec![0.0; w];
+    let (mut embedding, mut hidden, mut cond) = (vec![0.0; w * dsed], vec![0.0; 4 * dsed], vec![0.0; dsed + hc]);
+    let zeros = vec![0.0; hc];
+    let mut out = Vec::with_capacity(w * dsed);
+    for i in 0..w as u32 {
+        tau_vector(i, &mut t);
+        net.condition(&t, &zeros, &mut embedding, &mut hidden, &mut cond);
+        out.extend_from_slice(&cond[..dsed]);
+    }
+    Ok(out)
+}
+
+/// Quantises `bundle` with `calib` into a blob of `precision` (`Int8x16` or `Int8x8`) and
+/// proves it loads with the device's own checks.
+pub fn quantize_bundle(bundle: &Bundle, calib: &Calibration, precision: Precision) -> Result<Vec<u8>> {
+    let qmax = match precision {
+        Precision::Int8x16 => i16::MAX as f32,
+        Precision::Int8x8 => i8::MAX as f32,
+        Precision::F32 => return Err(ExportError::IoFile("quantize_bundle needs an integer precision".into())),
+    };
+    let (model, _) = bundle.model()?;
+    let time_features = schedule_time_features(&model)?;
+    // 16-bit activations have resolution to spare: 1.25× the calibrated range costs 0.3 bit
+    // and keeps inputs slightly outside the calibration set from saturating (measured on the
+    // fixtures: int8x16 error 1.9–2.3 % → 0.8–1.5 %). 8-bit activations need every bit.
+    let headroom = if precision == Precision::Int8x16 { 1.25 } else { 1.0 };
+    let mut q = Quantizer { bundle, calib, qmax, headroom, out: HashMap::new(), time_features };
+    q.run()?;
+    let config: ModelConfig = bundle.config;
+    let mut source = MapSource { map: &q.out, order: Vec::new() };
+    let qmodel = Model::build_with(&config, precision, &mut source)?;
+    let arena_words = qmodel.arena_len() as u32;
+    debug_assert_eq!(source.order.len(), q.out.len(), "every prepared tensor is used");
+    let entries: Vec<BlobTensor<'_>> = source
+        .order
+        .iter()
+        .map(|p| {
+            let t = &q.out[p];
+            BlobTensor { dtype: t.dtype, shape: t.shape, bytes: t.bytes() }
+        })
+        .collect();
+    let blob = write_blob(precision, &config, arena_words, &entries)?;
+    Model::from_blob(crate::AlignedBytes::new(&blob).as_bytes())?;
+    Ok(blob)
+}

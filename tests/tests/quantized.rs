@@ -1,0 +1,115 @@
+//! Quantised blobs against the PyTorch f32 reference: accuracy and size on every fixture.
+
+use sfp_core::blob::Precision;
+use sfp_export::golden::{eval_network, eval_rollout, unscheduled_items};
+use sfp_export::quantize::{quantize_bundle, Calibration};
+use sfp_export::{AlignedBytes, Bundle};
+use sfp_tests::{fixture_dirs, Fixture};
+
+/// sqrt(mean((a-b)²)) / sqrt(mean(b²)) over the rows that are not NaN.
+fn relative_rmse(ours: &[f32], reference: &[f32]) -> f32 {
+    let (mut err, mut norm) = (0.0f64, 0.0f64);
+    for (a, b) in ours.iter().zip(reference) {
+        if a.is_nan() {
+            continue;
+        }
+        err += ((a - b) as f64).powi(2);
+        norm += (*b as f64).powi(2);
+    }
+    (err / norm).sqrt() as f32
+}
+
+struct Measured {
+    net_rmse: f32,
+    scheduled: usize,
+    batch: usize,
+    rollout_err: f32,
+    blob_bytes: usize,
+}
+
+fn measure(f: &Fixture, bundle: &Bundle, calib: &Calibration, precision: Precision) -> Measured {
+    let blob = AlignedBytes::new(&quantize_bundle(bundle, calib, precision).unwrap());
+    let model = sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
+    let net = f.golden.net.as_ref().unwrap();
+    let ours = eval_network(&model, net).unwrap();
+    let d = model.config().action_dim as usize;
+    let actions = eval_rollout(&model, f.golden.roll.as_ref().unwrap()).unwrap();
+    let rollout_err = actions
+        .iter()
+        .zip(f.golden.roll_action.as_ref().unwrap())
+        .enumerate()
+        .map(|(i, (a, r))| (a - r).abs() / model.normalizer().action_range(i % d))
+        .fold(0.0f32, f32::max);
+    Measured {
+        net_rmse: relative_rmse(&ours, f.golden.net_velocity.as_ref().unwrap()),
+        scheduled: net.batch - unscheduled_items(&model, net).len(),
+        batch: net.batch,
+        rollout_err,
+        blob_bytes: blob.as_bytes().len(),
+    }
+}
+
+fn parameters(bundle: &Bundle) -> usize {
+    bundle.tensors.iter().filter(|(n, _)| n.starts_with("model.")).map(|(_, t)| t.values.len()).sum()
+}
+
+/// Issue targets: with a calibration file drawn like the evaluation inputs, 16-bit activations
+/// stay within 2 % relative RMSE of PyTorch at network level, and the blob is at most
+/// 1.1 bytes per parameter plus 16 KiB. 8-bit activations are reported, not held to 2 %.
+#[test]
+fn int8_accuracy_and_size_on_every_fixture() {
+    for dir in fixture_dirs() {
+        let f = Fixture::load(&dir);
+        let bundle = Bundle::load(&dir).unwrap();
+        let (fmodel, _) = bundle.model().unwrap();
+        let calib_file = sfp_export::read_file(&dir.join("calib.safetensors")).unwrap();
+        let calib_inputs = sfp_export::GoldenFile::parse(&calib_file, &bundle.config).unwrap();
+        let from_file = Calibration::from_net_inputs(&fmodel, calib_inputs.net.as_ref().unwrap()).unwrap();
+        let from_sampler = Calibration::from_sampler(&fmodel, 4, 2 * fmodel.config().window as usize, 11).unwrap();
+        let budget = (1.1 * parameters(&bundle) as f64) as usize + 16 * 1024;
+        for (calibration, calib) in [("calib file", &from_file), ("sampler path", &from_sampler)] {
+            for precision in [Precision::Int8x16, Precision::Int8x8] {
+                let m = measure(&f, &bundle, calib, precision);
+                println!(
+                    "{:<18} {:<8} {:<12}: net.velocity rel. RMSE {:6.3} % ({} of {} items on the schedule), \
+                     rollout max |action error| {:6.3} % of range, blob {} bytes (budget {budget})",
+                    f.name,
+                    precision.name(),
+                    calibration,
+                    100.0 * m.net_rmse,
+                    m.scheduled,
+                    m.batch,
+                    100.0 * m.rollout_err,
+                    m.blob_bytes,
+                );
+                assert!(m.scheduled > 0, "{}: no schedule items to measure", f.name);
+                assert!(m.blob_bytes <= budget, "{}: blob {} bytes > budget {budget}", f.name, m.blob_bytes);
+                if precision == Precision::Int8x16 && calibration == "calib file" {
+                    assert!(m.net_rmse <= 0.02, "{}: int8x16 relative RMSE {} > 2 %", f.name, m.net_rmse);
+                }
+            }
+        }
+    }
+}
+
+/// The per-layer error report (printed with `--nocapture`): error grows along the walk and
+/// ends at the output velocity's error.
+#[test]
+fn per_layer_error_report() {
+    let dir = sfp_tests::fixtures_dir().join("default");
+    let f = Fixture::load(&dir);
+    let bundle = Bundle::load(&dir).unwrap();
+    let (fmodel, _) = bundle.model().unwrap();
+    let calib_file = sfp_export::read_file(&dir.join("calib.safetensors")).unwrap();
+    let calib_inputs = sfp_export::GoldenFile::parse(&calib_file, &bundle.config).unwrap();
+    let calib = Calibration::from_net_inputs(&fmodel, calib_inputs.net.as_ref().unwrap()).unwrap();
+    let blob = AlignedBytes::new(&quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap());
+    let qmodel = sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
+    let rows = sfp_export::report::layer_errors(&fmodel, &qmodel, f.golden.net.as_ref().unwrap()).unwrap();
+    for r in &rows {
+        println!("{:<14} rel. RMSE {:7.4} %  saturated {:6.3} %", r.site, 100.0 * r.relative_rmse, 100.0 * r.saturated);
+    }
+    assert_eq!(rows.first().unwrap().site, "Input");
+    assert_eq!(rows.last().unwrap().site, "velocity");
+    assert!(rows.iter().all(|r| r.relative_rmse.is_finite()));
+}
