@@ -113,3 +113,74 @@ fn per_layer_error_report() {
     assert_eq!(rows.last().unwrap().site, "velocity");
     assert!(rows.iter().all(|r| r.relative_rmse.is_finite()));
 }
+
+fn small_dir() -> std::path::PathBuf {
+    sfp_tests::fixtures_dir().join("small_w8_k5")
+}
+
+#[test]
+fn empty_calibration_file_is_an_error() {
+    let bundle = Bundle::load(&small_dir()).unwrap();
+    let (model, _) = bundle.model().unwrap();
+    let empty = sfp_export::golden::NetInputs { batch: 0, sample: vec![], timestep: vec![], global_cond: vec![] };
+    let err = Calibration::from_net_inputs(&model, &empty).unwrap_err();
+    assert!(err.to_string().contains("calibration file has no net.* items"), "{err}");
+}
+
+#[test]
+fn calibration_file_with_wrong_shapes_is_an_error() {
+    // The default fixture's calibration file does not fit the small fixture's config.
+    let bundle = Bundle::load(&small_dir()).unwrap();
+    let other = sfp_export::read_file(&sfp_tests::fixtures_dir().join("default/calib.safetensors")).unwrap();
+    let err = sfp_export::GoldenFile::parse(&other, &bundle.config).unwrap_err();
+    assert!(matches!(err, sfp_export::ExportError::IoShape { .. }), "{err}");
+}
+
+#[test]
+fn constant_zero_activation_gets_the_documented_fallback_scale() {
+    // Zero every weight and bias of the first block's FiLM and first conv: its FiLM output is
+    // constantly zero, a degenerate range. The exporter must still produce a loadable blob.
+    let mut bundle = Bundle::load(&small_dir()).unwrap();
+    for (name, t) in bundle.tensors.iter_mut() {
+        if name.starts_with("model.down_modules.0.0.cond_encoder") {
+            t.values.iter_mut().for_each(|v| *v = 0.0);
+        }
+    }
+    let (model, _) = bundle.model().unwrap();
+    let calib = Calibration::from_sampler(&model, 1, 8, 1).unwrap();
+    assert_eq!(calib.degenerate_sites(), vec![sfp_core::network::Site::ResFilm(0)]);
+    let blob = AlignedBytes::new(&quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap());
+    sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
+}
+
+#[test]
+fn quantisation_parameters_out_of_range_are_a_typed_error() {
+    let bundle = Bundle::load(&small_dir()).unwrap();
+    let (model, _) = bundle.model().unwrap();
+    let calib = Calibration::from_sampler(&model, 1, 8, 1).unwrap();
+    let blob = quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap();
+    // Find the Downsample's requant tensor: the first i32 [cout, 2] entry of the table.
+    let parsed = AlignedBytes::new(&blob);
+    let b = sfp_core::blob::Blob::parse(parsed.as_bytes()).unwrap();
+    let header_end = 16 + u32::from_le_bytes(blob[12..16].try_into().unwrap()) as usize;
+    let data_start = header_end.next_multiple_of(16);
+    let mut tensors = b.tensors();
+    let mut target = None;
+    while let Some(entry) = tensors.next_entry() {
+        let e = entry.unwrap();
+        if e.dtype == sfp_core::blob::DType::I32 as u8 && e.rank == 2 && e.dims[1] == 2 && e.dims[0] > 2 {
+            target = Some(data_start + e.offset as usize);
+            break;
+        }
+    }
+    let at = target.expect("a requant tensor");
+    let mut bad = blob.clone();
+    // Shift of channel 0 (second i32) set to 99: outside 1..=62.
+    bad[at + 4..at + 8].copy_from_slice(&99i32.to_le_bytes());
+    let n = bad.len();
+    let crc = sfp_core::blob::CRC.checksum(&bad[..n - 4]);
+    bad[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    let err = sfp_core::Model::from_blob(AlignedBytes::new(&bad).as_bytes()).map(|_| ()).unwrap_err();
+    assert!(matches!(err, sfp_core::Error::QuantParam { .. }), "{err}");
+    assert!(err.to_string().contains("requant"), "{err}");
+}
