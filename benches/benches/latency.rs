@@ -1,5 +1,5 @@
-//! Host latency of sfp-core's f32 policy at three sizes: one steady-state control step and
-//! the warm-up (W evaluations). Ids are `f32/step/<size>` and `f32/warmup/<size>`.
+//! Host latency of sfp-core's f32 and int8x16 policies at three sizes: one steady-state control
+//! step and the warm-up (W evaluations). Ids are `<f32|int8x16>/<step|warmup>/<size>`.
 
 #![allow(missing_docs)]
 
@@ -7,14 +7,14 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode};
-use sfp_benches::{blob, config, label, observation, GROUP, SIZES, STEP, WARMUP};
+use sfp_benches::{blob, config, int8_blob, label, observation, GROUP, INT8_GROUP, SIZES, STEP, WARMUP};
 use sfp_core::{GaussianNoise, Model, Policy};
 
 fn latency(c: &mut Criterion) {
-    for (down_dims, kernel_size) in SIZES {
+    for ((down_dims, kernel_size), group_name) in SIZES.iter().flat_map(|s| [(*s, GROUP), (*s, INT8_GROUP)]) {
         let cfg = config(down_dims, kernel_size);
         let size = label(&cfg);
-        let blob = blob(&cfg);
+        let blob = if group_name == GROUP { blob(&cfg) } else { int8_blob(&cfg) };
         let model = Model::from_blob(blob.as_bytes()).expect("blob loads");
         let mut arena = vec![0.0f32; model.arena_len()];
         let mut policy = Policy::new(&model, &mut arena).expect("arena is large enough");
@@ -23,7 +23,7 @@ fn latency(c: &mut Criterion) {
         let mut action = vec![0.0f32; cfg.action_dim as usize];
 
         // One group per size, all named `f32`, so the ids read `f32/step/<size>`.
-        let mut group = c.benchmark_group(GROUP);
+        let mut group = c.benchmark_group(group_name);
         group.sample_size(30).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(3));
 
         policy.step(&obs, &mut noise, &mut action).expect("warm-up runs");

@@ -33,6 +33,17 @@ pub fn blob(config: &ModelConfig) -> AlignedBytes {
     AlignedBytes::new(&bytes)
 }
 
+/// The same policy quantised to int8 weights / int16 activations, calibrated on its own
+/// sampler path (one short episode: latency does not depend on the calibration).
+pub fn int8_blob(config: &ModelConfig) -> AlignedBytes {
+    let bundle = sfp_export::synthetic::random_bundle(config, SEED);
+    let (model, _) = bundle.model().expect("a random bundle builds");
+    let calib = sfp_export::quantize::Calibration::from_sampler(&model, 1, 4, 1).expect("calibration runs");
+    let bytes = sfp_export::quantize::quantize_bundle(&bundle, &calib, sfp_core::blob::Precision::Int8x16)
+        .expect("a random bundle quantises");
+    AlignedBytes::new(&bytes)
+}
+
 /// Network parameters (normaliser vectors excluded, as PyTorch's `policy.model.parameters()`).
 pub fn network_params(config: &ModelConfig) -> u64 {
     sfp_export::synthetic::tensor_shapes(config)
@@ -47,8 +58,10 @@ pub fn observation(obs_dim: usize) -> Vec<f32> {
     (0..obs_dim).map(|i| ((i as f32) * 0.7).sin()).collect()
 }
 
-/// Criterion group of every benchmark (one group per size, all under this name).
+/// Criterion group of the f32 benchmarks (one group per size, all under this name).
 pub const GROUP: &str = "f32";
+/// Criterion group of the int8-weight, int16-activation benchmarks.
+pub const INT8_GROUP: &str = "int8x16";
 /// Function id of one steady-state `Policy::step`.
 pub const STEP: &str = "step";
 /// Function id of `reset` plus the warm-up `step` (W network evaluations).

@@ -10,7 +10,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use serde_json::{json, Value};
-use sfp_benches::{blob, config, label, network_params, GROUP, SIZES, STEP, WARMUP};
+use sfp_benches::{blob, config, label, network_params, GROUP, INT8_GROUP, SIZES, STEP, WARMUP};
 use sfp_core::Model;
 
 /// One size's sfp-core numbers.
@@ -22,11 +22,13 @@ struct RustRow {
     macs: u64,
     step_us: Option<f64>,
     warmup_us: Option<f64>,
+    int8_step_us: Option<f64>,
+    int8_warmup_us: Option<f64>,
 }
 
 /// Criterion's median of benchmark `function/<label>` in µs, if it has been run.
-fn criterion_median_us(target: &Path, function: &str, label: &str) -> Option<f64> {
-    let path = target.join("criterion").join(GROUP).join(function).join(label).join("new/estimates.json");
+fn criterion_median_us(target: &Path, group: &str, function: &str, label: &str) -> Option<f64> {
+    let path = target.join("criterion").join(group).join(function).join(label).join("new/estimates.json");
     let text = std::fs::read_to_string(&path).ok()?;
     let estimates: Value = serde_json::from_str(&text).ok()?;
     Some(estimates["median"]["point_estimate"].as_f64()? / 1e3)
@@ -41,8 +43,10 @@ fn rust_rows(target: &Path) -> Vec<RustRow> {
             let model = Model::from_blob(blob.as_bytes()).expect("blob loads");
             let label = label(&cfg);
             RustRow {
-                step_us: criterion_median_us(target, STEP, &label),
-                warmup_us: criterion_median_us(target, WARMUP, &label),
+                step_us: criterion_median_us(target, GROUP, STEP, &label),
+                warmup_us: criterion_median_us(target, GROUP, WARMUP, &label),
+                int8_step_us: criterion_median_us(target, INT8_GROUP, STEP, &label),
+                int8_warmup_us: criterion_median_us(target, INT8_GROUP, WARMUP, &label),
                 label,
                 down_dims: down_dims.to_vec(),
                 kernel_size,
@@ -97,6 +101,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "macs": r.macs,
                 "step_us_median": r.step_us,
                 "warmup_us_median": r.warmup_us,
+                "int8x16_step_us_median": r.int8_step_us,
+                "int8x16_warmup_us_median": r.int8_warmup_us,
             })
         })
         .collect();
@@ -112,20 +118,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let mut table = String::new();
     table.push_str(
-        "| size | params | MACs/step | sfp-core step µs | sfp-core warm-up µs | PyTorch step µs | PyTorch warm-up µs \
-         | speed-up (step) | speed-up (warm-up) |\n",
+        "| size | params | MACs/step | sfp-core f32 step µs | sfp-core f32 warm-up µs | sfp-core int8x16 step µs \
+         | sfp-core int8x16 warm-up µs | PyTorch step µs | PyTorch warm-up µs | speed-up f32 (step) | speed-up f32 (warm-up) |\n",
     );
-    table.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    table.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in &rows {
         let (pt_step, pt_warm) = pytorch_row(&pytorch, r).unzip();
         writeln!(
             table,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.label,
             r.params,
             r.macs,
             fmt_us(r.step_us),
             fmt_us(r.warmup_us),
+            fmt_us(r.int8_step_us),
+            fmt_us(r.int8_warmup_us),
             fmt_us(pt_step),
             fmt_us(pt_warm),
             fmt_ratio(pt_step, r.step_us),
