@@ -107,6 +107,42 @@ pub struct ScratchPlan {
     pub cond: usize,
     /// One block's FiLM output (`2·max channels`).
     pub film: usize,
+    /// Column buffer of the fast convolution kernels (largest layer's need).
+    pub columns: usize,
+}
+
+/// Calls `f(shape, input length, transposed)` for every convolution of the architecture.
+fn for_each_conv(config: &ModelConfig, mut f: impl FnMut(&Conv1dShape, usize, bool)) {
+    let n = config.levels as usize;
+    let k = config.kernel_size as usize;
+    let block = |cin: usize, cout: usize, len: usize, f: &mut dyn FnMut(&Conv1dShape, usize, bool)| {
+        f(&Conv1dShape { cin, cout, kernel: k, stride: 1, padding: k / 2 }, len, false);
+        f(&Conv1dShape { cin: cout, cout, kernel: k, stride: 1, padding: k / 2 }, len, false);
+        if cin != cout {
+            f(&Conv1dShape { cin, cout, kernel: 1, stride: 1, padding: 0 }, len, false);
+        }
+    };
+    for l in 0..n {
+        let (cin, cout, len) = (config.dim(l) as usize, config.dim(l + 1) as usize, config.length_at(l) as usize);
+        block(cin, cout, len, &mut f);
+        block(cout, cout, len, &mut f);
+        if l + 1 < n {
+            f(&Conv1dShape { cin: cout, cout, kernel: 3, stride: 2, padding: 1 }, len, false);
+        }
+    }
+    let (c, len) = (config.dim(n) as usize, config.length_at(n - 1) as usize);
+    block(c, c, len, &mut f);
+    block(c, c, len, &mut f);
+    for u in 0..n.saturating_sub(1) {
+        let len = config.length_at(n - 1 - u) as usize;
+        let (cin, cout) = (2 * config.dim(n - u) as usize, config.dim(n - u - 1) as usize);
+        block(cin, cout, len, &mut f);
+        block(cout, cout, len, &mut f);
+        f(&Conv1dShape { cin: cout, cout, kernel: 4, stride: 2, padding: 1 }, len, true);
+    }
+    let (d0, w) = (config.dim(1) as usize, config.window as usize);
+    f(&Conv1dShape { cin: d0, cout: d0, kernel: k, stride: 1, padding: k / 2 }, w, false);
+    f(&Conv1dShape { cin: d0, cout: config.action_dim as usize, kernel: 1, stride: 1, padding: 0 }, w, false);
 }
 
 impl ScratchPlan {
@@ -133,6 +169,12 @@ impl ScratchPlan {
             activation = activation.max(config.dim(n - u - 1) as usize * 2 * len);
         }
         let dsed = config.diffusion_step_embed_dim as usize;
+        let mut columns = 0;
+        for_each_conv(config, |s, len, transposed| {
+            let need =
+                if transposed { ops::conv_transpose1d_scratch_len(s, len) } else { ops::conv1d_scratch_len(s, len) };
+            columns = columns.max(need);
+        });
         Self {
             activation,
             skips,
@@ -140,12 +182,13 @@ impl ScratchPlan {
             time_hidden: 4 * dsed,
             cond: config.cond_dim() as usize,
             film: 2 * widest,
+            columns,
         }
     }
 
     /// Total scratch words.
     pub fn total(&self) -> usize {
-        3 * self.activation + self.skips + self.time_embedding + self.time_hidden + self.cond + self.film
+        3 * self.activation + self.skips + self.time_embedding + self.time_hidden + self.cond + self.film + self.columns
     }
 }
 
@@ -398,7 +441,8 @@ impl<'a> Network<'a> {
         let (embedding, rest) = rest.split_at_mut(plan.time_embedding);
         let (hidden, rest) = rest.split_at_mut(plan.time_hidden);
         let (cond, rest) = rest.split_at_mut(plan.cond);
-        let film = &mut rest[..plan.film];
+        let (film, rest) = rest.split_at_mut(plan.film);
+        let cols = &mut rest[..plan.columns];
 
         self.condition(timestep, global_cond, embedding, hidden, cond);
 
@@ -417,7 +461,7 @@ impl<'a> Network<'a> {
         let mut skip_end = 0;
         for (l, level) in self.down.iter().enumerate() {
             for blk in &level.blocks {
-                res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k);
+                res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k, cols);
                 k += 1;
                 core::mem::swap(&mut x, &mut y);
                 channels = blk.cout;
@@ -429,14 +473,15 @@ impl<'a> Network<'a> {
             skip_ends[l] = skip_end;
             if let Some(ds) = &level.downsample {
                 let out_len = ds.shape.conv_out_len(len);
-                ops::conv1d(&ds.shape, &x[..channels * len], len, ds.weight, ds.bias, &mut y[..channels * out_len]);
+                let out = &mut y[..channels * out_len];
+                ops::conv1d_fast(&ds.shape, &x[..channels * len], len, ds.weight, ds.bias, out, cols);
                 core::mem::swap(&mut x, &mut y);
                 len = out_len;
                 observer.observe(Site::Downsample(l as u8), &x[..channels * len]);
             }
         }
         for blk in &self.mid {
-            res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k);
+            res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k, cols);
             k += 1;
             core::mem::swap(&mut x, &mut y);
         }
@@ -448,30 +493,31 @@ impl<'a> Network<'a> {
             channels += skip.len() / len;
             observer.observe(Site::Concat(u as u8), &x[..channels * len]);
             for blk in &level.blocks {
-                res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k);
+                res_block(blk, &x[..channels * len], len, cond, film, h, y, observer, k, cols);
                 k += 1;
                 core::mem::swap(&mut x, &mut y);
                 channels = blk.cout;
             }
             let us = &level.upsample;
             let out_len = us.shape.transpose_out_len(len);
-            ops::conv_transpose1d(
+            ops::conv_transpose1d_fast(
                 &us.shape,
                 &x[..channels * len],
                 len,
                 us.weight,
                 us.bias,
                 &mut y[..channels * out_len],
+                cols,
             );
             core::mem::swap(&mut x, &mut y);
             len = out_len;
             observer.observe(Site::Upsample(u as u8), &x[..channels * len]);
         }
-        conv_norm_mish(&self.final_conv, &self.final_norm, &x[..channels * len], len, &mut y[..channels * len]);
+        conv_norm_mish(&self.final_conv, &self.final_norm, &x[..channels * len], len, &mut y[..channels * len], cols);
         observer.observe(Site::FinalBlock, &y[..channels * len]);
         let out = &mut h[..d * len];
         let oc = &self.out_conv;
-        ops::conv1d(&oc.shape, &y[..channels * len], len, oc.weight, oc.bias, out);
+        ops::conv1d_fast(&oc.shape, &y[..channels * len], len, oc.weight, oc.bias, out, cols);
         for (w, row) in velocity.chunks_exact_mut(d).enumerate() {
             for (ch, v) in row.iter_mut().enumerate() {
                 *v = out[ch * len + w];
@@ -515,8 +561,8 @@ fn check_len(buffer: Buffer, found: usize, expected: usize) -> Result<(), Error>
 }
 
 /// `Conv1dBlock`: convolution → GroupNorm → Mish, from `x` into `out`.
-fn conv_norm_mish(conv: &Conv<'_>, norm: &Norm<'_>, x: &[f32], len: usize, out: &mut [f32]) {
-    ops::conv1d(&conv.shape, x, len, conv.weight, conv.bias, out);
+fn conv_norm_mish(conv: &Conv<'_>, norm: &Norm<'_>, x: &[f32], len: usize, out: &mut [f32], cols: &mut [f32]) {
+    ops::conv1d_fast(&conv.shape, x, len, conv.weight, conv.bias, out, cols);
     ops::group_norm_in_place(out, conv.shape.cout, norm.groups, norm.gamma, norm.beta);
     ops::mish_in_place(out);
 }
@@ -534,10 +580,11 @@ fn res_block(
     out: &mut [f32],
     observer: &mut impl Observer,
     k: u16,
+    cols: &mut [f32],
 ) {
     let n = blk.cout * len;
     let (h, out) = (&mut h[..n], &mut out[..n]);
-    conv_norm_mish(&blk.conv1, &blk.norm1, x, len, h);
+    conv_norm_mish(&blk.conv1, &blk.norm1, x, len, h, cols);
     let film = &mut film[..2 * blk.cout];
     ops::linear(cond, blk.film.weight, blk.film.bias, film);
     let (scale, bias) = film.split_at(blk.cout);
@@ -547,10 +594,10 @@ fn res_block(
         }
     }
     observer.observe(Site::ResFilm(k), h);
-    conv_norm_mish(&blk.conv2, &blk.norm2, h, len, out);
+    conv_norm_mish(&blk.conv2, &blk.norm2, h, len, out, cols);
     match &blk.residual {
         Some(r) => {
-            ops::conv1d(&r.shape, x, len, r.weight, r.bias, h);
+            ops::conv1d_fast(&r.shape, x, len, r.weight, r.bias, h, cols);
             for (o, &v) in out.iter_mut().zip(h.iter()) {
                 *o += v;
             }
