@@ -93,12 +93,25 @@ impl DType {
 pub struct BlobHeader {
     /// [`Precision`] code.
     pub precision: u8,
+    /// [`crate::SamplerKind`] code (0 shifted, 1 chunked).
+    pub sampler: u8,
+    /// Chunked sampler: actions executed per chunk (0 for the shifted sampler).
+    pub execute: u32,
+    /// Chunked sampler: Euler steps per chunk (0 for the shifted sampler).
+    pub euler_steps: u32,
     /// The policy's hyper-parameters.
     pub config: ModelConfig,
     /// f32 words of working memory a [`crate::Policy`] over this blob needs.
     pub arena_words: u32,
     /// Number of [`TensorEntry`] records after the header.
     pub tensor_count: u32,
+}
+
+impl BlobHeader {
+    /// The decoded sampler.
+    pub fn sampler(&self) -> Result<crate::SamplerKind, Error> {
+        crate::SamplerKind::from_code(self.sampler, self.execute, self.euler_steps)
+    }
 }
 
 /// Where one tensor lies in the data section; records follow the header in the order the
@@ -166,6 +179,7 @@ impl<'a> Blob<'a> {
             .map_err(|_| Error::MalformedHeader)?;
         Precision::from_code(header.precision)?;
         header.config.validate()?;
+        header.sampler()?.validate(header.config.window)?;
         if bytes.as_ptr() as usize % 4 != 0 {
             return Err(Error::Misaligned);
         }

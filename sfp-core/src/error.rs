@@ -178,8 +178,13 @@ pub enum Error {
         /// The tensor holding it.
         path: TensorPath,
     },
-    /// A quantised blob can only evaluate the `W` schedule time vectors, and this is not one.
+    /// A quantised blob can only evaluate the time vectors its sampler uses, and this is not one.
     UnscheduledTime,
+    /// The blob's sampler code is not one this runtime implements.
+    UnsupportedSampler {
+        /// The sampler code in the header.
+        code: u8,
+    },
 }
 
 impl From<ConfigError> for Error {
@@ -256,8 +261,9 @@ impl fmt::Display for Error {
             Error::NoiseExhausted => f.write_str("the injected noise stream has no rows left"),
             Error::QuantParam { path } => write!(f, "quantisation parameter out of range in {path}"),
             Error::UnscheduledTime => f.write_str(
-                "a quantised blob evaluates only the schedule time vectors tau^0 … tau^(W-1); this time vector is not one",
+                "a quantised blob evaluates only its sampler's time vectors (tau^0 … tau^(W-1) for the shifted sampler); this one is not among them",
             ),
+            Error::UnsupportedSampler { code } => write!(f, "blob sampler code {code} is not supported"),
         }
     }
 }

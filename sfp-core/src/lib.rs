@@ -49,4 +49,4 @@ pub use error::{Buffer, ConfigError, Error};
 pub use model::{Backbone, Model};
 pub use noise::{GaussianNoise, NoiseSource, StreamNoise};
 pub use normalizer::Normalizer;
-pub use sampler::{ArenaPlan, Policy};
+pub use sampler::{ArenaPlan, Policy, SamplerKind};

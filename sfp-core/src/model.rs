@@ -8,7 +8,7 @@ use crate::sampler::ArenaPlan;
 use crate::schedule::tau;
 use crate::tensor::TensorSource;
 use crate::window::RingView;
-use crate::{Error, ModelConfig};
+use crate::{Error, ModelConfig, SamplerKind};
 
 /// The velocity network in one of the blob precisions.
 #[derive(Clone, Debug)]
@@ -25,6 +25,7 @@ pub enum Backbone<'a> {
 #[derive(Clone, Debug)]
 pub struct Model<'a> {
     config: ModelConfig,
+    sampler: SamplerKind,
     normalizer: Normalizer<'a>,
     backbone: Backbone<'a>,
 }
@@ -33,23 +34,26 @@ impl<'a> Model<'a> {
     /// Builds an f32 model from any tensor source (normaliser first, then the network in
     /// architecture order). The caller checks that the source has nothing left over.
     pub fn build(config: &ModelConfig, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
-        Self::build_with(config, Precision::F32, source)
+        Self::build_with(config, Precision::F32, SamplerKind::Shifted, source)
     }
 
-    /// Builds a model of `precision` from any tensor source.
+    /// Builds a model of `precision` driven by `sampler` from any tensor source.
     pub fn build_with(
         config: &ModelConfig,
         precision: Precision,
+        sampler: SamplerKind,
         source: &mut impl TensorSource<'a>,
     ) -> Result<Self, Error> {
         config.validate()?;
+        sampler.validate(config.window)?;
         let normalizer = Normalizer::build(config, source)?;
+        let rows = sampler.time_vectors(config.window);
         let backbone = match precision {
             Precision::F32 => Backbone::F32(Network::build(config, source)?),
-            Precision::Int8x16 => Backbone::Int8x16(QNetwork::build(config, source)?),
-            Precision::Int8x8 => Backbone::Int8x8(QNetwork::build(config, source)?),
+            Precision::Int8x16 => Backbone::Int8x16(QNetwork::build(config, rows, source)?),
+            Precision::Int8x8 => Backbone::Int8x8(QNetwork::build(config, rows, source)?),
         };
-        Ok(Self { config: *config, normalizer, backbone })
+        Ok(Self { config: *config, sampler, normalizer, backbone })
     }
 
     /// Parses and checks a blob (see [`Blob::parse`]) and borrows its weights.
@@ -64,7 +68,8 @@ impl<'a> Model<'a> {
         let blob = Blob::parse(bytes)?;
         let mut tensors = blob.tensors();
         let precision = Precision::from_code(blob.header().precision)?;
-        let model = Self::build_with(blob.config(), precision, &mut tensors)?;
+        let sampler = blob.header().sampler()?;
+        let model = Self::build_with(blob.config(), precision, sampler, &mut tensors)?;
         tensors.finish()?;
         let needed = model.arena_len() as u32;
         let stated = blob.header().arena_words;
@@ -77,6 +82,11 @@ impl<'a> Model<'a> {
     /// The configuration.
     pub fn config(&self) -> &ModelConfig {
         &self.config
+    }
+
+    /// The sampler that drives the network.
+    pub fn sampler(&self) -> SamplerKind {
+        self.sampler
     }
 
     /// The normaliser.
@@ -122,8 +132,8 @@ impl<'a> Model<'a> {
     }
 
     /// One network evaluation. `timestep` is the time vector; quantised backbones evaluate
-    /// only the schedule vectors `τ^i` (their time conditioning is a table) and find `i` from
-    /// it, or take it from `schedule_index` when the caller knows it.
+    /// only their sampler's time vectors (their time conditioning is a table) and find the
+    /// vector's index from it, or take it from `schedule_index` when the caller knows it.
     pub fn evaluate(
         &self,
         sample: RingView<'_>,
@@ -165,15 +175,22 @@ impl<'a> Model<'a> {
         }
     }
 
-    /// The `i` with `τ^i == timestep` (to within 1e-6), if any.
+    /// The index of the sampler's time vector equal to `timestep` (to within 1e-6), if any.
     pub fn schedule_index(&self, timestep: &[f32]) -> Result<u32, Error> {
         let window = self.config.window;
         if timestep.len() != window as usize {
             let (expected, found) = (window, timestep.len() as u32);
             return Err(Error::BufferLength { buffer: crate::Buffer::Timestep, expected, found });
         }
-        (0..window)
-            .find(|&i| timestep.iter().enumerate().all(|(w, &t)| (t - tau(i, w as u32, window)).abs() <= 1e-6))
-            .ok_or(Error::UnscheduledTime)
+        let matches = |i: u32| {
+            timestep.iter().enumerate().all(|(w, &t)| {
+                let expected = match self.sampler {
+                    SamplerKind::Shifted => tau(i, w as u32, window),
+                    SamplerKind::Chunked { euler_steps, .. } => i as f32 / euler_steps as f32,
+                };
+                (t - expected).abs() <= 1e-6
+            })
+        };
+        (0..self.sampler.time_vectors(window)).find(|&i| matches(i)).ok_or(Error::UnscheduledTime)
     }
 }

@@ -5,7 +5,8 @@ use crate::Error;
 
 /// Fills buffers with standard-normal samples.
 pub trait NoiseSource {
-    /// Fills `out` with the next `out.len()` samples of the stream.
+    /// Fills `out` with the next `out.len()` samples of the stream. On error nothing is
+    /// written (the policy relies on this to stay unchanged when noise runs out).
     fn fill(&mut self, out: &mut [f32]) -> Result<(), Error>;
 }
 

@@ -9,6 +9,78 @@ use crate::schedule::tau_vector;
 use crate::window::Ring;
 use crate::{Error, ModelConfig};
 
+/// How a policy turns network evaluations into actions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SamplerKind {
+    /// SPEC §3: a `W`-evaluation warm-up, then one evaluation per action.
+    Shifted,
+    /// The chunked flow-matching baseline: from fresh noise, `euler_steps` Euler steps with
+    /// one time `k / euler_steps` for the whole chunk, execute its first `execute` actions,
+    /// then replan on the newest observations.
+    Chunked {
+        /// Actions executed per chunk (1 ..= W).
+        execute: u32,
+        /// Network evaluations per chunk.
+        euler_steps: u32,
+    },
+}
+
+/// Largest `euler_steps` of a chunked sampler.
+pub const MAX_EULER_STEPS: u32 = 1024;
+
+impl SamplerKind {
+    /// Checks the parameters against the window.
+    pub fn validate(&self, window: u32) -> Result<(), Error> {
+        match *self {
+            SamplerKind::Shifted => Ok(()),
+            SamplerKind::Chunked { execute, euler_steps } => {
+                if execute == 0 || execute > window {
+                    let (field, value, max) = ("execute", execute, window);
+                    return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
+                }
+                if euler_steps == 0 || euler_steps > MAX_EULER_STEPS {
+                    let (field, value, max) = ("euler_steps", euler_steps, MAX_EULER_STEPS);
+                    return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// How many distinct time vectors reach the network (`W`, or `euler_steps`).
+    pub fn time_vectors(&self, window: u32) -> u32 {
+        match *self {
+            SamplerKind::Shifted => window,
+            SamplerKind::Chunked { euler_steps, .. } => euler_steps,
+        }
+    }
+
+    /// Writes time vector `index`: `τ^index`, or `[index / euler_steps; W]`.
+    pub fn time_vector(&self, index: u32, out: &mut [f32]) {
+        match *self {
+            SamplerKind::Shifted => tau_vector(index, out),
+            SamplerKind::Chunked { euler_steps, .. } => out.fill(index as f32 / euler_steps as f32),
+        }
+    }
+
+    /// `(code, execute, euler_steps)` as stored in a blob header.
+    pub fn to_code(self) -> (u8, u32, u32) {
+        match self {
+            SamplerKind::Shifted => (0, 0, 0),
+            SamplerKind::Chunked { execute, euler_steps } => (1, execute, euler_steps),
+        }
+    }
+
+    /// Decodes a blob header's sampler fields.
+    pub fn from_code(code: u8, execute: u32, euler_steps: u32) -> Result<Self, Error> {
+        match code {
+            0 => Ok(SamplerKind::Shifted),
+            1 => Ok(SamplerKind::Chunked { execute, euler_steps }),
+            _ => Err(Error::UnsupportedSampler { code }),
+        }
+    }
+}
+
 /// How a policy's working memory is divided, in f32 words.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ArenaPlan {
@@ -75,6 +147,8 @@ pub struct Policy<'m, 'w> {
     global_cond: &'w mut [f32],
     scratch: &'w mut [f32],
     steps: u32,
+    /// Chunked sampler: chunk rows executed since the last replan.
+    chunk_position: u32,
 }
 
 impl<'m, 'w> Policy<'m, 'w> {
@@ -100,6 +174,7 @@ impl<'m, 'w> Policy<'m, 'w> {
             global_cond,
             scratch,
             steps: 0,
+            chunk_position: 0,
         })
     }
 
@@ -113,12 +188,19 @@ impl<'m, 'w> Policy<'m, 'w> {
         self.steps
     }
 
-    /// Network evaluations the next [`Policy::step`] will run (`W` for the warm-up, then 1).
+    /// Network evaluations the next [`Policy::step`] will run: for the shifted sampler `W`
+    /// for the warm-up, then 1; for the chunked one `euler_steps` at each replan, else 0.
     pub fn evaluations_next_step(&self) -> u32 {
-        if self.steps == 0 {
-            self.model.config().window
-        } else {
-            1
+        match self.model.sampler() {
+            SamplerKind::Shifted if self.steps == 0 => self.model.config().window,
+            SamplerKind::Shifted => 1,
+            SamplerKind::Chunked { execute, euler_steps } => {
+                if self.steps == 0 || self.chunk_position >= execute {
+                    euler_steps
+                } else {
+                    0
+                }
+            }
         }
     }
 
@@ -152,7 +234,27 @@ impl<'m, 'w> Policy<'m, 'w> {
             return Err(Error::NonFiniteObservation { index: index as u32 });
         }
         let normalizer = *self.model.normalizer();
-        let w_len = cfg.window as usize;
+        let row = match self.model.sampler() {
+            SamplerKind::Shifted => self.shifted_step(observation, noise, observer)?,
+            SamplerKind::Chunked { execute, euler_steps } => {
+                self.chunked_step(observation, noise, observer, execute, euler_steps)?
+            }
+        };
+        normalizer.unnormalize_action(self.window.view().row(row), action);
+        self.steps = self.steps.saturating_add(1);
+        Ok(())
+    }
+
+    /// SPEC §3; returns the window row to execute (always 0).
+    fn shifted_step(
+        &mut self,
+        observation: &[f32],
+        noise: &mut impl NoiseSource,
+        observer: &mut impl Observer,
+    ) -> Result<usize, Error> {
+        let cfg = *self.model.config();
+        let (d, w_len) = (cfg.action_dim as usize, cfg.window as usize);
+        let dt = 1.0 / cfg.window as f32;
         if self.steps == 0 {
             noise.fill(self.window.storage_mut())?;
             self.record_observation(observation, true);
@@ -160,8 +262,8 @@ impl<'m, 'w> Policy<'m, 'w> {
             for i in 0..cfg.window {
                 tau_vector(i, self.timestep);
                 self.evaluate(i, observer)?;
-                for w in 0..w_len {
-                    let dt = crate::schedule::tau(i + 1, w as u32, cfg.window) - self.timestep[w];
+                // τ^{i+1} − τ^i is 1/W for the positions already moving (w ≤ i), else 0.
+                for w in 0..=(i as usize).min(w_len - 1) {
                     let v = &self.velocity[w * d..(w + 1) * d];
                     for (a, &vi) in self.window.row_mut(w).iter_mut().zip(v) {
                         *a += vi * dt;
@@ -179,7 +281,6 @@ impl<'m, 'w> Policy<'m, 'w> {
             self.window.push(fresh);
             tau_vector(cfg.window - 1, self.timestep);
             self.evaluate(cfg.window - 1, observer)?;
-            let dt = 1.0 / cfg.window as f32;
             for w in 0..w_len {
                 let v = &self.velocity[w * d..(w + 1) * d];
                 for (a, &vi) in self.window.row_mut(w).iter_mut().zip(v) {
@@ -187,9 +288,39 @@ impl<'m, 'w> Policy<'m, 'w> {
                 }
             }
         }
-        normalizer.unnormalize_action(self.window.view().row(0), action);
-        self.steps = self.steps.saturating_add(1);
-        Ok(())
+        Ok(0)
+    }
+
+    /// The chunked baseline: replan a whole chunk with `euler_steps` evaluations every
+    /// `execute` steps; returns the chunk row to execute now.
+    fn chunked_step(
+        &mut self,
+        observation: &[f32],
+        noise: &mut impl NoiseSource,
+        observer: &mut impl Observer,
+        execute: u32,
+        euler_steps: u32,
+    ) -> Result<usize, Error> {
+        let replan = self.steps == 0 || self.chunk_position >= execute;
+        if !replan {
+            self.record_observation(observation, false);
+            self.chunk_position += 1;
+            return Ok(self.chunk_position as usize - 1);
+        }
+        noise.fill(self.window.storage_mut())?;
+        self.record_observation(observation, self.steps == 0);
+        self.history.copy_ordered(self.global_cond);
+        let sampler = self.model.sampler();
+        let dt = 1.0 / euler_steps as f32;
+        for k in 0..euler_steps {
+            sampler.time_vector(k, self.timestep);
+            self.evaluate(k, observer)?;
+            for (a, &v) in self.window.storage_mut().iter_mut().zip(self.velocity.iter()) {
+                *a += v * dt;
+            }
+        }
+        self.chunk_position = 1;
+        Ok(0)
     }
 
     /// Normalises `observation` into the history as its newest row. Before the episode has
@@ -207,8 +338,8 @@ impl<'m, 'w> Policy<'m, 'w> {
         }
     }
 
-    fn evaluate(&mut self, schedule_index: u32, observer: &mut impl Observer) -> Result<(), Error> {
+    fn evaluate(&mut self, time_index: u32, observer: &mut impl Observer) -> Result<(), Error> {
         let (window, t, gc) = (self.window.view(), &*self.timestep, &*self.global_cond);
-        self.model.evaluate_observed(window, t, Some(schedule_index), gc, self.scratch, self.velocity, observer)
+        self.model.evaluate_observed(window, t, Some(time_index), gc, self.scratch, self.velocity, observer)
     }
 }

@@ -5,8 +5,9 @@ use std::path::Path;
 
 use serde_json::{Map, Value};
 use sfp_core::blob::DType;
+use sfp_core::blob::Precision;
 use sfp_core::tensor::{Element, Shape, TensorPath, TensorSource};
-use sfp_core::{Model, ModelConfig};
+use sfp_core::{Model, ModelConfig, SamplerKind};
 
 use crate::error::{read_file, ExportError, Result};
 use crate::tensors::{f32_values, parse_safetensors};
@@ -25,6 +26,8 @@ pub struct HostTensor {
 pub struct Bundle {
     /// Hyper-parameters from `config.json`.
     pub config: ModelConfig,
+    /// The sampler from `config.json`'s optional `sampler` field (`shifted` when absent).
+    pub sampler: SamplerKind,
     /// Policy tensors by state-dict name (`model.*` and the normaliser's scale/offset).
     pub tensors: BTreeMap<String, HostTensor>,
 }
@@ -54,6 +57,7 @@ impl Bundle {
     /// Builds a bundle from the two files' contents.
     pub fn from_parts(config_json: &str, safetensors_bytes: &[u8]) -> Result<Self> {
         let config = parse_config(config_json)?;
+        let sampler = parse_sampler(config_json, &config)?;
         let st = parse_safetensors("model.safetensors", safetensors_bytes)?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
@@ -68,14 +72,14 @@ impl Bundle {
             let values = f32_values(&name, &view)?;
             tensors.insert(name, HostTensor { shape, values });
         }
-        Ok(Self { config, tensors })
+        Ok(Self { config, sampler, tensors })
     }
 
     /// Builds the runtime model over this bundle's tensors, checking names and shapes exactly
     /// as the device checks a blob, and returns it with the tensors in architecture order.
     pub fn model(&self) -> Result<(Model<'_>, Vec<TakenTensor<'_>>)> {
         let mut source = BundleSource { bundle: self, taken: Vec::new() };
-        let model = Model::build(&self.config, &mut source)?;
+        let model = Model::build_with(&self.config, Precision::F32, self.sampler, &mut source)?;
         if let Some(name) = self
             .tensors
             .keys()
@@ -178,6 +182,28 @@ pub fn parse_config(text: &str) -> Result<ModelConfig> {
         uint(obj, "diffusion_step_embed_dim")?,
         time_embed_scale as f32,
     )?)
+}
+
+/// Reads the optional sampler fields of `config.json`: `"sampler": "shifted"` (the default)
+/// or `"chunked"` with `"execute"` and `"euler_steps"` (the chunked flow-matching baseline).
+pub fn parse_sampler(text: &str, config: &ModelConfig) -> Result<SamplerKind> {
+    let value: Value = serde_json::from_str(text).map_err(|e| ExportError::ConfigJson(e.to_string()))?;
+    let obj = value.as_object().ok_or_else(|| ExportError::ConfigJson("top level is not an object".into()))?;
+    let sampler = match obj.get("sampler") {
+        None => SamplerKind::Shifted,
+        Some(v) => match v.as_str() {
+            Some("shifted") => SamplerKind::Shifted,
+            Some("chunked") => {
+                SamplerKind::Chunked { execute: uint(obj, "execute")?, euler_steps: uint(obj, "euler_steps")? }
+            }
+            _ => {
+                let problem = format!("must be \"shifted\" or \"chunked\", got {v}");
+                return Err(ExportError::ConfigField { field: "sampler", problem });
+            }
+        },
+    };
+    sampler.validate(config.window)?;
+    Ok(sampler)
 }
 
 /// Writes SPEC §5 `config.json` for `config` (used by tools that synthesise bundles).

@@ -18,6 +18,8 @@ pub struct BlobSummary {
     pub precision: u8,
     /// The policy's configuration.
     pub config: ModelConfig,
+    /// The sampler.
+    pub sampler: sfp_core::SamplerKind,
     /// Parameters (all tensors, normaliser included).
     pub parameters: usize,
     /// Multiply-accumulates of one network evaluation (= one steady-state step).
@@ -64,7 +66,7 @@ impl BlobSummary {
         let model = Model::from_blob(bytes)?;
         let blob = Blob::parse(bytes)?;
         let mut recording = Recording { inner: blob.tensors(), taken: Vec::new(), scales: Vec::new() };
-        Model::build_with(blob.config(), model.precision(), &mut recording)?;
+        Model::build_with(blob.config(), model.precision(), model.sampler(), &mut recording)?;
         let bytes = |pred: &dyn Fn(&TensorPath) -> bool| -> usize {
             recording.taken.iter().filter(|(p, _, _)| pred(p)).map(|(_, s, d)| s.numel() * d.size()).sum()
         };
@@ -100,6 +102,7 @@ impl BlobSummary {
             version: sfp_core::blob::FORMAT_VERSION,
             precision: blob.header().precision,
             config: *blob.config(),
+            sampler: model.sampler(),
             parameters: recording
                 .taken
                 .iter()
@@ -127,6 +130,17 @@ impl fmt::Display for BlobSummary {
         writeln!(f, "action_dim        {}", c.action_dim)?;
         writeln!(f, "obs_dim           {} x {} steps", c.obs_dim, c.n_obs_steps)?;
         writeln!(f, "window            {}", c.window)?;
+        match self.sampler {
+            sfp_core::SamplerKind::Shifted => writeln!(
+                f,
+                "sampler           shifted (1 evaluation per action after a {}-evaluation warm-up)",
+                c.window
+            )?,
+            sfp_core::SamplerKind::Chunked { execute, euler_steps } => writeln!(
+                f,
+                "sampler           chunked ({euler_steps} evaluations per chunk, {execute} actions executed per chunk)"
+            )?,
+        }
         writeln!(f, "down_dims         {:?}", c.down_dims())?;
         writeln!(f, "kernel_size       {}", c.kernel_size)?;
         writeln!(f, "n_groups          {}", c.n_groups)?;

@@ -7,7 +7,6 @@ use std::collections::{BTreeMap, HashMap};
 use sfp_core::blob::{DType, Precision};
 use sfp_core::network::{Observer, Site};
 use sfp_core::quant::{fixed_point, MishTable};
-use sfp_core::schedule::tau_vector;
 use sfp_core::tensor::{Element, Param, ResPart, Shape, Stage, TensorPath, TensorSource};
 use sfp_core::{GaussianNoise, Model, ModelConfig, Policy};
 
@@ -310,7 +309,8 @@ impl Quantizer<'_> {
         let table: Vec<f32> = (0..MishTable::LEN).map(MishTable::entry).collect();
         self.put(TensorPath::MishTable, Shape::d1(MishTable::LEN as u32), &table);
         let time = std::mem::take(&mut self.time_features);
-        self.put(TensorPath::TimeTable, Shape::d2(cfg.window, cfg.diffusion_step_embed_dim), &time);
+        let rows = self.bundle.sampler.time_vectors(cfg.window);
+        self.put(TensorPath::TimeTable, Shape::d2(rows, cfg.diffusion_step_embed_dim), &time);
 
         let mut s = s_input;
         let mut k = 0u16;
@@ -361,7 +361,8 @@ impl Quantizer<'_> {
     }
 }
 
-/// `Mish(time_encoder(τ^i))` for every schedule vector, `[W, dsed]`, from the f32 model.
+/// `Mish(time_encoder(t))` for every time vector the sampler uses (`τ^i` for the shifted
+/// sampler), `[rows, dsed]`, from the f32 model.
 fn schedule_time_features(model: &Model<'_>) -> Result<Vec<f32>> {
     let cfg = model.config();
     let sfp_core::model::Backbone::F32(net) = model.backbone() else {
@@ -372,8 +373,9 @@ fn schedule_time_features(model: &Model<'_>) -> Result<Vec<f32>> {
     let (mut embedding, mut hidden, mut cond) = (vec![0.0; w * dsed], vec![0.0; 4 * dsed], vec![0.0; dsed + hc]);
     let zeros = vec![0.0; hc];
     let mut out = Vec::with_capacity(w * dsed);
-    for i in 0..w as u32 {
-        tau_vector(i, &mut t);
+    let sampler = model.sampler();
+    for i in 0..sampler.time_vectors(cfg.window) {
+        sampler.time_vector(i, &mut t);
         net.condition(&t, &zeros, &mut embedding, &mut hidden, &mut cond);
         out.extend_from_slice(&cond[..dsed]);
     }
@@ -398,7 +400,7 @@ pub fn quantize_bundle(bundle: &Bundle, calib: &Calibration, precision: Precisio
     q.run()?;
     let config: ModelConfig = bundle.config;
     let mut source = MapSource { map: &q.out, order: Vec::new() };
-    let qmodel = Model::build_with(&config, precision, &mut source)?;
+    let qmodel = Model::build_with(&config, precision, bundle.sampler, &mut source)?;
     let arena_words = qmodel.arena_len() as u32;
     debug_assert_eq!(source.order.len(), q.out.len(), "every prepared tensor is used");
     let entries: Vec<BlobTensor<'_>> = source
@@ -409,7 +411,7 @@ pub fn quantize_bundle(bundle: &Bundle, calib: &Calibration, precision: Precisio
             BlobTensor { dtype: t.dtype, shape: t.shape, bytes: t.bytes() }
         })
         .collect();
-    let blob = write_blob(precision, &config, arena_words, &entries)?;
+    let blob = write_blob(precision, bundle.sampler, &config, arena_words, &entries)?;
     Model::from_blob(crate::AlignedBytes::new(&blob).as_bytes())?;
     Ok(blob)
 }

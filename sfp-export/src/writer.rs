@@ -2,7 +2,7 @@
 
 use sfp_core::blob::{BlobHeader, DType, Precision, TensorEntry, CRC, DATA_ALIGN, FORMAT_VERSION, MAGIC, PREFIX_LEN};
 use sfp_core::tensor::Shape;
-use sfp_core::{ArenaPlan, Model, ModelConfig};
+use sfp_core::{ArenaPlan, Model, ModelConfig, SamplerKind};
 
 use crate::bundle::{Bundle, TakenTensor};
 use crate::error::{ExportError, Result};
@@ -21,13 +21,22 @@ pub struct BlobTensor<'a> {
 /// Serialises a blob: fixed prefix, postcard header and tensor table, aligned data, CRC.
 pub fn write_blob(
     precision: Precision,
+    sampler: SamplerKind,
     config: &ModelConfig,
     arena_words: u32,
     tensors: &[BlobTensor<'_>],
 ) -> Result<Vec<u8>> {
     let encode_err = |e: postcard::Error| ExportError::IoFile(format!("blob header encoding failed: {e}"));
-    let header =
-        BlobHeader { precision: precision as u8, config: *config, arena_words, tensor_count: tensors.len() as u32 };
+    let (sampler, execute, euler_steps) = sampler.to_code();
+    let header = BlobHeader {
+        precision: precision as u8,
+        sampler,
+        execute,
+        euler_steps,
+        config: *config,
+        arena_words,
+        tensor_count: tensors.len() as u32,
+    };
     let mut table = postcard::to_allocvec(&header).map_err(encode_err)?;
     let mut offset = 0usize;
     for t in tensors {
@@ -64,18 +73,18 @@ pub fn write_blob(
 }
 
 /// Serialises an f32 blob of `config` with `tensors` in architecture order.
-pub fn write_f32_blob(config: &ModelConfig, tensors: &[TakenTensor<'_>]) -> Result<Vec<u8>> {
+pub fn write_f32_blob(config: &ModelConfig, sampler: SamplerKind, tensors: &[TakenTensor<'_>]) -> Result<Vec<u8>> {
     let entries: Vec<BlobTensor<'_>> = tensors
         .iter()
         .map(|t| BlobTensor { dtype: DType::F32, shape: t.shape, bytes: bytemuck::cast_slice(t.values) })
         .collect();
-    write_blob(Precision::F32, config, ArenaPlan::new(config).total() as u32, &entries)
+    write_blob(Precision::F32, sampler, config, ArenaPlan::new(config).total() as u32, &entries)
 }
 
 /// Converts a bundle to an f32 blob and proves it loads (the device's own checks, run here).
 pub fn convert_f32(bundle: &Bundle) -> Result<Vec<u8>> {
     let (_, tensors) = bundle.model()?;
-    let blob = write_f32_blob(&bundle.config, &tensors)?;
+    let blob = write_f32_blob(&bundle.config, bundle.sampler, &tensors)?;
     let aligned = AlignedBytes::new(&blob);
     Model::from_blob(aligned.as_bytes())?;
     Ok(blob)

@@ -77,8 +77,9 @@ pub struct QNetwork<'a, A: Activation> {
     /// `[1/s_input, 1/s_final_block]`.
     io: &'a [f32],
     mish: MishTable<'a>,
-    /// `Mish(time feature)` per schedule vector, `[W, dsed]`.
+    /// `Mish(time feature)` per time vector of the sampler, `[rows, dsed]`.
     time: &'a [f32],
+    time_rows: u32,
     down: Vec<QDown<'a>, MAX_LEVELS>,
     mid: [QResBlock<'a>; 2],
     up: Vec<QUp<'a>, MAX_LEVELS>,
@@ -215,8 +216,9 @@ fn take_res_block<'a>(
 
 impl<'a, A: Activation> QNetwork<'a, A> {
     /// Takes every quantised tensor from `source` in architecture order, checking shapes,
-    /// element types and the range of every quantisation parameter.
-    pub fn build(config: &ModelConfig, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
+    /// element types and the range of every quantisation parameter. `time_rows` is the number
+    /// of time vectors the sampler uses (the time table's rows).
+    pub fn build(config: &ModelConfig, time_rows: u32, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
         config.validate()?;
         let n = config.levels as usize;
         let io = source.take::<f32>(TensorPath::QuantIo, Shape::d1(2))?;
@@ -276,6 +278,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             io,
             mish,
             time,
+            time_rows,
             down,
             mid,
             up,
@@ -319,8 +322,9 @@ impl<'a, A: Activation> QNetwork<'a, A> {
         total + conv(&self.final_conv.shape, len) + conv(&self.out_conv.shape, len)
     }
 
-    /// One evaluation at schedule vector `τ^i` (`schedule_index` = i < W). Arguments as in
-    /// [`crate::network::Network::forward`]; the time vector is implied by the index.
+    /// One evaluation at the sampler's time vector `schedule_index` (`τ^i` for the shifted
+    /// sampler). Arguments as in [`crate::network::Network::forward`]; the time vector is
+    /// implied by the index.
     pub fn forward(
         &self,
         sample: RingView<'_>,
@@ -350,7 +354,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             let found = (sample.len() * sample.dim()) as u32;
             return Err(Error::BufferLength { buffer: Buffer::Sample, expected: cfg.window_len() as u32, found });
         }
-        if schedule_index >= cfg.window {
+        if schedule_index >= self.time_rows {
             return Err(Error::UnscheduledTime);
         }
         let hc = cfg.global_cond_dim() as usize;
