@@ -112,7 +112,7 @@ pub struct ScratchPlan {
 }
 
 /// Calls `f(shape, input length, transposed)` for every convolution of the architecture.
-fn for_each_conv(config: &ModelConfig, mut f: impl FnMut(&Conv1dShape, usize, bool)) {
+pub(crate) fn for_each_conv(config: &ModelConfig, mut f: impl FnMut(&Conv1dShape, usize, bool)) {
     let n = config.levels as usize;
     let k = config.kernel_size as usize;
     let block = |cin: usize, cout: usize, len: usize, f: &mut dyn FnMut(&Conv1dShape, usize, bool)| {

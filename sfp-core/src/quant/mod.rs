@@ -22,9 +22,11 @@
 //!   default policy, more than the weights it replaces for narrow networks, so the issue's
 //!   flash budget could not hold); keeping it in the int8 Linear costs about 2 % more MACs.
 
+mod fast;
 mod kernels;
 mod network;
 
+pub use fast::{conv1d_acc_fast, conv1d_fast_scratch_len, dot_acc_fast};
 pub use kernels::{acc_to_f32, conv1d_acc, conv_transpose1d_acc, dot_acc, MishTable};
 pub use network::{QNetwork, QScratchPlan};
 

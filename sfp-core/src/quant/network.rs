@@ -6,7 +6,8 @@ use core::marker::PhantomData;
 
 use heapless::Vec;
 
-use super::kernels::{acc_to_f32, conv1d_acc, conv_transpose1d_acc, dot_acc, MishTable};
+use super::fast::{conv1d_acc_fast, conv1d_fast_scratch_len, dot_acc_fast};
+use super::kernels::{acc_to_f32, conv_transpose1d_acc, MishTable};
 use super::{quantize, requantize, Activation, MAX_MULTIPLIER, MAX_SHIFT};
 use crate::config::{ModelConfig, FINAL_GROUPS, MAX_LEVELS};
 use crate::error::Buffer;
@@ -102,13 +103,24 @@ pub struct QScratchPlan {
     pub cond: usize,
     /// `2·max channels` (one block's FiLM).
     pub film: usize,
+    /// Elements of the fast convolution's column buffer.
+    pub columns: usize,
 }
 
 impl QScratchPlan {
     /// The plan for `config` with `element_bytes`-wide activations.
     pub fn new(config: &ModelConfig, element_bytes: usize) -> Self {
         let f = ScratchPlan::new(config);
-        Self { activation: f.activation, skips: f.skips, element_bytes, cond: config.cond_dim() as usize, film: f.film }
+        let mut columns = 0;
+        crate::network::for_each_conv(config, |s, _, _| columns = columns.max(conv1d_fast_scratch_len(s)));
+        Self {
+            activation: f.activation,
+            skips: f.skips,
+            element_bytes,
+            cond: config.cond_dim() as usize,
+            film: f.film,
+            columns,
+        }
     }
 
     fn words(&self, elements: usize) -> usize {
@@ -123,6 +135,7 @@ impl QScratchPlan {
             + self.cond
             + self.cond.div_ceil(2)
             + self.film
+            + self.words(self.columns)
     }
 }
 
@@ -379,7 +392,8 @@ impl<'a, A: Activation> QNetwork<'a, A> {
         let (e2, rest) = rest.split_at_mut(plan.activation);
         let (cond, rest) = rest.split_at_mut(plan.cond);
         let (cond_q, rest) = rest.split_at_mut(plan.cond.div_ceil(2));
-        let film = &mut rest[..plan.film];
+        let (film, rest) = rest.split_at_mut(plan.film);
+        let cols: &mut [A] = &mut ints(&mut rest[..plan.words(plan.columns)])[..plan.columns];
         let (mut x, h, mut y) = (ints::<A>(a), ints::<A>(b), ints::<A>(c));
         let skips: &mut [A] = ints(skips);
         let cond_q: &mut [i16] = &mut bytemuck::cast_slice_mut(cond_q)[..plan.cond];
@@ -415,7 +429,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
         let mut skip_end = 0;
         for (l, level) in self.down.iter().enumerate() {
             for blk in &level.blocks {
-                ctx.res_block(blk, &x[..channels * len], len, e1, e2, film, h, y);
+                ctx.res_block(blk, &x[..channels * len], len, (e1, e2, film, cols), h, y);
                 observe_block(observer, k, blk, len, h, y);
                 k += 1;
                 core::mem::swap(&mut x, &mut y);
@@ -428,13 +442,13 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             skip_ends[l] = skip_end;
             if let Some(ds) = &level.downsample {
                 let out_len = ds.shape.conv_out_len(len);
-                conv_requant(ds, &x[..channels * len], len, &mut y[..channels * out_len], false);
+                conv_requant(ds, &x[..channels * len], len, &mut y[..channels * out_len], false, cols);
                 core::mem::swap(&mut x, &mut y);
                 len = out_len;
             }
         }
         for blk in &self.mid {
-            ctx.res_block(blk, &x[..channels * len], len, e1, e2, film, h, y);
+            ctx.res_block(blk, &x[..channels * len], len, (e1, e2, film, cols), h, y);
             observe_block(observer, k, blk, len, h, y);
             k += 1;
             core::mem::swap(&mut x, &mut y);
@@ -452,7 +466,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             }
             channels += skip.len() / len;
             for blk in &level.blocks {
-                ctx.res_block(blk, &x[..channels * len], len, e1, e2, film, h, y);
+                ctx.res_block(blk, &x[..channels * len], len, (e1, e2, film, cols), h, y);
                 observe_block(observer, k, blk, len, h, y);
                 k += 1;
                 core::mem::swap(&mut x, &mut y);
@@ -460,12 +474,12 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             }
             let us = &level.upsample;
             let out_len = us.shape.transpose_out_len(len);
-            conv_requant(us, &x[..channels * len], len, &mut y[..channels * out_len], true);
+            conv_requant(us, &x[..channels * len], len, &mut y[..channels * out_len], true, cols);
             core::mem::swap(&mut x, &mut y);
             len = out_len;
         }
         let e = &mut e1[..channels * len];
-        conv_f32(&self.final_conv, &x[..channels * len], len, e);
+        conv_f32(&self.final_conv, &x[..channels * len], len, e, cols);
         ops::group_norm_in_place(e, channels, self.final_norm.groups, self.final_norm.gamma, self.final_norm.beta);
         let inv_final = self.io[1];
         for (q, &v) in y.iter_mut().zip(e.iter()) {
@@ -473,7 +487,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
         }
         observer.observe_quantized(Site::FinalBlock, &y[..channels * len], 1.0 / inv_final);
         let out = &mut e2[..d * len];
-        conv_f32(&self.out_conv, &y[..channels * len], len, out);
+        conv_f32(&self.out_conv, &y[..channels * len], len, out, cols);
         for (w, row) in velocity.chunks_exact_mut(d).enumerate() {
             for (ch, v) in row.iter_mut().enumerate() {
                 *v = out[ch * len + w];
@@ -510,16 +524,14 @@ struct Ctx<'t, 'a> {
 }
 
 impl Ctx<'_, '_> {
-    /// One residual block from `x` into `out` (`h` is integer scratch; `e1`, `e2` f32).
-    #[allow(clippy::too_many_arguments)]
+    /// One residual block from `x` into `out`: `h` is integer scratch; `e1`, `e2`, `film`
+    /// f32 scratch; `cols` the fast convolution's column buffer.
     fn res_block<A: Activation>(
         &self,
         blk: &QResBlock<'_>,
         x: &[A],
         len: usize,
-        e1: &mut [f32],
-        e2: &mut [f32],
-        film: &mut [f32],
+        (e1, e2, film, cols): (&mut [f32], &mut [f32], &mut [f32], &mut [A]),
         h: &mut [A],
         out: &mut [A],
     ) {
@@ -528,12 +540,12 @@ impl Ctx<'_, '_> {
         let (e1, e2, h, out) = (&mut e1[..n], &mut e2[..n], &mut h[..n], &mut out[..n]);
         let [inv_film, in_scale, inv_out] = [blk.scales[0], blk.scales[1], blk.scales[2]];
 
-        conv_f32(&blk.conv1, x, len, e1);
+        conv_f32(&blk.conv1, x, len, e1, cols);
         ops::group_norm_in_place(e1, cout, blk.norm1.groups, blk.norm1.gamma, blk.norm1.beta);
         let film = &mut film[..2 * cout];
         let n_cond = self.cond_q.len();
         for (o, f) in film.iter_mut().enumerate() {
-            let acc = dot_acc(&blk.film.weight[o * n_cond..(o + 1) * n_cond], self.cond_q);
+            let acc = dot_acc_fast(&blk.film.weight[o * n_cond..(o + 1) * n_cond], self.cond_q);
             *f = acc_to_f32(acc) * blk.film.dequant[o] * self.cond_scale + blk.film.bias[o];
         }
         let (scale, bias) = film.split_at(cout);
@@ -543,14 +555,14 @@ impl Ctx<'_, '_> {
             }
         }
         match &blk.residual {
-            Some(r) => conv_f32(r, x, len, e2),
+            Some(r) => conv_f32(r, x, len, e2, cols),
             None => {
                 for (e, v) in e2.iter_mut().zip(x) {
                     *e = v.widen() as f32 * in_scale;
                 }
             }
         }
-        conv_f32(&blk.conv2, h, len, e1);
+        conv_f32(&blk.conv2, h, len, e1, cols);
         ops::group_norm_in_place(e1, cout, blk.norm2.groups, blk.norm2.gamma, blk.norm2.beta);
         for ((q, &v), &r) in out.iter_mut().zip(e1.iter()).zip(e2.iter()) {
             *q = quantize(self.mish.eval(v) + r, inv_out);
@@ -559,15 +571,22 @@ impl Ctx<'_, '_> {
 }
 
 /// Integer convolution with the f32 epilogue, into `out` `[cout, out_len]`.
-fn conv_f32<A: Activation>(conv: &QConvF<'_>, x: &[A], len: usize, out: &mut [f32]) {
+fn conv_f32<A: Activation>(conv: &QConvF<'_>, x: &[A], len: usize, out: &mut [f32], cols: &mut [A]) {
     let out_len = conv.shape.conv_out_len(len);
-    conv1d_acc(&conv.shape, x, len, conv.weight, |o, p, acc| {
+    conv1d_acc_fast(&conv.shape, x, len, conv.weight, cols, |o, p, acc| {
         out[o * out_len + p] = acc_to_f32(acc) * conv.dequant[o] + conv.bias[o];
     });
 }
 
 /// Integer (transposed) convolution with fixed-point requantisation, into `out`.
-fn conv_requant<A: Activation>(conv: &QConvQ<'_>, x: &[A], len: usize, out: &mut [A], transposed: bool) {
+fn conv_requant<A: Activation>(
+    conv: &QConvQ<'_>,
+    x: &[A],
+    len: usize,
+    out: &mut [A],
+    transposed: bool,
+    cols: &mut [A],
+) {
     let emit = |o: usize, p: usize, out_len: usize, acc: i64, out: &mut [A]| {
         let (m, s) = (conv.requant[2 * o], conv.requant[2 * o + 1]);
         out[o * out_len + p] = A::saturate(requantize(acc + conv.bias[o] as i64, m, s));
@@ -577,6 +596,6 @@ fn conv_requant<A: Activation>(conv: &QConvQ<'_>, x: &[A], len: usize, out: &mut
         conv_transpose1d_acc(&conv.shape, x, len, conv.weight, |o, p, acc| emit(o, p, out_len, acc, out));
     } else {
         let out_len = conv.shape.conv_out_len(len);
-        conv1d_acc(&conv.shape, x, len, conv.weight, |o, p, acc| emit(o, p, out_len, acc, out));
+        conv1d_acc_fast(&conv.shape, x, len, conv.weight, cols, |o, p, acc| emit(o, p, out_len, acc, out));
     }
 }

@@ -1,0 +1,163 @@
+//! Faster integer kernels, bit-exact to the scalar references in `kernels.rs`.
+//!
+//! Integer sums do not depend on their order, so these only have to avoid overflow to be
+//! exact: they accumulate in `i32` over runs short enough that `127 · A::MAX · run < 2^31`,
+//! then widen to `i64`. The convolution unrolls the input into columns of four output
+//! positions (`cols[t·4 + q]`, `t = i·k + j`), so one int8 weight load feeds four
+//! multiply-accumulates and the inner loop has no bounds logic.
+
+use super::Activation;
+use crate::ops::Conv1dShape;
+
+/// Output positions computed together.
+const TILE: usize = 4;
+
+/// Longest run of products that cannot overflow an `i32` accumulator.
+fn safe_run<A: Activation>() -> usize {
+    (i32::MAX as usize) / (127 * A::MAX as usize)
+}
+
+/// Scratch elements [`conv1d_acc_fast`] needs for `s`.
+pub fn conv1d_fast_scratch_len(s: &Conv1dShape) -> usize {
+    s.cin * s.kernel * TILE
+}
+
+/// [`super::conv1d_acc`], faster; `cols` needs [`conv1d_fast_scratch_len`] elements.
+pub fn conv1d_acc_fast<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    cols: &mut [A],
+    mut emit: impl FnMut(usize, usize, i64),
+) {
+    let out_len = s.conv_out_len(len);
+    let taps = s.cin * s.kernel;
+    let cols = &mut cols[..taps * TILE];
+    let run = safe_run::<A>().max(1);
+    let mut p0 = 0;
+    while p0 < out_len {
+        let tile = TILE.min(out_len - p0);
+        // Unroll the input for positions p0 .. p0 + tile (zero padding and tail included).
+        for (t, col) in cols.chunks_exact_mut(TILE).enumerate() {
+            let (i, j) = (t / s.kernel, t % s.kernel);
+            for (q, c) in col.iter_mut().enumerate() {
+                let pos = (p0 + q) * s.stride + j;
+                *c = if q < tile && pos >= s.padding && pos - s.padding < len {
+                    x[i * len + pos - s.padding]
+                } else {
+                    A::default()
+                };
+            }
+        }
+        for (o, w_o) in weight.chunks_exact(taps).enumerate().take(s.cout) {
+            let mut total = [0i64; TILE];
+            for (w_run, c_run) in w_o.chunks(run).zip(cols.chunks(run * TILE)) {
+                let mut acc = [0i32; TILE];
+                for (&w, c) in w_run.iter().zip(c_run.chunks_exact(TILE)) {
+                    let w = w as i32;
+                    acc[0] += w * c[0].widen();
+                    acc[1] += w * c[1].widen();
+                    acc[2] += w * c[2].widen();
+                    acc[3] += w * c[3].widen();
+                }
+                for (t, a) in total.iter_mut().zip(acc) {
+                    *t += a as i64;
+                }
+            }
+            for (q, &acc) in total.iter().enumerate().take(tile) {
+                emit(o, p0 + q, acc);
+            }
+        }
+        p0 += TILE;
+    }
+}
+
+/// [`super::dot_acc`], faster (i32 runs).
+pub fn dot_acc_fast(weight: &[i8], x: &[i16]) -> i64 {
+    let run = safe_run::<i16>().max(1);
+    weight
+        .chunks(run)
+        .zip(x.chunks(run))
+        .map(|(w, v)| w.iter().zip(v).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>() as i64)
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::kernels::{conv1d_acc, dot_acc};
+    use super::*;
+
+    struct Lcg(u32);
+    impl Lcg {
+        fn next(&mut self) -> u32 {
+            self.0 = self.0.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            self.0 >> 8
+        }
+        fn below(&mut self, n: usize) -> usize {
+            self.next() as usize % n
+        }
+    }
+
+    fn check<A: Activation>(rng: &mut Lcg, extreme: bool) {
+        let kernel = [1, 3, 5, 7][rng.below(4)];
+        let stride = 1 + rng.below(2);
+        let padding = rng.below(kernel / 2 + 1);
+        let (cin, cout) = (1 + rng.below(48), 1 + rng.below(12));
+        let len = (kernel.saturating_sub(2 * padding)).max(1) + rng.below(17);
+        let s = Conv1dShape { cin, cout, kernel, stride, padding };
+        let mut x = [A::default(); 48 * 24];
+        let mut w = [0i8; 12 * 48 * 7];
+        for v in x[..cin * len].iter_mut() {
+            let r = if extreme { A::MAX as i64 * if rng.below(2) == 0 { 1 } else { -1 } } else { rng.next() as i64 };
+            *v = A::saturate(r % (A::MAX as i64 + 1) * if rng.below(2) == 0 { 1 } else { -1 });
+        }
+        for v in w[..cout * cin * kernel].iter_mut() {
+            *v = if extreme { 127 } else { (rng.below(255) as i32 - 127) as i8 };
+        }
+        let out_len = s.conv_out_len(len);
+        let mut reference = [0i64; 12 * 24];
+        conv1d_acc(&s, &x[..cin * len], len, &w[..cout * cin * kernel], |o, p, acc| reference[o * out_len + p] = acc);
+        let mut cols = [A::default(); 48 * 7 * TILE];
+        let mut seen = 0;
+        conv1d_acc_fast(&s, &x[..cin * len], len, &w[..cout * cin * kernel], &mut cols, |o, p, acc| {
+            assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
+            seen += 1;
+        });
+        assert_eq!(seen, cout * out_len);
+    }
+
+    #[test]
+    fn conv_is_bit_exact_to_the_reference_over_random_shapes() {
+        let mut rng = Lcg(12345);
+        for _ in 0..3000 {
+            check::<i16>(&mut rng, false);
+            check::<i8>(&mut rng, false);
+        }
+    }
+
+    #[test]
+    fn conv_is_exact_at_the_extremes_where_i32_would_overflow_without_runs() {
+        let mut rng = Lcg(99);
+        for _ in 0..200 {
+            check::<i16>(&mut rng, true);
+        }
+    }
+
+    #[test]
+    fn dot_is_bit_exact_including_long_extreme_vectors() {
+        let mut rng = Lcg(5);
+        let mut w = [0i8; 1500];
+        let mut x = [0i16; 1500];
+        for n in [0, 1, 7, 515, 516, 517, 1500] {
+            for (a, b) in w[..n].iter_mut().zip(x[..n].iter_mut()) {
+                *a = (rng.below(255) as i32 - 127) as i8;
+                *b = (rng.next() % 65535) as i32 as i16;
+            }
+            assert_eq!(dot_acc_fast(&w[..n], &x[..n]), dot_acc(&w[..n], &x[..n]));
+            w[..n].fill(127);
+            x[..n].fill(i16::MAX);
+            assert_eq!(dot_acc_fast(&w[..n], &x[..n]), dot_acc(&w[..n], &x[..n]));
+        }
+    }
+}
