@@ -1,7 +1,8 @@
 //! The SPEC §4 network (`ConditionalUnet1D` with FiLM scale+bias and a vector time encoder),
 //! built over borrowed weights and evaluated in caller-owned scratch memory.
 
-use heapless::Vec;
+// A fixed-capacity vector: the levels live inline, nothing is allocated.
+use heapless::Vec as Levels;
 
 use crate::config::{ModelConfig, FINAL_GROUPS, MAX_LEVELS};
 use crate::error::Buffer;
@@ -84,9 +85,9 @@ pub struct Network<'a> {
     config: ModelConfig,
     time_in: Dense<'a>,
     time_out: Dense<'a>,
-    down: Vec<DownLevel<'a>, MAX_LEVELS>,
+    down: Levels<DownLevel<'a>, MAX_LEVELS>,
     mid: [ResBlock<'a>; 2],
-    up: Vec<UpLevel<'a>, MAX_LEVELS>,
+    up: Levels<UpLevel<'a>, MAX_LEVELS>,
     final_conv: Conv<'a>,
     final_norm: Norm<'a>,
     out_conv: Conv<'a>,
@@ -310,7 +311,7 @@ impl<'a> Network<'a> {
         let time_in = take_dense(source, |p| TensorPath::TimeEncoder(1, p), config.window * dsed, 4 * dsed)?;
         let time_out = take_dense(source, |p| TensorPath::TimeEncoder(3, p), 4 * dsed, dsed)?;
 
-        let mut down = Vec::new();
+        let mut down = Levels::new();
         for l in 0..n {
             let (cin, cout) = (config.dim(l), config.dim(l + 1));
             let level = l as u8;
@@ -335,7 +336,7 @@ impl<'a> Network<'a> {
             take_res_block(source, config, (Stage::Mid, 0, 1), c, c)?,
         ];
 
-        let mut up = Vec::new();
+        let mut up = Levels::new();
         for u in 0..n - 1 {
             let (cin, cout) = (2 * config.dim(n - u), config.dim(n - u - 1));
             let level = u as u8;

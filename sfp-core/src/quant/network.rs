@@ -4,7 +4,8 @@
 
 use core::marker::PhantomData;
 
-use heapless::Vec;
+// A fixed-capacity vector: the levels live inline, nothing is allocated.
+use heapless::Vec as Levels;
 
 use super::fast::{conv1d_acc_fast, conv1d_fast_scratch_len, dot_acc_fast};
 use super::kernels::{acc_to_f32, conv_transpose1d_acc, MishTable};
@@ -81,9 +82,9 @@ pub struct QNetwork<'a, A: Activation> {
     /// `Mish(time feature)` per time vector of the sampler, `[rows, dsed]`.
     time: &'a [f32],
     time_rows: u32,
-    down: Vec<QDown<'a>, MAX_LEVELS>,
+    down: Levels<QDown<'a>, MAX_LEVELS>,
     mid: [QResBlock<'a>; 2],
-    up: Vec<QUp<'a>, MAX_LEVELS>,
+    up: Levels<QUp<'a>, MAX_LEVELS>,
     final_conv: QConvF<'a>,
     final_norm: Norm<'a>,
     out_conv: QConvF<'a>,
@@ -241,7 +242,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             source.take::<f32>(TensorPath::TimeTable, Shape::d2(config.window, config.diffusion_step_embed_dim))?;
         check_finite(TensorPath::TimeTable, time)?;
 
-        let mut down = Vec::new();
+        let mut down = Levels::new();
         for l in 0..n {
             let (cin, cout) = (config.dim(l), config.dim(l + 1));
             let level = l as u8;
@@ -264,7 +265,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             take_res_block(source, config, (Stage::Mid, 0, 0), c, c)?,
             take_res_block(source, config, (Stage::Mid, 0, 1), c, c)?,
         ];
-        let mut up = Vec::new();
+        let mut up = Levels::new();
         for u in 0..n - 1 {
             let (cin, cout) = (2 * config.dim(n - u), config.dim(n - u - 1));
             let level = u as u8;
