@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# CI: golden runs of the firmware in QEMU. Converts fixtures with sfp-export, runs
+# run-golden on each, then the link robustness check; fails on any mismatch with the host
+# library or any error.
+# Reports and outputs go to $SFP_FIRMWARE_CI_OUT (default target/firmware-sim-ci).
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+root="$(dirname "$here")"
+out="${SFP_FIRMWARE_CI_OUT:-$root/target/firmware-sim-ci}"
+mkdir -p "$out"
+
+# "run name|fixture directory under tests/fixtures|extra sfp-export convert arguments".
+# f32 blobs must match the host library to 1e-5 relative, quantised ones bit for bit.
+fixtures="$root/tests/fixtures"
+runs=(
+    "default-f32|default|"
+    "small_w8_k5-f32|small_w8_k5|"
+    "default-int8x16|default|--quantize int8 --calib $fixtures/default/calib.safetensors"
+)
+
+(cd "$root" && cargo build --release --quiet -p sfp-export)
+export_bin="${CARGO_TARGET_DIR:-$root/target}/release/sfp-export"
+case "$export_bin" in /*) ;; *) export_bin="$root/$export_bin" ;; esac
+
+failed=0
+passed=0
+for run in "${runs[@]}"; do
+    IFS='|' read -r name fixture args <<<"$run"
+    echo "=== firmware golden run: $name" >&2
+    # shellcheck disable=SC2086 # $args is a list of words
+    "$export_bin" convert "$fixtures/$fixture" $args -o "$out/$name.sfp" >&2
+    if "$here/run-golden" "$out/$name.sfp" --io "$fixtures/$fixture/io.safetensors" \
+        -o "$out/$name.action.safetensors" --report "$out/$name.report.json" >/dev/null; then
+        passed=$((passed + 1))
+        grep -E '^  "(instructions_per_warmup|instructions_per_step|instructions_per_mac|max_abs_diff_vs_host|stack_bytes|flash_bytes|ram_bytes|ram_bytes_with_stack)"' \
+            "$out/$name.report.json" | sed 's/^ */  /' >&2
+    else
+        echo "FAILED: $name (see $out/$name.report.json if it was written)" >&2
+        failed=$((failed + 1))
+    fi
+done
+# The link contract on the real firmware: bad frames get Error replies, the device keeps
+# serving, and a corrupted blob is reported to every request.
+echo "=== firmware link check (QEMU)" >&2
+harness="${CARGO_TARGET_DIR:-$root/target}/release/sfp-harness"
+case "$harness" in /*) ;; *) harness="$root/$harness" ;; esac
+if "$harness" link-check "$out/small_w8_k5-f32.sfp" --device qemu \
+    --firmware "$here/target/thumbv7em-none-eabihf/release/sfp-firmware-sim" >&2; then
+    passed=$((passed + 1))
+else
+    echo "FAILED: link check" >&2
+    failed=$((failed + 1))
+fi
+echo "firmware-sim: $passed passed, $failed failed"
+[ "$failed" -eq 0 ]

@@ -1,0 +1,18 @@
+//! How the shared device loop measures this MCU.
+
+use sfp_link::{Platform, StackUse};
+
+use crate::{clock, stack};
+
+/// The emulated (or real) Cortex-M4: SysTick instruction counts and the painted stack.
+pub struct Mcu;
+
+impl Platform for Mcu {
+    fn instructions(&mut self) -> u64 {
+        clock::instructions()
+    }
+
+    fn stack(&mut self) -> StackUse {
+        stack::usage()
+    }
+}

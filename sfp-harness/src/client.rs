@@ -1,0 +1,136 @@
+//! The host end of the link: typed requests over any [`Transport`].
+
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use sfp_link::frame::{decode, write_frame, EncodeBuffer, FrameDecoder, CRC_LEN};
+use sfp_link::protocol::{
+    BlobInfo, DeviceStats, ErrorCode, ModelFault, Request, Response, MAX_NOISE_VALUES, MAX_PAYLOAD,
+};
+
+use crate::transport::Transport;
+
+/// One control step as the device answered it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    /// The raw action.
+    pub action: Vec<f32>,
+    /// Network evaluations the step ran (`W` for the warm-up).
+    pub evaluations: u32,
+    /// Instructions the device measured for the step (0 where it measures nothing).
+    pub instructions: u64,
+}
+
+/// Sends requests and waits for their replies, one at a time.
+pub struct Client<T> {
+    transport: T,
+    rx: FrameDecoder,
+    scratch: EncodeBuffer,
+    timeout: Duration,
+}
+
+/// A readable description of an error reply.
+pub fn describe(code: ErrorCode, detail: u32) -> String {
+    match code {
+        ErrorCode::NoModel => match ModelFault::from_code(detail) {
+            Some(fault) => format!("the device has no usable model: {fault:?}"),
+            None => format!("the device has no usable model (fault {detail})"),
+        },
+        ErrorCode::OutOfOrder => format!("observation out of order: the device expected k = {detail}"),
+        ErrorCode::ObservationLength => format!("observation length wrong: the device expects {detail} values"),
+        code => format!("device error {code:?} (detail {detail})"),
+    }
+}
+
+impl<T: Transport> Client<T> {
+    /// A client over `transport`; each reply must come within `timeout`.
+    ///
+    /// Sends one `0x00` first, so whatever partial frame the device may hold (a host that
+    /// died mid-frame, line noise at power-up) is ended and cannot spoil the first request.
+    pub fn new(mut transport: T, timeout: Duration) -> Result<Self> {
+        transport.send(&[0])?;
+        Ok(Self { transport, rx: FrameDecoder::new(), scratch: [0; MAX_PAYLOAD + CRC_LEN], timeout })
+    }
+
+    /// The transport.
+    pub fn transport(&mut self) -> &mut T {
+        &mut self.transport
+    }
+
+    /// Sends `request` and returns the device's reply, whatever it is.
+    pub fn request(&mut self, request: &Request) -> Result<Response> {
+        let mut bytes = Vec::with_capacity(64);
+        write_frame(request, &mut self.scratch, |b| bytes.push(b)).map_err(|e| anyhow!("cannot encode: {e:?}"))?;
+        self.send_raw(&bytes, name(request))
+    }
+
+    /// Sends arbitrary bytes (which should end in a delimiter) and returns the one reply.
+    pub fn send_raw(&mut self, bytes: &[u8], what: &str) -> Result<Response> {
+        self.transport.send(bytes)?;
+        let deadline = Instant::now() + self.timeout;
+        loop {
+            let byte = self.transport.recv(deadline).with_context(|| format!("waiting for the reply to {what}"))?;
+            if let Some(frame) = self.rx.push(byte) {
+                let payload = frame.map_err(|e| anyhow!("corrupted reply frame: {e:?}"))?;
+                return decode::<Response>(payload).map_err(|e| anyhow!("undecodable reply: {e:?}"));
+            }
+        }
+    }
+
+    /// Starts an episode; returns what the device says about its model.
+    pub fn reset(&mut self, seed: u64) -> Result<BlobInfo> {
+        match self.request(&Request::Reset { seed })? {
+            Response::Ready(info) => Ok(info),
+            other => bail!("reset: {}", unexpected(other)),
+        }
+    }
+
+    /// Queues injected noise (whole rows of `d` values), in as many frames as needed.
+    pub fn noise(&mut self, values: &[f32], d: usize) -> Result<()> {
+        let per_frame = (MAX_NOISE_VALUES / d.max(1)) * d.max(1);
+        for chunk in values.chunks(per_frame.max(1)) {
+            let rows = heapless::Vec::from_slice(chunk).map_err(|_| anyhow!("noise chunk too large"))?;
+            match self.request(&Request::Noise { rows })? {
+                Response::Queued { .. } => {}
+                other => bail!("noise: {}", unexpected(other)),
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends observation `k` and returns the action.
+    pub fn observe(&mut self, k: u32, observation: &[f32]) -> Result<Step> {
+        let values = heapless::Vec::from_slice(observation)
+            .map_err(|_| anyhow!("observation of {} values exceeds the protocol maximum", observation.len()))?;
+        match self.request(&Request::Observation { k, values })? {
+            Response::Action { k: got, values, evaluations, instructions } if got == k => {
+                Ok(Step { action: values.to_vec(), evaluations, instructions })
+            }
+            other => bail!("observation {k}: {}", unexpected(other)),
+        }
+    }
+
+    /// The device's resource use.
+    pub fn stats(&mut self) -> Result<DeviceStats> {
+        match self.request(&Request::Stats)? {
+            Response::Stats(s) => Ok(s),
+            other => bail!("stats: {}", unexpected(other)),
+        }
+    }
+}
+
+fn name(request: &Request) -> &'static str {
+    match request {
+        Request::Reset { .. } => "Reset",
+        Request::Observation { .. } => "Observation",
+        Request::Noise { .. } => "Noise",
+        Request::Stats => "Stats",
+    }
+}
+
+fn unexpected(response: Response) -> String {
+    match response {
+        Response::Error { code, detail } => describe(code, detail),
+        other => format!("unexpected reply {other:?}"),
+    }
+}

@@ -1,0 +1,105 @@
+//! Opening a device: QEMU, a serial port, or the in-process loop, behind one client type.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+
+use crate::client::Client;
+use crate::elf::{Elf, Sizes};
+use crate::in_process::InProcess;
+use crate::qemu::{Qemu, QemuOptions};
+use crate::transport::{SerialPort, Transport};
+
+/// Which device runs the policy.
+#[derive(Clone, Debug)]
+pub enum Device {
+    /// The firmware ELF in QEMU `mps2-an386`.
+    Qemu {
+        /// The `qemu-system-arm` executable.
+        qemu: PathBuf,
+        /// The firmware ELF.
+        firmware: PathBuf,
+    },
+    /// The device loop compiled into this process (no instruction or stack figures).
+    InProcess,
+    /// A board on a serial port already flashed with the firmware and the blob.
+    Serial {
+        /// The port, e.g. `/dev/ttyACM0`.
+        path: PathBuf,
+        /// The firmware ELF, for the size figures (optional).
+        firmware: Option<PathBuf>,
+    },
+}
+
+/// A client over whichever transport the device uses.
+pub type AnyClient<'a> = Client<&'a mut dyn Transport>;
+
+/// What was learnt about the device besides the session itself.
+#[derive(Clone, Debug)]
+pub struct Opened {
+    /// Section sizes of the firmware image, where known.
+    pub sizes: Option<Sizes>,
+    /// A description of the device, for reports.
+    pub description: String,
+}
+
+/// Reads the firmware's section sizes and its model partition `(start, end)`.
+pub fn firmware_sizes(path: &Path) -> Result<(Sizes, Option<(u32, u32)>)> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let elf = Elf::parse(&bytes).with_context(|| format!("{} is not a firmware ELF", path.display()))?;
+    let partition = match (elf.symbol("_model_start")?, elf.symbol("_model_end")?) {
+        (Some(start), Some(end)) if end > start => Some((start, end)),
+        _ => None,
+    };
+    Ok((elf.sizes(), partition))
+}
+
+/// Starts `device` with the blob (`blob_path` on disk, `blob` its bytes, 4-byte aligned) in
+/// its model partition and runs `session` against it; the device is stopped afterwards.
+/// (A serial board must already hold the blob.)
+pub fn with_device<R>(
+    device: &Device,
+    blob_path: &Path,
+    blob: &[u8],
+    timeout: Duration,
+    session: impl FnOnce(&mut AnyClient<'_>) -> Result<R>,
+) -> Result<(R, Opened)> {
+    match device {
+        Device::InProcess => {
+            let words = sfp_core::Model::from_blob(blob).map(|m| m.arena_len()).unwrap_or(0);
+            let loaded = sfp_link::load(blob, words);
+            let mut arena = vec![0.0f32; words];
+            let mut transport = InProcess::new(loaded.as_ref().map_err(|f| *f), &mut arena);
+            let mut client = Client::new(&mut transport as &mut dyn Transport, timeout)?;
+            let opened = Opened { sizes: None, description: "in-process device loop".into() };
+            Ok((session(&mut client)?, opened))
+        }
+        Device::Qemu { qemu, firmware } => {
+            let (sizes, partition) = firmware_sizes(firmware)?;
+            let (start, end) = partition.context("the firmware ELF has no _model_start/_model_end symbols")?;
+            let len = blob.len() as u64;
+            if len > (end - start) as u64 {
+                bail!("the blob ({len} bytes) does not fit the model partition ({} bytes at {start:#x})", end - start);
+            }
+            let options = QemuOptions {
+                qemu: qemu.clone(),
+                firmware: firmware.clone(),
+                blob: blob_path.to_path_buf(),
+                partition_base: start,
+            };
+            let mut transport = Qemu::start(&options)?;
+            let mut client = Client::new(&mut transport as &mut dyn Transport, timeout)?;
+            let opened =
+                Opened { sizes: Some(sizes), description: "QEMU mps2-an386 (Cortex-M4F), -icount shift=0".into() };
+            Ok((session(&mut client)?, opened))
+        }
+        Device::Serial { path, firmware } => {
+            let sizes = firmware.as_deref().map(firmware_sizes).transpose()?.map(|(s, _)| s);
+            let mut transport = SerialPort::open(path)?;
+            let mut client = Client::new(&mut transport as &mut dyn Transport, timeout)?;
+            let opened = Opened { sizes, description: format!("serial port {}", path.display()) };
+            Ok((session(&mut client)?, opened))
+        }
+    }
+}

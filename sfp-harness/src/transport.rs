@@ -1,0 +1,114 @@
+//! Byte transports to a device: whatever carries the UART's bytes.
+
+use std::io::{Read, Write};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::time::Instant;
+
+use anyhow::{bail, Result};
+
+/// A full-duplex byte stream to a device.
+pub trait Transport {
+    /// Sends all of `bytes`.
+    fn send(&mut self, bytes: &[u8]) -> Result<()>;
+    /// The next received byte, waiting no later than `deadline`.
+    fn recv(&mut self, deadline: Instant) -> Result<u8>;
+}
+
+impl<T: Transport + ?Sized> Transport for &mut T {
+    fn send(&mut self, bytes: &[u8]) -> Result<()> {
+        (**self).send(bytes)
+    }
+    fn recv(&mut self, deadline: Instant) -> Result<u8> {
+        (**self).recv(deadline)
+    }
+}
+
+/// Received bytes, read by a background thread so that a silent device becomes a timeout
+/// rather than a blocked harness.
+pub struct ByteReader {
+    chunks: Receiver<Vec<u8>>,
+    pending: std::collections::VecDeque<u8>,
+}
+
+/// What a [`ByteReader`] found when no byte came.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Silence {
+    /// Nothing arrived before the deadline.
+    Timeout,
+    /// The stream ended (the device process exited, the port closed).
+    Closed,
+}
+
+impl ByteReader {
+    /// Starts a thread that reads `source` until it ends.
+    pub fn spawn(mut source: impl Read + Send + 'static) -> Self {
+        let (tx, chunks) = mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            loop {
+                match source.read(&mut buf) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => {
+                        if tx.send(buf[..n].to_vec()).is_err() {
+                            break;
+                        }
+                    }
+                }
+            }
+        });
+        Self { chunks, pending: Default::default() }
+    }
+
+    /// The next byte, or why there is none.
+    pub fn next(&mut self, deadline: Instant) -> std::result::Result<u8, Silence> {
+        loop {
+            if let Some(b) = self.pending.pop_front() {
+                return Ok(b);
+            }
+            let wait = deadline.saturating_duration_since(Instant::now());
+            match self.chunks.recv_timeout(wait) {
+                Ok(chunk) => self.pending.extend(chunk),
+                Err(RecvTimeoutError::Timeout) => return Err(Silence::Timeout),
+                Err(RecvTimeoutError::Disconnected) => return Err(Silence::Closed),
+            }
+        }
+    }
+}
+
+/// A board's serial port (or any character device / FIFO) opened read-write.
+///
+/// No line settings are made here (that would need termios); set the port up first, e.g.
+/// `stty -F /dev/ttyACM0 115200 raw -echo`.
+pub struct SerialPort {
+    writer: std::fs::File,
+    reader: ByteReader,
+    path: String,
+}
+
+impl SerialPort {
+    /// Opens `path`.
+    pub fn open(path: &std::path::Path) -> Result<Self> {
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(|e| anyhow::anyhow!("cannot open serial port {}: {e}", path.display()))?;
+        let reader = ByteReader::spawn(file.try_clone()?);
+        Ok(Self { writer: file, reader, path: path.display().to_string() })
+    }
+}
+
+impl Transport for SerialPort {
+    fn send(&mut self, bytes: &[u8]) -> Result<()> {
+        self.writer.write_all(bytes)?;
+        Ok(self.writer.flush()?)
+    }
+
+    fn recv(&mut self, deadline: Instant) -> Result<u8> {
+        match self.reader.next(deadline) {
+            Ok(b) => Ok(b),
+            Err(Silence::Timeout) => bail!("no reply from {} before the deadline", self.path),
+            Err(Silence::Closed) => bail!("{} closed", self.path),
+        }
+    }
+}

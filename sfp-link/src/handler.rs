@@ -1,0 +1,218 @@
+//! The device side of the link: one [`Request`] in, one [`Response`] out.
+//!
+//! This is plain `no_std` code with no hardware in it: the firmware wraps it around its UART,
+//! and the host harness runs the very same code in-process for fast checks without QEMU. What
+//! differs between the two is only the [`Platform`] (how instructions and stack are measured).
+//!
+//! Every request either succeeds or leaves the episode exactly as it was and answers with an
+//! [`Response::Error`]; nothing here panics or blocks.
+
+use heapless::Vec;
+use sfp_core::{GaussianNoise, NoiseSource, Policy, SamplerKind};
+
+use crate::frame::{FrameError, MAX_FRAME};
+use crate::noise_queue::NoiseQueue;
+use crate::partition::LoadedModel;
+use crate::protocol::{
+    noise_values_for_step, BlobInfo, DeviceStats, ErrorCode, ModelFault, Request, Response, StackUse, MAX_ACTION_VALUES,
+};
+
+/// What the handler needs from the machine it runs on.
+pub trait Platform {
+    /// A monotonic count of executed instructions (or core cycles); `0` where not measured.
+    fn instructions(&mut self) -> u64;
+    /// Stack use so far; all zero where not measured.
+    fn stack(&mut self) -> StackUse;
+}
+
+/// A platform that measures nothing (the in-process host build).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Unmeasured;
+
+impl Platform for Unmeasured {
+    fn instructions(&mut self) -> u64 {
+        0
+    }
+    fn stack(&mut self) -> StackUse {
+        StackUse::default()
+    }
+}
+
+/// The state of the current episode over a loaded model.
+struct Episode<'m, 'w> {
+    info: BlobInfo,
+    sampler: SamplerKind,
+    policy: Policy<'m, 'w>,
+    rng: GaussianNoise,
+    queue: NoiseQueue,
+    /// Whether this episode takes its noise from the queue (set by the first `Noise`).
+    injected: bool,
+    /// The `k` the next observation must carry; `None` until the first `Reset`.
+    next_k: Option<u32>,
+}
+
+// No allocator on the device: the episode lives inline, whatever the size difference.
+#[allow(clippy::large_enum_variant)]
+enum State<'m, 'w> {
+    Loaded(Episode<'m, 'w>),
+    NoModel(ModelFault),
+}
+
+/// Serves requests for one model (or reports, to every request, why there is none).
+pub struct Handler<'m, 'w, P> {
+    state: State<'m, 'w>,
+    platform: P,
+    steps: u32,
+}
+
+fn error(code: ErrorCode, detail: u32) -> Response {
+    Response::Error { code, detail }
+}
+
+impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
+    /// A handler over `loaded` (the result of [`crate::partition::load`]) with `arena` as the
+    /// policy's working memory.
+    pub fn new(loaded: Result<&'m LoadedModel<'m>, ModelFault>, arena: &'w mut [f32], platform: P) -> Self {
+        let state = match loaded {
+            Err(fault) => State::NoModel(fault),
+            Ok(loaded) => match Policy::new(&loaded.model, arena) {
+                Err(e) => State::NoModel(ModelFault::of(&e)),
+                Ok(policy) => State::Loaded(Episode {
+                    info: loaded.info,
+                    sampler: loaded.model.sampler(),
+                    policy,
+                    rng: GaussianNoise::new(0),
+                    queue: NoiseQueue::new(),
+                    injected: false,
+                    next_k: None,
+                }),
+            },
+        };
+        Self { state, platform, steps: 0 }
+    }
+
+    /// The model summary, if a model is loaded.
+    pub fn info(&self) -> Option<&BlobInfo> {
+        match &self.state {
+            State::Loaded(e) => Some(&e.info),
+            State::NoModel(_) => None,
+        }
+    }
+
+    /// The platform (e.g. to read its counters).
+    pub fn platform_mut(&mut self) -> &mut P {
+        &mut self.platform
+    }
+
+    /// Answers one decoded request.
+    pub fn handle(&mut self, request: &Request) -> Response {
+        let result = match request {
+            Request::Stats => Ok(self.stats()),
+            Request::Reset { seed } => self.reset(*seed),
+            Request::Noise { rows } => self.noise(rows),
+            Request::Observation { k, values } => self.observe(*k, values),
+        };
+        result.unwrap_or_else(|e| e)
+    }
+
+    fn stats(&mut self) -> Response {
+        Response::Stats(DeviceStats { stack: self.platform.stack(), steps: self.steps })
+    }
+
+    /// The episode and the platform, or the `NoModel` reply.
+    fn parts(&mut self) -> Result<(&mut Episode<'m, 'w>, &mut P), Response> {
+        match &mut self.state {
+            State::Loaded(episode) => Ok((episode, &mut self.platform)),
+            State::NoModel(fault) => Err(error(ErrorCode::NoModel, *fault as u32)),
+        }
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Response, Response> {
+        let (episode, _) = self.parts()?;
+        episode.policy.reset();
+        episode.rng = GaussianNoise::new(seed);
+        episode.queue.clear();
+        episode.injected = false;
+        episode.next_k = Some(0);
+        Ok(Response::Ready(episode.info))
+    }
+
+    fn noise(&mut self, rows: &[f32]) -> Result<Response, Response> {
+        let (episode, _) = self.parts()?;
+        let d = episode.info.config.action_dim;
+        if episode.next_k.is_none() {
+            return Err(error(ErrorCode::NotReset, 0));
+        }
+        if rows.len() % d as usize != 0 {
+            return Err(error(ErrorCode::NoiseShape, d));
+        }
+        if !episode.queue.extend(rows) {
+            return Err(error(ErrorCode::NoiseOverflow, episode.queue.free() as u32));
+        }
+        episode.injected = true;
+        Ok(Response::Queued { values: episode.queue.len() as u32 })
+    }
+
+    fn observe(&mut self, k: u32, observation: &[f32]) -> Result<Response, Response> {
+        let (episode, platform) = self.parts()?;
+        let response = Self::step(episode, platform, k, observation)?;
+        self.steps = self.steps.saturating_add(1);
+        Ok(response)
+    }
+
+    fn step(
+        episode: &mut Episode<'m, 'w>,
+        platform: &mut P,
+        k: u32,
+        observation: &[f32],
+    ) -> Result<Response, Response> {
+        let cfg = episode.info.config;
+        let expected = episode.next_k.ok_or(error(ErrorCode::NotReset, 0))?;
+        if k != expected {
+            return Err(error(ErrorCode::OutOfOrder, expected));
+        }
+        if observation.len() != cfg.obs_dim as usize {
+            return Err(error(ErrorCode::ObservationLength, cfg.obs_dim));
+        }
+        let d = cfg.action_dim as usize;
+        let evaluations = episode.policy.evaluations_next_step();
+        let needed = noise_values_for_step(&cfg, episode.sampler, episode.policy.steps_taken());
+        if episode.injected && episode.queue.len() < needed {
+            return Err(error(ErrorCode::NoiseExhausted, needed as u32));
+        }
+        let noise: &mut dyn NoiseSource = if episode.injected { &mut episode.queue } else { &mut episode.rng };
+        let mut action = [0.0f32; MAX_ACTION_VALUES];
+        let start = platform.instructions();
+        let result = episode.policy.step(observation, &mut DynNoise(noise), &mut action[..d]);
+        let instructions = platform.instructions().wrapping_sub(start);
+        match result {
+            Ok(()) => {
+                episode.next_k = Some(k.wrapping_add(1));
+                let values = Vec::from_slice(&action[..d]).unwrap_or_default();
+                Ok(Response::Action { k, values, evaluations, instructions })
+            }
+            Err(sfp_core::Error::NonFiniteObservation { index }) => Err(error(ErrorCode::NonFiniteObservation, index)),
+            Err(sfp_core::Error::NoiseExhausted) => Err(error(ErrorCode::NoiseExhausted, needed as u32)),
+            Err(e) => Err(error(ErrorCode::Runtime, ModelFault::of(&e) as u32)),
+        }
+    }
+
+    /// The reply to a frame that could not be read.
+    pub fn frame_error(&self, e: FrameError) -> Response {
+        match e {
+            FrameError::Oversized => error(ErrorCode::Oversized, MAX_FRAME as u32),
+            FrameError::Framing | FrameError::Short => error(ErrorCode::Framing, 0),
+            FrameError::Checksum { computed } => error(ErrorCode::Checksum, computed),
+            FrameError::Decode | FrameError::Encode => error(ErrorCode::Decode, 0),
+        }
+    }
+}
+
+/// Lets the sampler take either noise source through one generic instantiation.
+struct DynNoise<'a>(&'a mut dyn NoiseSource);
+
+impl NoiseSource for DynNoise<'_> {
+    fn fill(&mut self, out: &mut [f32]) -> Result<(), sfp_core::Error> {
+        self.0.fill(out)
+    }
+}

@@ -1,0 +1,263 @@
+//! The messages of the link, defined once for the device and the host.
+//!
+//! The exchange is strictly request → reply: the host sends one [`Request`] frame and the
+//! device answers with exactly one [`Response`] frame, never anything unsolicited. A host
+//! therefore always knows which reply belongs to which request, and a lost or corrupted frame
+//! shows up as an [`Response::Error`] or a timeout, never as a reply shifted by one.
+//!
+//! Every variable-length field is a `heapless::Vec` with a documented maximum, so a frame's
+//! size is bounded ([`MAX_PAYLOAD`]) and decoding never allocates.
+
+use heapless::Vec;
+use serde::{Deserialize, Serialize};
+use sfp_core::{ModelConfig, SamplerKind};
+
+/// Version of this protocol, sent in [`BlobInfo`]; bumped on any change to the wire format.
+pub const PROTOCOL_VERSION: u16 = 1;
+
+/// Most values in one [`Request::Observation`] (`O`; Push-T uses 20).
+pub const MAX_OBS_VALUES: usize = 64;
+/// Most values in one [`Response::Action`] (`D`).
+pub const MAX_ACTION_VALUES: usize = 16;
+/// Most noise values in one [`Request::Noise`] frame (a warm-up of `W·D` values larger than
+/// this is sent as several frames).
+pub const MAX_NOISE_VALUES: usize = 256;
+/// Most injected noise values the device queues at once: one warm-up (`W·D`) of the largest
+/// supported shape, plus rows sent ahead.
+pub const NOISE_QUEUE_VALUES: usize = 512;
+
+/// Largest postcard encoding of any message (checked by the tests): the largest `Noise`
+/// request is 1 tag + 2 length + 4·[`MAX_NOISE_VALUES`] bytes.
+pub const MAX_PAYLOAD: usize = 1040;
+
+/// Host → device.
+///
+/// The bounded vectors live inline (there is no allocator on the device), so variants differ
+/// in size by design.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(clippy::large_enum_variant)]
+pub enum Request {
+    /// Start a new episode: the next observation is `k = 0` and triggers the warm-up. Clears
+    /// any queued noise and reseeds the device's PRNG. Answered with [`Response::Ready`].
+    Reset {
+        /// Seed of the device's Gaussian PRNG (used unless noise is injected).
+        seed: u64,
+    },
+    /// The observation of control step `k`. Answered with [`Response::Action`].
+    Observation {
+        /// Control step: 0 after a reset, then 1, 2, …; anything else is refused.
+        k: u32,
+        /// The raw (unnormalised) observation, `O` values.
+        values: Vec<f32, MAX_OBS_VALUES>,
+    },
+    /// Noise rows (`D` values each, row-major) appended to the device's injection queue.
+    /// Once an episode has received noise, every step takes its noise from the queue and never
+    /// from the PRNG (a golden run must not silently fall back). Answered with
+    /// [`Response::Queued`].
+    Noise {
+        /// Whole rows of `D` values.
+        rows: Vec<f32, MAX_NOISE_VALUES>,
+    },
+    /// Ask for the device's resource use. Answered with [`Response::Stats`].
+    Stats,
+}
+
+/// What the device found in its model partition.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BlobInfo {
+    /// [`PROTOCOL_VERSION`] of the device.
+    pub protocol_version: u16,
+    /// Blob format version.
+    pub format_version: u16,
+    /// Blob precision code (`sfp_core::blob::Precision`).
+    pub precision: u8,
+    /// The policy's hyper-parameters.
+    pub config: ModelConfig,
+    /// Sampler code (`sfp_core::SamplerKind::to_code`: 0 shifted, 1 chunked).
+    pub sampler: u8,
+    /// Chunked sampler: actions executed per chunk (0 for the shifted sampler).
+    pub execute: u32,
+    /// Chunked sampler: Euler steps per chunk (0 for the shifted sampler).
+    pub euler_steps: u32,
+    /// Multiply-accumulates of one network evaluation.
+    pub macs_per_step: u64,
+    /// f32 words of working memory the policy uses.
+    pub arena_words: u32,
+    /// f32 words of working memory the device has.
+    pub arena_capacity_words: u32,
+    /// Length of the blob in bytes.
+    pub blob_bytes: u32,
+    /// The CRC-32 stored at the end of the blob: lets the host check it talks to the same blob.
+    pub blob_crc: u32,
+}
+
+/// Stack use of the device, in bytes (painted-stack high-water marks); all 0 where unknown.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StackUse {
+    /// Deepest use since reset, boot (blob check, model build) included: what a part must
+    /// reserve.
+    pub peak: u32,
+    /// Deepest use while serving requests (steps included), measured from a repaint after boot.
+    pub serving: u32,
+    /// Bytes reserved for the stack.
+    pub capacity: u32,
+}
+
+impl BlobInfo {
+    /// The sampler the device runs.
+    pub fn sampler_kind(&self) -> Result<SamplerKind, sfp_core::Error> {
+        SamplerKind::from_code(self.sampler, self.execute, self.euler_steps)
+    }
+}
+
+/// Noise values step `k` of an episode draws: the whole window (`W·D`) when it samples a
+/// fresh window (the shifted sampler's warm-up, each replan of the chunked one), one row (`D`)
+/// for every later shifted step, none between replans. The device checks its injected queue
+/// against this before a step, and the host streams a golden file's noise by it, so both
+/// ends agree on the schedule by construction.
+pub fn noise_values_for_step(config: &ModelConfig, sampler: SamplerKind, k: u32) -> usize {
+    let (window, row) = (config.window_len(), config.action_dim as usize);
+    match sampler {
+        SamplerKind::Shifted if k == 0 => window,
+        SamplerKind::Shifted => row,
+        SamplerKind::Chunked { execute, .. } if k % execute.max(1) == 0 => window,
+        SamplerKind::Chunked { .. } => 0,
+    }
+}
+
+/// The device's resource use so far.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DeviceStats {
+    /// Stack use.
+    pub stack: StackUse,
+    /// Control steps answered since boot.
+    pub steps: u32,
+}
+
+/// Device → host.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Response {
+    /// The reply to [`Request::Reset`]: the policy is loaded and the episode starts.
+    Ready(BlobInfo),
+    /// The reply to [`Request::Noise`].
+    Queued {
+        /// Noise values now waiting in the queue.
+        values: u32,
+    },
+    /// The reply to [`Request::Observation`]: the action to execute now.
+    Action {
+        /// The step this answers.
+        k: u32,
+        /// The raw action, `D` values.
+        values: Vec<f32, MAX_ACTION_VALUES>,
+        /// Network evaluations this step ran: for the shifted sampler `W` for the warm-up
+        /// (`k = 0`), then 1.
+        evaluations: u32,
+        /// Instructions the step took on the device (SysTick under QEMU `-icount shift=0`;
+        /// core cycles on a board), policy work only, not the link. 0 where not measured.
+        instructions: u64,
+    },
+    /// The reply to [`Request::Stats`].
+    Stats(DeviceStats),
+    /// The request could not be served; the device state is as before it.
+    Error {
+        /// What went wrong.
+        code: ErrorCode,
+        /// A number that narrows it down (see each code).
+        detail: u32,
+    },
+}
+
+/// Why a request failed. The device keeps serving after every one of these.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ErrorCode {
+    /// The frame was longer than the receive buffer; it was discarded up to its delimiter.
+    /// `detail`: the buffer size in bytes.
+    Oversized,
+    /// The frame was not valid COBS.
+    Framing,
+    /// The frame's CRC-32 did not match. `detail`: the CRC computed over the bytes received.
+    Checksum,
+    /// The frame was intact but not a valid [`Request`] (unknown tag, too many values, bytes
+    /// left over).
+    Decode,
+    /// No valid model: the model partition holds no loadable blob (every request gets this).
+    /// `detail`: the [`ModelFault`] code.
+    NoModel,
+    /// An observation or noise request came before the first [`Request::Reset`].
+    NotReset,
+    /// An observation's `k` is not the next step. `detail`: the `k` expected.
+    OutOfOrder,
+    /// An observation has the wrong number of values. `detail`: the number expected (`O`).
+    ObservationLength,
+    /// An observation value is NaN or infinite; the step was not taken. `detail`: its index.
+    NonFiniteObservation,
+    /// A noise request does not hold whole rows of `D`. `detail`: `D`.
+    NoiseShape,
+    /// The noise would overflow the queue. `detail`: values the queue still has room for.
+    NoiseOverflow,
+    /// The episode uses injected noise and the queue has too few values for this step.
+    /// `detail`: values this step needs.
+    NoiseExhausted,
+    /// The runtime refused the step for another reason. `detail`: a [`ModelFault`] code.
+    Runtime,
+}
+
+/// Why the model partition could not be loaded (the `detail` of [`ErrorCode::NoModel`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ModelFault {
+    /// The partition does not start with a blob prefix (magic `SFPB`).
+    BadMagic = 1,
+    /// Unsupported blob format version.
+    Version = 2,
+    /// The blob's stated length is beyond the partition (or below the minimum).
+    Length = 3,
+    /// The blob's CRC-32 does not match: it is corrupted or only partly flashed.
+    Checksum = 4,
+    /// Header, config or tensor table could not be used.
+    Malformed = 5,
+    /// The blob's numeric format is not one this firmware runs.
+    Precision = 6,
+    /// The policy needs more working memory than the device has.
+    ArenaTooSmall = 7,
+    /// The blob does not start on a 4-byte boundary.
+    Misaligned = 8,
+    /// Observation or action dimension above the protocol maxima.
+    Dimensions = 9,
+    /// Any other runtime error.
+    Other = 10,
+}
+
+impl ModelFault {
+    /// Classifies a runtime error.
+    pub fn of(error: &sfp_core::Error) -> Self {
+        use sfp_core::Error as E;
+        match error {
+            E::BadMagic { .. } => ModelFault::BadMagic,
+            E::UnsupportedVersion { .. } => ModelFault::Version,
+            E::Truncated { .. } => ModelFault::Length,
+            E::ChecksumMismatch { .. } => ModelFault::Checksum,
+            E::UnsupportedPrecision { .. } => ModelFault::Precision,
+            E::ArenaTooSmall { .. } => ModelFault::ArenaTooSmall,
+            E::Misaligned => ModelFault::Misaligned,
+            E::MalformedHeader
+            | E::Config(_)
+            | E::MissingTensor { .. }
+            | E::TensorShape { .. }
+            | E::TensorDtype { .. }
+            | E::TensorBounds { .. }
+            | E::UnexpectedTensors { .. }
+            | E::ArenaMismatch { .. } => ModelFault::Malformed,
+            _ => ModelFault::Other,
+        }
+    }
+
+    /// Decodes a `detail` value, if it is a known fault.
+    pub fn from_code(code: u32) -> Option<Self> {
+        use ModelFault::*;
+        [BadMagic, Version, Length, Checksum, Malformed, Precision, ArenaTooSmall, Misaligned, Dimensions, Other]
+            .into_iter()
+            .find(|f| *f as u32 == code)
+    }
+}
