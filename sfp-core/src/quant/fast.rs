@@ -51,25 +51,112 @@ pub fn conv1d_acc_fast<A: Activation>(
             }
         }
         for (o, w_o) in weight.chunks_exact(taps).enumerate().take(s.cout) {
-            let mut total = [0i64; TILE];
-            for (w_run, c_run) in w_o.chunks(run).zip(cols.chunks(run * TILE)) {
-                let mut acc = [0i32; TILE];
-                for (&w, c) in w_run.iter().zip(c_run.chunks_exact(TILE)) {
-                    let w = w as i32;
-                    acc[0] += w * c[0].widen();
-                    acc[1] += w * c[1].widen();
-                    acc[2] += w * c[2].widen();
-                    acc[3] += w * c[3].widen();
-                }
-                for (t, a) in total.iter_mut().zip(acc) {
-                    *t += a as i64;
-                }
-            }
+            let total = tile_dot(w_o, cols, run);
             for (q, &acc) in total.iter().enumerate().take(tile) {
                 emit(o, p0 + q, acc);
             }
         }
         p0 += TILE;
+    }
+}
+
+/// `Σ_t w[t] · cols[t·4 + q]` for the four positions `q`, exactly: `i32` runs of `run`
+/// products, widened between runs.
+#[inline(always)]
+fn tile_dot<A: Activation>(w: &[i8], cols: &[A], run: usize) -> [i64; TILE] {
+    let mut total = [0i64; TILE];
+    for (w_run, c_run) in w.chunks(run).zip(cols.chunks(run * TILE)) {
+        let mut acc = [0i32; TILE];
+        for (&w, c) in w_run.iter().zip(c_run.chunks_exact(TILE)) {
+            let w = w as i32;
+            acc[0] += w * c[0].widen();
+            acc[1] += w * c[1].widen();
+            acc[2] += w * c[2].widen();
+            acc[3] += w * c[3].widen();
+        }
+        for (t, a) in total.iter_mut().zip(acc) {
+            *t += a as i64;
+        }
+    }
+    total
+}
+
+/// Taps of a transposed convolution that reach outputs of phase `r` (`p ≡ r mod stride`):
+/// `j ≡ (r + padding) mod stride`, so `(first tap, tap count)`.
+fn phase_taps(s: &Conv1dShape, r: usize) -> (usize, usize) {
+    let j0 = (r + s.padding) % s.stride;
+    (j0, if j0 < s.kernel { (s.kernel - j0).div_ceil(s.stride) } else { 0 })
+}
+
+/// Scratch `(columns, gathered weights)` [`conv_transpose1d_acc_fast`] needs for `s` at `len`.
+pub fn conv_transpose1d_fast_scratch_len(s: &Conv1dShape, len: usize) -> (usize, usize) {
+    let out_len = s.transpose_out_len(len);
+    let per_phase = out_len.div_ceil(s.stride).div_ceil(TILE) * TILE;
+    let taps = s.kernel.div_ceil(s.stride);
+    (s.cin * taps * per_phase, s.cin * taps)
+}
+
+/// [`super::conv_transpose1d_acc`], faster. Outputs of one phase (`p mod stride`) all use the
+/// same taps, so each phase is a stride-1 correlation: its inputs are unrolled into columns
+/// once, each output channel's weights for those taps gathered once, and the four-position
+/// tiles run the same inner loop as [`conv1d_acc_fast`].
+pub fn conv_transpose1d_acc_fast<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    (cols, gathered): (&mut [A], &mut [i8]),
+    mut emit: impl FnMut(usize, usize, i64),
+) {
+    let out_len = s.transpose_out_len(len);
+    let run = safe_run::<A>().max(1);
+    for r in 0..s.stride.min(out_len) {
+        let (j0, taps) = phase_taps(s, r);
+        let outputs = (out_len - r).div_ceil(s.stride);
+        let tiles = outputs.div_ceil(TILE);
+        let width = s.cin * taps;
+        if width == 0 {
+            // No tap reaches this phase (kernel < stride): its outputs are empty sums.
+            for o in 0..s.cout {
+                for m in 0..outputs {
+                    emit(o, r + m * s.stride, 0);
+                }
+            }
+            continue;
+        }
+        let cols = &mut cols[..width * tiles * TILE];
+        // cols[tile][i·taps + t][q] = x[i, l] with l·stride + j_t − padding = p_(tile·4+q).
+        for (tile, chunk) in cols.chunks_exact_mut(width * TILE).enumerate() {
+            for (it, col) in chunk.chunks_exact_mut(TILE).enumerate() {
+                let (i, t) = (it / taps, it % taps);
+                let j = j0 + t * s.stride;
+                for (q, c) in col.iter_mut().enumerate() {
+                    let m = tile * TILE + q;
+                    let shifted = r + m * s.stride + s.padding;
+                    *c = if m < outputs && shifted >= j && (shifted - j) / s.stride < len {
+                        x[i * len + (shifted - j) / s.stride]
+                    } else {
+                        A::default()
+                    };
+                }
+            }
+        }
+        let gathered = &mut gathered[..width];
+        for o in 0..s.cout {
+            for (it, g) in gathered.iter_mut().enumerate() {
+                let (i, t) = (it / taps, it % taps);
+                *g = weight[(i * s.cout + o) * s.kernel + j0 + t * s.stride];
+            }
+            for (tile, chunk) in cols.chunks_exact(width * TILE).enumerate() {
+                let total = tile_dot(gathered, chunk, run);
+                for (q, &acc) in total.iter().enumerate() {
+                    let m = tile * TILE + q;
+                    if m < outputs {
+                        emit(o, r + m * s.stride, acc);
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -141,6 +228,52 @@ mod tests {
         let mut rng = Lcg(99);
         for _ in 0..200 {
             check::<i16>(&mut rng, true);
+        }
+    }
+
+    #[test]
+    fn transposed_conv_is_bit_exact_to_the_reference_over_random_shapes() {
+        use super::super::kernels::conv_transpose1d_acc;
+        let mut rng = Lcg(777);
+        for _ in 0..3000 {
+            let kernel = 1 + rng.below(6);
+            let stride = 1 + rng.below(3);
+            let padding = rng.below(kernel);
+            let (cin, cout) = (1 + rng.below(24), 1 + rng.below(10));
+            let len = 1 + rng.below(10);
+            if (len - 1) * stride + kernel <= 2 * padding {
+                continue;
+            }
+            let s = Conv1dShape { cin, cout, kernel, stride, padding };
+            let out_len = s.transpose_out_len(len);
+            let mut x = [0i16; 24 * 10];
+            let mut w = [0i8; 24 * 10 * 6];
+            for v in x[..cin * len].iter_mut() {
+                *v = (rng.next() % 65535) as i32 as i16;
+            }
+            for v in w[..cin * cout * kernel].iter_mut() {
+                *v = (rng.below(255) as i32 - 127) as i8;
+            }
+            let mut reference = [0i64; 10 * 40];
+            conv_transpose1d_acc(&s, &x[..cin * len], len, &w[..cin * cout * kernel], |o, p, a| {
+                reference[o * out_len + p] = a
+            });
+            let (nc, nw) = conv_transpose1d_fast_scratch_len(&s, len);
+            let mut cols = [0i16; 24 * 6 * 24];
+            let mut gathered = [0i8; 24 * 6];
+            let mut seen = 0;
+            conv_transpose1d_acc_fast(
+                &s,
+                &x[..cin * len],
+                len,
+                &w[..cin * cout * kernel],
+                (&mut cols[..nc], &mut gathered[..nw]),
+                |o, p, a| {
+                    assert_eq!(a, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
+                    seen += 1;
+                },
+            );
+            assert_eq!(seen, cout * out_len, "{s:?} len {len}: every output exactly once");
         }
     }
 

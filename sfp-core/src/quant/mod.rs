@@ -26,7 +26,10 @@ mod fast;
 mod kernels;
 mod network;
 
-pub use fast::{conv1d_acc_fast, conv1d_fast_scratch_len, dot_acc_fast};
+pub use fast::{
+    conv1d_acc_fast, conv1d_fast_scratch_len, conv_transpose1d_acc_fast, conv_transpose1d_fast_scratch_len,
+    dot_acc_fast,
+};
 pub use kernels::{acc_to_f32, conv1d_acc, conv_transpose1d_acc, dot_acc, MishTable};
 pub use network::{QNetwork, QScratchPlan};
 

@@ -7,8 +7,11 @@ use core::marker::PhantomData;
 // A fixed-capacity vector: the levels live inline, nothing is allocated.
 use heapless::Vec as Levels;
 
-use super::fast::{conv1d_acc_fast, conv1d_fast_scratch_len, dot_acc_fast};
-use super::kernels::{acc_to_f32, conv_transpose1d_acc, MishTable};
+use super::fast::{
+    conv1d_acc_fast, conv1d_fast_scratch_len, conv_transpose1d_acc_fast, conv_transpose1d_fast_scratch_len,
+    dot_acc_fast,
+};
+use super::kernels::{acc_to_f32, MishTable};
 use super::{quantize, requantize, Activation, MAX_MULTIPLIER, MAX_SHIFT};
 use crate::config::{ModelConfig, FINAL_GROUPS, MAX_LEVELS};
 use crate::error::Buffer;
@@ -104,16 +107,26 @@ pub struct QScratchPlan {
     pub cond: usize,
     /// `2·max channels` (one block's FiLM).
     pub film: usize,
-    /// Elements of the fast convolution's column buffer.
+    /// Elements of the fast convolutions' column buffer.
     pub columns: usize,
+    /// Bytes of the transposed convolution's gathered weights.
+    pub gathered: usize,
 }
 
 impl QScratchPlan {
     /// The plan for `config` with `element_bytes`-wide activations.
     pub fn new(config: &ModelConfig, element_bytes: usize) -> Self {
         let f = ScratchPlan::new(config);
-        let mut columns = 0;
-        crate::network::for_each_conv(config, |s, _, _| columns = columns.max(conv1d_fast_scratch_len(s)));
+        let (mut columns, mut gathered) = (0, 0);
+        crate::network::for_each_conv(config, |s, len, transposed| {
+            if transposed {
+                let (c, g) = conv_transpose1d_fast_scratch_len(s, len);
+                columns = columns.max(c);
+                gathered = gathered.max(g);
+            } else {
+                columns = columns.max(conv1d_fast_scratch_len(s));
+            }
+        });
         Self {
             activation: f.activation,
             skips: f.skips,
@@ -121,6 +134,7 @@ impl QScratchPlan {
             cond: config.cond_dim() as usize,
             film: f.film,
             columns,
+            gathered,
         }
     }
 
@@ -137,6 +151,7 @@ impl QScratchPlan {
             + self.cond.div_ceil(2)
             + self.film
             + self.words(self.columns)
+            + self.gathered.div_ceil(4)
     }
 }
 
@@ -394,7 +409,10 @@ impl<'a, A: Activation> QNetwork<'a, A> {
         let (cond, rest) = rest.split_at_mut(plan.cond);
         let (cond_q, rest) = rest.split_at_mut(plan.cond.div_ceil(2));
         let (film, rest) = rest.split_at_mut(plan.film);
-        let cols: &mut [A] = &mut ints(&mut rest[..plan.words(plan.columns)])[..plan.columns];
+        let (cols, rest) = rest.split_at_mut(plan.words(plan.columns));
+        let cols: &mut [A] = &mut ints(cols)[..plan.columns];
+        let gathered: &mut [i8] =
+            &mut bytemuck::cast_slice_mut(&mut rest[..plan.gathered.div_ceil(4)])[..plan.gathered];
         let (mut x, h, mut y) = (ints::<A>(a), ints::<A>(b), ints::<A>(c));
         let skips: &mut [A] = ints(skips);
         let cond_q: &mut [i16] = &mut bytemuck::cast_slice_mut(cond_q)[..plan.cond];
@@ -443,7 +461,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             skip_ends[l] = skip_end;
             if let Some(ds) = &level.downsample {
                 let out_len = ds.shape.conv_out_len(len);
-                conv_requant(ds, &x[..channels * len], len, &mut y[..channels * out_len], false, cols);
+                conv_requant(ds, &x[..channels * len], len, &mut y[..channels * out_len], cols);
                 core::mem::swap(&mut x, &mut y);
                 len = out_len;
             }
@@ -475,7 +493,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
             }
             let us = &level.upsample;
             let out_len = us.shape.transpose_out_len(len);
-            conv_requant(us, &x[..channels * len], len, &mut y[..channels * out_len], true, cols);
+            conv_transpose_requant(us, &x[..channels * len], len, &mut y[..channels * out_len], (cols, gathered));
             core::mem::swap(&mut x, &mut y);
             len = out_len;
         }
@@ -579,24 +597,31 @@ fn conv_f32<A: Activation>(conv: &QConvF<'_>, x: &[A], len: usize, out: &mut [f3
     });
 }
 
-/// Integer (transposed) convolution with fixed-point requantisation, into `out`.
-fn conv_requant<A: Activation>(
+/// Integer convolution with fixed-point requantisation, into `out`.
+fn conv_requant<A: Activation>(conv: &QConvQ<'_>, x: &[A], len: usize, out: &mut [A], cols: &mut [A]) {
+    let out_len = conv.shape.conv_out_len(len);
+    conv1d_acc_fast(&conv.shape, x, len, conv.weight, cols, |o, p, acc| {
+        out[o * out_len + p] = requantized(conv, o, acc);
+    });
+}
+
+/// Integer transposed convolution with fixed-point requantisation, into `out`.
+fn conv_transpose_requant<A: Activation>(
     conv: &QConvQ<'_>,
     x: &[A],
     len: usize,
     out: &mut [A],
-    transposed: bool,
-    cols: &mut [A],
+    scratch: (&mut [A], &mut [i8]),
 ) {
-    let emit = |o: usize, p: usize, out_len: usize, acc: i64, out: &mut [A]| {
-        let (m, s) = (conv.requant[2 * o], conv.requant[2 * o + 1]);
-        out[o * out_len + p] = A::saturate(requantize(acc + conv.bias[o] as i64, m, s));
-    };
-    if transposed {
-        let out_len = conv.shape.transpose_out_len(len);
-        conv_transpose1d_acc(&conv.shape, x, len, conv.weight, |o, p, acc| emit(o, p, out_len, acc, out));
-    } else {
-        let out_len = conv.shape.conv_out_len(len);
-        conv1d_acc_fast(&conv.shape, x, len, conv.weight, cols, |o, p, acc| emit(o, p, out_len, acc, out));
-    }
+    let out_len = conv.shape.transpose_out_len(len);
+    conv_transpose1d_acc_fast(&conv.shape, x, len, conv.weight, scratch, |o, p, acc| {
+        out[o * out_len + p] = requantized(conv, o, acc);
+    });
+}
+
+/// `sat(requantize(acc + bias[o]))` with channel `o`'s multiplier and shift.
+#[inline(always)]
+fn requantized<A: Activation>(conv: &QConvQ<'_>, o: usize, acc: i64) -> A {
+    let (m, s) = (conv.requant[2 * o], conv.requant[2 * o + 1]);
+    A::saturate(requantize(acc + conv.bias[o] as i64, m, s))
 }
