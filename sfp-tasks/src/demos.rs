@@ -1,0 +1,139 @@
+//! Demonstration files in diffusion_policy's replay-buffer layout, as safetensors.
+//!
+//! Tensors: `obs` f32 `[N, O]`, `action` f32 `[N, D]` (the action executed at that step),
+//! `episode_ends` i64 `[E]` (exclusive cumulative ends: episode `e` is rows
+//! `episode_ends[e−1]..episode_ends[e]`, with `episode_ends[−1] = 0`). Metadata: `task`,
+//! `control_hz` (`"10"`), `obs_dim`, `action_dim`, `episodes`, `seed`.
+
+use std::collections::HashMap;
+
+use anyhow::{bail, Context, Result};
+use safetensors::tensor::{Dtype, TensorView};
+
+use crate::Episode;
+
+/// A loaded (or about to be written) demonstration set.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Demos {
+    /// Task name.
+    pub task: String,
+    /// Observation length `O`.
+    pub obs_dim: usize,
+    /// Action length `D`.
+    pub action_dim: usize,
+    /// Row-major `[N, O]`.
+    pub obs: Vec<f32>,
+    /// Row-major `[N, D]`.
+    pub action: Vec<f32>,
+    /// Exclusive cumulative episode ends.
+    pub episode_ends: Vec<i64>,
+    /// Other metadata (beyond `task`, `control_hz`, `obs_dim`, `action_dim`).
+    pub extra: HashMap<String, String>,
+}
+
+impl Demos {
+    /// Concatenates episodes.
+    pub fn from_episodes(task: &str, obs_dim: usize, action_dim: usize, episodes: &[Episode]) -> Self {
+        let mut demos = Demos {
+            task: task.to_string(),
+            obs_dim,
+            action_dim,
+            obs: Vec::new(),
+            action: Vec::new(),
+            episode_ends: Vec::new(),
+            extra: HashMap::new(),
+        };
+        for ep in episodes {
+            for (o, a) in ep.observations.iter().zip(&ep.actions) {
+                assert_eq!((o.len(), a.len()), (obs_dim, action_dim), "episode {} has the wrong widths", ep.seed);
+                demos.obs.extend_from_slice(o);
+                demos.action.extend_from_slice(a);
+            }
+            demos.episode_ends.push((demos.obs.len() / obs_dim) as i64);
+        }
+        demos
+    }
+
+    /// Total steps `N`.
+    pub fn len(&self) -> usize {
+        self.obs.len() / self.obs_dim.max(1)
+    }
+
+    /// Whether there are no steps.
+    pub fn is_empty(&self) -> bool {
+        self.obs.is_empty()
+    }
+
+    /// Serialises to safetensors bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let n = self.len();
+        let obs = f32_bytes(&self.obs);
+        let action = f32_bytes(&self.action);
+        let ends: Vec<u8> = self.episode_ends.iter().flat_map(|e| e.to_le_bytes()).collect();
+        let tensors = vec![
+            ("obs", TensorView::new(Dtype::F32, vec![n, self.obs_dim], &obs)?),
+            ("action", TensorView::new(Dtype::F32, vec![n, self.action_dim], &action)?),
+            ("episode_ends", TensorView::new(Dtype::I64, vec![self.episode_ends.len()], &ends)?),
+        ];
+        let mut meta = self.extra.clone();
+        meta.insert("task".into(), self.task.clone());
+        meta.insert("control_hz".into(), crate::CONTROL_HZ.to_string());
+        meta.insert("obs_dim".into(), self.obs_dim.to_string());
+        meta.insert("action_dim".into(), self.action_dim.to_string());
+        Ok(safetensors::serialize(tensors, Some(meta))?)
+    }
+
+    /// Parses safetensors bytes and checks shapes and `episode_ends` for consistency.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let (_, header) = safetensors::SafeTensors::read_metadata(bytes)?;
+        let st = safetensors::SafeTensors::deserialize(bytes)?;
+        let mut meta = header.metadata().clone().unwrap_or_default();
+        let mut take = |k: &str| meta.remove(k).with_context(|| format!("metadata has no {k:?}"));
+        let task = take("task")?;
+        let obs_dim: usize = take("obs_dim")?.parse()?;
+        let action_dim: usize = take("action_dim")?.parse()?;
+        let hz = take("control_hz")?;
+        if hz != crate::CONTROL_HZ.to_string() {
+            bail!("control_hz {hz} is not {}", crate::CONTROL_HZ);
+        }
+        let obs_t = st.tensor("obs")?;
+        let act_t = st.tensor("action")?;
+        let ends_t = st.tensor("episode_ends")?;
+        if obs_t.dtype() != Dtype::F32 || act_t.dtype() != Dtype::F32 || ends_t.dtype() != Dtype::I64 {
+            bail!("dtypes must be obs f32, action f32, episode_ends i64");
+        }
+        let n = obs_t.shape().first().copied().unwrap_or(0);
+        if obs_t.shape() != [n, obs_dim] || act_t.shape() != [n, action_dim] || ends_t.shape().len() != 1 {
+            bail!("shapes {:?} {:?} {:?} disagree with the metadata", obs_t.shape(), act_t.shape(), ends_t.shape());
+        }
+        let episode_ends: Vec<i64> =
+            ends_t.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().expect("8 bytes"))).collect();
+        let mut prev = 0;
+        for &e in &episode_ends {
+            if e <= prev {
+                bail!("episode_ends must be strictly increasing from above 0: {episode_ends:?}");
+            }
+            prev = e;
+        }
+        if prev as usize != n {
+            bail!("the last episode ends at {prev}, but there are {n} steps");
+        }
+        Ok(Demos {
+            task,
+            obs_dim,
+            action_dim,
+            obs: f32_vec(obs_t.data()),
+            action: f32_vec(act_t.data()),
+            episode_ends,
+            extra: meta,
+        })
+    }
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn f32_vec(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect()
+}

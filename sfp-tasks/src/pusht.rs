@@ -1,0 +1,281 @@
+//! `pusht`: diffusion_policy's Push-T on rapier2d.
+//!
+//! A kinematic disc agent (radius 15) pushes a T block — bar `(−60, 0)–(60, 30)`, stem
+//! `(−15, 30)–(15, 120)` in its body frame, mass 1, friction 1, centre of gravity at the mean of
+//! the two boxes' centres `(0, 45)` — inside walls at 5 and 506 of a 512 × 512 workspace, to the
+//! goal pose `(256, 256, π/4)`. Zero space damping: the block stops the moment nothing pushes
+//! it. Physics runs at 100 Hz, 10 steps per action.
+//!
+//! - **Action**: absolute agent target `(x, y)` in `[0, 512]²`.
+//! - **Observation** (20, diffusion_policy's low-dimensional Push-T layout): the 9 keypoints
+//!   [`KEYPOINTS`] of the block in world coordinates, `(x, y)` each, then the agent's `(x, y)`.
+//!   Keypoints rather than the 5-number state: they are continuous in the block's pose (the
+//!   angle wraps at ±π), all in one unit (pixels), and they are what diffusion_policy's
+//!   low-dimensional results were trained on.
+//! - **Reward**: `clip(coverage / 0.95, 0, 1)` with coverage = area(block ∩ goal T) / area(goal
+//!   T), computed exactly by convex clipping of the rectangle pairs.
+//! - **Done**: coverage > 0.95 (success) or 300 steps. **Score**: the best reward so far.
+//! - **Reset** (as pusht_env): agent `(x, y)` uniform integers in `[50, 450)`, block `(x, y)`
+//!   uniform integers in `[100, 400)`, block angle `randn·2π − π`; then one physics step so
+//!   that an initial overlap is resolved before the first observation.
+//!
+//! Mass properties: the COM rule above is that of two boxes of equal mass, so the moment of
+//! inertia is that of two uniform boxes of mass 0.5 each about `(0, 45)`: 1 912.5.
+
+use crate::geom::{t_coverage, wrap_angle, Pose, Pt, T_OUTLINE};
+use crate::physics::{BlockSpec, PushSim, AGENT_RADIUS, WORKSPACE};
+use crate::planner::{BlockGeometry, PushObjective, PushPlanner};
+use crate::rng::Rng;
+use crate::{checked_action, Expert, Role, Shape, Snapshot, StepResult, Task, TaskError};
+
+/// Goal pose of the block.
+pub const GOAL: Pose = Pose::new(256.0, 256.0, std::f64::consts::FRAC_PI_4);
+/// Coverage above which an episode succeeds.
+pub const SUCCESS_COVERAGE: f64 = 0.95;
+/// The 9 observation keypoints in the block frame: the 8 corners of the T's outline
+/// (counter-clockwise from the bar's lower-left) and its centre of gravity.
+pub const KEYPOINTS: [Pt; 9] = [
+    T_OUTLINE[0],
+    T_OUTLINE[1],
+    T_OUTLINE[2],
+    T_OUTLINE[3],
+    T_OUTLINE[4],
+    T_OUTLINE[5],
+    T_OUTLINE[6],
+    T_OUTLINE[7],
+    [0.0, 45.0],
+];
+const TASK_STREAM: u64 = 11;
+
+/// The T block's physical description.
+pub fn t_block() -> BlockSpec {
+    BlockSpec {
+        boxes: vec![[-60.0, 0.0, 60.0, 30.0], [-15.0, 30.0, 15.0, 120.0]],
+        com: [0.0, 45.0],
+        mass: 1.0,
+        // Two boxes of mass 0.5: bar 0.5·(120² + 30²)/12 + 0.5·30², stem 0.5·(30² + 90²)/12 + 0.5·30².
+        inertia: 1912.5,
+        friction: 1.0,
+    }
+}
+
+/// The `pusht` task (see the module docs).
+#[derive(Clone)]
+pub struct PushT {
+    sim: PushSim,
+    target: Pt,
+    steps: usize,
+    coverage: f64,
+    best_reward: f64,
+    done: bool,
+}
+
+impl Default for PushT {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl PushT {
+    /// Step limit of an evaluation episode.
+    pub const MAX_STEPS: usize = 300;
+
+    /// A task; call [`Task::reset`] before stepping.
+    pub fn new() -> Self {
+        let mut task = Self {
+            sim: PushSim::new(&t_block(), [256.0, 400.0], Pose::new(256.0, 300.0, 0.0)),
+            target: [256.0, 400.0],
+            steps: 0,
+            coverage: 0.0,
+            best_reward: 0.0,
+            done: true,
+        };
+        task.reset(0);
+        task.done = true;
+        task
+    }
+
+    /// A task started from an explicit state (agent position, block pose), for tests and tools.
+    pub fn from_state(agent: Pt, block: Pose) -> Self {
+        let mut task = Self::new();
+        task.set_state(agent, block);
+        task
+    }
+
+    fn set_state(&mut self, agent: Pt, block: Pose) {
+        self.sim = PushSim::new(&t_block(), agent, block);
+        self.sim.physics_step([agent[0] as f32, agent[1] as f32]);
+        self.target = agent;
+        self.steps = 0;
+        self.coverage = t_coverage(&self.sim.block_pose(), &GOAL);
+        self.best_reward = reward_of(self.coverage);
+        self.done = false;
+    }
+
+    /// The simulator (for planners, which step copies of it).
+    pub fn sim(&self) -> &PushSim {
+        &self.sim
+    }
+
+    /// Block pose.
+    pub fn block_pose(&self) -> Pose {
+        self.sim.block_pose()
+    }
+
+    /// Agent position.
+    pub fn agent(&self) -> Pt {
+        self.sim.agent_pos()
+    }
+
+    /// Current goal coverage.
+    pub fn coverage(&self) -> f64 {
+        self.coverage
+    }
+}
+
+/// Push-T's reward for a coverage.
+pub fn reward_of(coverage: f64) -> f64 {
+    (coverage / SUCCESS_COVERAGE).clamp(0.0, 1.0)
+}
+
+/// The 20-number observation for a block pose and agent position.
+pub fn keypoint_obs(block: &Pose, agent: Pt) -> Vec<f32> {
+    let mut obs = Vec::with_capacity(20);
+    for kp in KEYPOINTS {
+        let w = block.apply(kp);
+        obs.extend([w[0] as f32, w[1] as f32]);
+    }
+    obs.extend([agent[0] as f32, agent[1] as f32]);
+    obs
+}
+
+fn outline_world(pose: &Pose) -> Vec<[f32; 2]> {
+    T_OUTLINE.iter().map(|&p| pose.apply(p)).map(|p| [p[0] as f32, p[1] as f32]).collect()
+}
+
+impl Task for PushT {
+    fn name(&self) -> &'static str {
+        "pusht"
+    }
+    fn obs_dim(&self) -> usize {
+        20
+    }
+    fn action_dim(&self) -> usize {
+        2
+    }
+    fn max_steps(&self) -> usize {
+        Self::MAX_STEPS
+    }
+    fn action_bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        (vec![0.0; 2], vec![WORKSPACE; 2])
+    }
+
+    fn reset(&mut self, seed: u64) -> Vec<f32> {
+        let mut rng = Rng::new(seed, TASK_STREAM);
+        let agent = [rng.int_range(50, 450) as f64, rng.int_range(50, 450) as f64];
+        let bx = rng.int_range(100, 400) as f64;
+        let by = rng.int_range(100, 400) as f64;
+        let theta = wrap_angle(rng.normal() * 2.0 * std::f64::consts::PI - std::f64::consts::PI);
+        self.set_state(agent, Pose::new(bx, by, theta));
+        self.observation()
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<StepResult, TaskError> {
+        if self.done {
+            return Err(TaskError::EpisodeOver);
+        }
+        let (lo, hi) = self.action_bounds();
+        let a = checked_action(action, &lo, &hi)?;
+        self.target = [a[0], a[1]];
+        self.sim.control_step([a[0] as f32, a[1] as f32]);
+        self.steps += 1;
+        self.coverage = t_coverage(&self.sim.block_pose(), &GOAL);
+        let reward = reward_of(self.coverage);
+        self.best_reward = self.best_reward.max(reward);
+        self.done = self.coverage > SUCCESS_COVERAGE || self.steps >= Self::MAX_STEPS;
+        Ok(StepResult { observation: self.observation(), reward: reward as f32, done: self.done })
+    }
+
+    fn observation(&self) -> Vec<f32> {
+        keypoint_obs(&self.sim.block_pose(), self.sim.agent_pos())
+    }
+
+    fn score(&self) -> f32 {
+        self.best_reward as f32
+    }
+    fn success(&self) -> bool {
+        self.coverage > SUCCESS_COVERAGE
+    }
+    fn done(&self) -> bool {
+        self.done
+    }
+    fn steps(&self) -> usize {
+        self.steps
+    }
+
+    fn snapshot(&self) -> Snapshot {
+        let agent = self.sim.agent_pos();
+        Snapshot {
+            min: [0.0, 0.0],
+            max: [WORKSPACE, WORKSPACE],
+            shapes: vec![
+                Shape::Polygon { points: outline_world(&GOAL), role: Role::Goal },
+                Shape::Polygon { points: outline_world(&self.sim.block_pose()), role: Role::Object },
+                Shape::Circle {
+                    center: [self.target[0] as f32, self.target[1] as f32],
+                    radius: 3.0,
+                    role: Role::Target,
+                },
+                Shape::Circle { center: [agent[0] as f32, agent[1] as f32], radius: AGENT_RADIUS, role: Role::Agent },
+            ],
+            step: self.steps,
+        }
+    }
+}
+
+/// What the Push-T expert minimises: distance between the block's and the goal's centres of
+/// gravity plus 50 px per radian of angle error; solved at coverage > 0.95.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PushTObjective;
+
+impl PushObjective for PushTObjective {
+    fn cost(&self, pose: &Pose) -> f64 {
+        let com = KEYPOINTS[8];
+        let d = crate::geom::sub(pose.apply(com), GOAL.apply(com));
+        crate::geom::norm(d) + 50.0 * wrap_angle(pose.theta - GOAL.theta).abs()
+    }
+    fn solved(&self, pose: &Pose) -> bool {
+        t_coverage(pose, &GOAL) > SUCCESS_COVERAGE
+    }
+}
+
+/// The Push-T expert: the simulator-sampling [`PushPlanner`] with [`PushTObjective`].
+#[derive(Clone, Debug)]
+pub struct PushTExpert {
+    /// The planner (public for its diagnostics).
+    pub planner: PushPlanner,
+}
+
+impl Default for PushTExpert {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl PushTExpert {
+    /// An expert.
+    pub fn new() -> Self {
+        let parts = crate::geom::t_parts_local().to_vec();
+        Self { planner: PushPlanner::new(BlockGeometry { outline: T_OUTLINE.to_vec(), parts }) }
+    }
+}
+
+impl Expert<PushT> for PushTExpert {
+    fn reset(&mut self, _task: &PushT, seed: u64) {
+        self.planner.reset(seed, TASK_STREAM + 1);
+    }
+    fn act(&mut self, task: &PushT) -> Vec<f32> {
+        let t = self.planner.act(task.sim(), &PushTObjective);
+        vec![t[0] as f32, t[1] as f32]
+    }
+}
