@@ -67,7 +67,16 @@ fn tile_dot<A: Activation>(w: &[i8], cols: &[A], run: usize) -> [i64; TILE] {
     let mut total = [0i64; TILE];
     for (w_run, c_run) in w.chunks(run).zip(cols.chunks(run * TILE)) {
         let mut acc = [0i32; TILE];
-        for (&w, c) in w_run.iter().zip(c_run.chunks_exact(TILE)) {
+        // Two taps per iteration halve the loop overhead per multiply-accumulate.
+        let pairs = w_run.len() / 2;
+        for (w2, c) in w_run.chunks_exact(2).zip(c_run.chunks_exact(2 * TILE)) {
+            let (w0, w1) = (w2[0] as i32, w2[1] as i32);
+            acc[0] += w0 * c[0].widen() + w1 * c[4].widen();
+            acc[1] += w0 * c[1].widen() + w1 * c[5].widen();
+            acc[2] += w0 * c[2].widen() + w1 * c[6].widen();
+            acc[3] += w0 * c[3].widen() + w1 * c[7].widen();
+        }
+        if let (Some(&w), Some(c)) = (w_run.get(2 * pairs), c_run.get(2 * pairs * TILE..)) {
             let w = w as i32;
             acc[0] += w * c[0].widen();
             acc[1] += w * c[1].widen();
