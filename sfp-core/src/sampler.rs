@@ -188,6 +188,13 @@ impl<'m, 'w> Policy<'m, 'w> {
         self.steps
     }
 
+    /// Row `w` of the action window in logical order, in the network's normalised space:
+    /// position `w` of the shifted window, or chunk row `w` of the chunked sampler (for
+    /// visualising what the policy intends; unnormalise with the model's normaliser).
+    pub fn window_row(&self, w: usize) -> &[f32] {
+        self.window.view().row(w)
+    }
+
     /// Network evaluations the next [`Policy::step`] will run: for the shifted sampler `W`
     /// for the warm-up, then 1; for the chunked one `euler_steps` at each replan, else 0.
     pub fn evaluations_next_step(&self) -> u32 {

@@ -1,0 +1,232 @@
+//! One evaluation's result as a JSON record, JSON files of records, and the markdown table.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use serde_json::{json, Value};
+
+/// The keys of a record, exactly, in the order they are written.
+pub const KEYS: [&str; 10] = [
+    "task",
+    "policy",
+    "target",
+    "episodes",
+    "success_rate",
+    "ci95",
+    "mean_score",
+    "evals_per_action",
+    "host_us_per_action",
+    "mcu_instructions_per_action",
+];
+
+/// The result of evaluating one policy on one task on one target.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Record {
+    /// Task name (`reach`, `pusht`, `pushbox`).
+    pub task: String,
+    /// Policy label (`--label`, else the blob's file stem, or `expert`).
+    pub policy: String,
+    /// `host`, `mcu` (QEMU or a board) or `mcu-in-process` (the device loop on the host).
+    pub target: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Successes / episodes.
+    pub success_rate: f64,
+    /// Wilson 95 % interval of the success rate.
+    pub ci95: (f64, f64),
+    /// Mean episode score.
+    pub mean_score: f64,
+    /// Network evaluations per action (mean over episodes of evaluations / actions); `None`
+    /// for the expert.
+    pub evals_per_action: Option<f64>,
+    /// Mean wall time of the policy step, µs per action (host target only).
+    pub host_us_per_action: Option<f64>,
+    /// Mean instructions the device measured per action (MCU target only, where measured).
+    pub mcu_instructions_per_action: Option<f64>,
+}
+
+impl Record {
+    /// The record as a JSON object with exactly the keys of the JSON schema (see the README).
+    pub fn to_json(&self) -> Value {
+        json!({
+            "task": self.task,
+            "policy": self.policy,
+            "target": self.target,
+            "episodes": self.episodes,
+            "success_rate": self.success_rate,
+            "ci95": [self.ci95.0, self.ci95.1],
+            "mean_score": self.mean_score,
+            "evals_per_action": self.evals_per_action,
+            "host_us_per_action": self.host_us_per_action,
+            "mcu_instructions_per_action": self.mcu_instructions_per_action,
+        })
+    }
+
+    /// Reads a record back; every missing or ill-typed key is named.
+    pub fn from_json(value: &Value) -> Result<Self> {
+        let obj = value.as_object().context("a record must be a JSON object")?;
+        let get = |key: &str| obj.get(key).with_context(|| format!("record has no \"{key}\""));
+        let string = |key: &str| -> Result<String> {
+            get(key)?.as_str().map(str::to_string).with_context(|| format!("\"{key}\" must be a string"))
+        };
+        let number =
+            |key: &str| -> Result<f64> { get(key)?.as_f64().with_context(|| format!("\"{key}\" must be a number")) };
+        let optional = |key: &str| -> Result<Option<f64>> {
+            match get(key)? {
+                Value::Null => Ok(None),
+                v => v.as_f64().map(Some).with_context(|| format!("\"{key}\" must be a number or null")),
+            }
+        };
+        let ci = get("ci95")?.as_array().filter(|a| a.len() == 2).context("\"ci95\" must be [lo, hi]")?;
+        let bound = |v: &Value| v.as_f64().context("\"ci95\" must hold two numbers");
+        Ok(Self {
+            task: string("task")?,
+            policy: string("policy")?,
+            target: string("target")?,
+            episodes: get("episodes")?.as_u64().context("\"episodes\" must be a non-negative integer")? as usize,
+            success_rate: number("success_rate")?,
+            ci95: (bound(&ci[0])?, bound(&ci[1])?),
+            mean_score: number("mean_score")?,
+            evals_per_action: optional("evals_per_action")?,
+            host_us_per_action: optional("host_us_per_action")?,
+            mcu_instructions_per_action: optional("mcu_instructions_per_action")?,
+        })
+    }
+
+    /// What identifies a record in a file: one record per (task, policy, target).
+    pub fn key(&self) -> (&str, &str, &str) {
+        (&self.task, &self.policy, &self.target)
+    }
+}
+
+/// Parses a JSON file's text: an array of records, or one record.
+pub fn parse_records(text: &str) -> Result<Vec<Record>> {
+    let value: Value = serde_json::from_str(text).context("not JSON")?;
+    match &value {
+        Value::Array(items) => {
+            items.iter().enumerate().map(|(i, v)| Record::from_json(v).with_context(|| format!("record {i}"))).collect()
+        }
+        Value::Object(_) => Ok(vec![Record::from_json(&value)?]),
+        _ => bail!("expected an array of records or one record"),
+    }
+}
+
+/// Reads the records of a JSON file.
+pub fn read_records(path: &Path) -> Result<Vec<Record>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    parse_records(&text).with_context(|| format!("{} is not a file of records", path.display()))
+}
+
+/// Writes `record` into the JSON array at `path`: a record with the same (task, policy,
+/// target) is replaced, others are kept, so one file can collect several runs. A missing
+/// file is created; a file that is not a list of records is an error (it is never
+/// overwritten).
+pub fn merge_into_file(path: &Path, record: &Record) -> Result<()> {
+    let mut records = if path.exists() { read_records(path)? } else { Vec::new() };
+    match records.iter_mut().find(|r| r.key() == record.key()) {
+        Some(slot) => *slot = record.clone(),
+        None => records.push(record.clone()),
+    }
+    let array = Value::Array(records.iter().map(Record::to_json).collect());
+    let text = serde_json::to_string_pretty(&array)? + "\n";
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Groups the digits of a whole number by three with spaces (`14 555 680`).
+fn grouped(value: f64) -> String {
+    let digits = format!("{:.0}", value.abs());
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i) % 3 == 0 {
+            out.push(' ');
+        }
+        out.push(c);
+    }
+    if value < 0.0 {
+        out.insert(0, '-');
+    }
+    out
+}
+
+fn or_dash(value: Option<f64>, f: impl Fn(f64) -> String) -> String {
+    value.map_or_else(|| "—".to_string(), f)
+}
+
+/// The markdown table's header and separator lines.
+pub fn table_header() -> String {
+    "| task | policy | target | episodes | success rate (95 % CI) | mean score | evals/action | host µs/action | MCU instructions/action |\n\
+     | --- | --- | --- | ---: | --- | ---: | ---: | ---: | ---: |"
+        .to_string()
+}
+
+/// One markdown table row.
+pub fn table_row(r: &Record) -> String {
+    format!(
+        "| {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.3} | {} | {} | {} |",
+        r.task,
+        r.policy,
+        r.target,
+        r.episodes,
+        r.success_rate,
+        r.ci95.0,
+        r.ci95.1,
+        r.mean_score,
+        or_dash(r.evals_per_action, |v| format!("{v:.3}")),
+        or_dash(r.host_us_per_action, |v| format!("{v:.1}")),
+        or_dash(r.mcu_instructions_per_action, grouped),
+    )
+}
+
+/// A markdown table of `records`, in the order given, ending in a newline.
+pub fn render_table(records: &[Record]) -> String {
+    let mut out = table_header();
+    out.push('\n');
+    for r in records {
+        out.push_str(&table_row(r));
+        out.push('\n');
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Record {
+        Record {
+            task: "reach".into(),
+            policy: "p".into(),
+            target: "mcu".into(),
+            episodes: 10,
+            success_rate: 0.5,
+            ci95: (0.2366, 0.7634),
+            mean_score: 0.75,
+            evals_per_action: Some(1.5),
+            host_us_per_action: None,
+            mcu_instructions_per_action: Some(14_555_680.0),
+        }
+    }
+
+    #[test]
+    fn json_round_trip_and_exact_keys() {
+        let r = sample();
+        let v = r.to_json();
+        let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+        keys.sort_unstable();
+        let mut expected: Vec<&str> = KEYS.to_vec();
+        expected.sort_unstable();
+        assert_eq!(keys, expected);
+        assert_eq!(Record::from_json(&v).unwrap(), r);
+        assert_eq!(parse_records(&serde_json::to_string(&v).unwrap()).unwrap(), vec![r]);
+    }
+
+    #[test]
+    fn table_formats_missing_values_and_groups_digits() {
+        let row = table_row(&sample());
+        assert!(row.contains("| 14 555 680 |"), "{row}");
+        assert!(row.contains("| — |"), "{row}");
+        assert!(row.contains("0.500 [0.237, 0.763]"), "{row}");
+        assert_eq!(grouped(999.0), "999");
+        assert_eq!(grouped(1000.0), "1 000");
+    }
+}
