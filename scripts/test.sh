@@ -15,8 +15,8 @@ cargo build --release -p sfp-export
 SFP_EXPORT="$PWD/target/release/sfp-export" .venv/bin/python -m pytest -q training/tests
 step "sfp-core builds for thumbv7em-none-eabihf (Cortex-M4F)"
 scripts/thumb-cargo build --release -p sfp-core --target-dir target/thumb
-if [ -x firmware-sim/ci.sh ]; then
-    step "firmware golden runs in QEMU"
-    firmware-sim/ci.sh
-fi
+step "firmware golden runs in QEMU"
+firmware-sim/ci.sh
+step "closed-loop episode on the emulated MCU (sfp-eval smoke)"
+sfp-eval/ci-smoke.sh
 step "all checks passed"

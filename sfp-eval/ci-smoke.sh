@@ -20,7 +20,6 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(dirname "$here")"
 fw="$root/firmware-sim"
-target=thumbv7em-none-eabihf
 qemu="${SFP_QEMU:-qemu-system-arm}"
 task="${SFP_SMOKE_TASK:-reach}"
 episodes="${SFP_SMOKE_EPISODES:-1}"
@@ -42,23 +41,8 @@ need "$qemu" qemu-system-arm
 need arm-none-eabi-ld gcc-arm-none-eabi
 mkdir -p "$out"
 
-# The firmware's rustflags live in firmware-sim/.cargo/config.toml; a RUSTFLAGS in the
-# environment would replace them, so it is dropped here (as run-golden does).
-build_firmware() {
-    cd "$fw"
-    local common=(build --release --target "$target" --target-dir "$fw/target")
-    if command -v rustup >/dev/null 2>&1 && rustup target list --installed 2>/dev/null | grep -qx "$target"; then
-        env -u RUSTFLAGS -u CARGO_ENCODED_RUSTFLAGS cargo "${common[@]}"
-    elif [ -x /usr/bin/cargo ] && [ -d /usr/lib/rustlib/src/rust/library ]; then
-        env -u RUSTFLAGS -u CARGO_ENCODED_RUSTFLAGS PATH="/usr/bin:$PATH" RUSTC_BOOTSTRAP=1 \
-            /usr/bin/cargo "${common[@]}" -Zbuild-std=core
-    else
-        fail "no toolchain for $target: run 'rustup target add $target', or 'apt-get install -y rustc-web rust-web-src cargo-web'"
-    fi
-}
 echo "ci-smoke: building the firmware" >&2
-(build_firmware) || fail "firmware build failed"
-elf="$fw/target/$target/release/sfp-firmware-sim"
+elf="$("$fw/build-firmware")" || fail "firmware build failed"
 
 echo "ci-smoke: building sfp-eval" >&2
 (cd "$root" && cargo build --release --quiet -p sfp-eval) || fail "sfp-eval build failed"
