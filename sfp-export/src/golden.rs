@@ -1,6 +1,6 @@
 //! The golden I/O file of SPEC §6 and its evaluation on the runtime.
 
-use sfp_core::{Model, ModelConfig, Policy, StreamNoise};
+use sfp_core::{Model, ModelConfig, Policy, SamplerKind, StreamNoise};
 
 use crate::error::{ExportError, Result};
 use crate::tensors::{f32_values, parse_safetensors, serialize_f32};
@@ -80,8 +80,15 @@ impl Reader<'_> {
 }
 
 impl GoldenFile {
-    /// Parses a golden file and checks every present tensor's shape against `config`.
+    /// Parses a golden file of the shifted sampler and checks every present tensor's shape
+    /// against `config`.
     pub fn parse(bytes: &[u8], config: &ModelConfig) -> Result<Self> {
+        Self::parse_for(bytes, config, SamplerKind::Shifted)
+    }
+
+    /// [`GoldenFile::parse`] for a policy driven by `sampler`: the chunked sampler's
+    /// `roll.noise` has one `[W, D]` block per replan (`ceil(T / execute) · W` rows).
+    pub fn parse_for(bytes: &[u8], config: &ModelConfig, sampler: SamplerKind) -> Result<Self> {
         let r = Reader { st: parse_safetensors("io file", bytes)? };
         let (w, d, o) = (config.window as usize, config.action_dim as usize, config.obs_dim as usize);
         let hc = config.global_cond_dim() as usize;
@@ -104,10 +111,14 @@ impl GoldenFile {
             if t == 0 {
                 return Err(ExportError::IoFile("roll.obs has no steps".into()));
             }
+            let noise_rows = match sampler {
+                SamplerKind::Shifted => w + t - 1,
+                SamplerKind::Chunked { execute, .. } => t.div_ceil(execute as usize) * w,
+            };
             let roll = RollInputs {
                 steps: t,
                 obs: r.get("roll.obs", &[Some(t), Some(o)])?,
-                noise: r.get("roll.noise", &[Some(w + t - 1), Some(d)])?,
+                noise: r.get("roll.noise", &[Some(noise_rows), Some(d)])?,
             };
             if r.has("roll.action") {
                 file.roll_action = Some(r.get("roll.action", &[Some(t), Some(d)])?);

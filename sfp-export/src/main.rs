@@ -122,7 +122,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval { blob, io, output } => {
             let bytes = AlignedBytes::read(&blob)?;
             let model = Model::from_blob(bytes.as_bytes())?;
-            let file = GoldenFile::parse(&sfp_export::read_file(&io)?, model.config())?;
+            let file = GoldenFile::parse_for(&sfp_export::read_file(&io)?, model.config(), model.sampler())?;
             let outputs = eval_golden(&model, &file)?;
             if let Some(net) = &file.net {
                 let skipped = sfp_export::golden::unscheduled_items(&model, net);

@@ -46,3 +46,35 @@ fn rollout_matches_pytorch_on_every_fixture() {
         println!("{}: roll.action max |diff| {worst:.3e} of the action range", f.name);
     }
 }
+
+/// The chunked baseline sampler against `sfp_train.chunked` on the `small_w8_k5` policy
+/// (execute 5 of W = 8, 4 Euler steps per plan), f32 and int8x16.
+#[test]
+fn chunked_rollout_matches_pytorch() {
+    let dir = sfp_tests::fixtures_dir().join("small_w8_k5");
+    let mut config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("config.json")).unwrap()).unwrap();
+    let obj = config.as_object_mut().unwrap();
+    obj.insert("sampler".into(), "chunked".into());
+    obj.insert("execute".into(), 5.into());
+    obj.insert("euler_steps".into(), 4.into());
+    let weights = std::fs::read(dir.join("model.safetensors")).unwrap();
+    let bundle = sfp_export::Bundle::from_parts(&config.to_string(), &weights).unwrap();
+    assert_eq!(bundle.sampler, sfp_core::SamplerKind::Chunked { execute: 5, euler_steps: 4 });
+    let blob = sfp_export::AlignedBytes::new(&sfp_export::convert_f32(&bundle).unwrap());
+    let model = sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
+    let io = std::fs::read(dir.join("chunked_io.safetensors")).unwrap();
+    let golden = sfp_export::GoldenFile::parse_for(&io, model.config(), model.sampler()).unwrap();
+    let roll = golden.roll.as_ref().unwrap();
+    let reference = golden.roll_action.as_ref().unwrap();
+    let ours = eval_rollout(&model, roll).unwrap();
+    let d = model.config().action_dim as usize;
+    for (i, (a, r)) in ours.iter().zip(reference).enumerate() {
+        let rel = (a - r).abs() / model.normalizer().action_range(i % d);
+        assert!(rel <= 1e-3, "step {} dim {}: {a} vs {r}", i / d, i % d);
+    }
+    // Evaluations: 4 per plan, a plan every 5 steps.
+    let mut arena = vec![0.0; model.arena_len()];
+    let policy = sfp_core::Policy::new(&model, &mut arena).unwrap();
+    assert_eq!(policy.evaluations_next_step(), 4);
+}

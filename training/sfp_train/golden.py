@@ -24,6 +24,10 @@ from .schedule import tau
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "tests" / "fixtures"
 IO_FILE = "io.safetensors"
 CALIB_FILE = "calib.safetensors"
+CHUNKED_FILE = "chunked_io.safetensors"
+# The chunked sampler's golden run of the `small_w8_k5` policy (execute 5 of W = 8, 4 Euler
+# steps: replans fall mid-window and the last plan is cut short).
+CHUNKED_FIXTURE, CHUNKED_EXECUTE, CHUNKED_EULER_STEPS, CHUNKED_STEPS = "small_w8_k5", 5, 4, 17
 NET_BATCH = 8
 CALIB_BATCH = 32
 EXTRA_STEPS = 8  # T = W + 8, so the ring buffer wraps at least once
@@ -170,6 +174,9 @@ def readme(rows: list[str]) -> str:
         "random walk inside the normaliser's range. `calib.safetensors`: "
         f"{CALIB_BATCH} `net.*` items drawn like",
         "`io`'s from another seed, with schedule time vectors only, for calibrating quantised blobs.",
+        f"`{CHUNKED_FIXTURE}/{CHUNKED_FILE}`: the chunked sampler (`sfp_train.chunked`, execute "
+        f"{CHUNKED_EXECUTE}, {CHUNKED_EULER_STEPS} Euler",
+        f"steps, T = {CHUNKED_STEPS}) on the same policy; its `roll.noise` has one `[W, D]` block per replan.",
         "",
         "| fixture | D | O | H | W | down_dims | k | n_groups | dsed | time_embed_scale | params | f64 dev. velocity / action | what it covers |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -190,6 +197,11 @@ def generate(out: Path) -> None:
         io = make_io(policy, fx.seed)
         save_file(io, str(target / IO_FILE))
         save_file(make_calib(policy, fx.seed), str(target / CALIB_FILE))
+        if fx.name == CHUNKED_FIXTURE:
+            from .chunked import write_chunked_golden
+
+            obs = smooth_obs(policy, CHUNKED_STEPS, torch.Generator().manual_seed(fx.seed + 4))
+            write_chunked_golden(policy, target / CHUNKED_FILE, obs, fx.seed + 5, CHUNKED_EXECUTE, CHUNKED_EULER_STEPS)
         dv, da = f64_deviation(policy, io)
         c = fx.config
         n_params = sum(p.numel() for p in policy.model.parameters())
