@@ -1,0 +1,113 @@
+"""Demonstration files: diffusion_policy's replay-buffer layout in one safetensors file.
+
+Tensors:
+- `obs` f32 `[N, O]` — one observation per control step, episodes concatenated;
+- `action` f32 `[N, D]` — the action taken at that step;
+- `episode_ends` i64 `[E]` — exclusive cumulative end index of each episode (the last is N),
+  exactly diffusion_policy's `meta/episode_ends`.
+
+Metadata (safetensors' string map): at least `task` and `control_hz`; anything else is kept
+as provenance. The Rust demo generator writes the same layout, so both sides read one format.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+REQUIRED_METADATA = ("task", "control_hz")
+
+
+@dataclass(frozen=True)
+class Demos:
+    """A validated replay buffer: raw (unnormalised) obs and actions, episode boundaries."""
+
+    obs: torch.Tensor
+    action: torch.Tensor
+    episode_ends: torch.Tensor
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        validate(self.obs, self.action, self.episode_ends)
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.obs.shape[1])
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.action.shape[1])
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.episode_ends.shape[0])
+
+    def episode_starts(self) -> torch.Tensor:
+        """Start index of each episode, `[E]`."""
+        return torch.cat([torch.zeros(1, dtype=torch.int64), self.episode_ends[:-1]])
+
+    def episode(self, e: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw `(obs [T, O], action [T, D])` of episode `e`."""
+        start = int(self.episode_starts()[e])
+        end = int(self.episode_ends[e])
+        return self.obs[start:end], self.action[start:end]
+
+
+def validate(obs: torch.Tensor, action: torch.Tensor, episode_ends: torch.Tensor) -> None:
+    """Raise ValueError naming the tensor for anything the dataset could silently misread."""
+    if obs.ndim != 2 or obs.dtype != torch.float32:
+        raise ValueError(f"demos 'obs' must be f32 [N, O], got {obs.dtype} {list(obs.shape)}")
+    if action.ndim != 2 or action.dtype != torch.float32:
+        raise ValueError(f"demos 'action' must be f32 [N, D], got {action.dtype} {list(action.shape)}")
+    if obs.shape[0] != action.shape[0]:
+        raise ValueError(f"demos 'obs' has {obs.shape[0]} rows but 'action' has {action.shape[0]}")
+    if episode_ends.ndim != 1 or episode_ends.dtype != torch.int64 or episode_ends.numel() == 0:
+        raise ValueError(
+            f"demos 'episode_ends' must be non-empty i64 [E], got {episode_ends.dtype} {list(episode_ends.shape)}"
+        )
+    steps = torch.diff(episode_ends, prepend=torch.zeros(1, dtype=torch.int64))
+    if bool((steps <= 0).any()):
+        raise ValueError("demos 'episode_ends' must be strictly increasing and positive (no empty episode)")
+    if int(episode_ends[-1]) != obs.shape[0]:
+        raise ValueError(f"demos 'episode_ends' ends at {int(episode_ends[-1])}, not at N = {obs.shape[0]}")
+    for name, x in (("obs", obs), ("action", action)):
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError(f"demos '{name}' holds NaN or infinite values")
+
+
+def load_demos(path: str | Path) -> Demos:
+    """Read a demo file; missing tensors or metadata fields raise ValueError naming them."""
+    with safe_open(str(path), framework="pt") as f:
+        names = set(f.keys())
+        for name in ("obs", "action", "episode_ends"):
+            if name not in names:
+                raise ValueError(f"demo file {path} has no '{name}' tensor")
+        metadata = dict(f.metadata() or {})
+        tensors = {name: f.get_tensor(name) for name in ("obs", "action", "episode_ends")}
+    for key in REQUIRED_METADATA:
+        if key not in metadata:
+            raise ValueError(f"demo file {path} has no '{key}' metadata field")
+    return Demos(tensors["obs"], tensors["action"], tensors["episode_ends"], metadata)
+
+
+def save_demos(demos: Demos, path: str | Path) -> Path:
+    """Write `demos` in the layout `load_demos` reads (used for tests and synthetic data)."""
+    for key in REQUIRED_METADATA:
+        if key not in demos.metadata:
+            raise ValueError(f"demos metadata needs a '{key}' field")
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_file(
+        {
+            "obs": demos.obs.contiguous(),
+            "action": demos.action.contiguous(),
+            "episode_ends": demos.episode_ends.contiguous(),
+        },
+        str(out),
+        metadata={k: str(v) for k, v in demos.metadata.items()},
+    )
+    return out

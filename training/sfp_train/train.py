@@ -1,0 +1,451 @@
+"""Desktop training: demos in, a bundle for `sfp-export` out.
+
+    python -m sfp_train.train --demos DEMOS.safetensors --out BUNDLE_DIR [--mode sfp|chunked]
+        [--config HPARAMS.json] [--steps N] [--batch B] [--lr LR] [--seed S] [--resume]
+
+Mode `sfp` minimises SPEC §2's `L_CFM + L_Window` (`SfpPolicy.compute_loss`); mode `chunked`
+trains the same network with plain flow matching (`sfp_train.chunked.chunked_loss`), the
+paper's "Flow Matching Policy" baseline. Optimiser as in diffusion_policy: AdamW
+(betas 0.95/0.999, weight decay 1e-6), cosine schedule with linear warm-up, power-schedule
+EMA of the weights (`sfp_train.ema`); the bundle holds the EMA weights.
+
+Outputs in BUNDLE_DIR: `config.json` + `model.safetensors` (SPEC §5, plus the `sampler`
+fields of `sfp_train.chunked`), `calib.safetensors` (network inputs along the bundle's own
+sampler path on training observations, for `sfp-export convert --quantize int8 --calib`),
+`train.json` (hyper-parameters, data summary, timing), `log.jsonl` (loss curve) and
+`checkpoints/latest.pt` (everything `--resume` needs to continue bit-exactly).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import torch
+from safetensors.torch import save_file
+
+from .bundle import CONFIG_FILE, save_bundle
+from .calib import sampler_path_inputs
+from .chunked import DEFAULT_EULER_STEPS, DEFAULT_EXECUTE, chunked_loss, chunked_path_inputs
+from .config import SfpConfig
+from .dataset import DemoWindows, EpochSampler, fit_normalizer
+from .demos import Demos, load_demos
+from .ema import EmaModel
+from .policy import SfpPolicy
+
+CALIB_FILE = "calib.safetensors"
+CKPT_DIR = "checkpoints"
+CKPT_FILE = "latest.pt"
+LOG_FILE = "log.jsonl"
+SUMMARY_FILE = "train.json"
+MODES = ("sfp", "chunked")
+
+
+@dataclass
+class TrainConfig:
+    """Every knob of a run. Fields marked "run" may change on `--resume`; the rest must not."""
+
+    # network (SPEC §4/§5; action_dim / obs_dim come from the demos)
+    window: int = 16
+    n_obs_steps: int = 2
+    down_dims: tuple[int, ...] = (32, 64, 128)
+    kernel_size: int = 3
+    n_groups: int = 8
+    dsed: int = 32
+    time_embed_scale: float = 100.0
+    # objective and optimisation
+    mode: str = "sfp"
+    steps: int = 6000
+    batch: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 1e-6
+    warmup: int | None = None  # default min(500, steps // 10)
+    ema_power: float = 0.75
+    ema_max: float = 0.9999
+    seed: int = 0
+    # chunked sampler (written to config.json, used for its calib path)
+    execute: int = DEFAULT_EXECUTE
+    euler_steps: int = DEFAULT_EULER_STEPS
+    # calibration file
+    calib_episodes: int = 8
+    calib_steps: int | None = None  # default 2 * window
+    # run (may change on resume)
+    ckpt_every: int = 500
+    log_every: int = 50
+    stop_after: int | None = None
+    device: str | None = None
+    threads: int | None = None
+    progress: bool = True
+
+    RUN_FIELDS = ("steps", "ckpt_every", "log_every", "stop_after", "device", "threads", "progress",
+                  "execute", "euler_steps", "calib_episodes", "calib_steps")
+
+    def __post_init__(self) -> None:
+        self.down_dims = tuple(int(d) for d in self.down_dims)
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        for name in ("steps", "batch", "ckpt_every", "log_every", "calib_episodes", "execute", "euler_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+
+    @property
+    def warmup_steps(self) -> int:
+        return min(500, self.steps // 10) if self.warmup is None else self.warmup
+
+    def sfp_config(self, demos: Demos) -> SfpConfig:
+        return SfpConfig(demos.action_dim, demos.obs_dim, self.n_obs_steps, self.window, self.down_dims,
+                         self.kernel_size, self.n_groups, self.dsed, self.time_embed_scale)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["down_dims"] = list(self.down_dims)
+        return d
+
+
+# Names a --config file may use besides the TrainConfig fields: a bundle's config.json works too.
+_ALIASES = {"diffusion_step_embed_dim": "dsed"}
+_IGNORED = ("format", "version", "action_dim", "obs_dim", "sampler")
+
+
+def config_from_json(d: dict[str, Any]) -> dict[str, Any]:
+    """TrainConfig overrides from a JSON object; unknown keys raise so typos do not go unnoticed."""
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    out: dict[str, Any] = {}
+    for key, value in d.items():
+        key = _ALIASES.get(key, key)
+        if key in _IGNORED:
+            continue
+        if key not in names:
+            raise ValueError(f"--config: unknown field {key!r}")
+        out[key] = value
+    return out
+
+
+# ---- schedule ------------------------------------------------------------------------------
+def cosine_with_warmup(warmup: int, total: int) -> Any:
+    """LR multiplier: linear 0 -> 1 over `warmup` steps, then half a cosine down to 0 at `total`."""
+
+    def factor(step: int) -> float:
+        if step < warmup:
+            return step / max(1, warmup)
+        progress = (step - warmup) / max(1, total - warmup)
+        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress))))
+
+    return factor
+
+
+# ---- the run -------------------------------------------------------------------------------
+@dataclass
+class TrainResult:
+    out: Path
+    step: int
+    losses: list[float] = field(default_factory=list)  # per optimisation step of this run
+    steps_per_s: float = 0.0
+    finished: bool = False
+
+
+def pick_device(name: str | None) -> torch.device:
+    if name:
+        return torch.device(name)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _cpu_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+class Trainer:
+    """Holds the model, EMA, optimiser, schedule and RNG streams; checkpoints all of them."""
+
+    def __init__(self, cfg: TrainConfig, demos: Demos, device: torch.device) -> None:
+        self.cfg = cfg
+        self.device = device
+        torch.manual_seed(cfg.seed)
+        self.policy = SfpPolicy(cfg.sfp_config(demos))
+        fit_normalizer(self.policy.normalizer, demos)
+        self.policy.to(device).train()
+        self.data = DemoWindows(demos, cfg.window, cfg.n_obs_steps, self.policy.normalizer).to(device)
+        self.sampler = EpochSampler(len(self.data), cfg.batch, cfg.seed + 1)
+        self.noise_gen = torch.Generator(device=device).manual_seed(cfg.seed + 2)
+        self.ema = EmaModel(self.policy, power=cfg.ema_power, max_value=cfg.ema_max)
+        self.optimizer = torch.optim.AdamW(self.policy.model.parameters(), lr=cfg.lr, betas=(0.95, 0.999),
+                                           eps=1e-8, weight_decay=cfg.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, cosine_with_warmup(cfg.warmup_steps, cfg.steps))
+        self.step = 0
+
+    def loss(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        if self.cfg.mode == "sfp":
+            terms = self.policy.compute_loss(action, obs, generator=self.noise_gen)
+            return terms.total, {"cfm": terms.cfm.item(), "window": terms.window.item()}
+        return chunked_loss(self.policy, action, obs, generator=self.noise_gen), {}
+
+    def train_step(self) -> tuple[float, dict[str, float]]:
+        obs, action = self.data.gather(self.sampler.next().to(self.device))
+        loss, parts = self.loss(obs, action)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.scheduler.step()
+        self.ema.step(self.policy)
+        self.step += 1
+        return loss.item(), parts
+
+    # ---- checkpoints ---------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        state: dict[str, Any] = {
+            "step": self.step,
+            "train_config": self.cfg.to_dict(),
+            "model": self.policy.state_dict(),
+            "ema": self.ema.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "sampler": self.sampler.state_dict(),
+            "noise_generator": self.noise_gen.get_state(),
+            "torch_rng": torch.get_rng_state(),
+        }
+        if self.device.type == "cuda":
+            state["cuda_rng"] = torch.cuda.get_rng_state(self.device)
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        saved = state["train_config"]
+        mine = self.cfg.to_dict()
+        changed = [k for k in mine if k not in TrainConfig.RUN_FIELDS and saved.get(k) != mine[k]]
+        if changed:
+            raise ValueError("cannot resume: the checkpoint was trained with different settings: "
+                             + ", ".join(f"{k} {saved.get(k)!r} -> {mine[k]!r}" for k in changed))
+        self.policy.load_state_dict(state["model"])
+        self.ema.load_state_dict(state["ema"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.sampler.load_state_dict(state["sampler"])
+        self.noise_gen.set_state(state["noise_generator"])
+        torch.set_rng_state(state["torch_rng"])
+        if "cuda_rng" in state and self.device.type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng"], self.device)
+        self.step = int(state["step"])
+
+    def save_checkpoint(self, path: Path) -> None:
+        """Atomic: a run killed mid-write leaves the previous checkpoint intact."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, path)
+
+    def load_checkpoint(self, path: Path) -> None:
+        # CPU first: RNG states must stay CPU tensors; load_state_dict moves the rest to the device.
+        self.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+
+
+def _warn_if_contended(threads: int) -> None:
+    """torch's OpenMP threads spin-wait; with the cores busy elsewhere a step can get 10x slower."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return
+    cores = _cpu_cores()
+    if threads > 1 and load > cores - 0.5 and os.environ.get("OMP_WAIT_POLICY", "").upper() != "PASSIVE":
+        print(f"train: load average {load:.1f} on {cores} cores: other processes compete with torch's "
+              f"{threads} threads; OMP_WAIT_POLICY=PASSIVE or --threads 1 avoids spin-wait slow-downs",
+              file=sys.stderr)
+
+
+def calib_observations(demos: Demos, n_episodes: int, steps: int) -> list[torch.Tensor]:
+    """Observation sequences of `n_episodes` episodes spread over the buffer, truncated to `steps`."""
+    count = min(n_episodes, demos.n_episodes)
+    picks = torch.linspace(0, demos.n_episodes - 1, count).round().long().unique()
+    return [demos.episode(int(e))[0][:steps].clone() for e in picks]
+
+
+def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
+    """The bundle of the EMA weights, its sampler fields, and the sampler-path calibration file."""
+    cfg = trainer.cfg
+    policy = trainer.ema.averaged.to("cpu").eval()
+    save_bundle(policy, policy.config, out)
+    config_path = out / CONFIG_FILE
+    config = json.loads(config_path.read_text())
+    if cfg.mode == "sfp":
+        config["sampler"] = "shifted"
+    else:
+        config.update({"sampler": "chunked", "execute": cfg.execute, "euler_steps": cfg.euler_steps})
+    config_path.write_text(json.dumps(config, indent=2) + "\n")
+    obs = calib_observations(demos, cfg.calib_episodes, cfg.calib_steps or 2 * cfg.window)
+    if cfg.mode == "sfp":
+        calib = sampler_path_inputs(policy, obs, seed=cfg.seed + 3)
+    else:
+        calib = chunked_path_inputs(policy, obs, cfg.seed + 3, cfg.execute, cfg.euler_steps)
+    save_file(calib, str(out / CALIB_FILE))
+    trainer.ema.averaged.to(trainer.device)
+    return out
+
+
+def _progress(total: int, initial: int, enabled: bool) -> Any:
+    """A tqdm bar (stderr) when tqdm is installed; `None` otherwise, so training never depends on it."""
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        print("train: tqdm is not installed, no progress bar", file=sys.stderr)
+        return None
+    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, smoothing=0.05)
+
+
+def train(cfg: TrainConfig, demos_path: str | Path, out: str | Path, resume: bool = False,
+          ckpt: str | Path | None = None) -> TrainResult:
+    """Train (or continue, with `resume`) and, once `cfg.steps` are done, write the outputs.
+
+    `ckpt` names the checkpoint file (default `out/checkpoints/latest.pt`); `cfg.stop_after`
+    ends this run early after that step, with a checkpoint but no bundle.
+    """
+    threads = torch.get_num_threads()
+    try:
+        return _train(cfg, Path(demos_path), Path(out), resume, ckpt)
+    finally:
+        torch.set_num_threads(threads)  # a library call leaves the process as it found it
+
+
+def _train(cfg: TrainConfig, demos_path: Path, out: Path, resume: bool, ckpt: str | Path | None) -> TrainResult:
+    ckpt_path = Path(ckpt) if ckpt else out / CKPT_DIR / CKPT_FILE
+    device = pick_device(cfg.device)
+    if device.type == "cpu":
+        torch.set_num_threads(cfg.threads or _cpu_cores())
+        _warn_if_contended(torch.get_num_threads())
+    demos = load_demos(demos_path)
+    trainer = Trainer(cfg, demos, device)
+    if resume:
+        if not ckpt_path.exists():
+            raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
+        trainer.load_checkpoint(ckpt_path)
+    out.mkdir(parents=True, exist_ok=True)
+    end = cfg.steps if cfg.stop_after is None else min(cfg.steps, cfg.stop_after)
+    result = TrainResult(out, trainer.step)
+    bar = _progress(cfg.steps, trainer.step, cfg.progress and trainer.step < end)
+    log = (out / LOG_FILE).open("a" if resume else "w")
+    window_loss: list[float] = []
+    t0 = time.perf_counter()
+    first_step = trainer.step
+    try:
+        while trainer.step < end:
+            loss, parts = trainer.train_step()
+            if not math.isfinite(loss):
+                raise FloatingPointError(f"loss became {loss} at step {trainer.step}")
+            result.losses.append(loss)
+            window_loss.append(loss)
+            lr = trainer.scheduler.get_last_lr()[0]
+            if bar is not None:
+                bar.update(1)
+                if trainer.step % 10 == 0:
+                    bar.set_postfix(loss=f"{sum(window_loss[-10:]) / len(window_loss[-10:]):.4f}", lr=f"{lr:.2e}")
+            if trainer.step % cfg.log_every == 0 or trainer.step == end:
+                rate = (trainer.step - first_step) / max(1e-9, time.perf_counter() - t0)
+                entry = {"step": trainer.step, "loss": sum(window_loss) / len(window_loss), **parts,
+                         "lr": lr, "ema_decay": trainer.ema.decay, "steps_per_s": rate}
+                log.write(json.dumps(entry) + "\n")
+                log.flush()
+                window_loss.clear()
+            if trainer.step % cfg.ckpt_every == 0 or trainer.step == end:
+                trainer.save_checkpoint(ckpt_path)
+    finally:
+        log.close()
+        if bar is not None:
+            bar.close()
+    elapsed = time.perf_counter() - t0
+    result.step = trainer.step
+    result.steps_per_s = (trainer.step - first_step) / elapsed if elapsed > 0 and trainer.step > first_step else 0.0
+    if trainer.step >= cfg.steps:
+        write_outputs(trainer, demos, out)
+        result.finished = True
+    summary = {
+        "train_config": cfg.to_dict(), "demos": str(demos_path), "demos_metadata": demos.metadata,
+        "episodes": demos.n_episodes, "samples": len(trainer.data), "device": str(device),
+        "threads": torch.get_num_threads(), "step": trainer.step, "finished": result.finished,
+        "this_run": {"steps": trainer.step - first_step, "seconds": elapsed, "steps_per_s": result.steps_per_s},
+        "params": sum(p.numel() for p in trainer.policy.model.parameters()),
+    }
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    return result
+
+
+# ---- CLI -----------------------------------------------------------------------------------
+def _int_list(text: str) -> list[int]:
+    return [int(x) for x in text.replace(",", " ").split()]
+
+
+def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse.Namespace]:
+    p = argparse.ArgumentParser(prog="python -m sfp_train.train",
+                                description="Train a Shifted Flow Policy (or the chunked baseline) from demos.")
+    p.add_argument("--demos", type=Path, required=True, help="demo file (safetensors replay buffer)")
+    p.add_argument("--out", type=Path, required=True, help="bundle directory to write")
+    p.add_argument("--config", type=Path, help="JSON object of TrainConfig fields (a bundle config.json works)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint (see --ckpt)")
+    p.add_argument("--ckpt", type=Path, help="checkpoint file (default OUT/checkpoints/latest.pt)")
+    d = TrainConfig()
+    flags: list[tuple[str, Any, str]] = [
+        ("mode", str, f"sfp (L_CFM + L_Window) or chunked (plain flow matching); default {d.mode}"),
+        ("window", int, f"W (default {d.window})"),
+        ("n_obs_steps", int, f"H, observation history (default {d.n_obs_steps})"),
+        ("down_dims", _int_list, "U-Net channels, e.g. '32,64,128' (default)"),
+        ("kernel_size", int, f"(default {d.kernel_size})"),
+        ("n_groups", int, f"GroupNorm groups (default {d.n_groups})"),
+        ("dsed", int, f"diffusion_step_embed_dim (default {d.dsed})"),
+        ("time_embed_scale", float, f"(default {d.time_embed_scale})"),
+        ("steps", int, f"optimisation steps in total (default {d.steps})"),
+        ("batch", int, f"(default {d.batch})"),
+        ("lr", float, f"peak learning rate (default {d.lr})"),
+        ("weight_decay", float, f"AdamW weight decay (default {d.weight_decay})"),
+        ("warmup", int, "LR warm-up steps (default min(500, steps/10))"),
+        ("ema_power", float, f"EMA warm-up power (default {d.ema_power})"),
+        ("seed", int, f"(default {d.seed})"),
+        ("execute", int, f"chunked: actions executed per plan (default {d.execute})"),
+        ("euler_steps", int, f"chunked: Euler steps per plan (default {d.euler_steps})"),
+        ("calib_episodes", int, f"episodes whose observations drive calib.safetensors (default {d.calib_episodes})"),
+        ("calib_steps", int, "control steps per calibration rollout (default 2*W)"),
+        ("ckpt_every", int, f"checkpoint period in steps (default {d.ckpt_every})"),
+        ("log_every", int, f"log.jsonl period in steps (default {d.log_every})"),
+        ("stop_after", int, "end this run after this step (checkpoint, no bundle); continue with --resume"),
+        ("device", str, "cpu or cuda (default cuda when available)"),
+        ("threads", int, "CPU threads (default: all cores)"),
+    ]
+    for name, typ, help_text in flags:
+        p.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=None, help=help_text)
+    p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no tqdm bar")
+    args = p.parse_args(None if argv is None else list(argv))
+    values: dict[str, Any] = {}
+    if args.config:
+        values.update(config_from_json(json.loads(args.config.read_text())))
+    for name, _, _ in flags:
+        if getattr(args, name) is not None:
+            values[name] = getattr(args, name)
+    if args.progress is not None:
+        values["progress"] = args.progress
+    return TrainConfig(**values), args
+
+
+def main(argv: Iterable[str] | None = None) -> None:
+    cfg, args = parse_args(argv)
+    result = train(cfg, args.demos, args.out, resume=args.resume, ckpt=args.ckpt)
+    tail = result.losses[-50:]
+    msg = f"step {result.step}/{cfg.steps}, {result.steps_per_s:.2f} steps/s"
+    if tail:
+        msg += f", loss {sum(tail) / len(tail):.4f}"
+    msg += f"; bundle written to {result.out}" if result.finished else "; checkpoint saved, continue with --resume"
+    print(msg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,140 @@
+"""The training entry point: a smoke run, bit-exact resume, chunked mode and the CLI config."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from sfp_train import load_bundle
+from sfp_train.demos import save_demos
+from sfp_train.schedule import schedule
+from sfp_train.toy import expert_demos
+from sfp_train.train import TrainConfig, cosine_with_warmup, main, parse_args, train
+
+SPEC_KEYS = ["format", "version", "action_dim", "obs_dim", "n_obs_steps", "window", "down_dims",
+             "kernel_size", "n_groups", "diffusion_step_embed_dim", "time_embed_scale"]
+
+
+def tiny(**overrides: object) -> TrainConfig:
+    """A network small enough for ~20 steps in well under a second."""
+    base: dict[str, object] = dict(window=8, n_obs_steps=2, down_dims=(8, 16), kernel_size=3, n_groups=4,
+                                   dsed=8, time_embed_scale=20.0, steps=20, batch=32, lr=3e-3, warmup=2,
+                                   calib_episodes=3, calib_steps=10, log_every=5, progress=False, threads=1)
+    base.update(overrides)
+    return TrainConfig(**base)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def demos_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return save_demos(expert_demos(8, seed=0), tmp_path_factory.mktemp("demos") / "toy.safetensors")
+
+
+def test_smoke_sfp(demos_file: Path, tmp_path: Path) -> None:
+    threads = torch.get_num_threads()
+    res = train(tiny(), demos_file, tmp_path / "b")
+    assert torch.get_num_threads() == threads  # restored after the run
+    assert res.finished and res.step == 20 and len(res.losses) == 20
+    assert all(torch.isfinite(torch.tensor(res.losses)))
+    assert sum(res.losses[-5:]) < sum(res.losses[:5])
+
+    out = tmp_path / "b"
+    raw = json.loads((out / "config.json").read_text())
+    assert list(raw)[: len(SPEC_KEYS)] == SPEC_KEYS and raw["sampler"] == "shifted"
+    assert raw["action_dim"] == 2 and raw["obs_dim"] == 4 and raw["window"] == 8
+    policy = load_bundle(out)
+    ckpt = torch.load(out / "checkpoints" / "latest.pt", weights_only=False)
+    ema = ckpt["ema"]["averaged"]
+    assert all(torch.equal(policy.state_dict()[k], ema[k].float()) for k in ema)  # the bundle is the EMA
+    assert not torch.equal(ema["model.final_conv.1.weight"], ckpt["model"]["model.final_conv.1.weight"])
+
+    calib = load_file(str(out / "calib.safetensors"))
+    n = 3 * (8 + 10 - 1)  # 3 rollouts of 10 steps: W warm-up evaluations + T-1 steps each
+    assert calib["net.sample"].shape == (n, 8, 2) and calib["net.global_cond"].shape == (n, 8)
+    sched = schedule(8)
+    assert all(any(torch.equal(row, s) for s in sched) for row in calib["net.timestep"])
+
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in log] == [5, 10, 15, 20] and {"cfm", "window", "lr"} <= set(log[0])
+    summary = json.loads((out / "train.json").read_text())
+    assert summary["finished"] and summary["samples"] == load_file(str(demos_file))["obs"].shape[0]
+
+
+def test_resume_is_bit_exact(demos_file: Path, tmp_path: Path) -> None:
+    cfg = tiny(steps=8, ckpt_every=100)
+    full = train(cfg, demos_file, tmp_path / "full")
+    part = train(tiny(steps=8, ckpt_every=100, stop_after=3), demos_file, tmp_path / "part")
+    assert not part.finished and part.step == 3 and not (tmp_path / "part" / "model.safetensors").exists()
+    assert torch.load(tmp_path / "part" / "checkpoints" / "latest.pt", weights_only=False)["step"] == 3
+    rest = train(cfg, demos_file, tmp_path / "part", resume=True)
+    assert rest.finished and rest.step == 8
+    assert part.losses + rest.losses == full.losses  # same batches, noise and updates
+    a = load_file(str(tmp_path / "full" / "model.safetensors"))
+    b = load_file(str(tmp_path / "part" / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "full" / "calib.safetensors").read_bytes() == (tmp_path / "part" / "calib.safetensors").read_bytes()
+
+
+def test_resume_refuses_other_settings(demos_file: Path, tmp_path: Path) -> None:
+    train(tiny(steps=4, stop_after=2), demos_file, tmp_path / "r")
+    with pytest.raises(ValueError, match="lr"):
+        train(tiny(steps=4, lr=1e-4), demos_file, tmp_path / "r", resume=True)
+    with pytest.raises(FileNotFoundError):
+        train(tiny(steps=4), demos_file, tmp_path / "nothing", resume=True)
+
+
+def test_chunked_mode(demos_file: Path, tmp_path: Path) -> None:
+    res = train(tiny(mode="chunked", execute=4, euler_steps=3), demos_file, tmp_path / "c")
+    assert res.finished and sum(res.losses[-5:]) < sum(res.losses[:5])
+    raw = json.loads((tmp_path / "c" / "config.json").read_text())
+    assert list(raw)[: len(SPEC_KEYS)] == SPEC_KEYS
+    assert (raw["sampler"], raw["execute"], raw["euler_steps"]) == ("chunked", 4, 3)
+    load_bundle(tmp_path / "c")
+    calib = load_file(str(tmp_path / "c" / "calib.safetensors"))
+    t = calib["net.timestep"]
+    assert t.shape[0] == 3 * 3 * 3  # 3 rollouts x ceil(10/4) plans x 3 Euler steps
+    assert torch.equal(t, t[:, :1].expand_as(t))  # one time for the whole chunk
+    assert sorted(set(t[:, 0].tolist())) == torch.tensor([0.0, 1 / 3, 2 / 3]).tolist()
+    log = json.loads((tmp_path / "c" / "log.jsonl").read_text().splitlines()[0])
+    assert "window" not in log  # no L_Window term in chunked mode
+
+
+def test_cli_config_precedence(tmp_path: Path) -> None:
+    bundle_cfg = {"format": "sfp-policy", "version": 1, "action_dim": 2, "obs_dim": 4, "n_obs_steps": 3,
+                  "window": 8, "down_dims": [16, 32], "kernel_size": 5, "n_groups": 4,
+                  "diffusion_step_embed_dim": 16, "time_embed_scale": 10.0, "sampler": "shifted", "lr": 5e-4}
+    (tmp_path / "c.json").write_text(json.dumps(bundle_cfg))
+    cfg, args = parse_args(["--demos", "d", "--out", "o", "--config", str(tmp_path / "c.json"),
+                            "--lr", "2e-4", "--down-dims", "8,16", "--mode", "chunked", "--no-progress"])
+    assert (cfg.n_obs_steps, cfg.window, cfg.kernel_size, cfg.dsed) == (3, 8, 5, 16)
+    assert cfg.lr == 2e-4 and cfg.down_dims == (8, 16) and cfg.mode == "chunked" and not cfg.progress
+    default, _ = parse_args(["--demos", "d", "--out", "o"])
+    assert default == TrainConfig() and default.down_dims == (32, 64, 128) and default.window == 16
+    (tmp_path / "bad.json").write_text(json.dumps({"widnow": 8}))
+    with pytest.raises(ValueError, match="widnow"):
+        parse_args(["--demos", "d", "--out", "o", "--config", str(tmp_path / "bad.json")])
+    with pytest.raises(ValueError, match="mode"):
+        TrainConfig(mode="diffusion")
+
+
+def test_cosine_schedule_with_warmup() -> None:
+    f = cosine_with_warmup(10, 110)
+    assert f(0) == 0.0 and f(5) == 0.5 and f(10) == 1.0
+    assert abs(f(60) - 0.5) < 1e-12 and f(110) == 0.0 and f(200) == 0.0
+    assert all(f(s) >= f(s + 1) for s in range(10, 110))
+
+
+def test_cli_end_to_end(demos_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cli"
+    flags = ["--demos", str(demos_file), "--out", str(out), "--window", "8", "--down-dims", "8,16",
+             "--n-groups", "4", "--dsed", "8", "--steps", "6", "--batch", "16", "--threads", "1",
+             "--calib-episodes", "2", "--no-progress"]
+    main([*flags, "--stop-after", "4"])
+    assert "continue with --resume" in capsys.readouterr().out
+    main([*flags, "--resume"])
+    assert "bundle written" in capsys.readouterr().out
+    assert load_bundle(out).config.down_dims == (8, 16)
+    assert [json.loads(line)["step"] for line in (out / "log.jsonl").read_text().splitlines()] == [4, 6]
