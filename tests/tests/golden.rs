@@ -73,6 +73,22 @@ fn chunked_rollout_matches_pytorch() {
         let rel = (a - r).abs() / model.normalizer().action_range(i % d);
         assert!(rel <= 1e-3, "step {} dim {}: {a} vs {r}", i / d, i % d);
     }
+    // The same policy quantised (its time table has one row per Euler step) stays close.
+    let (fmodel, _) = bundle.model().unwrap();
+    let calib = sfp_export::quantize::Calibration::from_sampler(&fmodel, 4, 16, 3).unwrap();
+    let qblob = sfp_export::quantize::quantize_bundle(&bundle, &calib, sfp_core::blob::Precision::Int8x16).unwrap();
+    let qblob = sfp_export::AlignedBytes::new(&qblob);
+    let qmodel = sfp_core::Model::from_blob(qblob.as_bytes()).unwrap();
+    assert_eq!(qmodel.sampler(), model.sampler());
+    let q = eval_rollout(&qmodel, roll).unwrap();
+    let worst = q
+        .iter()
+        .zip(reference)
+        .enumerate()
+        .map(|(i, (a, r))| (a - r).abs() / model.normalizer().action_range(i % d))
+        .fold(0.0f32, f32::max);
+    println!("chunked int8x16: max action error {:.3} % of range", 100.0 * worst);
+    assert!(worst < 0.05, "chunked int8x16 action error {worst} of range");
     // Evaluations: 4 per plan, a plan every 5 steps.
     let mut arena = vec![0.0; model.arena_len()];
     let policy = sfp_core::Policy::new(&model, &mut arena).unwrap();

@@ -86,11 +86,12 @@ def evaluate(policy: SfpPolicy, sampler: str = "shifted", n_episodes: int = 20, 
     """Closed-loop rollouts from unseen starts: success rate (final distance < SUCCESS_RADIUS),
     mean final distance, and the same distance for a policy that never moves (the floor)."""
     policy = policy.eval()
-    gen = torch.Generator().manual_seed(seed)
+    starts = torch.Generator().manual_seed(seed)  # its own stream: every sampler sees the same goals
+    gen = torch.Generator().manual_seed(seed + 1)
     c = policy.config
     finals, still = [], []
     for _ in range(n_episodes):
-        p, goal = _episode_start(gen)
+        p, goal = _episode_start(starts)
         still.append(float((goal - p).norm()))
         if sampler == "shifted":
             s = SfpSampler(policy)

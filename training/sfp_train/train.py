@@ -284,10 +284,15 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
         config.update({"sampler": "chunked", "execute": cfg.execute, "euler_steps": cfg.euler_steps})
     config_path.write_text(json.dumps(config, indent=2) + "\n")
     obs = calib_observations(demos, cfg.calib_episodes, cfg.calib_steps or 2 * cfg.window)
-    if cfg.mode == "sfp":
-        calib = sampler_path_inputs(policy, obs, seed=cfg.seed + 3)
-    else:
-        calib = chunked_path_inputs(policy, obs, cfg.seed + 3, cfg.execute, cfg.euler_steps)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # batch-1 rollouts: a second thread only adds synchronisation
+    try:
+        if cfg.mode == "sfp":
+            calib = sampler_path_inputs(policy, obs, seed=cfg.seed + 3)
+        else:
+            calib = chunked_path_inputs(policy, obs, cfg.seed + 3, cfg.execute, cfg.euler_steps)
+    finally:
+        torch.set_num_threads(threads)
     save_file(calib, str(out / CALIB_FILE))
     trainer.ema.averaged.to(trainer.device)
     return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 import torch
@@ -15,6 +16,15 @@ from sfp_train import SfpPolicy
 from sfp_train.chunked import (chunked_loss, chunked_path_inputs, chunked_rollout, noise_rows,
                                write_chunked_golden)
 from sfp_train.golden import random_policy
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    """Batch-1 loops and tiny nets: a second thread only adds synchronisation (and stalls on a busy machine)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def hand_chunked(policy: SfpPolicy, obs: torch.Tensor, noise: torch.Tensor, execute: int, K: int) -> torch.Tensor:

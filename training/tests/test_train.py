@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 import torch
@@ -14,6 +15,16 @@ from sfp_train.demos import save_demos
 from sfp_train.schedule import schedule
 from sfp_train.toy import expert_demos
 from sfp_train.train import TrainConfig, cosine_with_warmup, main, parse_args, train
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    """Batch-1 loops and tiny nets: a second thread only adds synchronisation (and stalls on a busy machine)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
 
 SPEC_KEYS = ["format", "version", "action_dim", "obs_dim", "n_obs_steps", "window", "down_dims",
              "kernel_size", "n_groups", "diffusion_step_embed_dim", "time_embed_scale"]
@@ -34,9 +45,10 @@ def demos_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_smoke_sfp(demos_file: Path, tmp_path: Path) -> None:
-    threads = torch.get_num_threads()
-    res = train(tiny(), demos_file, tmp_path / "b")
-    assert torch.get_num_threads() == threads  # restored after the run
+    torch.set_num_threads(2)
+    res = train(tiny(), demos_file, tmp_path / "b")  # tiny() trains on 1 thread
+    assert torch.get_num_threads() == 2  # restored after the run
+    torch.set_num_threads(1)
     assert res.finished and res.step == 20 and len(res.losses) == 20
     assert all(torch.isfinite(torch.tensor(res.losses)))
     assert sum(res.losses[-5:]) < sum(res.losses[:5])
@@ -138,3 +150,14 @@ def test_cli_end_to_end(demos_file: Path, tmp_path: Path, capsys: pytest.Capture
     assert "bundle written" in capsys.readouterr().out
     assert load_bundle(out).config.down_dims == (8, 16)
     assert [json.loads(line)["step"] for line in (out / "log.jsonl").read_text().splitlines()] == [4, 6]
+
+
+def test_toy_closed_loop_evaluation_runs(demos_file: Path, tmp_path: Path) -> None:
+    from sfp_train.toy import evaluate
+
+    train(tiny(steps=2, mode="chunked", execute=4, euler_steps=2), demos_file, tmp_path / "t")
+    policy = load_bundle(tmp_path / "t")
+    results = [evaluate(policy, s, n_episodes=2, execute=4, euler_steps=2) for s in ("shifted", "chunked")]
+    for r in results:
+        assert 0.0 <= r["success_rate"] <= 1.0 and r["mean_final_dist"] >= 0.0
+    assert results[0]["mean_start_dist"] == results[1]["mean_start_dist"]  # same goals for both samplers

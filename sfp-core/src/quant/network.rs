@@ -253,8 +253,7 @@ impl<'a, A: Activation> QNetwork<'a, A> {
         let io = source.take::<f32>(TensorPath::QuantIo, Shape::d1(2))?;
         check_finite(TensorPath::QuantIo, io)?;
         let mish = MishTable::new(source.take::<f32>(TensorPath::MishTable, Shape::d1(MishTable::LEN as u32))?);
-        let time =
-            source.take::<f32>(TensorPath::TimeTable, Shape::d2(config.window, config.diffusion_step_embed_dim))?;
+        let time = source.take::<f32>(TensorPath::TimeTable, Shape::d2(time_rows, config.diffusion_step_embed_dim))?;
         check_finite(TensorPath::TimeTable, time)?;
 
         let mut down = Levels::new();
