@@ -35,7 +35,6 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 import torch
-import torch.nn.functional as F
 from safetensors.torch import save_file
 
 from .bundle import CONFIG_FILE, load_bundle
@@ -54,20 +53,8 @@ def chunked_loss(policy: SfpPolicy, actions: torch.Tensor, obs_hist: torch.Tenso
                  noise: torch.Tensor | None = None, t: torch.Tensor | None = None,
                  generator: torch.Generator | None = None) -> torch.Tensor:
     """Flow-matching MSE for normalised windows `[B,W,D]` and histories `[B,H,O]`, one `t` per item."""
-    c = policy.config
-    b = actions.shape[0]
-    if actions.shape[1:] != (c.window, c.action_dim):
-        raise ValueError(f"actions must be [B, {c.window}, {c.action_dim}], got {list(actions.shape)}")
-    opts = dict(dtype=actions.dtype, device=actions.device)
-    if noise is None:
-        noise = torch.randn(actions.shape, generator=generator, **opts)
-    if t is None:
-        t = torch.rand((b,), generator=generator, **opts)
-    cond = policy.global_cond(obs_hist)
-    tv = chunk_time(t, c.window)
-    tw = tv.unsqueeze(-1)
-    a_t = (1.0 - tw) * noise + tw * actions
-    return F.mse_loss(policy.model(a_t, tv, cond), actions - noise)
+    noise, t = policy.loss_inputs(actions, noise, t, generator)
+    return policy.flow_matching_mse(actions, noise, chunk_time(t, policy.config.window), policy.global_cond(obs_hist))
 
 
 def _check_sampler(policy: SfpPolicy, execute: int, euler_steps: int) -> None:

@@ -100,6 +100,26 @@ class SfpPolicy(nn.Module):
         return obs_hist_norm.reshape(obs_hist_norm.shape[0], -1)
 
     # ---- training (SPEC §2) -------------------------------------------------------------
+    def loss_inputs(self, actions: torch.Tensor, noise: torch.Tensor | None, t: torch.Tensor | None,
+                    generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checks the window shape; draws A^0 `[B,W,D]` and `t` `[B]` from `generator` where not given."""
+        c = self.config
+        if actions.shape[1:] != (c.window, c.action_dim):
+            raise ValueError(f"actions must be [B, {c.window}, {c.action_dim}], got {list(actions.shape)}")
+        opts = dict(dtype=actions.dtype, device=actions.device)
+        if noise is None:
+            noise = torch.randn(actions.shape, generator=generator, **opts)
+        if t is None:
+            t = torch.rand((actions.shape[0],), generator=generator, **opts)
+        return noise, t
+
+    def flow_matching_mse(self, actions: torch.Tensor, noise: torch.Tensor, time: torch.Tensor,
+                          cond: torch.Tensor) -> torch.Tensor:
+        """MSE of v(A^t, time, cond) against A^1 − A^0, with A^t interpolated per position at `time [B,W]`."""
+        tw = time.unsqueeze(-1)
+        a_t = (1.0 - tw) * noise + tw * actions
+        return F.mse_loss(self.model(a_t, time, cond), actions - noise)
+
     def compute_loss(self, actions: torch.Tensor, obs_hist: torch.Tensor,
                      noise: torch.Tensor | None = None, t: torch.Tensor | None = None,
                      generator: torch.Generator | None = None) -> LossTerms:
@@ -109,24 +129,11 @@ class SfpPolicy(nn.Module):
         both loss terms use the same noise sample.
         """
         c = self.config
-        b = actions.shape[0]
-        if actions.shape[1:] != (c.window, c.action_dim):
-            raise ValueError(f"actions must be [B, {c.window}, {c.action_dim}], got {list(actions.shape)}")
-        opts = dict(dtype=actions.dtype, device=actions.device)
-        if noise is None:
-            noise = torch.randn(actions.shape, generator=generator, **opts)
-        if t is None:
-            t = torch.rand((b,), generator=generator, **opts)
+        noise, t = self.loss_inputs(actions, noise, t, generator)
         cond = self.global_cond(obs_hist)
-        target = actions - noise
-
-        def term(t_w: torch.Tensor) -> torch.Tensor:
-            tw = t_w.unsqueeze(-1)
-            a_t = (1.0 - tw) * noise + tw * actions
-            return F.mse_loss(self.model(a_t, t_w, cond), target)
-
-        cfm = term(shifted_time(t, c.window))
-        win = term(steady_state_tau(c.window, actions.dtype).to(actions.device).expand(b, c.window))
+        cfm = self.flow_matching_mse(actions, noise, shifted_time(t, c.window), cond)
+        steady = steady_state_tau(c.window, actions.dtype).to(actions.device).expand(actions.shape[0], c.window)
+        win = self.flow_matching_mse(actions, noise, steady, cond)
         return LossTerms(cfm + win, cfm, win)
 
     # ---- sampling (SPEC §3) -------------------------------------------------------------
