@@ -11,7 +11,8 @@
 //! - **Score**: 1 on success, else `0.5 · clamp(1 − d_best / d_start, 0, 1)` of the block's
 //!   distance to the goal.
 //! - **Reset**: agent uniform integers in `[50, 450)`, block centre in `[100, 400)`, block angle
-//!   uniform in `[−π, π)`.
+//!   uniform in `[−π, π)`; redrawn while the block centre is within `2 · GOAL_TOLERANCE` of the goal
+//!   (an episode never starts solved).
 
 use crate::geom::{norm, rect, sub, Pose, Pt};
 use crate::physics::{BlockSpec, PushSim, AGENT_RADIUS, WORKSPACE};
@@ -106,12 +107,19 @@ impl Task for PushBox {
 
     fn reset(&mut self, seed: u64) -> Vec<f32> {
         let mut rng = Rng::new(seed, TASK_STREAM);
-        let agent = [rng.int_range(50, 450) as f64, rng.int_range(50, 450) as f64];
-        let block = Pose::new(
-            rng.int_range(100, 400) as f64,
-            rng.int_range(100, 400) as f64,
-            rng.range(-std::f64::consts::PI, std::f64::consts::PI),
-        );
+        // Redraw (same stream, so still one start per seed) while the block would start inside
+        // the goal: such an episode is over before its first step and writes an empty demo.
+        let (agent, block) = loop {
+            let agent = [rng.int_range(50, 450) as f64, rng.int_range(50, 450) as f64];
+            let block = Pose::new(
+                rng.int_range(100, 400) as f64,
+                rng.int_range(100, 400) as f64,
+                rng.range(-std::f64::consts::PI, std::f64::consts::PI),
+            );
+            if norm(sub([block.x, block.y], GOAL)) >= 2.0 * GOAL_TOLERANCE {
+                break (agent, block);
+            }
+        };
         self.sim = PushSim::new(&spec(), agent, block);
         self.sim.physics_step([agent[0] as f32, agent[1] as f32]);
         self.target = agent;

@@ -167,6 +167,19 @@ fn pushbox_expert_succeeds_on_most_seeds() {
     assert!(wins >= 8, "{wins}/10");
 }
 
+/// An episode that starts solved is over before its first step and would write an empty
+/// demonstration (pushbox seeds 154 and 167 did before reset redrew such starts).
+#[test]
+fn no_task_starts_solved() {
+    let tasks: [Box<dyn Task>; 3] = [Box::new(Reach::new()), Box::new(PushT::new()), Box::new(PushBox::new())];
+    for mut task in tasks {
+        for seed in 0..400 {
+            task.reset(seed);
+            assert!(!task.done(), "{} seed {seed} starts done", task.name());
+        }
+    }
+}
+
 #[test]
 fn demo_file_round_trip_through_the_cli() {
     let dir = std::env::temp_dir().join(format!("sfp-tasks-test-{}", std::process::id()));
