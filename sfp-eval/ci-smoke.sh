@@ -66,7 +66,7 @@ table="$("$bin" table "$json")" || fail "table failed"
 echo "$table"
 
 # Columns of a row (outer bars stripped): task | policy | target | episodes | success |
-# score | evals | host µs | MCU instructions.
+# score | evals | host µs | MCU instructions | MCU peak instructions per step.
 rows="$(echo "$table" | sed -n 's/^| \(.*\) |$/\1/p')"
 host_row="$(echo "$rows" | awk -F' [|] ' '$3 == "host"')"
 mcu_row="$(echo "$rows" | awk -F' [|] ' '$3 == "mcu"')"

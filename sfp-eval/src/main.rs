@@ -11,7 +11,7 @@ use sfp_core::{Model, SamplerKind};
 use sfp_eval::blob::{check_shapes, random_task_blob, read_blob, small_config, tiny_config};
 use sfp_eval::picture::{strip_picture, window_picture};
 use sfp_eval::record::{merge_into_file, read_records, render_table, table_header, table_row};
-use sfp_eval::run::{eval_expert, eval_host, eval_mcu, Evaluation};
+use sfp_eval::run::{eval_expert, eval_host, eval_mcu, Evaluation, McuSetup};
 use sfp_eval::Target;
 use sfp_harness::Device;
 use sfp_tasks::TaskKind;
@@ -75,6 +75,10 @@ struct DeviceArgs {
     /// Longest wait for one reply, in seconds (a warm-up under emulation is the slowest).
     #[arg(long, default_value_t = 120)]
     timeout: u64,
+    /// Devices (QEMU instances) run at once, each on a contiguous share of the episodes; the
+    /// results do not depend on it.
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
 }
 
 impl DeviceArgs {
@@ -252,16 +256,12 @@ fn run(cli: Cli) -> Result<()> {
                     match target {
                         Target::Host => eval_host(t.as_mut(), &model, episodes, seed, &label)?,
                         Target::Mcu => {
-                            let timeout = Duration::from_secs(device.timeout);
-                            eval_mcu(
-                                t.as_mut(),
-                                path,
-                                blob.as_bytes(),
-                                &device.device()?,
-                                timeout,
-                                (episodes, seed),
-                                &label,
-                            )?
+                            let setup = McuSetup {
+                                device: device.device()?,
+                                timeout: Duration::from_secs(device.timeout),
+                                jobs: device.jobs,
+                            };
+                            eval_mcu(task, path, blob.as_bytes(), &setup, (episodes, seed), &label)?
                         }
                     }
                 }

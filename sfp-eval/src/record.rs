@@ -19,6 +19,9 @@ pub const KEYS: [&str; 10] = [
     "mcu_instructions_per_action",
 ];
 
+/// Keys written after [`KEYS`]: measurements beyond the issue's list (optional when read).
+pub const EXTRA_KEYS: [&str; 1] = ["mcu_peak_instructions_per_step"];
+
 /// The result of evaluating one policy on one task on one target.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Record {
@@ -43,6 +46,10 @@ pub struct Record {
     pub host_us_per_action: Option<f64>,
     /// Mean instructions the device measured per action (MCU target only, where measured).
     pub mcu_instructions_per_action: Option<f64>,
+    /// The most instructions one control step took after an episode's first (worst-case
+    /// latency in motion; the chunked sampler's re-planning steps). Not one of the issue's
+    /// [`KEYS`]: written after them, and absent in older files reads as `None`.
+    pub mcu_peak_instructions_per_step: Option<f64>,
 }
 
 impl Record {
@@ -59,6 +66,7 @@ impl Record {
             "evals_per_action": self.evals_per_action,
             "host_us_per_action": self.host_us_per_action,
             "mcu_instructions_per_action": self.mcu_instructions_per_action,
+            "mcu_peak_instructions_per_step": self.mcu_peak_instructions_per_step,
         })
     }
 
@@ -90,6 +98,10 @@ impl Record {
             evals_per_action: optional("evals_per_action")?,
             host_us_per_action: optional("host_us_per_action")?,
             mcu_instructions_per_action: optional("mcu_instructions_per_action")?,
+            mcu_peak_instructions_per_step: match obj.get("mcu_peak_instructions_per_step") {
+                None => None,
+                Some(_) => optional("mcu_peak_instructions_per_step")?,
+            },
         })
     }
 
@@ -154,15 +166,15 @@ fn or_dash(value: Option<f64>, f: impl Fn(f64) -> String) -> String {
 
 /// The markdown table's header and separator lines.
 pub fn table_header() -> String {
-    "| task | policy | target | episodes | success rate (95 % CI) | mean score | evals/action | host µs/action | MCU instructions/action |\n\
-     | --- | --- | --- | ---: | --- | ---: | ---: | ---: | ---: |"
+    "| task | policy | target | episodes | success rate (95 % CI) | mean score | evals/action | host µs/action | MCU instructions/action | MCU peak instructions/step |\n\
+     | --- | --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |"
         .to_string()
 }
 
 /// One markdown table row.
 pub fn table_row(r: &Record) -> String {
     format!(
-        "| {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.3} | {} | {} | {} |",
+        "| {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.3} | {} | {} | {} | {} |",
         r.task,
         r.policy,
         r.target,
@@ -174,6 +186,7 @@ pub fn table_row(r: &Record) -> String {
         or_dash(r.evals_per_action, |v| format!("{v:.3}")),
         or_dash(r.host_us_per_action, |v| format!("{v:.1}")),
         or_dash(r.mcu_instructions_per_action, grouped),
+        or_dash(r.mcu_peak_instructions_per_step, grouped),
     )
 }
 
@@ -204,6 +217,7 @@ mod tests {
             evals_per_action: Some(1.5),
             host_us_per_action: None,
             mcu_instructions_per_action: Some(14_555_680.0),
+            mcu_peak_instructions_per_step: Some(14_555_000.0),
         }
     }
 
@@ -213,7 +227,7 @@ mod tests {
         let v = r.to_json();
         let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
         keys.sort_unstable();
-        let mut expected: Vec<&str> = KEYS.to_vec();
+        let mut expected: Vec<&str> = KEYS.iter().chain(&EXTRA_KEYS).copied().collect();
         expected.sort_unstable();
         assert_eq!(keys, expected);
         assert_eq!(Record::from_json(&v).unwrap(), r);

@@ -30,6 +30,10 @@ pub struct EpisodeCost {
     pub actions: u64,
     /// Instructions the device measured (0 on the host or where the device measures none).
     pub instructions: u64,
+    /// The most instructions one step took after the episode's first (the first holds the
+    /// shifted sampler's warm-up, which a controller runs before it moves): the worst-case
+    /// control latency in motion. 0 where the device measures none.
+    pub peak_instructions: u64,
 }
 
 /// An evaluation's result: the task's summary, the per-episode cost, and the record.
@@ -75,6 +79,7 @@ fn record(summary: &EvalSummary, label: &str, target: &str) -> Record {
         evals_per_action: None,
         host_us_per_action: None,
         mcu_instructions_per_action: None,
+        mcu_peak_instructions_per_step: None,
     }
 }
 
@@ -164,40 +169,84 @@ impl ClosedLoopPolicy for McuPolicy<'_, '_> {
             return Err(failure.clone());
         }
         let step = self.client.observe(self.k, obs).map_err(|e| format!("{e:#}"))?;
-        self.k += 1;
         let cost = self.costs.last_mut().ok_or("act before reset")?;
         cost.evaluations += step.evaluations as u64;
         cost.instructions += step.instructions;
+        if self.k > 0 {
+            cost.peak_instructions = cost.peak_instructions.max(step.instructions);
+        }
         cost.actions += 1;
+        self.k += 1;
         Ok(step.action)
     }
 }
 
-/// Runs `episodes` episodes of `task` from `seed` with the blob on `device` (started once with
-/// the blob at `blob_path`, whose aligned bytes are `blob`).
+/// How and where [`eval_mcu`] runs the device.
+#[derive(Clone, Debug)]
+pub struct McuSetup {
+    /// The device (QEMU, a board, or the in-process loop).
+    pub device: Device,
+    /// Longest wait for one reply.
+    pub timeout: Duration,
+    /// Devices run at once, each on a contiguous share of the episodes (QEMU and in-process
+    /// only; a board is one device). Results do not depend on it: an episode depends only on
+    /// its seed, which also reseeds the device's noise.
+    pub jobs: usize,
+}
+
+/// Runs `episodes` episodes of `kind` from `seed` with the blob on the device (each of
+/// `setup.jobs` devices started once with the blob at `blob_path`, whose aligned bytes are
+/// `blob`).
 ///
 /// `evals_per_action` comes from the devices's replies (or, if they report none, from the
 /// sampler: [`expected_evaluations`]); `mcu_instructions_per_action` is the mean of the
-/// replies' instruction counts over all actions (warm-ups included), `None` where the device
-/// measures nothing (the in-process loop).
+/// replies' instruction counts over all actions (warm-ups included) and
+/// `mcu_peak_instructions_per_step` the largest after each episode's first step; both `None`
+/// where the device measures nothing (the in-process loop).
 pub fn eval_mcu(
-    task: &mut dyn Task,
+    kind: TaskKind,
     blob_path: &Path,
     blob: &[u8],
-    device: &Device,
-    timeout: Duration,
+    setup: &McuSetup,
     (episodes, seed): (usize, u64),
     label: &str,
 ) -> Result<Evaluation> {
     let model = Model::from_blob(blob).with_context(|| format!("cannot load {}", blob_path.display()))?;
     let config = *model.config();
-    let (result, _opened) = with_device(device, blob_path, blob, timeout, |client| {
-        let mut mcu = McuPolicy { client, config, k: 0, costs: Vec::with_capacity(episodes), failure: None };
-        let summary = evaluate(task, &mut mcu, episodes, seed).map_err(|e| anyhow!("{e}"))?;
-        Ok((summary, mcu.costs))
-    })?;
-    let (summary, mut costs) = result;
-    let target = if matches!(device, Device::InProcess) { "mcu-in-process" } else { "mcu" };
+    if setup.jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    if setup.jobs > 1 && matches!(setup.device, Device::Serial { .. }) {
+        bail!("--jobs {} needs one device per job; a serial board is one device", setup.jobs);
+    }
+    let share = episodes.div_ceil(setup.jobs).max(1);
+    let ranges: Vec<(usize, usize)> =
+        (0..episodes).step_by(share).map(|first| (first, (first + share).min(episodes))).collect();
+    let run_share = |(first, end): (usize, usize)| -> Result<(Vec<EpisodeResult>, Vec<EpisodeCost>)> {
+        let mut task = kind.make();
+        let (result, _opened) = with_device(&setup.device, blob_path, blob, setup.timeout, |client| {
+            let mut mcu = McuPolicy { client, config, k: 0, costs: Vec::with_capacity(end - first), failure: None };
+            let summary = evaluate(task.as_mut(), &mut mcu, end - first, episode_seed(seed, first))
+                .map_err(|e| anyhow!("{e}"))?;
+            Ok((summary.per_episode, mcu.costs))
+        })?;
+        Ok(result)
+    };
+    let shares: Vec<Result<(Vec<EpisodeResult>, Vec<EpisodeCost>)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = ranges.iter().map(|&range| scope.spawn(move || run_share(range))).collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow!("an evaluation thread panicked"))))
+            .collect()
+    });
+    let (mut per_episode, mut costs) = (Vec::with_capacity(episodes), Vec::with_capacity(episodes));
+    for share in shares {
+        let (results, share_costs) = share?;
+        per_episode.extend(results);
+        costs.extend(share_costs);
+    }
+    let summary = summarise(kind.make().name(), per_episode);
+    let target = if matches!(setup.device, Device::InProcess) { "mcu-in-process" } else { "mcu" };
     let mut record = record(&summary, label, target);
     if costs.iter().all(|c| c.evaluations == 0) {
         for c in &mut costs {
@@ -209,6 +258,8 @@ pub fn eval_mcu(
     let instructions: u64 = costs.iter().map(|c| c.instructions).sum();
     record.mcu_instructions_per_action =
         (instructions > 0 && actions > 0).then(|| instructions as f64 / actions as f64);
+    let peak = costs.iter().map(|c| c.peak_instructions).max().unwrap_or(0);
+    record.mcu_peak_instructions_per_step = (peak > 0).then_some(peak as f64);
     Ok(Evaluation { summary, costs, record })
 }
 

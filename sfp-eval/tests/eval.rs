@@ -8,8 +8,8 @@ use std::time::Duration;
 use sfp_core::{GaussianNoise, Model, Policy, SamplerKind};
 use sfp_eval::blob::{random_task_blob, tiny_config};
 use sfp_eval::picture::{strip_picture, window_picture};
-use sfp_eval::record::{parse_records, KEYS};
-use sfp_eval::run::{eval_expert, eval_host, eval_mcu, expected_evaluations, Evaluation};
+use sfp_eval::record::{parse_records, EXTRA_KEYS, KEYS};
+use sfp_eval::run::{eval_expert, eval_host, eval_mcu, expected_evaluations, Evaluation, McuSetup};
 use sfp_eval::window::window_rows;
 use sfp_export::AlignedBytes;
 use sfp_harness::Device;
@@ -62,7 +62,7 @@ fn host_record_has_every_key_and_counts_evaluations_per_sampler() {
         let json = e.record.to_json();
         let mut keys: Vec<&str> = json.as_object().unwrap().keys().map(String::as_str).collect();
         keys.sort_unstable();
-        let mut expected = KEYS.to_vec();
+        let mut expected: Vec<&str> = KEYS.iter().chain(&EXTRA_KEYS).copied().collect();
         expected.sort_unstable();
         assert_eq!(keys, expected);
         assert_eq!(json["task"], "reach");
@@ -109,18 +109,26 @@ fn the_device_loop_runs_the_same_episodes_as_the_host() {
         let b = blob(sampler);
         let path = dir.join("reach.sfp");
         std::fs::write(&path, b.as_bytes()).unwrap();
-        let host = host_eval(&b, 3, 21);
-        let mut task = TaskKind::Reach.make();
-        let mcu =
-            eval_mcu(task.as_mut(), &path, b.as_bytes(), &Device::InProcess, Duration::from_secs(5), (3, 21), "random")
-                .unwrap();
-        // Same noise (Reset{seed} reseeds the same GaussianNoise), same f32 arithmetic.
-        assert_eq!(mcu.summary.per_episode, host.summary.per_episode, "{sampler:?}");
-        assert_eq!(mcu.record.evals_per_action, host.record.evals_per_action);
-        assert_eq!(mcu.record.target, "mcu-in-process");
-        assert_eq!(mcu.record.host_us_per_action, None);
-        assert_eq!(mcu.record.mcu_instructions_per_action, None, "the in-process loop measures nothing");
+        let host = host_eval(&b, 5, 21);
+        for jobs in [1, 2, 3] {
+            let setup = McuSetup { device: Device::InProcess, timeout: Duration::from_secs(5), jobs };
+            let mcu = eval_mcu(TaskKind::Reach, &path, b.as_bytes(), &setup, (5, 21), "random").unwrap();
+            // Same noise (Reset{seed} reseeds the same GaussianNoise), same f32 arithmetic; the
+            // seeds split across devices come back in order.
+            assert_eq!(mcu.summary.per_episode, host.summary.per_episode, "{sampler:?} jobs {jobs}");
+            assert_eq!(mcu.costs.len(), 5);
+            assert_eq!(mcu.record.evals_per_action, host.record.evals_per_action);
+            assert_eq!(mcu.record.success_rate, host.record.success_rate);
+            assert_eq!(mcu.record.target, "mcu-in-process");
+            assert_eq!(mcu.record.host_us_per_action, None);
+            assert_eq!(mcu.record.mcu_instructions_per_action, None, "the in-process loop measures nothing");
+            assert_eq!(mcu.record.mcu_peak_instructions_per_step, None);
+        }
     }
+    let setup = McuSetup { device: Device::InProcess, timeout: Duration::from_secs(5), jobs: 0 };
+    let b = blob(SamplerKind::Shifted);
+    let err = eval_mcu(TaskKind::Reach, &dir.join("reach.sfp"), b.as_bytes(), &setup, (2, 0), "x").unwrap_err();
+    assert!(err.to_string().contains("--jobs"), "{err}");
 }
 
 #[test]
@@ -274,13 +282,13 @@ fn one_qemu_episode_matches_the_host() {
     let b = blob(SamplerKind::Shifted);
     let path = dir.join("reach.sfp");
     std::fs::write(&path, b.as_bytes()).unwrap();
-    let device = Device::Qemu { qemu, firmware };
-    let mut task = TaskKind::Reach.make();
-    let mcu =
-        eval_mcu(task.as_mut(), &path, b.as_bytes(), &device, Duration::from_secs(120), (1, 0), "random").unwrap();
-    let host = host_eval(&b, 1, 0);
+    let setup = McuSetup { device: Device::Qemu { qemu, firmware }, timeout: Duration::from_secs(120), jobs: 2 };
+    let mcu = eval_mcu(TaskKind::Reach, &path, b.as_bytes(), &setup, (2, 0), "random").unwrap();
+    let host = host_eval(&b, 2, 0);
     assert_eq!(mcu.summary.per_episode, host.summary.per_episode);
     assert_eq!(mcu.record.target, "mcu");
-    assert!(mcu.record.mcu_instructions_per_action.unwrap() > 0.0);
+    let mean = mcu.record.mcu_instructions_per_action.unwrap();
+    // The warm-up step holds W evaluations; every later step one.
+    assert!(mcu.record.mcu_peak_instructions_per_step.unwrap() < mean, "{:?}", mcu.record);
     assert_eq!(mcu.record.evals_per_action, host.record.evals_per_action);
 }
