@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Reproduces the README's results table from the bundled policies: on each task, the scripted
+# expert, the SFP policy (f32 and int8x16 on the host, int8x16 on the emulated Cortex-M4) and
+# the chunked flow-matching baseline (the paper's FMP: horizon 16, execute 8, 10 Euler steps;
+# f32 and int8x16 on the host, int8x16 on the MCU), all on the same episodes (seeds 1000, ...).
+# Every run merges its record into docs/results/results.json; the table is rendered to
+# docs/results/results.md. Run scripts/setup.sh once first.
+#
+#   scripts/results.sh [EPISODES [TASK...]]     # default: 50 episodes of reach, pusht, pushbox
+#
+# Environment: SFP_RESULTS_JOBS (QEMU instances at once; default: the number of cores),
+# SFP_RESULTS_JSON (default docs/results/results.json), SFP_RESULTS_POLICIES (which of
+# "expert sfp chunked" to run; default all three).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+episodes=${1:-50}
+shift || true
+tasks=("$@")
+[ ${#tasks[@]} -gt 0 ] || tasks=(reach pusht pushbox)
+jobs=${SFP_RESULTS_JOBS:-$(nproc)}
+json=${SFP_RESULTS_JSON:-docs/results/results.json}
+out=out/results
+mkdir -p "$out" "$(dirname "$json")"
+cargo build --release -q -p sfp-export -p sfp-eval
+elf="$(firmware-sim/build-firmware)"
+export_=target/release/sfp-export
+eval_=target/release/sfp-eval
+
+timed() {
+    local start=$SECONDS
+    "$@"
+    echo "results.sh: $((SECONDS - start)) s for: ${*:2}" >&2
+}
+
+# The bundled default policy is the reach SFP; the others are policies/<task>-<sampler>.
+bundle_of() {
+    if [ "$1" = reach ] && [ "$2" = sfp ]; then echo policies/default; else echo "policies/$1-$2"; fi
+}
+
+for task in "${tasks[@]}"; do
+    run=(run --task "$task" -n "$episodes" --seed 1000 --json "$json")
+    for kind in ${SFP_RESULTS_POLICIES:-expert sfp chunked}; do
+        if [ "$kind" = expert ]; then
+            timed "$eval_" "${run[@]}" --policy expert
+            continue
+        fi
+        bundle="$(bundle_of "$task" "$kind")"
+        f32="$out/$task-$kind-f32.sfp"
+        int8="$out/$task-$kind-int8.sfp"
+        "$export_" convert "$bundle" -o "$f32" >/dev/null
+        "$export_" convert "$bundle" -o "$int8" --quantize int8 --calib "$bundle/calib.safetensors" >/dev/null
+        timed "$eval_" "${run[@]}" --blob "$f32" --label "$kind f32"
+        timed "$eval_" "${run[@]}" --blob "$int8" --label "$kind int8x16"
+        timed "$eval_" "${run[@]}" --blob "$int8" --label "$kind int8x16" --target mcu --firmware "$elf" --jobs "$jobs"
+    done
+done
+"$eval_" table "$json" -o "${json%.json}.md"
