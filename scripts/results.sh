@@ -10,7 +10,8 @@
 #
 # Environment: SFP_RESULTS_JOBS (QEMU instances at once; default: the number of cores),
 # SFP_RESULTS_JSON (default docs/results/results.json), SFP_RESULTS_POLICIES (which of
-# "expert sfp chunked" to run; default all three).
+# "expert sfp chunked" to run; default all three), SFP_RESULTS_MCU=0 (host rows only, e.g. to
+# retake host latencies on an idle machine; the MCU rows in the JSON are kept).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 episodes=${1:-50}
@@ -22,7 +23,7 @@ json=${SFP_RESULTS_JSON:-docs/results/results.json}
 out=out/results
 mkdir -p "$out" "$(dirname "$json")"
 cargo build --release -q -p sfp-export -p sfp-eval
-elf="$(firmware-sim/build-firmware)"
+[ "${SFP_RESULTS_MCU:-1}" = 0 ] || elf="$(firmware-sim/build-firmware)"
 export_=target/release/sfp-export
 eval_=target/release/sfp-eval
 
@@ -51,7 +52,9 @@ for task in "${tasks[@]}"; do
         "$export_" convert "$bundle" -o "$int8" --quantize int8 --calib "$bundle/calib.safetensors" >/dev/null
         timed "$eval_" "${run[@]}" --blob "$f32" --label "$kind f32"
         timed "$eval_" "${run[@]}" --blob "$int8" --label "$kind int8x16"
-        timed "$eval_" "${run[@]}" --blob "$int8" --label "$kind int8x16" --target mcu --firmware "$elf" --jobs "$jobs"
+        if [ "${SFP_RESULTS_MCU:-1}" != 0 ]; then
+            timed "$eval_" "${run[@]}" --blob "$int8" --label "$kind int8x16" --target mcu --firmware "$elf" --jobs "$jobs"
+        fi
     done
 done
 "$eval_" table "$json" -o "${json%.json}.md"

@@ -1,0 +1,65 @@
+//! The bundled policies (`policies/*`): each loads, fits its task, carries the sampler its
+//! name says, exports to f32 and int8 (calibrated on its own `calib.safetensors`), and the
+//! int8 blob's first action of the first results episode stays close to the f32 one.
+
+use std::path::{Path, PathBuf};
+
+use clap::ValueEnum;
+use sfp_core::{GaussianNoise, Model, Policy, SamplerKind};
+use sfp_eval::blob::check_shapes;
+use sfp_export::quantize::{quantize_bundle, Calibration};
+use sfp_export::{convert_f32, read_file, AlignedBytes, Bundle, GoldenFile};
+use sfp_tasks::TaskKind;
+
+fn bundled() -> Vec<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../policies");
+    let mut dirs: Vec<PathBuf> =
+        std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
+    dirs.sort();
+    dirs
+}
+
+fn int8_blob(bundle: &Bundle, dir: &Path) -> Vec<u8> {
+    let (model, _) = bundle.model().unwrap();
+    let file = GoldenFile::parse(&read_file(&dir.join("calib.safetensors")).unwrap(), &bundle.config).unwrap();
+    let calibration =
+        Calibration::from_net_inputs(&model, &file.net.expect("calib.safetensors has net.* inputs")).unwrap();
+    quantize_bundle(bundle, &calibration, sfp_core::blob::Precision::Int8x16).unwrap()
+}
+
+/// The first action from `seed`'s start (the warm-up included).
+fn first_action(model: &Model<'_>, kind: TaskKind, seed: u64) -> Vec<f32> {
+    let obs = kind.make().reset(seed);
+    let mut arena = vec![0.0f32; model.arena_len()];
+    let mut policy = Policy::new(model, &mut arena).unwrap();
+    let mut action = vec![0.0; model.config().action_dim as usize];
+    policy.step(&obs, &mut GaussianNoise::new(seed), &mut action).unwrap();
+    action
+}
+
+#[test]
+fn every_bundled_policy_exports_and_its_int8_blob_follows_the_f32_one() {
+    let dirs = bundled();
+    assert!(dirs.iter().any(|d| d.ends_with("default")), "{dirs:?}");
+    for dir in dirs {
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        let task = std::fs::read_to_string(dir.join("TASK")).unwrap();
+        let kind = TaskKind::from_str(task.trim(), true).unwrap_or_else(|e| panic!("{name}: TASK: {e}"));
+        let bundle = Bundle::load(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let f32_bytes = AlignedBytes::new(&convert_f32(&bundle).unwrap());
+        let int8_bytes = AlignedBytes::new(&int8_blob(&bundle, &dir));
+        let (f32_model, int8_model) =
+            (Model::from_blob(f32_bytes.as_bytes()).unwrap(), Model::from_blob(int8_bytes.as_bytes()).unwrap());
+        check_shapes(&f32_model, kind).unwrap();
+        let chunked = matches!(f32_model.sampler(), SamplerKind::Chunked { .. });
+        assert_eq!(chunked, name.ends_with("-chunked"), "{name}: sampler {:?}", f32_model.sampler());
+        assert_eq!(int8_model.sampler(), f32_model.sampler(), "{name}");
+
+        let (lo, hi) = kind.make().action_bounds();
+        let (a, q) = (first_action(&f32_model, kind, 1000), first_action(&int8_model, kind, 1000));
+        for (i, ((a, q), (lo, hi))) in a.iter().zip(&q).zip(lo.iter().zip(&hi)).enumerate() {
+            let rel = (a - q).abs() / (hi - lo);
+            assert!(rel <= 0.02, "{name}: action[{i}] f32 {a} int8 {q}: {:.2} % of the range", 100.0 * rel);
+        }
+    }
+}
