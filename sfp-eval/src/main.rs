@@ -252,9 +252,8 @@ fn run(cli: Cli) -> Result<()> {
                     let blob = read_blob(path)?;
                     let model = Model::from_blob(blob.as_bytes())?;
                     check_shapes(&model, task)?;
-                    let mut t = task.make();
                     match target {
-                        Target::Host => eval_host(t.as_mut(), &model, episodes, seed, &label)?,
+                        Target::Host => eval_host(task.make().as_mut(), &model, episodes, seed, &label)?,
                         Target::Mcu => {
                             let setup = McuSetup {
                                 device: device.device()?,

@@ -8,7 +8,7 @@ use clap::ValueEnum;
 use sfp_core::{GaussianNoise, Model, Policy, SamplerKind};
 use sfp_eval::blob::check_shapes;
 use sfp_export::quantize::{quantize_bundle, Calibration};
-use sfp_export::{convert_f32, read_file, AlignedBytes, Bundle, GoldenFile};
+use sfp_export::{convert_f32, AlignedBytes, Bundle};
 use sfp_tasks::TaskKind;
 
 fn bundled() -> Vec<PathBuf> {
@@ -21,9 +21,7 @@ fn bundled() -> Vec<PathBuf> {
 
 fn int8_blob(bundle: &Bundle, dir: &Path) -> Vec<u8> {
     let (model, _) = bundle.model().unwrap();
-    let file = GoldenFile::parse(&read_file(&dir.join("calib.safetensors")).unwrap(), &bundle.config).unwrap();
-    let calibration =
-        Calibration::from_net_inputs(&model, &file.net.expect("calib.safetensors has net.* inputs")).unwrap();
+    let calibration = Calibration::from_file(&model, &dir.join("calib.safetensors")).unwrap();
     quantize_bundle(bundle, &calibration, sfp_core::blob::Precision::Int8x16).unwrap()
 }
 

@@ -81,13 +81,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     let precision = if activations == "8" { Precision::Int8x8 } else { Precision::Int8x16 };
                     let (model, _) = bundle.model()?;
                     let calibration = match calib {
-                        Some(path) => {
-                            let file = GoldenFile::parse(&sfp_export::read_file(&path)?, &bundle.config)?;
-                            let net = file.net.ok_or_else(|| {
-                                anyhow::anyhow!("{}: a calibration file needs net.* inputs", path.display())
-                            })?;
-                            Calibration::from_net_inputs(&model, &net)?
-                        }
+                        Some(path) => Calibration::from_file(&model, &path)?,
                         None => {
                             let (episodes, steps) = (8, 2 * bundle.config.window as usize);
                             println!(

@@ -12,7 +12,7 @@ use sfp_core::{GaussianNoise, Model, ModelConfig, Policy};
 
 use crate::bundle::Bundle;
 use crate::error::{ExportError, Result};
-use crate::golden::NetInputs;
+use crate::golden::{GoldenFile, NetInputs};
 use crate::writer::{write_blob, BlobTensor};
 
 /// Largest |value| seen at each quantisation site of the f32 network.
@@ -52,6 +52,16 @@ impl Calibration {
             model.evaluate_observed(sample, t, None, gc, &mut scratch, &mut velocity, &mut calib)?;
         }
         Ok(calib)
+    }
+
+    /// Reads a calibration file (the golden I/O layout of SPEC §6; only its `net.*` inputs are
+    /// used, e.g. the `calib.safetensors` training writes) and observes the f32 network on it.
+    pub fn from_file(model: &Model<'_>, path: &std::path::Path) -> Result<Self> {
+        let file = GoldenFile::parse(&crate::read_file(path)?, model.config())?;
+        let net = file
+            .net
+            .ok_or_else(|| ExportError::IoFile(format!("{}: a calibration file needs net.* inputs", path.display())))?;
+        Self::from_net_inputs(model, &net)
     }
 
     /// Runs the float sampler of SPEC §3 for `episodes` episodes of `steps` control steps on
