@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Iterator
 
 import pytest
 import torch
@@ -18,13 +17,8 @@ from sfp_train.chunked import (chunked_loss, chunked_path_inputs, chunked_rollou
 from sfp_train.golden import random_policy
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> Iterator[None]:
-    """Batch-1 loops and tiny nets: a second thread only adds synchronisation (and stalls on a busy machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+# Batch-1 loops and tiny nets (the fixture is in conftest.py).
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def hand_chunked(policy: SfpPolicy, obs: torch.Tensor, noise: torch.Tensor, execute: int, K: int) -> torch.Tensor:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Iterator
 
 import pytest
 import torch
@@ -17,13 +16,8 @@ from sfp_train.toy import expert_demos
 from sfp_train.train import TrainConfig, cosine_with_warmup, main, parse_args, train
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> Iterator[None]:
-    """Batch-1 loops and tiny nets: a second thread only adds synchronisation (and stalls on a busy machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+# Batch-1 loops and tiny nets (the fixture is in conftest.py).
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 SPEC_KEYS = ["format", "version", "action_dim", "obs_dim", "n_obs_steps", "window", "down_dims",
