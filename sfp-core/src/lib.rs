@@ -30,14 +30,17 @@
 #[cfg(target_endian = "big")]
 compile_error!("sfp-core borrows little-endian weights in place; big-endian targets are not supported");
 
+pub mod backend;
 pub mod blob;
 pub mod config;
 mod error;
+pub mod exec;
+pub mod float;
 pub mod model;
-pub mod network;
 pub mod noise;
 mod normalizer;
 pub mod ops;
+pub mod program;
 pub mod quant;
 mod sampler;
 pub mod schedule;

@@ -1,30 +1,59 @@
-//! A loaded policy: configuration, normaliser and network, all borrowing the blob.
+//! A loaded policy: its layer program, sampler, normaliser and network tensors, all borrowing
+//! the blob.
+//!
+//! The numeric format and the kernel backend are chosen here and nowhere else: the format by
+//! the blob's precision code ([`Backbone`]), the backend by the type parameter of
+//! [`Model::evaluate_with`] ([`DefaultKernels`] for [`Model::evaluate`]).
 
+use crate::backend::{DefaultKernels, Kernels};
 use crate::blob::{Blob, Precision};
-use crate::network::{Network, Observer};
+use crate::exec::{Format, Net, NoObserver, Observer, ScratchPlan, Time};
+use crate::float::Float;
 use crate::normalizer::Normalizer;
-use crate::quant::QNetwork;
+use crate::program::{Op, Program};
+use crate::quant::Quant;
 use crate::sampler::ArenaPlan;
 use crate::schedule::tau;
 use crate::tensor::TensorSource;
 use crate::window::RingView;
 use crate::{Error, ModelConfig, SamplerKind};
 
-/// The velocity network in one of the blob precisions.
+/// The velocity network's tensors in one of the blob precisions.
 #[derive(Clone, Debug)]
 pub enum Backbone<'a> {
     /// f32 weights and activations.
-    F32(Network<'a>),
+    F32(Net<'a, Float>),
     /// int8 weights, int16 activations.
-    Int8x16(QNetwork<'a, i16>),
+    Int8x16(Net<'a, Quant<i16>>),
     /// int8 weights, int8 activations.
-    Int8x8(QNetwork<'a, i8>),
+    Int8x8(Net<'a, Quant<i8>>),
 }
 
-/// A policy ready to run: nothing here owns memory beyond a few slice headers.
+/// Runs `$body` with `$net` bound to the backbone's network and `$F` to its [`Format`]: the
+/// one place a precision is matched.
+macro_rules! with_format {
+    ($backbone:expr, $net:pat, $F:ident => $body:expr) => {
+        match $backbone {
+            Backbone::F32($net) => {
+                type $F = Float;
+                $body
+            }
+            Backbone::Int8x16($net) => {
+                type $F = Quant<i16>;
+                $body
+            }
+            Backbone::Int8x8($net) => {
+                type $F = Quant<i8>;
+                $body
+            }
+        }
+    };
+}
+
+/// A policy ready to run: nothing here owns memory beyond slice headers and the program.
 #[derive(Clone, Debug)]
 pub struct Model<'a> {
-    config: ModelConfig,
+    program: Program,
     sampler: SamplerKind,
     normalizer: Normalizer<'a>,
     backbone: Backbone<'a>,
@@ -32,7 +61,7 @@ pub struct Model<'a> {
 
 impl<'a> Model<'a> {
     /// Builds an f32 model from any tensor source (normaliser first, then the network in
-    /// architecture order). The caller checks that the source has nothing left over.
+    /// program order). The caller checks that the source has nothing left over.
     pub fn build(config: &ModelConfig, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
         Self::build_with(config, Precision::F32, SamplerKind::Shifted, source)
     }
@@ -44,16 +73,16 @@ impl<'a> Model<'a> {
         sampler: SamplerKind,
         source: &mut impl TensorSource<'a>,
     ) -> Result<Self, Error> {
-        config.validate()?;
+        let program = Program::new(config)?;
         sampler.validate(config.window)?;
         let normalizer = Normalizer::build(config, source)?;
         let rows = sampler.time_vectors(config.window);
         let backbone = match precision {
-            Precision::F32 => Backbone::F32(Network::build(config, source)?),
-            Precision::Int8x16 => Backbone::Int8x16(QNetwork::build(config, rows, source)?),
-            Precision::Int8x8 => Backbone::Int8x8(QNetwork::build(config, rows, source)?),
+            Precision::F32 => Backbone::F32(Net::bind(&program, rows, source)?),
+            Precision::Int8x16 => Backbone::Int8x16(Net::bind(&program, rows, source)?),
+            Precision::Int8x8 => Backbone::Int8x8(Net::bind(&program, rows, source)?),
         };
-        Ok(Self { config: *config, sampler, normalizer, backbone })
+        Ok(Self { program, sampler, normalizer, backbone })
     }
 
     /// Parses and checks a blob (see [`Blob::parse`]) and borrows its weights.
@@ -81,7 +110,12 @@ impl<'a> Model<'a> {
 
     /// The configuration.
     pub fn config(&self) -> &ModelConfig {
-        &self.config
+        self.program.config()
+    }
+
+    /// The layer program.
+    pub fn program(&self) -> &Program {
+        &self.program
     }
 
     /// The sampler that drives the network.
@@ -94,7 +128,7 @@ impl<'a> Model<'a> {
         &self.normalizer
     }
 
-    /// The velocity network.
+    /// The network's tensors.
     pub fn backbone(&self) -> &Backbone<'a> {
         &self.backbone
     }
@@ -110,25 +144,17 @@ impl<'a> Model<'a> {
 
     /// Multiply-accumulates of one network evaluation (= one steady-state control step).
     pub fn macs(&self) -> u64 {
-        match &self.backbone {
-            Backbone::F32(n) => n.macs(),
-            Backbone::Int8x16(n) => n.macs(),
-            Backbone::Int8x8(n) => n.macs(),
-        }
+        with_format!(&self.backbone, _, F => self.program.macs(F::TIME_TABULATED))
     }
 
     /// Scratch words one [`Model::evaluate`] needs.
     pub fn scratch_len(&self) -> usize {
-        match &self.backbone {
-            Backbone::F32(n) => n.scratch_len(),
-            Backbone::Int8x16(n) => n.scratch_len(),
-            Backbone::Int8x8(n) => n.scratch_len(),
-        }
+        with_format!(&self.backbone, _, F => ScratchPlan::new::<F>(&self.program).total())
     }
 
     /// f32 words of working memory a [`crate::Policy`] needs (window, history and scratch).
     pub fn arena_len(&self) -> usize {
-        ArenaPlan::with_scratch(&self.config, self.scratch_len()).total()
+        ArenaPlan::with_scratch(self.config(), self.scratch_len()).total()
     }
 
     /// One network evaluation. `timestep` is the time vector; quantised backbones evaluate
@@ -143,15 +169,8 @@ impl<'a> Model<'a> {
         scratch: &mut [f32],
         velocity: &mut [f32],
     ) -> Result<(), Error> {
-        self.evaluate_observed(
-            sample,
-            timestep,
-            schedule_index,
-            global_cond,
-            scratch,
-            velocity,
-            &mut crate::network::NoObserver,
-        )
+        let time = Time { vector: timestep, index: schedule_index };
+        self.evaluate_with::<DefaultKernels>(sample, time, global_cond, scratch, velocity, &mut NoObserver)
     }
 
     /// [`Model::evaluate`] with an observer of the quantisation sites (f32 values for f32
@@ -167,17 +186,54 @@ impl<'a> Model<'a> {
         velocity: &mut [f32],
         observer: &mut impl Observer,
     ) -> Result<(), Error> {
-        let index = || schedule_index.map_or_else(|| self.schedule_index(timestep), Ok);
-        match &self.backbone {
-            Backbone::F32(n) => n.forward_observed(sample, timestep, global_cond, scratch, velocity, observer),
-            Backbone::Int8x16(n) => n.forward_observed(sample, index()?, global_cond, scratch, velocity, observer),
-            Backbone::Int8x8(n) => n.forward_observed(sample, index()?, global_cond, scratch, velocity, observer),
+        let time = Time { vector: timestep, index: schedule_index };
+        self.evaluate_with::<DefaultKernels>(sample, time, global_cond, scratch, velocity, observer)
+    }
+
+    /// One evaluation with the kernels of backend `K` (every backend gives the same result;
+    /// tests run the whole network on each).
+    pub fn evaluate_with<K: Kernels>(
+        &self,
+        sample: RingView<'_>,
+        time: Time<'_>,
+        global_cond: &[f32],
+        scratch: &mut [f32],
+        velocity: &mut [f32],
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
+        with_format!(&self.backbone, net, F => {
+            let index = match time.index {
+                None if F::TIME_TABULATED => Some(self.schedule_index(time.vector)?),
+                index => index,
+            };
+            let time = Time { index, ..time };
+            net.forward::<K, _>(&self.program, sample, time, global_cond, scratch, velocity, observer)
+        })
+    }
+
+    /// `Mish(time_encoder(timestep))` of an f32 model into `out` (`dsed` values): what a
+    /// quantised blob tabulates. `scratch` needs [`Model::scratch_len`] words.
+    pub fn time_feature(&self, timestep: &[f32], scratch: &mut [f32], out: &mut [f32]) -> Result<(), Error> {
+        let Backbone::F32(net) = &self.backbone else {
+            return Err(Error::UnsupportedPrecision { code: self.precision() as u8 });
+        };
+        let condition = self.program.layers().iter().zip(net.layers()).find(|(l, _)| l.op == Op::Condition);
+        let Some((_, crate::exec::Bound::Condition(w))) = condition else { return Err(Error::MalformedHeader) };
+        let plan = ScratchPlan::new::<Float>(&self.program);
+        let (needed, available) = (plan.workspace_words as u32, scratch.len() as u32);
+        let words = scratch.get_mut(..plan.workspace_words).ok_or(Error::ArenaTooSmall { needed, available })?;
+        let mut ws = Float::workspace(&self.program, words);
+        Float::time_feature::<DefaultKernels>(w, self.config().time_embed_scale, timestep, &mut ws);
+        let feature = &Float::conditioning(&ws)[..out.len()];
+        for (o, &v) in out.iter_mut().zip(feature) {
+            *o = crate::ops::mish(v);
         }
+        Ok(())
     }
 
     /// The index of the sampler's time vector equal to `timestep` (to within 1e-6), if any.
     pub fn schedule_index(&self, timestep: &[f32]) -> Result<u32, Error> {
-        let window = self.config.window;
+        let window = self.config().window;
         if timestep.len() != window as usize {
             let (expected, found) = (window, timestep.len() as u32);
             return Err(Error::BufferLength { buffer: crate::Buffer::Timestep, expected, found });

@@ -2,8 +2,8 @@
 //! then exactly one network evaluation per control step.
 
 use crate::error::Buffer;
+use crate::exec::{NoObserver, Observer};
 use crate::model::Model;
-use crate::network::{NoObserver, Observer, ScratchPlan};
 use crate::noise::NoiseSource;
 use crate::schedule::tau_vector;
 use crate::window::Ring;
@@ -99,11 +99,6 @@ pub struct ArenaPlan {
 }
 
 impl ArenaPlan {
-    /// The plan for an f32 policy of `config`.
-    pub fn new(config: &ModelConfig) -> Self {
-        Self::with_scratch(config, ScratchPlan::new(config).total())
-    }
-
     /// The plan for a policy of `config` whose network needs `scratch` words.
     pub fn with_scratch(config: &ModelConfig, scratch: usize) -> Self {
         let history = config.global_cond_dim() as usize;
@@ -138,8 +133,10 @@ impl ArenaPlan {
 ///
 /// Non-finite observations are rejected with [`Error::NonFiniteObservation`] before any state
 /// changes, so the caller can hold its last action and retry with the next observation.
-pub struct Policy<'m, 'w> {
-    model: &'m Model<'m>,
+///
+/// Lifetimes: `'m` borrows the model, `'a` is the blob the model borrows, `'w` the arena.
+pub struct Policy<'m, 'a, 'w> {
+    model: &'m Model<'a>,
     window: Ring<'w>,
     history: Ring<'w>,
     velocity: &'w mut [f32],
@@ -151,9 +148,9 @@ pub struct Policy<'m, 'w> {
     chunk_position: u32,
 }
 
-impl<'m, 'w> Policy<'m, 'w> {
+impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
     /// Lays the policy's state out in `arena` (at least [`Model::arena_len`] words).
-    pub fn new(model: &'m Model<'m>, arena: &'w mut [f32]) -> Result<Self, Error> {
+    pub fn new(model: &'m Model<'a>, arena: &'w mut [f32]) -> Result<Self, Error> {
         let cfg = model.config();
         let plan = ArenaPlan::with_scratch(cfg, model.scratch_len());
         if arena.len() < plan.total() {

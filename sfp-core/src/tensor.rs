@@ -81,6 +81,34 @@ pub enum Stage {
     Up,
 }
 
+/// Which residual block: its place in the UNet, which names its tensors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct BlockId {
+    /// UNet stage.
+    pub stage: Stage,
+    /// Level within the stage (always 0 for mid).
+    pub level: u8,
+    /// Block within the level (0 or 1).
+    pub block: u8,
+}
+
+impl BlockId {
+    /// Mid block `block`.
+    pub const fn mid(block: u8) -> Self {
+        Self { stage: Stage::Mid, level: 0, block }
+    }
+
+    /// The tensor `param` of `part` of this block.
+    pub const fn path(self, part: ResPart, param: Param) -> TensorPath {
+        TensorPath::Res { stage: self.stage, level: self.level, block: self.block, part, param }
+    }
+
+    /// The block's activation scales (quantised blobs).
+    pub const fn scales(self) -> TensorPath {
+        TensorPath::ResScales { stage: self.stage, level: self.level, block: self.block }
+    }
+}
+
 /// A part of a `ConditionalResidualBlock1D`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum ResPart {

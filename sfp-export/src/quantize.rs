@@ -5,9 +5,10 @@
 use std::collections::{BTreeMap, HashMap};
 
 use sfp_core::blob::{DType, Precision};
-use sfp_core::network::{Observer, Site};
+use sfp_core::exec::Observer;
+use sfp_core::program::{Layer, Op, Program, Site};
 use sfp_core::quant::{fixed_point, MishTable};
-use sfp_core::tensor::{Element, Param, ResPart, Shape, Stage, TensorPath, TensorSource};
+use sfp_core::tensor::{BlockId, Element, NormParam, Param, ResPart, Shape, TensorPath, TensorSource};
 use sfp_core::{GaussianNoise, Model, ModelConfig, Policy};
 
 use crate::bundle::Bundle;
@@ -203,11 +204,10 @@ impl Quantizer<'_> {
     fn conv_f(
         &mut self,
         path: impl Fn(Param) -> TensorPath,
-        cout: usize,
-        cin: usize,
-        k: usize,
+        conv: &sfp_core::ops::Conv1dShape,
         s_in: f32,
     ) -> Result<()> {
+        let (cout, cin, k) = (conv.cout, conv.cin, conv.kernel);
         let w = self.f32_tensor(path(Param::Weight))?;
         let (q, s_w) = quantize_weights(w, cout, |i| i / (cin * k));
         let dequant: Vec<f32> = s_w.iter().map(|s| s_in * s).collect();
@@ -218,14 +218,10 @@ impl Quantizer<'_> {
         Ok(())
     }
 
-    /// A (transposed) convolution with fixed-point requantisation from `s_in` to `s_out`.
-    fn conv_q(
-        &mut self,
-        path: impl Fn(Param) -> TensorPath,
-        (cout, cin, k): (usize, usize, usize),
-        (s_in, s_out): (f32, f32),
-        transposed: bool,
-    ) -> Result<()> {
+    /// A Downsample or Upsample with fixed-point requantisation from `s_in` to `s_out`.
+    fn conv_q(&mut self, layer: &Layer, path: impl Fn(Param) -> TensorPath, (s_in, s_out): (f32, f32)) -> Result<()> {
+        let (conv, transposed) = (layer.conv(), layer.transposed());
+        let (cout, cin, k) = (conv.cout, conv.cin, conv.kernel);
         let w = self.f32_tensor(path(Param::Weight))?;
         let (q, s_w) = if transposed {
             quantize_weights(w, cout, |i| (i / k) % cout)
@@ -263,110 +259,91 @@ impl Quantizer<'_> {
         Ok(())
     }
 
-    /// One residual block; returns its output scale.
-    fn res_block(
-        &mut self,
-        (stage, level, block): (Stage, u8, u8),
-        cin: usize,
-        cout: usize,
-        k: u16,
-        s_in: f32,
-    ) -> Result<f32> {
-        let cfg = self.bundle.config;
-        let ks = cfg.kernel_size as usize;
-        let path = |part| move |param| TensorPath::Res { stage, level, block, part, param };
-        let (s_film, s_out) = (self.scale(Site::ResFilm(k))?, self.scale(Site::ResOut(k))?);
-        self.conv_f(path(ResPart::Conv(0)), cout, cin, ks, s_in)?;
-        for n in 0..2 {
-            for p in [Param::Weight, Param::Bias] {
-                self.copy_f32(path(ResPart::Norm(n))(p), Shape::d1(cout as u32))?;
-            }
+    fn copy_norm(&mut self, path: impl Fn(Param) -> TensorPath, channels: u32) -> Result<()> {
+        for p in [Param::Weight, Param::Bias] {
+            self.copy_f32(path(p), Shape::d1(channels))?;
         }
-        self.conv_f(path(ResPart::Conv(1)), cout, cout, ks, s_film)?;
+        Ok(())
+    }
+
+    /// One residual block whose input carries scale `s_in`.
+    fn res_block(&mut self, layer: &Layer, block: BlockId, index: u16, s_in: f32) -> Result<()> {
+        let cfg = self.bundle.config;
+        let path = |part| move |param| block.path(part, param);
+        let (s_film, s_out) = (self.scale(Site::ResFilm(index))?, self.scale(Site::ResOut(index))?);
+        self.conv_f(path(ResPart::Conv(0)), &layer.conv(), s_in)?;
+        self.copy_norm(path(ResPart::Norm(0)), layer.cout)?;
+        self.copy_norm(path(ResPart::Norm(1)), layer.cout)?;
+        self.conv_f(path(ResPart::Conv(1)), &layer.conv2(), s_film)?;
 
         // FiLM: one int8 Linear over [Mish(time feature); Mish(obs)] (time half from a table).
         let cond_dim = cfg.cond_dim() as usize;
         let film = path(ResPart::Film);
         let w = self.f32_tensor(film(Param::Weight))?;
-        let rows = 2 * cout;
+        let rows = 2 * layer.cout as usize;
         let (q, s_w) = quantize_weights(w, rows, |i| i / cond_dim);
         let bias = self.f32_tensor(film(Param::Bias))?.to_vec();
         self.put(film(Param::Weight), Shape::d2(rows as u32, cond_dim as u32), &q);
         self.put(film(Param::Dequant), Shape::d1(rows as u32), &s_w);
         self.put(film(Param::Bias), Shape::d1(rows as u32), &bias);
-        if cin != cout {
-            self.conv_f(path(ResPart::Residual), cout, cin, 1, s_in)?;
+        if let Some(residual) = layer.residual() {
+            self.conv_f(path(ResPart::Residual), &residual, s_in)?;
         }
-        self.put(TensorPath::ResScales { stage, level, block }, Shape::d1(3), &[1.0 / s_film, s_in, 1.0 / s_out]);
-        Ok(s_out)
+        self.put(block.scales(), Shape::d1(3), &[1.0 / s_film, s_in, 1.0 / s_out]);
+        Ok(())
     }
 
-    fn run(&mut self) -> Result<()> {
+    /// Every tensor of the quantised blob, layer by layer: each layer's input scale is the
+    /// scale of the site the program says its input comes from.
+    fn run(&mut self, program: &Program) -> Result<()> {
         let cfg = self.bundle.config;
-        let n = cfg.levels as usize;
-        for p in [
-            sfp_core::tensor::NormParam::ObsScale,
-            sfp_core::tensor::NormParam::ObsOffset,
-            sfp_core::tensor::NormParam::ActionScale,
-            sfp_core::tensor::NormParam::ActionOffset,
-        ] {
+        for p in [NormParam::ObsScale, NormParam::ObsOffset, NormParam::ActionScale, NormParam::ActionOffset] {
             let values = self.f32_tensor(TensorPath::Normalizer(p))?.to_vec();
             self.put(TensorPath::Normalizer(p), Shape::d1(values.len() as u32), &values);
         }
-        let s_input = self.scale(Site::Input)?;
-        let s_final = self.scale(Site::FinalBlock)?;
+        let (s_input, s_final) = (self.scale(Site::Input)?, self.scale(Site::FinalBlock)?);
         self.put(TensorPath::QuantIo, Shape::d1(2), &[1.0 / s_input, 1.0 / s_final]);
         let table: Vec<f32> = (0..MishTable::LEN).map(MishTable::entry).collect();
         self.put(TensorPath::MishTable, Shape::d1(MishTable::LEN as u32), &table);
-        let time = std::mem::take(&mut self.time_features);
-        let rows = self.bundle.sampler.time_vectors(cfg.window);
-        self.put(TensorPath::TimeTable, Shape::d2(rows, cfg.diffusion_step_embed_dim), &time);
 
-        let mut s = s_input;
-        let mut k = 0u16;
-        let mut skip_scales = Vec::with_capacity(n);
-        for l in 0..n {
-            let (cin, cout) = (cfg.dim(l) as usize, cfg.dim(l + 1) as usize);
-            s = self.res_block((Stage::Down, l as u8, 0), cin, cout, k, s)?;
-            s = self.res_block((Stage::Down, l as u8, 1), cout, cout, k + 1, s)?;
-            k += 2;
-            skip_scales.push(s);
-            if l + 1 < n {
-                let s_out = self.scale(Site::Downsample(l as u8))?;
-                self.conv_q(|p| TensorPath::Downsample(l as u8, p), (cout, cout, 3), (s, s_out), false)?;
-                s = s_out;
+        for layer in program.layers() {
+            let s_in = self.scale(layer.input_site)?;
+            let s_out = || layer.output_site().map_or(Ok(1.0), |site| self.scale(site));
+            match layer.op {
+                Op::Condition => {
+                    let time = std::mem::take(&mut self.time_features);
+                    let rows = self.bundle.sampler.time_vectors(cfg.window);
+                    self.put(TensorPath::TimeTable, Shape::d2(rows, cfg.diffusion_step_embed_dim), &time);
+                }
+                Op::Input | Op::SaveSkip { .. } => {}
+                Op::ResBlock { block, index } => self.res_block(layer, block, index, s_in)?,
+                Op::Downsample { level } => {
+                    let scales = (s_in, s_out()?);
+                    self.conv_q(layer, |p| TensorPath::Downsample(level, p), scales)?
+                }
+                Op::Upsample { level } => {
+                    let scales = (s_in, s_out()?);
+                    self.conv_q(layer, |p| TensorPath::Upsample(level, p), scales)?
+                }
+                Op::Concat { level, skip_site, .. } => {
+                    let s_cat = s_out()?;
+                    let mut concat = Vec::new();
+                    for ratio in [s_in / s_cat, self.scale(skip_site)? / s_cat] {
+                        let (m, sh) = fixed_point(ratio as f64).ok_or_else(|| ExportError::Tensor {
+                            name: TensorPath::Concat(level).to_string(),
+                            problem: format!("rescale factor {ratio} cannot be represented"),
+                        })?;
+                        concat.extend([m, sh]);
+                    }
+                    self.put(TensorPath::Concat(level), Shape::d2(2, 2), &concat);
+                }
+                Op::FinalBlock => {
+                    self.conv_f(TensorPath::FinalBlockConv, &layer.conv(), s_in)?;
+                    self.copy_norm(TensorPath::FinalBlockNorm, layer.cout)?;
+                }
+                Op::Output => self.conv_f(TensorPath::FinalConv, &layer.conv(), s_in)?,
             }
         }
-        let c = cfg.dim(n) as usize;
-        s = self.res_block((Stage::Mid, 0, 0), c, c, k, s)?;
-        s = self.res_block((Stage::Mid, 0, 1), c, c, k + 1, s)?;
-        k += 2;
-        for u in 0..n - 1 {
-            let l = n - 1 - u;
-            let s_cat = self.scale(Site::Concat(u as u8))?;
-            let mut concat = Vec::new();
-            for ratio in [s / s_cat, skip_scales[l] / s_cat] {
-                let (m, sh) = fixed_point(ratio as f64).ok_or_else(|| ExportError::Tensor {
-                    name: TensorPath::Concat(u as u8).to_string(),
-                    problem: format!("rescale factor {ratio} cannot be represented"),
-                })?;
-                concat.extend([m, sh]);
-            }
-            self.put(TensorPath::Concat(u as u8), Shape::d2(2, 2), &concat);
-            let (cin, cout) = (2 * cfg.dim(n - u) as usize, cfg.dim(n - u - 1) as usize);
-            s = self.res_block((Stage::Up, u as u8, 0), cin, cout, k, s_cat)?;
-            s = self.res_block((Stage::Up, u as u8, 1), cout, cout, k + 1, s)?;
-            k += 2;
-            let s_out = self.scale(Site::Upsample(u as u8))?;
-            self.conv_q(|p| TensorPath::Upsample(u as u8, p), (cout, cout, 4), (s, s_out), true)?;
-            s = s_out;
-        }
-        let d0 = cfg.dim(1) as usize;
-        self.conv_f(TensorPath::FinalBlockConv, d0, d0, cfg.kernel_size as usize, s)?;
-        for p in [Param::Weight, Param::Bias] {
-            self.copy_f32(TensorPath::FinalBlockNorm(p), Shape::d1(d0 as u32))?;
-        }
-        self.conv_f(TensorPath::FinalConv, cfg.action_dim as usize, d0, 1, s_final)?;
         Ok(())
     }
 }
@@ -375,19 +352,16 @@ impl Quantizer<'_> {
 /// sampler), `[rows, dsed]`, from the f32 model.
 fn schedule_time_features(model: &Model<'_>) -> Result<Vec<f32>> {
     let cfg = model.config();
-    let sfp_core::model::Backbone::F32(net) = model.backbone() else {
-        return Err(ExportError::IoFile("quantisation starts from an f32 model".into()));
-    };
-    let (w, dsed, hc) = (cfg.window as usize, cfg.diffusion_step_embed_dim as usize, cfg.global_cond_dim() as usize);
+    let (w, dsed) = (cfg.window as usize, cfg.diffusion_step_embed_dim as usize);
     let mut t = vec![0.0; w];
-    let (mut embedding, mut hidden, mut cond) = (vec![0.0; w * dsed], vec![0.0; 4 * dsed], vec![0.0; dsed + hc]);
-    let zeros = vec![0.0; hc];
+    let mut scratch = vec![0.0; model.scratch_len()];
+    let mut feature = vec![0.0; dsed];
     let mut out = Vec::with_capacity(w * dsed);
     let sampler = model.sampler();
     for i in 0..sampler.time_vectors(cfg.window) {
         sampler.time_vector(i, &mut t);
-        net.condition(&t, &zeros, &mut embedding, &mut hidden, &mut cond);
-        out.extend_from_slice(&cond[..dsed]);
+        model.time_feature(&t, &mut scratch, &mut feature)?;
+        out.extend_from_slice(&feature);
     }
     Ok(out)
 }
@@ -407,7 +381,7 @@ pub fn quantize_bundle(bundle: &Bundle, calib: &Calibration, precision: Precisio
     // fixtures: int8x16 error 1.9–2.3 % → 0.8–1.5 %). 8-bit activations need every bit.
     let headroom = if precision == Precision::Int8x16 { 1.25 } else { 1.0 };
     let mut q = Quantizer { bundle, calib, qmax, headroom, out: HashMap::new(), time_features };
-    q.run()?;
+    q.run(model.program())?;
     let config: ModelConfig = bundle.config;
     let mut source = MapSource { map: &q.out, order: Vec::new() };
     let qmodel = Model::build_with(&config, precision, bundle.sampler, &mut source)?;

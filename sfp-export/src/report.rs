@@ -2,7 +2,8 @@
 
 use std::collections::BTreeMap;
 
-use sfp_core::network::{Observer, Site};
+use sfp_core::exec::Observer;
+use sfp_core::program::Site;
 use sfp_core::quant::Activation;
 use sfp_core::Model;
 
@@ -64,8 +65,9 @@ pub fn layer_errors(f32_model: &Model<'_>, q_model: &Model<'_>, net: &NetInputs)
         let norm: f64 = f.iter().map(|b| (*b as f64).powi(2)).sum();
         (err / norm.max(f64::MIN_POSITIVE)).sqrt() as f32
     };
-    let mut sites: Vec<Site> = qr.values.keys().copied().filter(|s| fr.values.contains_key(s)).collect();
-    sites.sort_by_key(|&s| walk_order(s));
+    // Sites in the order the forward pass reaches them.
+    let sites = q_model.program().layers().iter().flat_map(|l| l.sites());
+    let sites: Vec<Site> = sites.filter(|s| qr.values.contains_key(s) && fr.values.contains_key(s)).collect();
     let mut rows: Vec<SiteError> = sites
         .iter()
         .map(|site| {
@@ -76,14 +78,4 @@ pub fn layer_errors(f32_model: &Model<'_>, q_model: &Model<'_>, net: &NetInputs)
         .collect();
     rows.push(SiteError { site: "velocity".into(), relative_rmse: rmse(&q_out, &f_out), saturated: 0.0 });
     Ok(rows)
-}
-
-/// Sorts sites in the order the forward pass reaches them.
-fn walk_order(site: Site) -> (u32, u32) {
-    match site {
-        Site::Input => (0, 0),
-        Site::ResFilm(k) => (1, 2 * k as u32),
-        Site::ResOut(k) => (1, 2 * k as u32 + 1),
-        _ => (2, 0),
-    }
 }

@@ -2,7 +2,7 @@
 
 use sfp_core::blob::{BlobHeader, DType, Precision, TensorEntry, CRC, DATA_ALIGN, FORMAT_VERSION, MAGIC, PREFIX_LEN};
 use sfp_core::tensor::Shape;
-use sfp_core::{ArenaPlan, Model, ModelConfig, SamplerKind};
+use sfp_core::{Model, ModelConfig, SamplerKind};
 
 use crate::bundle::{Bundle, TakenTensor};
 use crate::error::{ExportError, Result};
@@ -72,19 +72,25 @@ pub fn write_blob(
     Ok(blob)
 }
 
-/// Serialises an f32 blob of `config` with `tensors` in architecture order.
-pub fn write_f32_blob(config: &ModelConfig, sampler: SamplerKind, tensors: &[TakenTensor<'_>]) -> Result<Vec<u8>> {
+/// Serialises an f32 blob of `config` with `tensors` in program order; a policy over it needs
+/// `arena_words` of working memory.
+pub fn write_f32_blob(
+    config: &ModelConfig,
+    sampler: SamplerKind,
+    arena_words: u32,
+    tensors: &[TakenTensor<'_>],
+) -> Result<Vec<u8>> {
     let entries: Vec<BlobTensor<'_>> = tensors
         .iter()
         .map(|t| BlobTensor { dtype: DType::F32, shape: t.shape, bytes: bytemuck::cast_slice(t.values) })
         .collect();
-    write_blob(Precision::F32, sampler, config, ArenaPlan::new(config).total() as u32, &entries)
+    write_blob(Precision::F32, sampler, config, arena_words, &entries)
 }
 
 /// Converts a bundle to an f32 blob and proves it loads (the device's own checks, run here).
 pub fn convert_f32(bundle: &Bundle) -> Result<Vec<u8>> {
-    let (_, tensors) = bundle.model()?;
-    let blob = write_f32_blob(&bundle.config, bundle.sampler, &tensors)?;
+    let (model, tensors) = bundle.model()?;
+    let blob = write_f32_blob(&bundle.config, bundle.sampler, model.arena_len() as u32, &tensors)?;
     let aligned = AlignedBytes::new(&blob);
     Model::from_blob(aligned.as_bytes())?;
     Ok(blob)

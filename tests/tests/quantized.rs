@@ -148,7 +148,7 @@ fn constant_zero_activation_gets_the_documented_fallback_scale() {
     }
     let (model, _) = bundle.model().unwrap();
     let calib = Calibration::from_sampler(&model, 1, 8, 1).unwrap();
-    assert_eq!(calib.degenerate_sites(), vec![sfp_core::network::Site::ResFilm(0)]);
+    assert_eq!(calib.degenerate_sites(), vec![sfp_core::program::Site::ResFilm(0)]);
     let blob = AlignedBytes::new(&quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap());
     sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
 }

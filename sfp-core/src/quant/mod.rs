@@ -23,15 +23,15 @@
 //!   flash budget could not hold); keeping it in the int8 Linear costs about 2 % more MACs.
 
 mod fast;
+mod format;
 mod kernels;
-mod network;
 
 pub use fast::{
     conv1d_acc_fast, conv1d_fast_scratch_len, conv_transpose1d_acc_fast, conv_transpose1d_fast_scratch_len,
     dot_acc_fast,
 };
+pub use format::{QConvF, QConvQ, QFilm, QFinal, QGlobals, QResBlock, Quant, Workspace};
 pub use kernels::{acc_to_f32, conv1d_acc, conv_transpose1d_acc, dot_acc, MishTable};
-pub use network::{QNetwork, QScratchPlan};
 
 /// Storage type of quantised activations: `i16` (16x8) or `i8`.
 pub trait Activation: bytemuck::Pod + Default + core::fmt::Debug {

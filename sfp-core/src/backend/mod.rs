@@ -1,0 +1,106 @@
+//! Kernel backends: the primitive kernels the executor calls, one implementation per
+//! instruction set.
+//!
+//! A backend is a type implementing [`Kernels`]. Every backend computes exactly what the
+//! scalar references compute ([`Reference`]): bit-identical f32 results, bit-exact integer
+//! accumulators. The executor is generic over the backend, so a whole network can run on
+//! any of them and be compared output for output (`tests/tests/backends.rs`).
+//!
+//! | backend | f32 kernels | integer kernels |
+//! | --- | --- | --- |
+//! | [`Reference`] | `ops::conv1d`, `ops::conv_transpose1d` | `quant::conv1d_acc`, … (i64 sums) |
+//! | [`Portable`] | tiled `ops::conv1d_fast` (LLVM vectorises it) | 4-position tiles with i32 runs |
+//!
+//! [`DefaultKernels`] is the backend [`crate::Model::evaluate`] uses: chosen here, for the
+//! target being compiled, and nowhere else.
+//!
+//! Scratch: every backend must run in the column space [`conv_scratch`] reserves (the largest
+//! need of any backend), so a blob's working-memory figure holds on every target.
+
+mod portable;
+mod reference;
+
+pub use portable::Portable;
+pub use reference::Reference;
+
+use crate::ops::Conv1dShape;
+use crate::quant::Activation;
+
+/// The primitive kernels of one instruction set. Layouts are PyTorch's: activations
+/// `[channels, length]`, conv weights `[cout, cin, k]`, transposed conv weights
+/// `[cin, cout, k]`, Linear weights `[out, in]`.
+pub trait Kernels {
+    /// `Conv1d` with bias (f32), as `ops::conv1d`; `cols` is column scratch of
+    /// [`ConvScratch::f32_words`] words.
+    fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]);
+
+    /// `ConvTranspose1d` with bias (f32), as `ops::conv_transpose1d`.
+    fn conv_transpose1d(
+        s: &Conv1dShape,
+        x: &[f32],
+        len: usize,
+        weight: &[f32],
+        bias: &[f32],
+        out: &mut [f32],
+        cols: &mut [f32],
+    );
+
+    /// `Linear` (f32), as `ops::linear`.
+    fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]);
+
+    /// Integer `Conv1d` accumulators, handed to `emit(o, p, acc)` exactly once per output, as
+    /// `quant::conv1d_acc`.
+    fn conv1d_acc<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        cols: &mut [A],
+        emit: impl FnMut(usize, usize, i64),
+    );
+
+    /// Integer `ConvTranspose1d` accumulators, as `quant::conv_transpose1d_acc`; scratch is
+    /// `(columns, gathered weights)`.
+    fn conv_transpose1d_acc<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        scratch: (&mut [A], &mut [i8]),
+        emit: impl FnMut(usize, usize, i64),
+    );
+
+    /// `Σ w[i]·x[i]` exactly, as `quant::dot_acc`.
+    fn dot_acc(weight: &[i8], x: &[i16]) -> i64;
+}
+
+/// The backend of [`crate::Model::evaluate`] on this target.
+pub type DefaultKernels = Portable;
+
+/// Kernel scratch one convolution needs, in the units of the buffers that hold it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ConvScratch {
+    /// f32 words of the f32 kernels' columns.
+    pub f32_words: usize,
+    /// Activation elements of the integer kernels' columns.
+    pub act_elements: usize,
+    /// Bytes of the integer transposed kernel's gathered weights.
+    pub gathered_bytes: usize,
+}
+
+impl ConvScratch {
+    /// The larger need in every field.
+    pub fn max(self, other: Self) -> Self {
+        Self {
+            f32_words: self.f32_words.max(other.f32_words),
+            act_elements: self.act_elements.max(other.act_elements),
+            gathered_bytes: self.gathered_bytes.max(other.gathered_bytes),
+        }
+    }
+}
+
+/// The scratch that covers every backend for one convolution of shape `s` over `len` inputs.
+pub fn conv_scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
+    // The references need none; the portable kernels need the most.
+    portable::scratch(s, len, transposed)
+}

@@ -1,0 +1,70 @@
+//! Portable fast kernels (plain Rust, tiled so LLVM vectorises them on any target): the
+//! default backend until a target has one of its own.
+
+use super::{ConvScratch, Kernels};
+use crate::ops::{self, Conv1dShape};
+use crate::quant::{self, Activation};
+
+/// Tiled f32 convolutions (`ops::conv1d_fast`) and integer kernels with 4-position tiles and
+/// `i32` runs (`quant::conv1d_acc_fast`); bit-identical / bit-exact to [`super::Reference`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Portable;
+
+/// What these kernels need for one convolution.
+pub(super) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
+    if transposed {
+        let (act_elements, gathered_bytes) = quant::conv_transpose1d_fast_scratch_len(s, len);
+        ConvScratch { f32_words: ops::conv_transpose1d_scratch_len(s, len), act_elements, gathered_bytes }
+    } else {
+        let act_elements = quant::conv1d_fast_scratch_len(s);
+        ConvScratch { f32_words: ops::conv1d_scratch_len(s, len), act_elements, gathered_bytes: 0 }
+    }
+}
+
+impl Kernels for Portable {
+    fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
+        ops::conv1d_fast(s, x, len, weight, bias, out, cols);
+    }
+
+    fn conv_transpose1d(
+        s: &Conv1dShape,
+        x: &[f32],
+        len: usize,
+        weight: &[f32],
+        bias: &[f32],
+        out: &mut [f32],
+        cols: &mut [f32],
+    ) {
+        ops::conv_transpose1d_fast(s, x, len, weight, bias, out, cols);
+    }
+
+    fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+        ops::linear(input, weight, bias, out);
+    }
+
+    fn conv1d_acc<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        cols: &mut [A],
+        emit: impl FnMut(usize, usize, i64),
+    ) {
+        quant::conv1d_acc_fast(s, x, len, weight, cols, emit);
+    }
+
+    fn conv_transpose1d_acc<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        scratch: (&mut [A], &mut [i8]),
+        emit: impl FnMut(usize, usize, i64),
+    ) {
+        quant::conv_transpose1d_acc_fast(s, x, len, weight, scratch, emit);
+    }
+
+    fn dot_acc(weight: &[i8], x: &[i16]) -> i64 {
+        quant::dot_acc_fast(weight, x)
+    }
+}

@@ -1,0 +1,428 @@
+//! The executor: one walk over the [`Program`], for every numeric format and every kernel
+//! backend.
+//!
+//! A numeric format ([`Format`]: f32 in [`crate::float`], int8 weights with int16 or int8
+//! activations in [`crate::quant`]) says what each layer's tensors are and how each op is
+//! computed in that format; a backend ([`Kernels`]) supplies the convolution and dot-product
+//! kernels the format's ops call. The executor owns what is common: binding every layer's
+//! tensors in program order, the activation buffers and their ping-pong, the skip store, and
+//! showing each site to an [`Observer`]. It is the only code that walks the network.
+
+use crate::backend::Kernels;
+use crate::error::Buffer;
+use crate::program::{Layer, Op, Program, Site, MAX_LAYERS};
+use crate::tensor::{BlockId, TensorSource};
+use crate::window::RingView;
+use crate::{Error, ModelConfig};
+
+/// Sees every [`Site`]'s values during a forward pass (calibration, error reports);
+/// [`NoObserver`] compiles to nothing.
+pub trait Observer {
+    /// Called once per site per evaluation with the site's `[channels, length]` values
+    /// (f32 networks).
+    fn observe(&mut self, site: Site, values: &[f32]);
+
+    /// Called by quantised networks with the integers stored at `site` and their scale
+    /// (`real = q · scale`), for per-layer error reports. Ignored by default.
+    fn observe_quantized<A: crate::quant::Activation>(&mut self, site: Site, values: &[A], scale: f32) {
+        let _ = (site, values, scale);
+    }
+}
+
+/// The observer of ordinary evaluation: does nothing.
+pub struct NoObserver;
+
+impl Observer for NoObserver {
+    #[inline(always)]
+    fn observe(&mut self, _: Site, _: &[f32]) {}
+}
+
+/// The time input of one evaluation: the time vector, and its index among the sampler's
+/// time vectors when it is one of them (quantised formats tabulate time and need the index).
+#[derive(Clone, Copy, Debug)]
+pub struct Time<'t> {
+    /// One flow time per window position.
+    pub vector: &'t [f32],
+    /// Its row in the sampler's time table, if known.
+    pub index: Option<u32>,
+}
+
+/// What binding a layer needs besides its tensor source.
+#[derive(Clone, Copy, Debug)]
+pub struct BindContext<'c> {
+    /// The policy's configuration.
+    pub config: &'c ModelConfig,
+    /// Rows of the time table: the number of time vectors the sampler uses.
+    pub time_rows: u32,
+}
+
+/// A numeric format: the tensors of each op and how each op is computed.
+///
+/// Implementations take their tensors from a [`TensorSource`] in the order they appear in a
+/// blob (the `bind_*` functions, called in program order), so the binding code *is* the blob
+/// layout of the format. Op functions get the layer's shapes from the [`Layer`].
+pub trait Format {
+    /// Element stored in activation buffers between layers.
+    type Act: bytemuck::Pod + Default;
+    /// Tensors every layer may use (lookup tables, global scales).
+    type Globals<'a>: Copy + core::fmt::Debug;
+    /// [`Op::Condition`]'s tensors.
+    type Condition<'a>: Copy + core::fmt::Debug;
+    /// [`Op::ResBlock`]'s tensors.
+    type Res<'a>: Copy + core::fmt::Debug;
+    /// [`Op::Downsample`]'s and [`Op::Upsample`]'s tensors.
+    type Resample<'a>: Copy + core::fmt::Debug;
+    /// [`Op::Concat`]'s tensors.
+    type Concat<'a>: Copy + core::fmt::Debug;
+    /// [`Op::FinalBlock`]'s tensors.
+    type Final<'a>: Copy + core::fmt::Debug;
+    /// [`Op::Output`]'s tensors.
+    type Output<'a>: Copy + core::fmt::Debug;
+    /// The format's own working memory for one evaluation, carved from the scratch words.
+    type Workspace<'s>;
+
+    /// Takes the globals (before any layer's tensors).
+    fn bind_globals<'a>(cx: BindContext<'_>, src: &mut impl TensorSource<'a>) -> Result<Self::Globals<'a>, Error>;
+    /// Takes [`Op::Condition`]'s tensors.
+    fn bind_condition<'a>(cx: BindContext<'_>, src: &mut impl TensorSource<'a>) -> Result<Self::Condition<'a>, Error>;
+    /// Takes a residual block's tensors.
+    fn bind_res<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        block: BlockId,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Self::Res<'a>, Error>;
+    /// Takes a Downsample's or Upsample's tensors.
+    fn bind_resample<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Self::Resample<'a>, Error>;
+    /// Takes a concatenation's tensors.
+    fn bind_concat<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Self::Concat<'a>, Error>;
+    /// Takes the final block's tensors.
+    fn bind_final<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Self::Final<'a>, Error>;
+    /// Takes the output convolution's tensors.
+    fn bind_output<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Self::Output<'a>, Error>;
+
+    /// Whether the time encoder is a table in this format (it then costs no MACs).
+    const TIME_TABULATED: bool;
+    /// f32 words of the workspace for `program`.
+    fn workspace_words(program: &Program) -> usize;
+    /// Lays the workspace out in `words` ([`Format::workspace_words`] of them).
+    fn workspace<'s>(program: &Program, words: &'s mut [f32]) -> Self::Workspace<'s>;
+
+    /// Computes the conditioning every residual block reads, into the workspace.
+    fn condition<K: Kernels>(
+        g: &Self::Globals<'_>,
+        w: &Self::Condition<'_>,
+        time: Time<'_>,
+        global_cond: &[f32],
+        ws: &mut Self::Workspace<'_>,
+    ) -> Result<(), Error>;
+    /// One value of the window as the network's input stores it.
+    fn input(g: &Self::Globals<'_>, value: f32) -> Self::Act;
+    /// A residual block from `x` into `out`; `h` is an activation-sized scratch buffer.
+    /// Shows its FiLM output ([`Site::ResFilm`]) to `observer`.
+    #[allow(clippy::too_many_arguments)]
+    fn res_block<K: Kernels, O: Observer>(
+        g: &Self::Globals<'_>,
+        layer: &Layer,
+        w: &Self::Res<'_>,
+        x: &[Self::Act],
+        out: &mut [Self::Act],
+        h: &mut [Self::Act],
+        ws: &mut Self::Workspace<'_>,
+        observer: &mut O,
+    );
+    /// A Downsample or Upsample from `x` into `out`.
+    fn resample<K: Kernels>(
+        layer: &Layer,
+        w: &Self::Resample<'_>,
+        x: &[Self::Act],
+        out: &mut [Self::Act],
+        ws: &mut Self::Workspace<'_>,
+    );
+    /// Appends `skip` to `x` (which holds the layer's input in its first `cin·len` elements).
+    fn concat(layer: &Layer, w: &Self::Concat<'_>, x: &mut [Self::Act], skip: &[Self::Act]);
+    /// The final block from `x` into `out`.
+    fn final_block<K: Kernels>(
+        g: &Self::Globals<'_>,
+        layer: &Layer,
+        w: &Self::Final<'_>,
+        x: &[Self::Act],
+        out: &mut [Self::Act],
+        ws: &mut Self::Workspace<'_>,
+    );
+    /// The output convolution from `x` into `velocity` (`[W, D]` rows); `h` is an
+    /// activation-sized scratch buffer.
+    fn output<K: Kernels>(
+        layer: &Layer,
+        w: &Self::Output<'_>,
+        x: &[Self::Act],
+        h: &mut [Self::Act],
+        velocity: &mut [f32],
+        ws: &mut Self::Workspace<'_>,
+    );
+    /// Shows a layer's output at `site` to `observer`.
+    fn observe<O: Observer>(
+        observer: &mut O,
+        site: Site,
+        values: &[Self::Act],
+        g: &Self::Globals<'_>,
+        layer: &Bound<'_, Self>,
+    ) where
+        Self: Sized;
+}
+
+/// One layer's tensors, bound in its format.
+pub enum Bound<'a, F: Format> {
+    /// [`Op::Condition`].
+    Condition(F::Condition<'a>),
+    /// [`Op::Input`] (no tensors).
+    Input,
+    /// [`Op::ResBlock`].
+    Res(F::Res<'a>),
+    /// [`Op::SaveSkip`] (no tensors).
+    SaveSkip,
+    /// [`Op::Downsample`] or [`Op::Upsample`].
+    Resample(F::Resample<'a>),
+    /// [`Op::Concat`].
+    Concat(F::Concat<'a>),
+    /// [`Op::FinalBlock`].
+    Final(F::Final<'a>),
+    /// [`Op::Output`].
+    Output(F::Output<'a>),
+}
+
+impl<F: Format> Clone for Bound<'_, F> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<F: Format> Copy for Bound<'_, F> {}
+
+impl<F: Format> core::fmt::Debug for Bound<'_, F> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Bound::Condition(w) => f.debug_tuple("Condition").field(w).finish(),
+            Bound::Input => f.write_str("Input"),
+            Bound::Res(w) => f.debug_tuple("Res").field(w).finish(),
+            Bound::SaveSkip => f.write_str("SaveSkip"),
+            Bound::Resample(w) => f.debug_tuple("Resample").field(w).finish(),
+            Bound::Concat(w) => f.debug_tuple("Concat").field(w).finish(),
+            Bound::Final(w) => f.debug_tuple("Final").field(w).finish(),
+            Bound::Output(w) => f.debug_tuple("Output").field(w).finish(),
+        }
+    }
+}
+
+/// A network in format `F`: its globals and every layer's tensors, in program order.
+///
+/// The layers live in a plain array (unused slots hold [`Bound::SaveSkip`]), not a
+/// `heapless::Vec`: a `Net` has no drop glue, so a model borrowed for its blob's whole
+/// lifetime can still go out of scope (format types make `Net` invariant in `'a`).
+pub struct Net<'a, F: Format> {
+    globals: F::Globals<'a>,
+    layers: [Bound<'a, F>; MAX_LAYERS],
+    len: usize,
+}
+
+impl<F: Format> Clone for Net<'_, F> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<F: Format> Copy for Net<'_, F> {}
+
+impl<F: Format> core::fmt::Debug for Net<'_, F> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Net").field("globals", &self.globals).field("layers", &self.layers()).finish()
+    }
+}
+
+/// How the scratch words of one evaluation are divided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ScratchPlan {
+    /// Words of each of the three activation buffers.
+    pub activation_words: usize,
+    /// Words of the skip store.
+    pub skip_words: usize,
+    /// Words of the format's workspace.
+    pub workspace_words: usize,
+}
+
+impl ScratchPlan {
+    /// The plan of format `F` for `program`.
+    pub fn new<F: Format>(program: &Program) -> Self {
+        let words = |elements: usize| (elements * core::mem::size_of::<F::Act>()).div_ceil(4);
+        Self {
+            activation_words: words(program.max_activation()),
+            skip_words: words(program.skip_len()),
+            workspace_words: F::workspace_words(program),
+        }
+    }
+
+    /// Total words.
+    pub fn total(&self) -> usize {
+        3 * self.activation_words + self.skip_words + self.workspace_words
+    }
+}
+
+impl<'a, F: Format> Net<'a, F> {
+    /// Takes every tensor of `program` from `source` in program order.
+    pub fn bind(program: &Program, time_rows: u32, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
+        let cx = BindContext { config: program.config(), time_rows };
+        let globals = F::bind_globals(cx, source)?;
+        let mut layers = [Bound::SaveSkip; MAX_LAYERS];
+        for (slot, layer) in layers.iter_mut().zip(program.layers()) {
+            let bound = match layer.op {
+                Op::Condition => Bound::Condition(F::bind_condition(cx, source)?),
+                Op::Input => Bound::Input,
+                Op::ResBlock { block, .. } => Bound::Res(F::bind_res(cx, layer, block, source)?),
+                Op::SaveSkip { .. } => Bound::SaveSkip,
+                Op::Downsample { .. } | Op::Upsample { .. } => Bound::Resample(F::bind_resample(cx, layer, source)?),
+                Op::Concat { .. } => Bound::Concat(F::bind_concat(cx, layer, source)?),
+                Op::FinalBlock => Bound::Final(F::bind_final(cx, layer, source)?),
+                Op::Output => Bound::Output(F::bind_output(cx, layer, source)?),
+            };
+            *slot = bound;
+        }
+        Ok(Self { globals, layers, len: program.layers().len() })
+    }
+
+    /// The globals.
+    pub fn globals(&self) -> &F::Globals<'a> {
+        &self.globals
+    }
+
+    /// Every layer's tensors, in program order.
+    pub fn layers(&self) -> &[Bound<'a, F>] {
+        &self.layers[..self.len]
+    }
+
+    /// One evaluation `v_θ(sample, timestep, global_cond)` with kernels `K`.
+    ///
+    /// `sample` is the window as rows of `D` (row `w` = position `w`), `global_cond` has `H·O`
+    /// values (normalised, oldest observation first), `velocity` receives `[W, D]`; `scratch`
+    /// needs [`ScratchPlan::total`] words.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward<K: Kernels, O: Observer>(
+        &self,
+        program: &Program,
+        sample: RingView<'_>,
+        time: Time<'_>,
+        global_cond: &[f32],
+        scratch: &mut [f32],
+        velocity: &mut [f32],
+        observer: &mut O,
+    ) -> Result<(), Error> {
+        let cfg = program.config();
+        check_len(Buffer::Sample, sample.len() * sample.dim(), cfg.window_len())?;
+        check_len(Buffer::Sample, sample.dim(), cfg.action_dim as usize)?;
+        check_len(Buffer::Timestep, time.vector.len(), cfg.window as usize)?;
+        check_len(Buffer::GlobalCond, global_cond.len(), cfg.global_cond_dim() as usize)?;
+        check_len(Buffer::Velocity, velocity.len(), cfg.window_len())?;
+        let plan = ScratchPlan::new::<F>(program);
+        if scratch.len() < plan.total() {
+            return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: scratch.len() as u32 });
+        }
+        let (a, rest) = scratch.split_at_mut(plan.activation_words);
+        let (b, rest) = rest.split_at_mut(plan.activation_words);
+        let (c, rest) = rest.split_at_mut(plan.activation_words);
+        let (skips, rest) = rest.split_at_mut(plan.skip_words);
+        let mut ws = F::workspace(program, &mut rest[..plan.workspace_words]);
+        let (mut x, h, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b), acts::<F::Act>(c));
+        let skips = acts::<F::Act>(skips);
+        let g = &self.globals;
+
+        for (layer, bound) in program.layers().iter().zip(self.layers()) {
+            let (n_in, n_out) = (layer.input_len(), layer.output_len());
+            match (layer.op, bound) {
+                (Op::Condition, Bound::Condition(w)) => F::condition::<K>(g, w, time, global_cond, &mut ws)?,
+                (Op::Input, Bound::Input) => {
+                    // Channel-major: x[c, w] = sample[w, c].
+                    let w_len = sample.len();
+                    for w in 0..w_len {
+                        for (ch, &v) in sample.row(w).iter().enumerate() {
+                            x[ch * w_len + w] = F::input(g, v);
+                        }
+                    }
+                }
+                (Op::ResBlock { .. }, Bound::Res(w)) => {
+                    F::res_block::<K, O>(g, layer, w, &x[..n_in], &mut y[..n_out], h, &mut ws, observer);
+                    core::mem::swap(&mut x, &mut y);
+                }
+                (Op::SaveSkip { offset }, Bound::SaveSkip) => {
+                    skips[offset as usize..][..n_in].copy_from_slice(&x[..n_in]);
+                }
+                (Op::Downsample { .. } | Op::Upsample { .. }, Bound::Resample(w)) => {
+                    F::resample::<K>(layer, w, &x[..n_in], &mut y[..n_out], &mut ws);
+                    core::mem::swap(&mut x, &mut y);
+                }
+                (Op::Concat { skip_offset, .. }, Bound::Concat(w)) => {
+                    let skip = &skips[skip_offset as usize..][..n_out - n_in];
+                    F::concat(layer, w, &mut x[..n_out], skip);
+                }
+                (Op::FinalBlock, Bound::Final(w)) => {
+                    F::final_block::<K>(g, layer, w, &x[..n_in], &mut y[..n_out], &mut ws);
+                    core::mem::swap(&mut x, &mut y);
+                }
+                (Op::Output, Bound::Output(w)) => F::output::<K>(layer, w, &x[..n_in], h, velocity, &mut ws),
+                // Binding follows the program, so every layer has its own kind of tensors.
+                _ => return Err(Error::MalformedHeader),
+            }
+            if let Some(site) = layer.output_site() {
+                F::observe(observer, site, &x[..n_out], g, bound);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_len(buffer: Buffer, found: usize, expected: usize) -> Result<(), Error> {
+    if found == expected {
+        Ok(())
+    } else {
+        Err(Error::BufferLength { buffer, expected: expected as u32, found: found as u32 })
+    }
+}
+
+/// Writes channel-major `[D, W]` network output as window rows `[W, D]`.
+pub(crate) fn channels_to_rows(out: &[f32], len: usize, velocity: &mut [f32]) {
+    let d = out.len() / len;
+    for (w, row) in velocity.chunks_exact_mut(d).enumerate() {
+        for (ch, v) in row.iter_mut().enumerate() {
+            *v = out[ch * len + w];
+        }
+    }
+}
+
+/// Views f32 scratch words as activation storage (every activation type packs evenly into
+/// 4-byte words).
+fn acts<A: bytemuck::Pod>(words: &mut [f32]) -> &mut [A] {
+    bytemuck::cast_slice_mut(words)
+}
+
+/// Splits `n` elements of `T` off the front of `words`, which it views as `T`; the rest
+/// stays words. Formats lay out their workspace with it.
+pub(crate) fn carve<'s, T: bytemuck::Pod>(words: &mut &'s mut [f32], n: usize) -> &'s mut [T] {
+    let taken = (n * core::mem::size_of::<T>()).div_ceil(4);
+    let (head, tail) = core::mem::take(words).split_at_mut(taken);
+    *words = tail;
+    &mut bytemuck::cast_slice_mut(head)[..n]
+}

@@ -1,0 +1,402 @@
+//! The layer program: the SPEC §4 network as a flat list of typed layer descriptors, built once
+//! from the config.
+//!
+//! This is the only place that knows the UNet's shape. Binding a blob's tensors, the
+//! executor, scratch planning, MAC counts, the quantisation sites the exporter calibrates,
+//! `inspect` and the per-layer error report all read this list; nothing else walks the
+//! architecture. (TensorFlow Lite Micro keeps its model as a flat operator list for the same
+//! reason.)
+//!
+//! Activations between layers are channel-major `[channels, length]`. Each layer reads the
+//! current activation and, except [`Op::SaveSkip`], replaces it with its output.
+
+use heapless::Vec;
+
+use crate::config::{ModelConfig, FINAL_GROUPS, MAX_LEVELS};
+use crate::ops::Conv1dShape;
+use crate::tensor::{BlockId, Stage};
+
+/// Most layers a program can hold: condition and input; per down level two blocks, a stored
+/// skip (not at level 0) and a Downsample (not at the last); two mid blocks; per up level a
+/// concatenation, two blocks and an Upsample; the final block and the output.
+pub const MAX_LAYERS: usize = 2 + (4 * MAX_LEVELS - 2) + 2 + 4 * (MAX_LEVELS - 1) + 2;
+
+/// A place in the forward pass whose activation a quantised blob stores as integers; the
+/// exporter calibrates one scale per site by observing the f32 forward there.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Site {
+    /// The window handed to the network (`[D, W]`).
+    Input,
+    /// Residual block `k` (program order: down, mid, up) after its first conv block and FiLM.
+    ResFilm(u16),
+    /// Residual block `k`'s output.
+    ResOut(u16),
+    /// Down level `l`'s Downsample output.
+    Downsample(u8),
+    /// Up level `u`'s `[x; skip]` concatenation.
+    Concat(u8),
+    /// Up level `u`'s Upsample output.
+    Upsample(u8),
+    /// The final `Conv1dBlock`'s output.
+    FinalBlock,
+}
+
+/// What a layer computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Op {
+    /// `Mish(g)`, `g = [time_encoder(timestep); global_cond]`, once per evaluation: the FiLM
+    /// input every residual block reads. Produces no activation.
+    Condition,
+    /// The window (rows of `D`) into channel-major `[D, W]`.
+    Input,
+    /// `ConditionalResidualBlock1D` with FiLM scale and bias.
+    ResBlock {
+        /// Which block: its tensor names.
+        block: BlockId,
+        /// Number in program order, for its [`Site`]s.
+        index: u16,
+    },
+    /// Stores the activation as the skip connection of a down level (levels 1 … n-1).
+    SaveSkip {
+        /// Where in the skip store, in elements.
+        offset: u32,
+    },
+    /// `Conv1d(c, c, 3, stride 2, padding 1)` of down level `level`.
+    Downsample {
+        /// Down level.
+        level: u8,
+    },
+    /// `[x; skip]` on channels, before up level `level`'s blocks.
+    Concat {
+        /// Up level.
+        level: u8,
+        /// The skip's place in the skip store, in elements.
+        skip_offset: u32,
+        /// The site whose scale the skip carries.
+        skip_site: Site,
+    },
+    /// `ConvTranspose1d(c, c, 4, stride 2, padding 1)` of up level `level`.
+    Upsample {
+        /// Up level.
+        level: u8,
+    },
+    /// The final `Conv1dBlock` (GroupNorm with [`FINAL_GROUPS`] groups).
+    FinalBlock,
+    /// The output 1×1 convolution, written as window rows of `D`.
+    Output,
+}
+
+/// One layer: what it computes and the activation shapes around it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layer {
+    /// The operation.
+    pub op: Op,
+    /// Input channels (for [`Op::Concat`]: those of `x` before the skip is appended).
+    pub cin: u32,
+    /// Output channels.
+    pub cout: u32,
+    /// Input length.
+    pub len_in: u32,
+    /// Output length.
+    pub len_out: u32,
+    /// Kernel size of the `Conv1dBlock` convolutions (the config's `kernel_size`).
+    pub kernel: u32,
+    /// GroupNorm groups of the layer's norms (the final block always has [`FINAL_GROUPS`]).
+    pub groups: u32,
+    /// The site whose scale this layer's input carries (quantised networks).
+    pub input_site: Site,
+}
+
+impl Layer {
+    /// Elements of the input activation.
+    pub fn input_len(&self) -> usize {
+        (self.cin * self.len_in) as usize
+    }
+
+    /// Elements of the output activation.
+    pub fn output_len(&self) -> usize {
+        (self.cout * self.len_out) as usize
+    }
+
+    /// The site its output is stored at, if it produces an activation of its own.
+    pub fn output_site(&self) -> Option<Site> {
+        match self.op {
+            Op::Input => Some(Site::Input),
+            Op::ResBlock { index, .. } => Some(Site::ResOut(index)),
+            Op::Downsample { level } => Some(Site::Downsample(level)),
+            Op::Concat { level, .. } => Some(Site::Concat(level)),
+            Op::Upsample { level } => Some(Site::Upsample(level)),
+            Op::FinalBlock => Some(Site::FinalBlock),
+            Op::Condition | Op::SaveSkip { .. } | Op::Output => None,
+        }
+    }
+
+    /// A residual block's site after its first conv block and FiLM.
+    pub fn film_site(&self) -> Option<Site> {
+        match self.op {
+            Op::ResBlock { index, .. } => Some(Site::ResFilm(index)),
+            _ => None,
+        }
+    }
+
+    /// Every site the layer produces, in the order it produces them.
+    pub fn sites(&self) -> impl Iterator<Item = Site> {
+        self.film_site().into_iter().chain(self.output_site())
+    }
+
+    fn same(&self, cin: u32, cout: u32) -> Conv1dShape {
+        let k = self.kernel as usize;
+        Conv1dShape { cin: cin as usize, cout: cout as usize, kernel: k, stride: 1, padding: k / 2 }
+    }
+
+    /// The layer's main convolution: a residual block's first, the Downsample
+    /// (`k 3, stride 2, padding 1`), the Upsample (transposed, `k 4, stride 2, padding 1`), the
+    /// final block's, or the output 1×1. (Layers without one get a residual block's shape.)
+    pub fn conv(&self) -> Conv1dShape {
+        let (cin, cout) = (self.cin as usize, self.cout as usize);
+        match self.op {
+            Op::Downsample { .. } => Conv1dShape { cin, cout, kernel: 3, stride: 2, padding: 1 },
+            Op::Upsample { .. } => Conv1dShape { cin, cout, kernel: 4, stride: 2, padding: 1 },
+            Op::Output => Conv1dShape { cin, cout, kernel: 1, stride: 1, padding: 0 },
+            _ => self.same(self.cin, self.cout),
+        }
+    }
+
+    /// Whether [`Layer::conv`] is a transposed convolution.
+    pub fn transposed(&self) -> bool {
+        matches!(self.op, Op::Upsample { .. })
+    }
+
+    /// A residual block's second convolution.
+    pub fn conv2(&self) -> Conv1dShape {
+        self.same(self.cout, self.cout)
+    }
+
+    /// A residual block's 1×1 residual convolution, present when in ≠ out channels.
+    pub fn residual(&self) -> Option<Conv1dShape> {
+        let (cin, cout) = (self.cin as usize, self.cout as usize);
+        let one = Conv1dShape { cin, cout, kernel: 1, stride: 1, padding: 0 };
+        (matches!(self.op, Op::ResBlock { .. }) && cin != cout).then_some(one)
+    }
+
+    /// Every convolution of the layer and whether it is transposed; each runs over
+    /// `len_in` input positions. Used for MAC counts and kernel scratch sizes.
+    pub fn convs(&self) -> impl Iterator<Item = (Conv1dShape, bool)> {
+        let (main, second) = match self.op {
+            Op::ResBlock { .. } => (Some(self.conv()), Some(self.conv2())),
+            Op::Downsample { .. } | Op::Upsample { .. } | Op::FinalBlock | Op::Output => (Some(self.conv()), None),
+            Op::Condition | Op::Input | Op::SaveSkip { .. } | Op::Concat { .. } => (None, None),
+        };
+        let transposed = self.transposed();
+        main.into_iter().chain(second).chain(self.residual()).map(move |s| (s, transposed))
+    }
+
+    /// Multiply-accumulates of the layer (convolutions and Linears). The time encoder counts
+    /// only where it runs (`time_tabulated` false: f32 networks).
+    pub fn macs(&self, config: &ModelConfig, time_tabulated: bool) -> u64 {
+        let len = self.len_in as usize;
+        let conv_macs: u64 = self
+            .convs()
+            .map(|(s, transposed)| {
+                // A transposed convolution does cin·cout·k MACs per input position.
+                let positions = if transposed { len } else { s.conv_out_len(len) };
+                (s.cout * s.cin * s.kernel * positions) as u64
+            })
+            .sum();
+        let extra = match self.op {
+            Op::Condition if !time_tabulated => {
+                let (w, dsed) = (config.window as u64, config.diffusion_step_embed_dim as u64);
+                w * dsed * 4 * dsed + 4 * dsed * dsed
+            }
+            Op::ResBlock { .. } => 2 * self.cout as u64 * config.cond_dim() as u64,
+            _ => 0,
+        };
+        conv_macs + extra
+    }
+}
+
+/// The network of one config as a list of layers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Program {
+    config: ModelConfig,
+    layers: Vec<Layer, MAX_LAYERS>,
+    skip_len: usize,
+    max_activation: usize,
+}
+
+/// Appends layers while tracking the current activation's shape and site.
+struct Builder {
+    layers: Vec<Layer, MAX_LAYERS>,
+    kernel: u32,
+    groups: u32,
+    channels: u32,
+    len: u32,
+    site: Site,
+    blocks: u16,
+    skip_len: u32,
+}
+
+impl Builder {
+    fn push(&mut self, op: Op, cout: u32, len_out: u32) {
+        let groups = if op == Op::FinalBlock { FINAL_GROUPS } else { self.groups };
+        let (cin, len_in, kernel, input_site) = (self.channels, self.len, self.kernel, self.site);
+        let layer = Layer { op, cin, cout, len_in, len_out, kernel, groups, input_site };
+        // MAX_LAYERS bounds every valid config (at most MAX_LEVELS levels, validated first).
+        let _ = self.layers.push(layer);
+        if let Some(site) = layer.output_site() {
+            (self.channels, self.len, self.site) = (cout, len_out, site);
+        }
+    }
+
+    fn res_block(&mut self, stage: Stage, level: u8, block: u8, cout: u32) {
+        let index = self.blocks;
+        self.blocks += 1;
+        self.push(Op::ResBlock { block: BlockId { stage, level, block }, index }, cout, self.len);
+    }
+}
+
+impl Program {
+    /// The program of `config` (which must be valid; see [`ModelConfig::validate`]).
+    pub fn new(config: &ModelConfig) -> Result<Self, crate::Error> {
+        config.validate()?;
+        let n = config.levels as usize;
+        let (d, w) = (config.action_dim, config.window);
+        let mut b = Builder {
+            layers: Vec::new(),
+            kernel: config.kernel_size,
+            groups: config.n_groups,
+            channels: 0,
+            len: 0,
+            site: Site::Input,
+            blocks: 0,
+            skip_len: 0,
+        };
+        b.push(Op::Condition, 0, 0);
+        (b.channels, b.len) = (d, w);
+        b.push(Op::Input, d, w);
+        // (offset, site) of each stored skip, by down level.
+        let mut skips = [(0u32, Site::Input); MAX_LEVELS];
+        for (l, skip) in skips.iter_mut().enumerate().take(n) {
+            let (level, c) = (l as u8, config.dim(l + 1));
+            b.res_block(Stage::Down, level, 0, c);
+            b.res_block(Stage::Down, level, 1, c);
+            if l >= 1 {
+                // The skip of down level 0 is never used (as in diffusion_policy).
+                *skip = (b.skip_len, b.site);
+                b.push(Op::SaveSkip { offset: b.skip_len }, c, b.len);
+                b.skip_len += c * b.len;
+            }
+            if l + 1 < n {
+                b.push(Op::Downsample { level }, c, b.len / 2);
+            }
+        }
+        let c = config.dim(n);
+        b.res_block(Stage::Mid, 0, 0, c);
+        b.res_block(Stage::Mid, 0, 1, c);
+        for u in 0..n - 1 {
+            let (level, l) = (u as u8, n - 1 - u);
+            let (skip_offset, skip_site) = skips[l];
+            let skip_channels = config.dim(l + 1);
+            b.push(Op::Concat { level, skip_offset, skip_site }, b.channels + skip_channels, b.len);
+            let c = config.dim(n - u - 1);
+            b.res_block(Stage::Up, level, 0, c);
+            b.res_block(Stage::Up, level, 1, c);
+            b.push(Op::Upsample { level }, c, 2 * b.len);
+        }
+        b.push(Op::FinalBlock, config.dim(1), b.len);
+        b.push(Op::Output, d, b.len);
+        let max_activation = b.layers.iter().map(|l| l.input_len().max(l.output_len())).max().unwrap_or(0);
+        Ok(Self { config: *config, layers: b.layers, skip_len: b.skip_len as usize, max_activation })
+    }
+
+    /// The configuration the program was built from.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The layers, in execution order.
+    pub fn layers(&self) -> &[Layer] {
+        &self.layers
+    }
+
+    /// Elements of the skip store (every [`Op::SaveSkip`] together).
+    pub fn skip_len(&self) -> usize {
+        self.skip_len
+    }
+
+    /// Elements of the largest activation any layer reads or writes.
+    pub fn max_activation(&self) -> usize {
+        self.max_activation
+    }
+
+    /// Largest output channel count of any residual block (its FiLM writes twice as many).
+    pub fn widest_block(&self) -> usize {
+        let blocks = self.layers.iter().filter(|l| matches!(l.op, Op::ResBlock { .. }));
+        blocks.map(|l| l.cout as usize).max().unwrap_or(0)
+    }
+
+    /// Multiply-accumulates of one evaluation (see [`Layer::macs`]).
+    pub fn macs(&self, time_tabulated: bool) -> u64 {
+        self.layers.iter().map(|l| l.macs(&self.config, time_tabulated)).sum()
+    }
+
+    /// The largest value `need` gives over every convolution of the program: the scratch a
+    /// kernel needs for the largest layer.
+    pub fn max_conv_scratch(&self, need: impl Fn(&Conv1dShape, usize, bool) -> usize) -> usize {
+        let convs = self.layers.iter().flat_map(|l| l.convs().map(|(s, t)| (s, l.len_in as usize, t)));
+        convs.map(|(s, len, transposed)| need(&s, len, transposed)).max().unwrap_or(0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(down: &[u32], window: u32) -> ModelConfig {
+        ModelConfig::new(2, 5, 2, window, down, 3, 8, 16, 100.0).unwrap()
+    }
+
+    fn count(p: &Program, f: impl Fn(&Op) -> bool) -> usize {
+        p.layers().iter().filter(|l| f(&l.op)).count()
+    }
+
+    #[test]
+    fn layers_follow_spec_section_4() {
+        let p = Program::new(&config(&[16, 32, 64], 16)).unwrap();
+        // 3 levels: 6 down blocks, 2 mid, 4 up; 2 Downsamples, 2 Upsamples, 2 stored skips.
+        assert_eq!(count(&p, |o| matches!(o, Op::ResBlock { .. })), 12);
+        assert_eq!(count(&p, |o| matches!(o, Op::Downsample { .. })), 2);
+        assert_eq!(count(&p, |o| matches!(o, Op::Upsample { .. })), 2);
+        assert_eq!(count(&p, |o| matches!(o, Op::SaveSkip { .. })), 2);
+        let last = p.layers().last().unwrap();
+        assert_eq!((last.op, last.cout, last.len_out), (Op::Output, 2, 16));
+        // Skips of levels 1 and 2 only: 32·8 + 64·4.
+        assert_eq!(p.skip_len(), 32 * 8 + 64 * 4);
+        // Every layer reads what the previous activation layer wrote.
+        let mut shape = (2, 16);
+        for l in p.layers().iter().skip(1) {
+            assert_eq!((l.cin, l.len_in), shape, "{l:?}");
+            if l.output_site().is_some() {
+                shape = (l.cout, l.len_out);
+            }
+        }
+        let final_block = p.layers().iter().find(|l| l.op == Op::FinalBlock).unwrap();
+        assert_eq!((final_block.groups, final_block.cin), (FINAL_GROUPS, 16));
+    }
+
+    #[test]
+    fn the_largest_config_fits_max_layers() {
+        let p = Program::new(&config(&[8, 8, 8, 8, 8, 8], 32)).unwrap();
+        assert_eq!(p.layers().len(), MAX_LAYERS);
+    }
+
+    #[test]
+    fn up_blocks_read_the_concatenation_and_skips_carry_their_sites() {
+        let p = Program::new(&config(&[16, 32], 8)).unwrap();
+        let concat = p.layers().iter().find(|l| matches!(l.op, Op::Concat { .. })).unwrap();
+        assert_eq!((concat.cin, concat.cout, concat.len_in), (32, 64, 4));
+        // Level 1's skip is its second block's output (blocks 0, 1 at level 0; 2, 3 at level 1).
+        assert!(matches!(concat.op, Op::Concat { skip_site: Site::ResOut(3), skip_offset: 0, level: 0 }));
+        assert_eq!(concat.input_site, Site::ResOut(5));
+    }
+}

@@ -1,0 +1,436 @@
+//! The quantised formats as a [`Format`] for the executor: int8 weights with `A`-typed
+//! activations (`i16` or `i8`). The arithmetic is the contract in the module docs of
+//! [`crate::quant`].
+
+use core::marker::PhantomData;
+
+use super::kernels::{acc_to_f32, MishTable};
+use super::{quantize, requantize, Activation, MAX_MULTIPLIER, MAX_SHIFT};
+use crate::backend::{conv_scratch, Kernels};
+use crate::exec::{carve, channels_to_rows, BindContext, Bound, Format, Observer, Time};
+use crate::float::{norm_weights, resample_path, Norm};
+use crate::ops::{self, Conv1dShape};
+use crate::program::{Layer, Program, Site};
+use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath, TensorSource};
+use crate::Error;
+
+/// A convolution feeding a GroupNorm: int8 weights, f32 epilogue `acc · dequant[o] + bias[o]`.
+#[derive(Clone, Copy, Debug)]
+pub struct QConvF<'a> {
+    weight: &'a [i8],
+    dequant: &'a [f32],
+    bias: &'a [f32],
+}
+
+/// A convolution whose output is stored as integers: int32 bias at the accumulator's scale,
+/// per-channel fixed-point `[multiplier, shift]`.
+#[derive(Clone, Copy, Debug)]
+pub struct QConvQ<'a> {
+    weight: &'a [i8],
+    bias: &'a [i32],
+    requant: &'a [i32],
+}
+
+/// FiLM Linear over the quantised conditioning vector:
+/// `film = dequant[o] · s_cond · (W · c)[o] + bias[o]`.
+#[derive(Clone, Copy, Debug)]
+pub struct QFilm<'a> {
+    weight: &'a [i8],
+    dequant: &'a [f32],
+    bias: &'a [f32],
+}
+
+/// A residual block; `scales = [1/s_film, s_in, 1/s_out]`.
+#[derive(Clone, Copy, Debug)]
+pub struct QResBlock<'a> {
+    conv1: QConvF<'a>,
+    norm1: Norm<'a>,
+    conv2: QConvF<'a>,
+    norm2: Norm<'a>,
+    film: QFilm<'a>,
+    residual: Option<QConvF<'a>>,
+    scales: &'a [f32],
+}
+
+/// The final block: its convolution (f32 epilogue) and GroupNorm.
+#[derive(Clone, Copy, Debug)]
+pub struct QFinal<'a> {
+    conv: QConvF<'a>,
+    norm: Norm<'a>,
+}
+
+/// What every layer of a quantised network may read.
+#[derive(Clone, Copy, Debug)]
+pub struct QGlobals<'a> {
+    /// `[1/s_input, 1/s_final_block]`.
+    io: &'a [f32],
+    mish: MishTable<'a>,
+}
+
+/// The quantised [`Format`] with activations of type `A`.
+#[derive(Clone, Copy, Debug)]
+pub struct Quant<A>(PhantomData<A>);
+
+/// The quantised workspace of one evaluation.
+pub struct Workspace<'s, A> {
+    /// f32 epilogue buffers (activation-sized).
+    e1: &'s mut [f32],
+    e2: &'s mut [f32],
+    /// `Mish(g)` in f32, then quantised to `cond_q` with `cond_scale`.
+    cond: &'s mut [f32],
+    cond_q: &'s mut [i16],
+    cond_scale: f32,
+    film: &'s mut [f32],
+    cols: &'s mut [A],
+    gathered: &'s mut [i8],
+}
+
+struct Sizes {
+    activation: usize,
+    cond: usize,
+    film: usize,
+    columns: usize,
+    gathered: usize,
+}
+
+fn sizes(program: &Program) -> Sizes {
+    let scratch =
+        |f: fn(crate::backend::ConvScratch) -> usize| program.max_conv_scratch(|s, len, t| f(conv_scratch(s, len, t)));
+    Sizes {
+        activation: program.max_activation(),
+        cond: program.config().cond_dim() as usize,
+        film: 2 * program.widest_block(),
+        columns: scratch(|c| c.act_elements),
+        gathered: scratch(|c| c.gathered_bytes),
+    }
+}
+
+fn check_finite(path: TensorPath, values: &[f32]) -> Result<(), Error> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::QuantParam { path })
+    }
+}
+
+fn check_requant(path: TensorPath, pairs: &[i32]) -> Result<(), Error> {
+    let valid = pairs.chunks_exact(2).all(|p| (0..=MAX_MULTIPLIER).contains(&p[0]) && (1..=MAX_SHIFT).contains(&p[1]));
+    if valid {
+        Ok(())
+    } else {
+        Err(Error::QuantParam { path })
+    }
+}
+
+fn take_conv_f<'a>(
+    src: &mut impl TensorSource<'a>,
+    path: impl Fn(Param) -> TensorPath,
+    s: &Conv1dShape,
+) -> Result<QConvF<'a>, Error> {
+    let (cin, cout, k) = (s.cin as u32, s.cout as u32, s.kernel as u32);
+    let conv = QConvF {
+        weight: src.take::<i8>(path(Param::Weight), Shape::d3(cout, cin, k))?,
+        dequant: src.take::<f32>(path(Param::Dequant), Shape::d1(cout))?,
+        bias: src.take::<f32>(path(Param::Bias), Shape::d1(cout))?,
+    };
+    check_finite(path(Param::Dequant), conv.dequant)?;
+    Ok(conv)
+}
+
+fn take_conv_q<'a>(
+    src: &mut impl TensorSource<'a>,
+    path: impl Fn(Param) -> TensorPath,
+    s: &Conv1dShape,
+    transposed: bool,
+) -> Result<QConvQ<'a>, Error> {
+    let (cin, cout, k) = (s.cin as u32, s.cout as u32, s.kernel as u32);
+    let w_shape = if transposed { Shape::d3(cin, cout, k) } else { Shape::d3(cout, cin, k) };
+    let conv = QConvQ {
+        weight: src.take::<i8>(path(Param::Weight), w_shape)?,
+        bias: src.take::<i32>(path(Param::Bias), Shape::d1(cout))?,
+        requant: src.take::<i32>(path(Param::Requant), Shape::d2(cout, 2))?,
+    };
+    check_requant(path(Param::Requant), conv.requant)?;
+    Ok(conv)
+}
+
+/// Integer convolution `s` with the f32 epilogue, into `out` `[cout, out_len]`.
+fn conv_f32<K: Kernels, A: Activation>(
+    s: &Conv1dShape,
+    conv: &QConvF<'_>,
+    x: &[A],
+    len: usize,
+    out: &mut [f32],
+    cols: &mut [A],
+) {
+    let out_len = s.conv_out_len(len);
+    K::conv1d_acc(s, x, len, conv.weight, cols, |o, p, acc| {
+        out[o * out_len + p] = acc_to_f32(acc) * conv.dequant[o] + conv.bias[o];
+    });
+}
+
+/// `sat(requantize(acc + bias[o]))` with channel `o`'s multiplier and shift.
+#[inline(always)]
+fn requantized<A: Activation>(conv: &QConvQ<'_>, o: usize, acc: i64) -> A {
+    let (m, s) = (conv.requant[2 * o], conv.requant[2 * o + 1]);
+    A::saturate(requantize(acc + conv.bias[o] as i64, m, s))
+}
+
+impl<A: Activation> Format for Quant<A> {
+    type Act = A;
+    type Globals<'a> = QGlobals<'a>;
+    /// `Mish(time feature)` per time vector of the sampler, `[rows, dsed]`.
+    type Condition<'a> = &'a [f32];
+    type Res<'a> = QResBlock<'a>;
+    type Resample<'a> = QConvQ<'a>;
+    /// `[[m_x, shift_x], [m_skip, shift_skip]]`: both halves onto the concatenation's scale.
+    type Concat<'a> = &'a [i32];
+    type Final<'a> = QFinal<'a>;
+    type Output<'a> = QConvF<'a>;
+    type Workspace<'s> = Workspace<'s, A>;
+
+    const TIME_TABULATED: bool = true;
+
+    fn bind_globals<'a>(_: BindContext<'_>, src: &mut impl TensorSource<'a>) -> Result<QGlobals<'a>, Error> {
+        let io = src.take::<f32>(TensorPath::QuantIo, Shape::d1(2))?;
+        check_finite(TensorPath::QuantIo, io)?;
+        let mish = MishTable::new(src.take::<f32>(TensorPath::MishTable, Shape::d1(MishTable::LEN as u32))?);
+        Ok(QGlobals { io, mish })
+    }
+
+    fn bind_condition<'a>(cx: BindContext<'_>, src: &mut impl TensorSource<'a>) -> Result<&'a [f32], Error> {
+        let shape = Shape::d2(cx.time_rows, cx.config.diffusion_step_embed_dim);
+        let time = src.take::<f32>(TensorPath::TimeTable, shape)?;
+        check_finite(TensorPath::TimeTable, time)?;
+        Ok(time)
+    }
+
+    fn bind_res<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        block: BlockId,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<QResBlock<'a>, Error> {
+        let path = |part| move |param| block.path(part, param);
+        let film_path = path(ResPart::Film);
+        let (cout, cond_dim) = (layer.cout, cx.config.cond_dim());
+        let blk = QResBlock {
+            conv1: take_conv_f(src, path(ResPart::Conv(0)), &layer.conv())?,
+            norm1: norm_weights(src, path(ResPart::Norm(0)), cout)?,
+            conv2: take_conv_f(src, path(ResPart::Conv(1)), &layer.conv2())?,
+            norm2: norm_weights(src, path(ResPart::Norm(1)), cout)?,
+            film: QFilm {
+                weight: src.take::<i8>(film_path(Param::Weight), Shape::d2(2 * cout, cond_dim))?,
+                dequant: src.take::<f32>(film_path(Param::Dequant), Shape::d1(2 * cout))?,
+                bias: src.take::<f32>(film_path(Param::Bias), Shape::d1(2 * cout))?,
+            },
+            residual: match layer.residual() {
+                Some(s) => Some(take_conv_f(src, path(ResPart::Residual), &s)?),
+                None => None,
+            },
+            scales: src.take::<f32>(block.scales(), Shape::d1(3))?,
+        };
+        check_finite(film_path(Param::Dequant), blk.film.dequant)?;
+        check_finite(block.scales(), blk.scales)?;
+        Ok(blk)
+    }
+
+    fn bind_resample<'a>(
+        _: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<QConvQ<'a>, Error> {
+        take_conv_q(src, resample_path(layer), &layer.conv(), layer.transposed())
+    }
+
+    fn bind_concat<'a>(_: BindContext<'_>, layer: &Layer, src: &mut impl TensorSource<'a>) -> Result<&'a [i32], Error> {
+        let crate::program::Op::Concat { level, .. } = layer.op else { return Err(Error::MalformedHeader) };
+        let concat = src.take::<i32>(TensorPath::Concat(level), Shape::d2(2, 2))?;
+        check_requant(TensorPath::Concat(level), concat)?;
+        Ok(concat)
+    }
+
+    fn bind_final<'a>(_: BindContext<'_>, layer: &Layer, src: &mut impl TensorSource<'a>) -> Result<QFinal<'a>, Error> {
+        Ok(QFinal {
+            conv: take_conv_f(src, TensorPath::FinalBlockConv, &layer.conv())?,
+            norm: norm_weights(src, TensorPath::FinalBlockNorm, layer.cout)?,
+        })
+    }
+
+    fn bind_output<'a>(
+        _: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<QConvF<'a>, Error> {
+        take_conv_f(src, TensorPath::FinalConv, &layer.conv())
+    }
+
+    fn workspace_words(program: &Program) -> usize {
+        let s = sizes(program);
+        let words = |bytes: usize| bytes.div_ceil(4);
+        2 * s.activation
+            + s.cond
+            + words(2 * s.cond)
+            + s.film
+            + words(s.columns * core::mem::size_of::<A>())
+            + words(s.gathered)
+    }
+
+    fn workspace<'s>(program: &Program, mut words: &'s mut [f32]) -> Workspace<'s, A> {
+        let s = sizes(program);
+        Workspace {
+            e1: carve(&mut words, s.activation),
+            e2: carve(&mut words, s.activation),
+            cond: carve(&mut words, s.cond),
+            cond_q: carve(&mut words, s.cond),
+            cond_scale: 1.0,
+            film: carve(&mut words, s.film),
+            cols: carve(&mut words, s.columns),
+            gathered: carve(&mut words, s.gathered),
+        }
+    }
+
+    /// `Mish(g)`, `g = [time feature of the time vector (tabulated, already through Mish);
+    /// global_cond]`, quantised on the fly to int16 with its own max-abs scale.
+    fn condition<K: Kernels>(
+        _: &QGlobals<'_>,
+        time: &&[f32],
+        t: Time<'_>,
+        global_cond: &[f32],
+        ws: &mut Workspace<'_, A>,
+    ) -> Result<(), Error> {
+        let dsed = ws.cond.len() - global_cond.len();
+        let i = t.index.ok_or(Error::UnscheduledTime)? as usize;
+        let row = time.get(i * dsed..(i + 1) * dsed).ok_or(Error::UnscheduledTime)?;
+        let (time_part, obs_part) = ws.cond.split_at_mut(dsed);
+        time_part.copy_from_slice(row);
+        for (m, &g) in obs_part.iter_mut().zip(global_cond) {
+            *m = ops::mish(g);
+        }
+        let max_abs = ws.cond.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        ws.cond_scale = if max_abs > 0.0 { max_abs / i16::MAX as f32 } else { 1.0 };
+        let inv_cond_scale = 1.0 / ws.cond_scale;
+        for (q, &m) in ws.cond_q.iter_mut().zip(ws.cond.iter()) {
+            *q = quantize::<i16>(m, inv_cond_scale);
+        }
+        Ok(())
+    }
+
+    fn input(g: &QGlobals<'_>, value: f32) -> A {
+        quantize(value, g.io[0])
+    }
+
+    fn res_block<K: Kernels, O: Observer>(
+        g: &QGlobals<'_>,
+        layer: &Layer,
+        blk: &QResBlock<'_>,
+        x: &[A],
+        out: &mut [A],
+        h: &mut [A],
+        ws: &mut Workspace<'_, A>,
+        observer: &mut O,
+    ) {
+        let (cout, len, groups) = (layer.cout as usize, layer.len_in as usize, layer.groups as usize);
+        let n = cout * len;
+        let (e1, e2, h) = (&mut ws.e1[..n], &mut ws.e2[..n], &mut h[..n]);
+        let [inv_film, in_scale, inv_out] = [blk.scales[0], blk.scales[1], blk.scales[2]];
+
+        conv_f32::<K, A>(&layer.conv(), &blk.conv1, x, len, e1, ws.cols);
+        ops::group_norm_in_place(e1, cout, groups, blk.norm1.gamma, blk.norm1.beta);
+        let film = &mut ws.film[..2 * cout];
+        let n_cond = ws.cond_q.len();
+        for (o, f) in film.iter_mut().enumerate() {
+            let acc = K::dot_acc(&blk.film.weight[o * n_cond..(o + 1) * n_cond], ws.cond_q);
+            *f = acc_to_f32(acc) * blk.film.dequant[o] * ws.cond_scale + blk.film.bias[o];
+        }
+        let (scale, bias) = film.split_at(cout);
+        for (((q_row, e_row), &s), &b) in h.chunks_exact_mut(len).zip(e1.chunks_exact(len)).zip(scale).zip(bias) {
+            for (q, &v) in q_row.iter_mut().zip(e_row) {
+                *q = quantize(s * g.mish.eval(v) + b, inv_film);
+            }
+        }
+        if let Some(site) = layer.film_site() {
+            observer.observe_quantized(site, h, 1.0 / inv_film);
+        }
+        match (&blk.residual, layer.residual()) {
+            (Some(r), Some(s)) => conv_f32::<K, A>(&s, r, x, len, e2, ws.cols),
+            _ => {
+                for (e, v) in e2.iter_mut().zip(x) {
+                    *e = v.widen() as f32 * in_scale;
+                }
+            }
+        }
+        conv_f32::<K, A>(&layer.conv2(), &blk.conv2, h, len, e1, ws.cols);
+        ops::group_norm_in_place(e1, cout, groups, blk.norm2.gamma, blk.norm2.beta);
+        for ((q, &v), &r) in out.iter_mut().zip(e1.iter()).zip(e2.iter()) {
+            *q = quantize(g.mish.eval(v) + r, inv_out);
+        }
+    }
+
+    /// Integer (transposed) convolution with fixed-point requantisation, into `out`.
+    fn resample<K: Kernels>(layer: &Layer, conv: &QConvQ<'_>, x: &[A], out: &mut [A], ws: &mut Workspace<'_, A>) {
+        let (s, len) = (layer.conv(), layer.len_in as usize);
+        let out_len = layer.len_out as usize;
+        let emit = |o: usize, p: usize, acc: i64| out[o * out_len + p] = requantized(conv, o, acc);
+        if layer.transposed() {
+            K::conv_transpose1d_acc(&s, x, len, conv.weight, (&mut *ws.cols, &mut *ws.gathered), emit);
+        } else {
+            K::conv1d_acc(&s, x, len, conv.weight, ws.cols, emit);
+        }
+    }
+
+    /// Both halves requantised onto the concatenation's scale.
+    fn concat(layer: &Layer, requant: &&[i32], x: &mut [A], skip: &[A]) {
+        let (head, tail) = x.split_at_mut(layer.input_len());
+        for v in head.iter_mut() {
+            *v = A::saturate(requantize(v.widen() as i64, requant[0], requant[1]));
+        }
+        for (t, s) in tail.iter_mut().zip(skip) {
+            *t = A::saturate(requantize(s.widen() as i64, requant[2], requant[3]));
+        }
+    }
+
+    fn final_block<K: Kernels>(
+        g: &QGlobals<'_>,
+        layer: &Layer,
+        w: &QFinal<'_>,
+        x: &[A],
+        out: &mut [A],
+        ws: &mut Workspace<'_, A>,
+    ) {
+        let (channels, len) = (layer.cout as usize, layer.len_in as usize);
+        let e = &mut ws.e1[..channels * len];
+        conv_f32::<K, A>(&layer.conv(), &w.conv, x, len, e, ws.cols);
+        ops::group_norm_in_place(e, channels, layer.groups as usize, w.norm.gamma, w.norm.beta);
+        let inv_final = g.io[1];
+        for (q, &v) in out.iter_mut().zip(e.iter()) {
+            *q = quantize(g.mish.eval(v), inv_final);
+        }
+    }
+
+    fn output<K: Kernels>(
+        layer: &Layer,
+        w: &QConvF<'_>,
+        x: &[A],
+        _: &mut [A],
+        velocity: &mut [f32],
+        ws: &mut Workspace<'_, A>,
+    ) {
+        let (d, len) = (layer.cout as usize, layer.len_in as usize);
+        let out = &mut ws.e2[..d * len];
+        conv_f32::<K, A>(&layer.conv(), w, x, len, out, ws.cols);
+        channels_to_rows(out, len, velocity);
+    }
+
+    /// The input, every residual block's output and the final block carry a scale the blob
+    /// records; those are shown (resampled and concatenated values are not).
+    fn observe<O: Observer>(observer: &mut O, site: Site, values: &[A], g: &QGlobals<'_>, layer: &Bound<'_, Self>) {
+        let scale = match (site, layer) {
+            (Site::Input, _) => 1.0 / g.io[0],
+            (Site::FinalBlock, _) => 1.0 / g.io[1],
+            (Site::ResOut(_), Bound::Res(b)) => 1.0 / b.scales[2],
+            _ => return,
+        };
+        observer.observe_quantized(site, values, scale);
+    }
+}

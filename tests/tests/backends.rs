@@ -1,0 +1,57 @@
+//! Every kernel backend runs the whole network of every fixture, in every format, to the same
+//! outputs as the scalar reference backend: equal f32 values (the fast f32 kernels add the
+//! same products in the same order) and bit-equal results for the integer formats.
+
+use sfp_core::backend::{Kernels, Portable, Reference};
+use sfp_core::blob::Precision;
+use sfp_core::exec::{NoObserver, Time};
+use sfp_core::window::RingView;
+use sfp_core::Model;
+use sfp_export::quantize::{quantize_bundle, Calibration};
+use sfp_export::{AlignedBytes, Bundle};
+use sfp_tests::fixture_dirs;
+
+/// `net.velocity` of every schedule-vector item of `net`, evaluated with backend `K`.
+fn velocities<K: Kernels>(model: &Model<'_>, net: &sfp_export::golden::NetInputs) -> Vec<f32> {
+    let cfg = model.config();
+    let (wd, w, hc) = (cfg.window_len(), cfg.window as usize, cfg.global_cond_dim() as usize);
+    let mut scratch = vec![0.0; model.scratch_len()];
+    let mut out = Vec::new();
+    let mut velocity = vec![0.0; wd];
+    for i in 0..net.batch {
+        let t = &net.timestep[i * w..(i + 1) * w];
+        let Ok(index) = model.schedule_index(t) else { continue };
+        let sample = RingView::contiguous(&net.sample[i * wd..(i + 1) * wd], cfg.action_dim as usize);
+        let gc = &net.global_cond[i * hc..(i + 1) * hc];
+        let time = Time { vector: t, index: Some(index) };
+        model.evaluate_with::<K>(sample, time, gc, &mut scratch, &mut velocity, &mut NoObserver).unwrap();
+        out.extend_from_slice(&velocity);
+    }
+    out
+}
+
+#[test]
+fn every_backend_computes_what_the_reference_computes() {
+    for dir in fixture_dirs() {
+        let bundle = Bundle::load(&dir).unwrap();
+        let (f32_model, _) = bundle.model().unwrap();
+        let calib = Calibration::from_file(&f32_model, &dir.join("calib.safetensors")).unwrap();
+        let io = sfp_export::read_file(&dir.join("io.safetensors")).unwrap();
+        let golden = sfp_export::GoldenFile::parse(&io, &bundle.config).unwrap();
+        let net = golden.net.as_ref().unwrap();
+        let mut blobs = vec![(Precision::F32, sfp_export::convert_f32(&bundle).unwrap())];
+        for precision in [Precision::Int8x16, Precision::Int8x8] {
+            blobs.push((precision, quantize_bundle(&bundle, &calib, precision).unwrap()));
+        }
+        for (precision, blob) in blobs {
+            let blob = AlignedBytes::new(&blob);
+            let model = Model::from_blob(blob.as_bytes()).unwrap();
+            let reference = velocities::<Reference>(&model, net);
+            let portable = velocities::<Portable>(&model, net);
+            assert!(!reference.is_empty(), "{}: no schedule-vector items", dir.display());
+            assert!(reference.iter().all(|v| v.is_finite()));
+            // `==` on f32: the fast kernels may give +0.0 where the reference has -0.0.
+            assert!(reference == portable, "{} {}: the portable backend differs", dir.display(), precision.name());
+        }
+    }
+}
