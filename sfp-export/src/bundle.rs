@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use serde_json::{Map, Value};
+use serde::{Deserialize, Serialize};
 use sfp_core::blob::DType;
 use sfp_core::blob::Precision;
 use sfp_core::tensor::{Element, Shape, TensorPath, TensorSource};
@@ -56,8 +56,8 @@ impl Bundle {
 
     /// Builds a bundle from the two files' contents.
     pub fn from_parts(config_json: &str, safetensors_bytes: &[u8]) -> Result<Self> {
-        let config = parse_config(config_json)?;
-        let sampler = parse_sampler(config_json, &config)?;
+        let file = ConfigFile::parse(config_json)?;
+        let (config, sampler) = (file.model_config()?, file.sampler()?);
         let st = parse_safetensors("model.safetensors", safetensors_bytes)?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
@@ -128,98 +128,163 @@ impl<'a> TensorSource<'a> for BundleSource<'a> {
     }
 }
 
-fn field<'v>(obj: &'v Map<String, Value>, field: &'static str) -> Result<&'v Value> {
-    obj.get(field).ok_or(ExportError::ConfigField { field, problem: "is missing".into() })
+/// The sampler named by `config.json`'s optional `sampler` field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SamplerName {
+    /// SPEC §3 (the default when the field is absent).
+    Shifted,
+    /// The chunked flow-matching baseline; needs `execute` and `euler_steps`.
+    Chunked,
 }
 
-fn uint(obj: &Map<String, Value>, name: &'static str) -> Result<u32> {
-    let value = field(obj, name)?;
-    value.as_u64().and_then(|v| u32::try_from(v).ok()).ok_or_else(|| ExportError::ConfigField {
-        field: name,
-        problem: format!("must be a non-negative integer, got {value}"),
-    })
+/// SPEC §5 `config.json`, plus the optional sampler fields training writes (`sampler`, and
+/// for the chunked baseline `execute` and `euler_steps`). The one Rust type of the file:
+/// [`ConfigFile::parse`] names the field at fault in every error, and
+/// [`ConfigFile::model_config`] and [`ConfigFile::sampler`] check it against the runtime's
+/// rules. Unknown fields are ignored, as the Python reader ignores them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct ConfigFile {
+    /// Must be `"sfp-policy"`.
+    pub format: String,
+    /// Must be 1.
+    pub version: u32,
+    pub action_dim: u32,
+    pub obs_dim: u32,
+    pub n_obs_steps: u32,
+    pub window: u32,
+    pub down_dims: Vec<u32>,
+    pub kernel_size: u32,
+    pub n_groups: u32,
+    pub diffusion_step_embed_dim: u32,
+    pub time_embed_scale: f32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sampler: Option<SamplerName>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub execute: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub euler_steps: Option<u32>,
 }
 
-/// Parses SPEC §5 `config.json`; every missing or ill-typed field is named.
-pub fn parse_config(text: &str) -> Result<ModelConfig> {
-    let value: Value = serde_json::from_str(text).map_err(|e| ExportError::ConfigJson(e.to_string()))?;
-    let obj = value.as_object().ok_or_else(|| ExportError::ConfigJson("top level is not an object".into()))?;
-    let format = field(obj, "format")?;
-    if format.as_str() != Some("sfp-policy") {
-        return Err(ExportError::ConfigField {
-            field: "format",
-            problem: format!("must be \"sfp-policy\", got {format}"),
-        });
-    }
-    let version = uint(obj, "version")?;
-    if version != 1 {
-        return Err(ExportError::ConfigField {
-            field: "version",
-            problem: format!("{version} is not supported (expected 1)"),
-        });
-    }
-    let dims = field(obj, "down_dims")?;
-    let down_dims: Vec<u32> = dims
-        .as_array()
-        .and_then(|a| a.iter().map(|d| d.as_u64().and_then(|d| u32::try_from(d).ok())).collect::<Option<Vec<_>>>())
-        .ok_or_else(|| ExportError::ConfigField {
-            field: "down_dims",
-            problem: format!("must be a list of integers, got {dims}"),
+/// The `format` every bundle's `config.json` carries.
+pub const CONFIG_FORMAT: &str = "sfp-policy";
+/// The `config.json` version this exporter reads.
+pub const CONFIG_VERSION: u32 = 1;
+
+fn field_error(field: impl Into<String>, problem: impl Into<String>) -> ExportError {
+    ExportError::ConfigField { field: field.into(), problem: problem.into() }
+}
+
+impl ConfigFile {
+    /// Parses `config.json`; a missing or ill-typed field is an error naming it.
+    pub fn parse(text: &str) -> Result<Self> {
+        let mut de = serde_json::Deserializer::from_str(text);
+        let parsed: std::result::Result<Self, _> = serde_path_to_error::deserialize(&mut de);
+        let file = parsed.map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            let message = inner.to_string();
+            // serde reports a missing field at its parent, in the message.
+            if let Some(name) = message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
+                return field_error(name, "is missing");
+            }
+            match path.split(['.', '[']).next().filter(|f| !f.is_empty() && *f != "?") {
+                Some(field) => field_error(field, format!("is invalid: {}", strip_position(&message))),
+                None => ExportError::ConfigJson(message),
+            }
         })?;
-    let scale = field(obj, "time_embed_scale")?;
-    let time_embed_scale = scale.as_f64().ok_or_else(|| ExportError::ConfigField {
-        field: "time_embed_scale",
-        problem: format!("must be a number, got {scale}"),
-    })?;
-    Ok(ModelConfig::new(
-        uint(obj, "action_dim")?,
-        uint(obj, "obs_dim")?,
-        uint(obj, "n_obs_steps")?,
-        uint(obj, "window")?,
-        &down_dims,
-        uint(obj, "kernel_size")?,
-        uint(obj, "n_groups")?,
-        uint(obj, "diffusion_step_embed_dim")?,
-        time_embed_scale as f32,
-    )?)
+        de.end().map_err(|e| ExportError::ConfigJson(e.to_string()))?;
+        Ok(file)
+    }
+
+    /// The runtime configuration, checked against SPEC §4's shape rules.
+    pub fn model_config(&self) -> Result<ModelConfig> {
+        if self.format != CONFIG_FORMAT {
+            return Err(field_error("format", format!("must be \"{CONFIG_FORMAT}\", got {:?}", self.format)));
+        }
+        if self.version != CONFIG_VERSION {
+            let problem = format!("{} is not supported (expected {CONFIG_VERSION})", self.version);
+            return Err(field_error("version", problem));
+        }
+        Ok(ModelConfig::new(
+            self.action_dim,
+            self.obs_dim,
+            self.n_obs_steps,
+            self.window,
+            &self.down_dims,
+            self.kernel_size,
+            self.n_groups,
+            self.diffusion_step_embed_dim,
+            self.time_embed_scale,
+        )?)
+    }
+
+    /// The sampler: `shifted` unless `sampler` says `chunked`, which needs `execute` and
+    /// `euler_steps`; those two fields are refused for the shifted sampler rather than ignored.
+    pub fn sampler(&self) -> Result<SamplerKind> {
+        let sampler = match self.sampler.unwrap_or(SamplerName::Shifted) {
+            SamplerName::Shifted => {
+                for (field, value) in [("execute", self.execute), ("euler_steps", self.euler_steps)] {
+                    if value.is_some() {
+                        return Err(field_error(field, "applies to the chunked sampler only"));
+                    }
+                }
+                SamplerKind::Shifted
+            }
+            SamplerName::Chunked => SamplerKind::Chunked {
+                execute: self.execute.ok_or_else(|| field_error("execute", "is missing"))?,
+                euler_steps: self.euler_steps.ok_or_else(|| field_error("euler_steps", "is missing"))?,
+            },
+        };
+        sampler.validate(self.window)?;
+        Ok(sampler)
+    }
+
+    /// The file describing `config` driven by `sampler` (for tools that write bundles).
+    pub fn new(config: &ModelConfig, sampler: SamplerKind) -> Self {
+        let (sampler, execute, euler_steps) = match sampler {
+            SamplerKind::Shifted => (SamplerName::Shifted, None, None),
+            SamplerKind::Chunked { execute, euler_steps } => (SamplerName::Chunked, Some(execute), Some(euler_steps)),
+        };
+        Self {
+            format: CONFIG_FORMAT.into(),
+            version: CONFIG_VERSION,
+            action_dim: config.action_dim,
+            obs_dim: config.obs_dim,
+            n_obs_steps: config.n_obs_steps,
+            window: config.window,
+            down_dims: config.down_dims().to_vec(),
+            kernel_size: config.kernel_size,
+            n_groups: config.n_groups,
+            diffusion_step_embed_dim: config.diffusion_step_embed_dim,
+            time_embed_scale: config.time_embed_scale,
+            sampler: Some(sampler),
+            execute,
+            euler_steps,
+        }
+    }
 }
 
-/// Reads the optional sampler fields of `config.json`: `"sampler": "shifted"` (the default)
-/// or `"chunked"` with `"execute"` and `"euler_steps"` (the chunked flow-matching baseline).
-pub fn parse_sampler(text: &str, config: &ModelConfig) -> Result<SamplerKind> {
-    let value: Value = serde_json::from_str(text).map_err(|e| ExportError::ConfigJson(e.to_string()))?;
-    let obj = value.as_object().ok_or_else(|| ExportError::ConfigJson("top level is not an object".into()))?;
-    let sampler = match obj.get("sampler") {
-        None => SamplerKind::Shifted,
-        Some(v) => match v.as_str() {
-            Some("shifted") => SamplerKind::Shifted,
-            Some("chunked") => {
-                SamplerKind::Chunked { execute: uint(obj, "execute")?, euler_steps: uint(obj, "euler_steps")? }
-            }
-            _ => {
-                let problem = format!("must be \"shifted\" or \"chunked\", got {v}");
-                return Err(ExportError::ConfigField { field: "sampler", problem });
-            }
-        },
-    };
-    sampler.validate(config.window)?;
-    Ok(sampler)
+/// serde_json's message without its "at line L column C" suffix (the field is named instead).
+fn strip_position(message: &str) -> String {
+    match message.rfind(" at line ") {
+        Some(at) => message[..at].to_string(),
+        None => message.to_string(),
+    }
 }
 
-/// Writes SPEC §5 `config.json` for `config` (used by tools that synthesise bundles).
-pub fn config_json(config: &ModelConfig) -> String {
-    let value = serde_json::json!({
-        "format": "sfp-policy",
-        "version": 1,
-        "action_dim": config.action_dim,
-        "obs_dim": config.obs_dim,
-        "n_obs_steps": config.n_obs_steps,
-        "window": config.window,
-        "down_dims": config.down_dims(),
-        "kernel_size": config.kernel_size,
-        "n_groups": config.n_groups,
-        "diffusion_step_embed_dim": config.diffusion_step_embed_dim,
-        "time_embed_scale": config.time_embed_scale,
-    });
-    serde_json::to_string_pretty(&value).unwrap_or_default()
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_written_config_parses_back_to_the_same_policy() {
+        let config = ModelConfig::new(2, 20, 2, 16, &[32, 64, 128], 3, 8, 32, 100.0).unwrap();
+        for sampler in [SamplerKind::Shifted, SamplerKind::Chunked { execute: 8, euler_steps: 10 }] {
+            let text = serde_json::to_string_pretty(&ConfigFile::new(&config, sampler)).unwrap();
+            let file = ConfigFile::parse(&text).unwrap();
+            assert_eq!((file.model_config().unwrap(), file.sampler().unwrap()), (config, sampler), "{text}");
+        }
+    }
 }

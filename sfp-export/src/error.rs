@@ -21,7 +21,7 @@ pub enum ExportError {
     #[error("config.json: field `{field}` {problem}")]
     ConfigField {
         /// The field.
-        field: &'static str,
+        field: String,
         /// What is wrong with it.
         problem: String,
     },

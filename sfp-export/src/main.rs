@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 use sfp_core::blob::Precision;
 use sfp_core::Model;
 use sfp_export::quantize::{quantize_bundle, Calibration};
@@ -16,6 +16,33 @@ use sfp_export::{convert_f32, eval_golden, write_file, AlignedBytes, BlobSummary
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// Weight format of a quantised blob.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Quantize {
+    /// int8 weights, one scale per output channel.
+    Int8,
+}
+
+/// Activation width of a quantised blob.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Activations {
+    /// 16-bit activations (int8x16, TFLite Micro's "16x8").
+    #[value(name = "16")]
+    Bits16,
+    /// 8-bit activations (int8x8).
+    #[value(name = "8")]
+    Bits8,
+}
+
+/// The blob precision the flags ask for: the one place the CLI maps flags to a precision.
+fn precision(quantize: Option<Quantize>, activations: Activations) -> Precision {
+    match (quantize, activations) {
+        (None, _) => Precision::F32,
+        (Some(Quantize::Int8), Activations::Bits16) => Precision::Int8x16,
+        (Some(Quantize::Int8), Activations::Bits8) => Precision::Int8x8,
+    }
 }
 
 #[derive(Subcommand)]
@@ -35,16 +62,16 @@ enum Command {
         /// Where to write the blob (conventionally *.sfp).
         #[arg(short, long)]
         output: PathBuf,
-        /// Quantise the network (only `int8` weights are supported).
-        #[arg(long, value_name = "FORMAT", value_parser = ["int8"])]
-        quantize: Option<String>,
+        /// Quantise the network's weights.
+        #[arg(long, value_enum)]
+        quantize: Option<Quantize>,
         /// Calibration inputs: a SPEC §6 file with net.sample, net.timestep, net.global_cond.
         #[arg(long, value_name = "FILE", requires = "quantize")]
         calib: Option<PathBuf>,
         /// Activation width of a quantised blob: 16 (default, the accurate choice on
         /// Cortex-M4/M7) or 8 (half the activation RAM, less accurate).
-        #[arg(long, value_name = "BITS", default_value = "16", value_parser = ["16", "8"], requires = "quantize")]
-        activations: String,
+        #[arg(long, value_enum, value_name = "BITS", default_value = "16", requires = "quantize")]
+        activations: Activations,
     },
     /// Print a blob's config, parameter count, MACs per step, size and working memory.
     Inspect {
@@ -75,10 +102,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Convert { bundle, output, quantize, calib, activations } => {
             let bundle = Bundle::load(&bundle)?;
-            let blob = match quantize {
-                None => convert_f32(&bundle)?,
-                Some(_) => {
-                    let precision = if activations == "8" { Precision::Int8x8 } else { Precision::Int8x16 };
+            let blob = match precision(quantize, activations) {
+                Precision::F32 => convert_f32(&bundle)?,
+                precision => {
                     let (model, _) = bundle.model()?;
                     let calibration = match calib {
                         Some(path) => Calibration::from_file(&model, &path)?,

@@ -227,12 +227,14 @@ fn config_with_an_ill_typed_field() {
         c.insert("kernel_size".into(), "five".into());
     })
     .unwrap_err();
-    assert!(err.to_string().contains("`kernel_size` must be a non-negative integer"), "{err}");
+    let expected = "config.json: field `kernel_size` is invalid: invalid type: string \"five\", expected u32";
+    assert_eq!(err.to_string(), expected);
     let err = config_with(|c| {
         c.insert("down_dims".into(), serde_json::json!([16, -2]));
     })
     .unwrap_err();
-    assert!(err.to_string().contains("`down_dims` must be a list of integers"), "{err}");
+    let expected = "config.json: field `down_dims` is invalid: invalid value: integer `-2`, expected u32";
+    assert_eq!(err.to_string(), expected);
     let err = config_with(|c| {
         c.insert("version".into(), 2.into());
     })
@@ -360,4 +362,25 @@ fn runtime_buffers_of_the_wrong_size() {
     let err = policy.step(&[0.0; 5], &mut StreamNoise::new(&short), &mut action).unwrap_err();
     assert_eq!(err, Error::NoiseExhausted);
     assert_eq!(policy.steps_taken(), 0);
+}
+
+#[test]
+fn config_with_sampler_fields_that_do_not_fit() {
+    let cases: [(serde_json::Value, &str); 4] = [
+        (serde_json::json!({"sampler": "chunked", "euler_steps": 4}), "config.json: field `execute` is missing"),
+        (
+            serde_json::json!({"sampler": "shifted", "execute": 4}),
+            "field `execute` applies to the chunked sampler only",
+        ),
+        (serde_json::json!({"euler_steps": 4}), "field `euler_steps` applies to the chunked sampler only"),
+        (serde_json::json!({"sampler": "streaming"}), "field `sampler` is invalid: unknown variant `streaming`"),
+    ];
+    for (fields, message) in cases {
+        let err = config_with(|c| c.extend(fields.as_object().unwrap().clone())).unwrap_err();
+        assert!(err.to_string().contains(message), "{fields}: {err}");
+    }
+    let ok = config_with(|c| {
+        c.extend(serde_json::json!({"sampler": "chunked", "execute": 2, "euler_steps": 3}).as_object().unwrap().clone())
+    });
+    assert_eq!(ok.unwrap().sampler, sfp_core::SamplerKind::Chunked { execute: 2, euler_steps: 3 });
 }

@@ -2,10 +2,10 @@
 
 from .bundle import load_bundle, save_bundle
 from .config import SfpConfig
-from .model import ConditionalUnet1D, NetShape
+from .model import ConditionalUnet1D
 from .policy import LinearNormalizer, LossTerms, SfpPolicy, SfpSampler
 
 __all__ = [
-    "ConditionalUnet1D", "LinearNormalizer", "LossTerms", "NetShape", "SfpConfig", "SfpPolicy",
+    "ConditionalUnet1D", "LinearNormalizer", "LossTerms", "SfpConfig", "SfpPolicy",
     "SfpSampler", "load_bundle", "save_bundle",
 ]

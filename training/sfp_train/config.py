@@ -1,4 +1,9 @@
-"""`config.json` of a checkpoint bundle (SPEC §5), parsed strictly so errors name the field."""
+"""`config.json` of a checkpoint bundle (SPEC §5), parsed strictly so errors name the field.
+
+`SfpConfig` is the one description of a policy's shape on the Python side: the network
+(`ConditionalUnet1D`), the policy and the bundle writer all take it, and it checks SPEC §4
+"Valid shapes" when it is made.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from .model import NetShape
+FINAL_CONV_GROUPS = 8
+"""diffusion_policy builds the final Conv1dBlock with its default 8 groups, whatever n_groups says."""
 
 FORMAT = "sfp-policy"
 VERSION = 1
@@ -29,11 +35,42 @@ class SfpConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "down_dims", tuple(self.down_dims))
         object.__setattr__(self, "time_embed_scale", float(self.time_embed_scale))
+        self.validate()
 
     @property
-    def net_shape(self) -> NetShape:
-        return NetShape(self.action_dim, self.obs_dim, self.n_obs_steps, self.window,
-                        self.down_dims, self.kernel_size, self.n_groups, self.diffusion_step_embed_dim)
+    def cond_dim(self) -> int:
+        return self.diffusion_step_embed_dim + self.n_obs_steps * self.obs_dim
+
+    def validate(self) -> None:
+        """Raise ValueError for any shape SPEC §4 "Valid shapes" rules out."""
+        for name in _INT_FIELDS:
+            value = getattr(self, name)
+            if _not_int(value) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        dims = self.down_dims
+        if len(dims) == 0:
+            raise ValueError("down_dims must not be empty")
+        if any(_not_int(d) or d < 1 for d in dims):
+            raise ValueError(f"down_dims entries must be positive integers, got {list(dims)}")
+        levels = len(dims)
+        if self.window % (2 ** (levels - 1)) != 0:
+            raise ValueError(
+                f"window {self.window} must be divisible by 2^(len(down_dims)-1) = {2 ** (levels - 1)}"
+            )
+        if self.kernel_size % 2 != 1:
+            raise ValueError(f"kernel_size must be odd, got {self.kernel_size}")
+        dsed = self.diffusion_step_embed_dim
+        if dsed % 2 != 0 or dsed < 4:
+            raise ValueError(f"diffusion_step_embed_dim must be even and >= 4, got {dsed}")
+        for d in dims:
+            if d % self.n_groups != 0:
+                raise ValueError(f"n_groups {self.n_groups} must divide every down_dims entry, not {d}")
+        if dims[0] % FINAL_CONV_GROUPS != 0:
+            raise ValueError(
+                f"down_dims[0] = {dims[0]} must be divisible by {FINAL_CONV_GROUPS} (final GroupNorm)"
+            )
+        if not math.isfinite(self.time_embed_scale):
+            raise ValueError(f"time_embed_scale must be finite, got {self.time_embed_scale!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """The exact `config.json` object, keys in SPEC order."""

@@ -9,62 +9,11 @@ state_dict names are exactly the diffusion_policy names of SPEC §5, which is wh
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-FINAL_CONV_GROUPS = 8
-"""diffusion_policy builds the final Conv1dBlock with its default 8 groups, whatever n_groups says."""
-
-
-@dataclass(frozen=True)
-class NetShape:
-    """Everything that fixes the network's tensor shapes."""
-
-    action_dim: int
-    obs_dim: int
-    n_obs_steps: int
-    window: int
-    down_dims: tuple[int, ...]
-    kernel_size: int
-    n_groups: int
-    diffusion_step_embed_dim: int
-
-    @property
-    def cond_dim(self) -> int:
-        return self.diffusion_step_embed_dim + self.n_obs_steps * self.obs_dim
-
-    def validate(self) -> None:
-        """Raise ValueError for any shape SPEC §4 "Valid shapes" rules out."""
-        for name in ("action_dim", "obs_dim", "n_obs_steps", "window", "kernel_size",
-                     "n_groups", "diffusion_step_embed_dim"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        dims = self.down_dims
-        if len(dims) == 0:
-            raise ValueError("down_dims must not be empty")
-        for d in dims:
-            if not isinstance(d, int) or isinstance(d, bool) or d < 1:
-                raise ValueError(f"down_dims entries must be positive integers, got {list(dims)}")
-        levels = len(dims)
-        if self.window % (2 ** (levels - 1)) != 0:
-            raise ValueError(
-                f"window {self.window} must be divisible by 2^(len(down_dims)-1) = {2 ** (levels - 1)}"
-            )
-        if self.kernel_size % 2 != 1:
-            raise ValueError(f"kernel_size must be odd, got {self.kernel_size}")
-        dsed = self.diffusion_step_embed_dim
-        if dsed % 2 != 0 or dsed < 4:
-            raise ValueError(f"diffusion_step_embed_dim must be even and >= 4, got {dsed}")
-        for d in dims:
-            if d % self.n_groups != 0:
-                raise ValueError(f"n_groups {self.n_groups} must divide every down_dims entry, not {d}")
-        if dims[0] % FINAL_CONV_GROUPS != 0:
-            raise ValueError(
-                f"down_dims[0] = {dims[0]} must be divisible by {FINAL_CONV_GROUPS} (final GroupNorm)"
-            )
+from .config import FINAL_CONV_GROUPS, SfpConfig
 
 
 class SinusoidalPosEmb(nn.Module):
@@ -153,11 +102,8 @@ class Upsample1d(nn.Module):
 class ConditionalUnet1D(nn.Module):
     """The SPEC §4 network. `sample [B,W,D]`, `timestep [B,W]`, `global_cond [B,H*O]` -> `[B,W,D]`."""
 
-    def __init__(self, shape: NetShape, time_embed_scale: float) -> None:
+    def __init__(self, shape: SfpConfig) -> None:
         super().__init__()
-        shape.validate()
-        if not math.isfinite(time_embed_scale):
-            raise ValueError(f"time_embed_scale must be finite, got {time_embed_scale!r}")
         self.shape = shape
         dsed = shape.diffusion_step_embed_dim
         k, g, cond_dim = shape.kernel_size, shape.n_groups, shape.cond_dim
@@ -166,7 +112,7 @@ class ConditionalUnet1D(nn.Module):
 
         # Index 0 has no parameters; 1 and 3 give `diffusion_step_encoder.{1,3}.*`.
         self.diffusion_step_encoder = nn.Sequential(
-            VectorTimeEmbedding(dsed, time_embed_scale),
+            VectorTimeEmbedding(dsed, shape.time_embed_scale),
             nn.Linear(shape.window * dsed, 4 * dsed),
             nn.Mish(),
             nn.Linear(4 * dsed, dsed),

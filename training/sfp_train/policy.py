@@ -86,7 +86,7 @@ class SfpPolicy(nn.Module):
     def __init__(self, config: SfpConfig) -> None:
         super().__init__()
         self.config = config
-        self.model = ConditionalUnet1D(config.net_shape, config.time_embed_scale)
+        self.model = ConditionalUnet1D(config)
         self.normalizer = LinearNormalizer(config.obs_dim, config.action_dim)
 
     # ---- conditioning -------------------------------------------------------------------
