@@ -45,7 +45,7 @@ echo "=== firmware link check (QEMU)" >&2
 harness="${CARGO_TARGET_DIR:-$root/target}/release/sfp-harness"
 case "$harness" in /*) ;; *) harness="$root/$harness" ;; esac
 if "$harness" link-check "$out/small_w8_k5-f32.sfp" --device qemu \
-    --firmware "$here/target/thumbv7em-none-eabihf/release/sfp-firmware-sim" >&2; then
+    --firmware "$("$here/build-firmware")" >&2; then
     passed=$((passed + 1))
 else
     echo "FAILED: link check" >&2

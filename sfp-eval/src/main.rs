@@ -54,7 +54,7 @@ enum DeviceKind {
 }
 
 /// Where `run-golden` and `ci-smoke.sh` build the firmware, relative to the repository root.
-const DEFAULT_FIRMWARE: &str = "firmware-sim/target/thumbv7em-none-eabihf/release/sfp-firmware-sim";
+const DEFAULT_FIRMWARE: &str = "firmware-sim/target/mps2-an386/thumbv7em-none-eabihf/release/mps2-an386";
 
 /// How to reach the device for `--target mcu`.
 #[derive(Args)]
@@ -63,7 +63,7 @@ struct DeviceArgs {
     #[arg(long, value_enum, default_value = "qemu")]
     device: DeviceKind,
     /// The firmware ELF (for qemu; default $SFP_FIRMWARE, else
-    /// firmware-sim/target/thumbv7em-none-eabihf/release/sfp-firmware-sim).
+    /// firmware-sim/target/mps2-an386/thumbv7em-none-eabihf/release/mps2-an386).
     #[arg(long)]
     firmware: Option<PathBuf>,
     /// The QEMU executable (default $SFP_QEMU, else qemu-system-arm).

@@ -276,7 +276,7 @@ fn one_qemu_episode_matches_the_host() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let firmware = std::env::var_os("SFP_FIRMWARE")
         .map(PathBuf::from)
-        .unwrap_or_else(|| root.join("firmware-sim/target/thumbv7em-none-eabihf/release/sfp-firmware-sim"));
+        .unwrap_or_else(|| root.join("firmware-sim/target/mps2-an386/thumbv7em-none-eabihf/release/mps2-an386"));
     let qemu = std::env::var_os("SFP_QEMU").map_or_else(|| PathBuf::from("qemu-system-arm"), PathBuf::from);
     let dir = temp_dir("qemu");
     let b = blob(SamplerKind::Shifted);

@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 
 use crate::client::Client;
-use crate::elf::{Elf, Sizes};
+use crate::elf::{BoardInfo, Firmware, Sizes};
 use crate::in_process::InProcess;
 use crate::qemu::{Qemu, QemuOptions};
 use crate::transport::{SerialPort, Transport};
@@ -14,7 +14,7 @@ use crate::transport::{SerialPort, Transport};
 /// Which device runs the policy.
 #[derive(Clone, Debug)]
 pub enum Device {
-    /// The firmware ELF in QEMU `mps2-an386`.
+    /// The firmware ELF in QEMU, on the machine its board description names.
     Qemu {
         /// The `qemu-system-arm` executable.
         qemu: PathBuf,
@@ -40,19 +40,10 @@ pub type AnyClient<'a> = Client<&'a mut dyn Transport>;
 pub struct Opened {
     /// Section sizes of the firmware image, where known.
     pub sizes: Option<Sizes>,
+    /// The board the firmware was built for, where known.
+    pub board: Option<BoardInfo>,
     /// A description of the device, for reports.
     pub description: String,
-}
-
-/// Reads the firmware's section sizes and its model partition `(start, end)`.
-pub fn firmware_sizes(path: &Path) -> Result<(Sizes, Option<(u32, u32)>)> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let elf = Elf::parse(&bytes).with_context(|| format!("{} is not a firmware ELF", path.display()))?;
-    let partition = match (elf.symbol("_model_start")?, elf.symbol("_model_end")?) {
-        (Some(start), Some(end)) if end > start => Some((start, end)),
-        _ => None,
-    };
-    Ok((elf.sizes(), partition))
 }
 
 /// Starts `device` with the blob (`blob_path` on disk, `blob` its bytes, 4-byte aligned) in
@@ -72,33 +63,40 @@ pub fn with_device<R>(
             let mut arena = vec![0.0f32; words];
             let mut transport = InProcess::new(loaded.as_ref().map_err(|f| *f), &mut arena);
             let mut client = Client::new(&mut transport as &mut dyn Transport, timeout)?;
-            let opened = Opened { sizes: None, description: "in-process device loop".into() };
+            let opened = Opened { sizes: None, board: None, description: "in-process device loop".into() };
             Ok((session(&mut client)?, opened))
         }
         Device::Qemu { qemu, firmware } => {
-            let (sizes, partition) = firmware_sizes(firmware)?;
-            let (start, end) = partition.context("the firmware ELF has no _model_start/_model_end symbols")?;
+            let image = Firmware::read(firmware)?;
+            let (start, end) = image.partition.context("the firmware ELF has no _model_start/_model_end symbols")?;
+            let board = image.board.context("the firmware ELF has no board description (SFP_BOARD)")?;
+            if board.qemu_machine == "none" {
+                bail!("board {} is not emulated by QEMU; run it with --device serial", board.name);
+            }
             let len = blob.len() as u64;
             if len > (end - start) as u64 {
                 bail!("the blob ({len} bytes) does not fit the model partition ({} bytes at {start:#x})", end - start);
             }
             let options = QemuOptions {
                 qemu: qemu.clone(),
+                machine: board.qemu_machine.clone(),
+                cpu: board.cpu.clone(),
                 firmware: firmware.clone(),
                 blob: blob_path.to_path_buf(),
                 partition_base: start,
             };
             let mut transport = Qemu::start(&options)?;
             let mut client = Client::new(&mut transport as &mut dyn Transport, timeout)?;
-            let opened =
-                Opened { sizes: Some(sizes), description: "QEMU mps2-an386 (Cortex-M4F), -icount shift=0".into() };
+            let description = format!("QEMU {} ({}), -icount shift=0", board.qemu_machine, board.cpu);
+            let opened = Opened { sizes: Some(image.sizes), board: Some(board), description };
             Ok((session(&mut client)?, opened))
         }
         Device::Serial { path, firmware } => {
-            let sizes = firmware.as_deref().map(firmware_sizes).transpose()?.map(|(s, _)| s);
+            let image = firmware.as_deref().map(Firmware::read).transpose()?;
             let mut transport = SerialPort::open(path)?;
             let mut client = Client::new(&mut transport as &mut dyn Transport, timeout)?;
-            let opened = Opened { sizes, description: format!("serial port {}", path.display()) };
+            let (sizes, board) = image.map_or((None, None), |i| (Some(i.sizes), i.board));
+            let opened = Opened { sizes, board, description: format!("serial port {}", path.display()) };
             Ok((session(&mut client)?, opened))
         }
     }

@@ -1,7 +1,12 @@
-//! Just enough of ELF32 (little-endian) to size a firmware image and read a linker symbol,
-//! so the report needs no binutils and the partition address has one source: `memory.x`.
+//! What the host reads from a firmware ELF (with the `object` crate): section sizes, the model
+//! partition (`_model_start`/`_model_end` from the board's `memory.x`) and the board's own
+//! description (`SFP_BOARD`, see `sfp_firmware::board_info!`). So the partition address and
+//! the QEMU machine each have one source: the board crate.
+
+use std::path::Path;
 
 use anyhow::{bail, Context, Result};
+use object::{Object, ObjectSection, ObjectSymbol, SectionFlags, SectionKind};
 
 /// Section sizes of a firmware image, by what they cost on the part.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -28,159 +33,154 @@ impl Sizes {
     }
 }
 
-const SHF_WRITE: u32 = 0x1;
-const SHF_ALLOC: u32 = 0x2;
-const SHF_EXECINSTR: u32 = 0x4;
-const SHT_SYMTAB: u32 = 2;
-const SHT_NOBITS: u32 = 8;
-
-struct Section {
-    kind: u32,
-    flags: u32,
-    offset: usize,
-    size: usize,
-    link: usize,
+/// A board's description from its ELF (`key=value` lines of `SFP_BOARD`).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct BoardInfo {
+    /// The board's name (its directory under `firmware-sim/boards`).
+    pub name: String,
+    /// The core (`cortex-m4`, …), also QEMU's `-cpu`.
+    pub cpu: String,
+    /// QEMU's `-machine`, or `none` where QEMU does not emulate the board.
+    pub qemu_machine: String,
+    /// How SysTick ticks map to instructions on this board.
+    pub clock: String,
 }
 
-/// A parsed ELF32 image.
-pub struct Elf<'a> {
-    bytes: &'a [u8],
-    sections: Vec<Section>,
-}
-
-fn u16_at(b: &[u8], at: usize) -> Result<u16> {
-    let s = b.get(at..at + 2).context("ELF truncated")?;
-    Ok(u16::from_le_bytes([s[0], s[1]]))
-}
-
-fn u32_at(b: &[u8], at: usize) -> Result<u32> {
-    let s = b.get(at..at + 4).context("ELF truncated")?;
-    Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
-}
-
-impl<'a> Elf<'a> {
-    /// Parses the section table.
-    pub fn parse(bytes: &'a [u8]) -> Result<Self> {
-        if bytes.get(..6) != Some(&[0x7f, b'E', b'L', b'F', 1, 1][..]) {
-            bail!("not a little-endian ELF32 file");
-        }
-        let shoff = u32_at(bytes, 0x20)? as usize;
-        let shentsize = u16_at(bytes, 0x2e)? as usize;
-        let shnum = u16_at(bytes, 0x30)? as usize;
-        if shentsize < 40 {
-            bail!("ELF section headers too small");
-        }
-        let sections = (0..shnum)
-            .map(|i| {
-                let h = shoff + i * shentsize;
-                Ok(Section {
-                    kind: u32_at(bytes, h + 4)?,
-                    flags: u32_at(bytes, h + 8)?,
-                    offset: u32_at(bytes, h + 16)? as usize,
-                    size: u32_at(bytes, h + 20)? as usize,
-                    link: u32_at(bytes, h + 24)? as usize,
-                })
-            })
-            .collect::<Result<_>>()?;
-        Ok(Self { bytes, sections })
+impl BoardInfo {
+    /// Parses `key=value` lines; unknown keys are ignored, missing ones are errors.
+    pub fn parse(text: &str) -> Result<Self> {
+        let get = |key: &str| {
+            text.lines()
+                .find_map(|l| l.strip_prefix(key).and_then(|rest| rest.strip_prefix('=')))
+                .map(str::to_string)
+                .with_context(|| format!("the board description has no {key}"))
+        };
+        Ok(Self { name: get("name")?, cpu: get("cpu")?, qemu_machine: get("qemu_machine")?, clock: get("clock")? })
     }
+}
 
-    /// Sizes of the loaded sections, classified by their flags (as `size` does).
-    pub fn sizes(&self) -> Sizes {
-        let mut s = Sizes::default();
-        for sec in self.sections.iter().filter(|s| s.flags & SHF_ALLOC != 0) {
-            let size = sec.size as u64;
-            if sec.kind == SHT_NOBITS {
-                s.bss += size;
-            } else if sec.flags & SHF_EXECINSTR != 0 {
-                s.text += size;
-            } else if sec.flags & SHF_WRITE != 0 {
-                s.data += size;
+/// What a firmware ELF says about itself.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Firmware {
+    /// Section sizes.
+    pub sizes: Sizes,
+    /// The model partition `(start, end)`, when the image defines it.
+    pub partition: Option<(u32, u32)>,
+    /// The board description, when the image has one.
+    pub board: Option<BoardInfo>,
+}
+
+/// ELF section flags.
+const SHF_WRITE: u64 = 0x1;
+const SHF_ALLOC: u64 = 0x2;
+const SHF_EXECINSTR: u64 = 0x4;
+
+impl Firmware {
+    /// Reads an ELF image's sizes, partition and board.
+    pub fn parse(bytes: &[u8]) -> Result<Self> {
+        let file = object::File::parse(bytes).context("not an ELF image")?;
+        if file.format() != object::BinaryFormat::Elf {
+            bail!("not an ELF image");
+        }
+        let mut sizes = Sizes::default();
+        for section in file.sections() {
+            let SectionFlags::Elf { sh_flags } = section.flags() else { continue };
+            if sh_flags & SHF_ALLOC == 0 {
+                continue;
+            }
+            let size = section.size();
+            if section.kind() == SectionKind::UninitializedData {
+                sizes.bss += size;
+            } else if sh_flags & SHF_EXECINSTR != 0 {
+                sizes.text += size;
+            } else if sh_flags & SHF_WRITE != 0 {
+                sizes.data += size;
             } else {
-                s.rodata += size;
+                sizes.rodata += size;
             }
         }
-        s
+        let symbol = |name: &str| file.symbols().find(|s| s.name() == Ok(name));
+        let address = |name: &str| symbol(name).map(|s| s.address() as u32);
+        let partition = match (address("_model_start"), address("_model_end")) {
+            (Some(start), Some(end)) if end > start => Some((start, end)),
+            _ => None,
+        };
+        let board = match symbol("SFP_BOARD") {
+            None => None,
+            Some(s) => {
+                let section = s.section_index().and_then(|i| file.section_by_index(i).ok());
+                let data = section.and_then(|sec| sec.data_range(s.address(), s.size()).ok().flatten());
+                let data = data.context("SFP_BOARD lies outside the image's sections")?;
+                Some(BoardInfo::parse(std::str::from_utf8(data).context("SFP_BOARD is not UTF-8")?)?)
+            }
+        };
+        Ok(Self { sizes, partition, board })
     }
 
-    /// The value of the symbol called `name`, if the image has a symbol table with it.
-    pub fn symbol(&self, name: &str) -> Result<Option<u32>> {
-        let Some(symtab) = self.sections.iter().find(|s| s.kind == SHT_SYMTAB) else { return Ok(None) };
-        let strtab = self.sections.get(symtab.link).context("ELF symbol table has no string table")?;
-        let strings = self.bytes.get(strtab.offset..strtab.offset + strtab.size).context("ELF truncated")?;
-        for i in 0..symtab.size / 16 {
-            let at = symtab.offset + i * 16;
-            let name_at = u32_at(self.bytes, at)? as usize;
-            let found = strings.get(name_at..).and_then(|s| s.split(|&b| b == 0).next()).unwrap_or_default();
-            if found == name.as_bytes() {
-                return Ok(Some(u32_at(self.bytes, at + 4)?));
-            }
-        }
-        Ok(None)
+    /// Reads the ELF at `path`.
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Self::parse(&bytes).with_context(|| format!("{} is not a firmware ELF", path.display()))
     }
 }
 
 #[cfg(test)]
 mod tests {
+    use object::write::{Object as Writer, Symbol, SymbolSection};
+    use object::{Architecture, BinaryFormat, Endianness, SymbolFlags, SymbolKind, SymbolScope};
+
     use super::*;
 
-    /// A minimal ELF32: null section, .text (4 bytes), .rodata, .data, .bss, .symtab, .strtab.
-    fn tiny_elf() -> Vec<u8> {
-        let strtab = b"\0_model_start\0other\0".to_vec();
-        let mut symtab = vec![0u8; 16];
-        for (name, value) in [(1u32, 0x40000u32), (14, 7)] {
-            let mut sym = [0u8; 16];
-            sym[0..4].copy_from_slice(&name.to_le_bytes());
-            sym[4..8].copy_from_slice(&value.to_le_bytes());
-            symtab.extend_from_slice(&sym);
-        }
-        let mut body = vec![0u8; 52];
-        let sym_off = body.len();
-        body.extend_from_slice(&symtab);
-        let str_off = body.len();
-        body.extend_from_slice(&strtab);
-        let shoff = body.len();
-        let sections: [(u32, u32, usize, usize, u32); 7] = [
-            (0, 0, 0, 0, 0),
-            (1, SHF_ALLOC | SHF_EXECINSTR, 0, 100, 0),
-            (1, SHF_ALLOC, 0, 20, 0),
-            (1, SHF_ALLOC | SHF_WRITE, 0, 8, 0),
-            (SHT_NOBITS, SHF_ALLOC | SHF_WRITE, 0, 4096, 0),
-            (SHT_SYMTAB, 0, sym_off, symtab.len(), 6),
-            (3, 0, str_off, strtab.len(), 0),
-        ];
-        for (kind, flags, offset, size, link) in sections {
-            let mut h = [0u8; 40];
-            h[4..8].copy_from_slice(&kind.to_le_bytes());
-            h[8..12].copy_from_slice(&flags.to_le_bytes());
-            h[16..20].copy_from_slice(&(offset as u32).to_le_bytes());
-            h[20..24].copy_from_slice(&(size as u32).to_le_bytes());
-            h[24..28].copy_from_slice(&link.to_le_bytes());
-            body.extend_from_slice(&h);
-        }
-        body[..6].copy_from_slice(&[0x7f, b'E', b'L', b'F', 1, 1]);
-        body[0x20..0x24].copy_from_slice(&(shoff as u32).to_le_bytes());
-        body[0x2e..0x30].copy_from_slice(&40u16.to_le_bytes());
-        body[0x30..0x32].copy_from_slice(&7u16.to_le_bytes());
-        body
+    /// A small ARM ELF with text, rodata (holding a board description), data and bss, and
+    /// the partition symbols.
+    fn tiny_elf(board: &[u8]) -> Vec<u8> {
+        let mut w = Writer::new(BinaryFormat::Elf, Architecture::Arm, Endianness::Little);
+        let text = w.add_section(vec![], b".text".to_vec(), SectionKind::Text);
+        w.append_section_data(text, &[0u8; 100], 4);
+        let rodata = w.add_section(vec![], b".rodata".to_vec(), SectionKind::ReadOnlyData);
+        w.append_section_data(rodata, &[0u8; 20], 4);
+        let offset = w.append_section_data(rodata, board, 1);
+        let data = w.add_section(vec![], b".data".to_vec(), SectionKind::Data);
+        w.append_section_data(data, &[0u8; 8], 4);
+        let bss = w.add_section(vec![], b".bss".to_vec(), SectionKind::UninitializedData);
+        w.append_section_bss(bss, 4096, 4);
+        let mut symbol = |name: &str, value: u64, size: u64, section: SymbolSection| {
+            w.add_symbol(Symbol {
+                name: name.as_bytes().to_vec(),
+                value,
+                size,
+                kind: SymbolKind::Data,
+                scope: SymbolScope::Linkage,
+                weak: false,
+                section,
+                flags: SymbolFlags::None,
+            });
+        };
+        symbol("_model_start", 0x40000, 0, SymbolSection::Absolute);
+        symbol("_model_end", 0x80000, 0, SymbolSection::Absolute);
+        symbol("SFP_BOARD", offset, board.len() as u64, SymbolSection::Section(rodata));
+        w.write().unwrap()
     }
 
     #[test]
-    fn sizes_and_symbols() {
-        let bytes = tiny_elf();
-        let elf = Elf::parse(&bytes).unwrap();
-        assert_eq!(elf.sizes(), Sizes { text: 100, rodata: 20, data: 8, bss: 4096 });
-        assert_eq!(elf.sizes().flash(), 128);
-        assert_eq!(elf.sizes().ram(), 4104);
-        assert_eq!(elf.symbol("_model_start").unwrap(), Some(0x40000));
-        assert_eq!(elf.symbol("other").unwrap(), Some(7));
-        assert_eq!(elf.symbol("missing").unwrap(), None);
+    fn sizes_partition_and_board() {
+        let board = b"name=mps2-an386\ncpu=cortex-m4\nqemu_machine=mps2-an386\nclock=40 per tick\n";
+        let fw = Firmware::parse(&tiny_elf(board)).unwrap();
+        assert_eq!(fw.sizes, Sizes { text: 100, rodata: 20 + board.len() as u64, data: 8, bss: 4096 });
+        assert_eq!(fw.sizes.ram(), 4104);
+        assert_eq!(fw.partition, Some((0x40000, 0x80000)));
+        let info = fw.board.unwrap();
+        assert_eq!(
+            (info.name.as_str(), info.cpu.as_str(), info.qemu_machine.as_str()),
+            ("mps2-an386", "cortex-m4", "mps2-an386")
+        );
     }
 
     #[test]
-    fn rejects_non_elf_and_truncation() {
-        assert!(Elf::parse(b"not an elf at all").is_err());
-        let bytes = tiny_elf();
-        assert!(Elf::parse(&bytes[..bytes.len() - 20]).is_err());
+    fn rejects_non_elf_truncation_and_incomplete_boards() {
+        assert!(Firmware::parse(b"not an elf at all").is_err());
+        let bytes = tiny_elf(b"name=x\n");
+        assert!(Firmware::parse(&bytes).unwrap_err().to_string().contains("no cpu"));
+        assert!(Firmware::parse(&bytes[..bytes.len() / 2]).is_err());
     }
 }

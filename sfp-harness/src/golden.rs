@@ -116,6 +116,7 @@ pub fn golden_run(options: &GoldenOptions) -> Result<GoldenRun> {
     let exact = rollout.info.precision != sfp_core::blob::Precision::F32 as u8;
     let vs_host = compare(&actions, &host, exact);
     let vs_reference = file.roll_action.as_ref().map(|r| compare(&actions, r, false));
-    let report = Report::new(&options.blob, &opened.description, &rollout, opened.sizes, vs_host, vs_reference);
+    let board = opened.board.as_ref();
+    let report = Report::new(&options.blob, &opened.description, board, &rollout, opened.sizes, vs_host, vs_reference);
     Ok(GoldenRun { config, rollout, vs_host, vs_reference, report })
 }

@@ -1,4 +1,5 @@
-//! The firmware in QEMU's `mps2-an386` (Cortex-M4F), driven over its UART0.
+//! The firmware in QEMU (the machine and CPU its board description names), driven over the
+//! board's first UART.
 //!
 //! QEMU's stdin/stdout carry UART0 (`-chardev stdio`, without `-nographic`'s multiplexer,
 //! which would swallow `0x01` bytes as its escape key). Semihosting, which the firmware uses
@@ -18,6 +19,10 @@ use crate::transport::{ByteReader, Silence, Transport};
 pub struct QemuOptions {
     /// The `qemu-system-arm` executable.
     pub qemu: PathBuf,
+    /// QEMU's `-machine`.
+    pub machine: String,
+    /// QEMU's `-cpu`.
+    pub cpu: String,
     /// The firmware ELF.
     pub firmware: PathBuf,
     /// The blob to load into the model partition.
@@ -39,7 +44,7 @@ impl Qemu {
     pub fn start(options: &QemuOptions) -> Result<Self> {
         let log = std::env::temp_dir().join(format!("sfp-semihosting-{}-{}.log", std::process::id(), unique()));
         let mut child = Command::new(&options.qemu)
-            .args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-display", "none", "-monitor", "none"])
+            .args(["-machine", &options.machine, "-cpu", &options.cpu, "-display", "none", "-monitor", "none"])
             .args(["-icount", "shift=0"])
             .args(["-chardev", "stdio,id=uart0,signal=off", "-serial", "chardev:uart0"])
             .arg("-chardev")

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde_json::{json, Value};
 
-use crate::elf::Sizes;
+use crate::elf::{BoardInfo, Sizes};
 use crate::golden::DeviceRollout;
 
 /// Tolerance for f32 blobs: `|device − host| ≤ F32_TOLERANCE · max(1, |host|)` per value.
@@ -80,6 +80,7 @@ impl Report {
     pub fn new(
         blob: &Path,
         device: &str,
+        board: Option<&BoardInfo>,
         rollout: &DeviceRollout,
         sizes: Option<Sizes>,
         vs_host: Comparison,
@@ -106,6 +107,8 @@ impl Report {
         Self(json!({
             "blob": blob.display().to_string(),
             "device": device,
+            "board": board.map(|b| b.name.as_str()),
+            "cpu": board.map(|b| b.cpu.as_str()),
             "precision": precision,
             "config": {
                 "action_dim": info.config.action_dim,
@@ -122,10 +125,10 @@ impl Report {
             "instructions_per_step_mean": mean,
             "instructions_per_step_min": later.iter().min().filter(|_| measured),
             "instructions_per_step_max": later.iter().max().filter(|_| measured),
-            "instruction_counter": if measured {
-                "SysTick ticks x 40: QEMU -icount shift=0 runs 1 instruction per ns, SysTick ticks at 25 MHz; policy step only, not the link"
-            } else {
-                "not measured on this device"
+            "instruction_counter": match (measured, board) {
+                (true, Some(b)) => format!("{}; policy step only, not the link", b.clock),
+                (true, None) => "device-reported counts; policy step only, not the link".to_string(),
+                (false, _) => "not measured on this device".to_string(),
             },
             "macs_per_step": macs,
             "macs_per_warmup": macs_warmup,

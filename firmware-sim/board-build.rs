@@ -1,5 +1,6 @@
-//! Puts `memory.x` where the linker finds it (cortex-m-rt's `link.x` includes it) and
-//! relinks when it changes; adds defmt's linker script when the `defmt` feature is on.
+//! The build script of every board crate (`build = "../../board-build.rs"`): puts the board's
+//! `memory.x` where the linker finds it (cortex-m-rt's `link.x` includes it) and relinks when
+//! it changes; adds defmt's linker script when the `defmt` feature is on.
 
 use std::path::PathBuf;
 use std::{env, fs};
@@ -13,5 +14,5 @@ fn main() {
     if env::var_os("CARGO_FEATURE_DEFMT").is_some() {
         println!("cargo:rustc-link-arg=-Tdefmt.x");
     }
-    println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-changed=../../board-build.rs");
 }

@@ -1,9 +1,8 @@
-//! UART0 of mps2-an386: an Arm CMSDK APB UART at `0x4000_4000`.
+//! UART0 of mps2-an386: an Arm CMSDK APB UART at `0x4000_4000`, as an `embedded_io` link.
 //!
 //! This is the data path to the host. Under QEMU `-serial stdio` its bytes are QEMU's stdin
-//! and stdout; on a board the same bytes go over the board's UART (a port to another part
-//! replaces only this file). Polled, not interrupt-driven: the link is strictly request →
-//! reply, so the host never sends while the device computes and nothing can overrun.
+//! and stdout. Polled, not interrupt-driven: the link is strictly request → reply, so the
+//! host never sends while the device computes and nothing can overrun.
 
 use core::ptr::{read_volatile, write_volatile};
 
@@ -42,16 +41,33 @@ impl Uart0 {
         write(CTRL, CTRL_TX_EN | CTRL_RX_EN);
         Self { _private: () }
     }
+}
 
-    /// Waits for and returns the next received byte.
-    pub fn read_byte(&mut self) -> u8 {
+impl embedded_io::ErrorType for Uart0 {
+    type Error = core::convert::Infallible;
+}
+
+impl embedded_io::Read for Uart0 {
+    /// Waits for the next byte (the link is idle between requests) and returns it.
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
+        let Some(first) = buf.first_mut() else { return Ok(0) };
         while read(STATE) & STATE_RX_FULL == 0 {}
-        read(DATA) as u8
+        *first = read(DATA) as u8;
+        Ok(1)
+    }
+}
+
+impl embedded_io::Write for Uart0 {
+    /// Sends the bytes, waiting while the transmit buffer is full.
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        for &byte in buf {
+            while read(STATE) & STATE_TX_FULL != 0 {}
+            write(DATA, byte as u32);
+        }
+        Ok(buf.len())
     }
 
-    /// Sends one byte, waiting while the transmit buffer is full.
-    pub fn write_byte(&mut self, byte: u8) {
-        while read(STATE) & STATE_TX_FULL != 0 {}
-        write(DATA, byte as u32);
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        Ok(())
     }
 }

@@ -1,9 +1,9 @@
 //! Instruction counting with SysTick.
 //!
 //! Under QEMU `-icount shift=0` each guest instruction advances virtual time by exactly 1 ns,
-//! and SysTick on the core clock of mps2-an386 (25 MHz) ticks every 40 ns, so
-//! `ticks × 40` is the number of executed instructions: deterministic, run after run. On a
-//! board SysTick counts core cycles instead (set [`INSTRUCTIONS_PER_TICK`] to 1 there).
+//! and SysTick on a board's core clock ticks every `1e9 / f` ns (mps2-an386: 25 MHz, 40 ns),
+//! so `ticks × instructions_per_tick` is the number of executed instructions: deterministic,
+//! run after run. On real silicon SysTick counts core cycles instead (a board passes 1).
 //!
 //! The counter is 24 bits wide (671 M instructions at 40 per tick); a warm-up of a larger
 //! policy lasts longer, so the SysTick exception counts wraps and [`instructions`] combines
@@ -17,19 +17,18 @@ use cortex_m_rt::exception;
 
 /// Largest SysTick reload value (24-bit counter).
 const RELOAD: u32 = 0x00ff_ffff;
-/// Instructions per SysTick tick: 1 ns per instruction under `-icount shift=0`, 40 ns per
-/// tick of mps2-an386's 25 MHz core clock.
-pub const INSTRUCTIONS_PER_TICK: u64 = 40;
-
 static WRAPS: AtomicU32 = AtomicU32::new(0);
+/// Instructions (or cycles) per tick, set once by [`start`].
+static PER_TICK: AtomicU32 = AtomicU32::new(1);
 
 #[exception]
 fn SysTick() {
     WRAPS.fetch_add(1, Ordering::Relaxed);
 }
 
-/// Starts the free-running counter.
-pub fn start(mut syst: SYST) {
+/// Starts the free-running counter; each tick stands for `instructions_per_tick`.
+pub fn start(mut syst: SYST, instructions_per_tick: u32) {
+    PER_TICK.store(instructions_per_tick, Ordering::Relaxed);
     syst.set_clock_source(SystClkSource::Core);
     syst.set_reload(RELOAD);
     syst.clear_current();
@@ -55,7 +54,7 @@ fn ticks() -> u64 {
     best
 }
 
-/// Instructions executed since [`start`] (at [`INSTRUCTIONS_PER_TICK`] resolution).
+/// Instructions executed since [`start`] (at one tick's resolution).
 pub fn instructions() -> u64 {
-    ticks() * INSTRUCTIONS_PER_TICK
+    ticks() * PER_TICK.load(Ordering::Relaxed) as u64
 }

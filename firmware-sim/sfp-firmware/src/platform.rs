@@ -1,10 +1,10 @@
-//! How the shared device loop measures this MCU.
+//! How the shared device loop measures a Cortex-M.
 
 use sfp_link::{Platform, StackUse};
 
 use crate::{clock, stack};
 
-/// The emulated (or real) Cortex-M4: SysTick instruction counts and the painted stack.
+/// A Cortex-M core: SysTick instruction counts and the painted stack.
 pub struct Mcu;
 
 impl Platform for Mcu {

@@ -1,0 +1,35 @@
+//! sfp firmware for Arm's MPS2 AN386 FPGA image (Cortex-M4F), as QEMU `mps2-an386` emulates
+//! it: the reference board of the golden runs. Everything but the UART, the clock rate and
+//! the memory map (`memory.x`) is the shared `sfp_firmware` library.
+#![no_std]
+#![no_main]
+
+mod uart;
+
+use cortex_m_rt::entry;
+use sfp_firmware::{fatal::fatal, Arena};
+
+sfp_firmware::board_info! {
+    name = "mps2-an386",
+    cpu = "cortex-m4",
+    qemu_machine = "mps2-an386",
+    clock = "SysTick on the 25 MHz core clock: 40 instructions per tick under -icount shift=0",
+}
+
+/// SysTick ticks every 40 ns on the 25 MHz core clock; QEMU's `-icount shift=0` runs one
+/// instruction per ns.
+const INSTRUCTIONS_PER_TICK: u32 = 40;
+
+/// Working memory for the policy, in f32 words: 64 KiB, the largest blob this firmware runs.
+/// The default policy (`down_dims [32, 64, 128]`, W 16) needs about 8 K words; a blob that
+/// needs more than this is refused with `Error{NoModel, ArenaTooSmall}`.
+pub const ARENA_WORDS: usize = 16 * 1024;
+
+static ARENA: Arena<ARENA_WORDS> = Arena::new();
+
+#[entry]
+fn main() -> ! {
+    let Some(core) = cortex_m::Peripherals::take() else { fatal("core peripherals taken twice") };
+    let Some(arena) = ARENA.take() else { fatal("arena taken twice") };
+    sfp_firmware::run(&SFP_BOARD, core.SYST, INSTRUCTIONS_PER_TICK, uart::Uart0::take(), arena)
+}

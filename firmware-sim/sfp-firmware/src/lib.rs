@@ -1,0 +1,64 @@
+//! `sfp-firmware`: the board-agnostic firmware of sfp, a `no_std` library every board binary
+//! (`firmware-sim/boards/*`) runs.
+//!
+//! A board supplies only what differs between parts: its memory map (`memory.x`), a serial
+//! link implementing `embedded_io::{Read, Write}`, the rate of its SysTick clock, and a
+//! static [`Arena`]. [`run`] does the rest: starts the instruction counter, finds and checks
+//! the blob in the model partition (magic, version, length, CRC-32, shapes), lays the policy
+//! out in the arena, and answers requests forever with the shared, host-tested
+//! `sfp_link::Server`. A blob that does not load is not fatal: every request is answered with
+//! `Error{NoModel}` naming why, so a host can tell what to reflash.
+//!
+//! Also here, shared by every Cortex-M board: the SysTick instruction counter ([`clock`]),
+//! stack high-water marks ([`stack`]), and the panic and fault handlers ([`fatal`]).
+#![no_std]
+
+pub mod arena;
+pub mod board;
+pub mod clock;
+pub mod fatal;
+mod log;
+mod partition;
+mod platform;
+pub mod stack;
+
+// The RTT transport defmt logs through (linked for its side effect).
+#[cfg(feature = "defmt")]
+use defmt_rtt as _;
+use sfp_link::{Handler, Server};
+
+pub use arena::Arena;
+pub use board::BoardInfo;
+
+/// Serves the policy in the model partition over `link`, with `arena` as its working memory,
+/// counting `instructions_per_tick` per SysTick tick (see [`clock`]). `board` is the board's
+/// `SFP_BOARD` ([`board_info!`]), kept in the image for the host. Never returns.
+pub fn run<L: embedded_io::Read + embedded_io::Write>(
+    board: BoardInfo,
+    syst: cortex_m::peripheral::SYST,
+    instructions_per_tick: u32,
+    mut link: L,
+    arena: &'static mut [f32],
+) -> ! {
+    // Referenced from code, so the linker keeps the description in the image.
+    core::hint::black_box(board);
+    clock::start(syst, instructions_per_tick);
+    let loaded = sfp_link::load(partition::bytes(), arena.len());
+    match &loaded {
+        Ok(l) => log::info_loaded(l.info.blob_bytes, l.info.arena_words),
+        Err(fault) => log::info_no_model(*fault as u32),
+    }
+    let handler = Handler::new(loaded.as_ref().map_err(|f| *f), arena, platform::Mcu);
+    let mut server = Server::new(handler);
+    stack::end_of_boot();
+    let mut byte = [0u8; 1];
+    loop {
+        // A link error (e.g. a UART overrun) loses bytes; the framing resynchronises at the
+        // next delimiter, so reading simply goes on.
+        if let Ok(1) = link.read(&mut byte) {
+            server.on_byte(byte[0], |b| {
+                let _ = link.write_all(&[b]);
+            });
+        }
+    }
+}
