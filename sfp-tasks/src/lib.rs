@@ -21,6 +21,7 @@
 //! ```
 
 pub mod demos;
+pub mod episode;
 pub mod eval;
 pub mod geom;
 pub mod physics;

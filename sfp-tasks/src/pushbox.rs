@@ -18,7 +18,8 @@ use crate::geom::{norm, rect, sub, Pose, Pt};
 use crate::physics::{BlockSpec, PushSim, AGENT_RADIUS, WORKSPACE};
 use crate::planner::{BlockGeometry, PushObjective, PushPlanner};
 use crate::rng::Rng;
-use crate::{checked_action, Expert, Role, Shape, Snapshot, StepResult, Task, TaskError};
+use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
+use crate::{Expert, Role, Shape, Snapshot};
 
 /// Goal position of the block's centre.
 pub const GOAL: Pt = [256.0, 256.0];
@@ -43,12 +44,7 @@ fn spec() -> BlockSpec {
 #[derive(Clone)]
 pub struct PushBox {
     sim: PushSim,
-    target: Pt,
-    steps: usize,
-    start_dist: f64,
-    best_dist: f64,
-    success: bool,
-    done: bool,
+    episode: EpisodeState,
 }
 
 impl Default for PushBox {
@@ -61,19 +57,12 @@ impl PushBox {
     /// Episode step limit.
     pub const MAX_STEPS: usize = 200;
 
-    /// A task; call [`Task::reset`] before stepping.
+    /// A task; call [`crate::Task::reset`] before stepping.
     pub fn new() -> Self {
-        let mut task = Self {
-            sim: PushSim::new(&spec(), [100.0, 100.0], Pose::new(300.0, 300.0, 0.0)),
-            target: [100.0, 100.0],
-            steps: 0,
-            start_dist: 1.0,
-            best_dist: 1.0,
-            success: false,
-            done: true,
-        };
-        task.reset(0);
-        task.done = true;
+        let sim = PushSim::new(&spec(), [100.0, 100.0], Pose::new(300.0, 300.0, 0.0));
+        let mut task = Self { sim, episode: EpisodeState::over() };
+        task.start(0);
+        task.episode.done = true;
         task
     }
 
@@ -88,24 +77,20 @@ impl PushBox {
     }
 }
 
-impl Task for PushBox {
-    fn name(&self) -> &'static str {
-        "pushbox"
+impl TaskModel for PushBox {
+    const NAME: &'static str = "pushbox";
+    const OBS_DIM: usize = 4;
+    const MAX_STEPS: usize = PushBox::MAX_STEPS;
+    const ACTION_RANGE: [f32; 2] = [0.0, WORKSPACE];
+
+    fn episode(&self) -> &EpisodeState {
+        &self.episode
     }
-    fn obs_dim(&self) -> usize {
-        4
-    }
-    fn action_dim(&self) -> usize {
-        2
-    }
-    fn max_steps(&self) -> usize {
-        Self::MAX_STEPS
-    }
-    fn action_bounds(&self) -> (Vec<f32>, Vec<f32>) {
-        (vec![0.0; 2], vec![WORKSPACE; 2])
+    fn episode_mut(&mut self) -> &mut EpisodeState {
+        &mut self.episode
     }
 
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn start(&mut self, seed: u64) {
         let mut rng = Rng::new(seed, TASK_STREAM);
         // Redraw (same stream, so still one start per seed) while the block would start inside
         // the goal: such an episode is over before its first step and writes an empty demo.
@@ -122,56 +107,26 @@ impl Task for PushBox {
         };
         self.sim = PushSim::new(&spec(), agent, block);
         self.sim.physics_step([agent[0] as f32, agent[1] as f32]);
-        self.target = agent;
-        self.steps = 0;
-        self.start_dist = self.dist().max(1e-9);
-        self.best_dist = self.start_dist;
-        self.success = self.start_dist < GOAL_TOLERANCE;
-        self.done = self.success;
-        self.observation()
+        let start = self.dist().max(1e-9);
+        self.episode = EpisodeState::begin(agent, Progress::Distance { start, best: start });
+        self.episode.success = start < GOAL_TOLERANCE;
+        self.episode.done = self.episode.success;
     }
 
-    fn step(&mut self, action: &[f32]) -> Result<StepResult, TaskError> {
-        if self.done {
-            return Err(TaskError::EpisodeOver);
-        }
-        let (lo, hi) = self.action_bounds();
-        let a = checked_action(action, &lo, &hi)?;
-        self.target = [a[0], a[1]];
-        self.sim.control_step([a[0] as f32, a[1] as f32]);
-        self.steps += 1;
+    fn advance(&mut self, target: Pt) -> Outcome {
+        self.sim.control_step([target[0] as f32, target[1] as f32]);
         let d = self.dist();
-        self.best_dist = self.best_dist.min(d);
-        self.success = d < GOAL_TOLERANCE;
-        self.done = self.success || self.steps >= Self::MAX_STEPS;
-        let reward = if self.success { 1.0 } else { 0.0 };
-        Ok(StepResult { observation: self.observation(), reward, done: self.done })
+        let success = d < GOAL_TOLERANCE;
+        Outcome { success, failed: false, reward: if success { 1.0 } else { 0.0 }, measure: d }
     }
 
-    fn observation(&self) -> Vec<f32> {
+    fn observe(&self) -> Vec<f32> {
         let p = self.sim.block_pose();
         let a = self.sim.agent_pos();
         vec![p.x as f32, p.y as f32, a[0] as f32, a[1] as f32]
     }
 
-    fn score(&self) -> f32 {
-        if self.success {
-            1.0
-        } else {
-            (0.5 * (1.0 - self.best_dist / self.start_dist).clamp(0.0, 1.0)) as f32
-        }
-    }
-    fn success(&self) -> bool {
-        self.success
-    }
-    fn done(&self) -> bool {
-        self.done
-    }
-    fn steps(&self) -> usize {
-        self.steps
-    }
-
-    fn snapshot(&self) -> Snapshot {
+    fn draw(&self) -> Snapshot {
         let pose = self.sim.block_pose();
         let agent = self.sim.agent_pos();
         let square = rect(-HALF, -HALF, HALF, HALF);
@@ -182,10 +137,10 @@ impl Task for PushBox {
             shapes: vec![
                 Shape::Circle { center: f(GOAL), radius: GOAL_TOLERANCE as f32, role: Role::Goal },
                 Shape::Polygon { points: square.iter().map(|&p| f(pose.apply(p))).collect(), role: Role::Object },
-                Shape::Circle { center: f(self.target), radius: 3.0, role: Role::Target },
+                Shape::Circle { center: f(self.episode.target), radius: 3.0, role: Role::Target },
                 Shape::Circle { center: f(agent), radius: AGENT_RADIUS, role: Role::Agent },
             ],
-            step: self.steps,
+            step: self.episode.steps,
         }
     }
 }

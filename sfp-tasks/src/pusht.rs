@@ -26,7 +26,8 @@ use crate::geom::{t_coverage, wrap_angle, Pose, Pt, T_OUTLINE};
 use crate::physics::{BlockSpec, PushSim, AGENT_RADIUS, WORKSPACE};
 use crate::planner::{BlockGeometry, PushObjective, PushPlanner};
 use crate::rng::Rng;
-use crate::{checked_action, Expert, Role, Shape, Snapshot, StepResult, Task, TaskError};
+use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
+use crate::{Expert, Role, Shape, Snapshot};
 
 /// Goal pose of the block.
 pub const GOAL: Pose = Pose::new(256.0, 256.0, std::f64::consts::FRAC_PI_4);
@@ -63,11 +64,8 @@ pub fn t_block() -> BlockSpec {
 #[derive(Clone)]
 pub struct PushT {
     sim: PushSim,
-    target: Pt,
-    steps: usize,
     coverage: f64,
-    best_reward: f64,
-    done: bool,
+    episode: EpisodeState,
 }
 
 impl Default for PushT {
@@ -80,18 +78,12 @@ impl PushT {
     /// Step limit of an evaluation episode.
     pub const MAX_STEPS: usize = 300;
 
-    /// A task; call [`Task::reset`] before stepping.
+    /// A task; call [`crate::Task::reset`] before stepping.
     pub fn new() -> Self {
-        let mut task = Self {
-            sim: PushSim::new(&t_block(), [256.0, 400.0], Pose::new(256.0, 300.0, 0.0)),
-            target: [256.0, 400.0],
-            steps: 0,
-            coverage: 0.0,
-            best_reward: 0.0,
-            done: true,
-        };
-        task.reset(0);
-        task.done = true;
+        let sim = PushSim::new(&t_block(), [256.0, 400.0], Pose::new(256.0, 300.0, 0.0));
+        let mut task = Self { sim, coverage: 0.0, episode: EpisodeState::over() };
+        task.start(0);
+        task.episode.done = true;
         task
     }
 
@@ -105,11 +97,9 @@ impl PushT {
     fn set_state(&mut self, agent: Pt, block: Pose) {
         self.sim = PushSim::new(&t_block(), agent, block);
         self.sim.physics_step([agent[0] as f32, agent[1] as f32]);
-        self.target = agent;
-        self.steps = 0;
         self.coverage = t_coverage(&self.sim.block_pose(), &GOAL);
-        self.best_reward = reward_of(self.coverage);
-        self.done = false;
+        self.episode = EpisodeState::begin(agent, Progress::Reward { best: reward_of(self.coverage) });
+        self.episode.success = self.coverage > SUCCESS_COVERAGE;
     }
 
     /// The simulator (for planners, which step copies of it).
@@ -153,82 +143,52 @@ fn outline_world(pose: &Pose) -> Vec<[f32; 2]> {
     T_OUTLINE.iter().map(|&p| pose.apply(p)).map(|p| [p[0] as f32, p[1] as f32]).collect()
 }
 
-impl Task for PushT {
-    fn name(&self) -> &'static str {
-        "pusht"
+impl TaskModel for PushT {
+    const NAME: &'static str = "pusht";
+    const OBS_DIM: usize = 20;
+    const MAX_STEPS: usize = PushT::MAX_STEPS;
+    const ACTION_RANGE: [f32; 2] = [0.0, WORKSPACE];
+
+    fn episode(&self) -> &EpisodeState {
+        &self.episode
     }
-    fn obs_dim(&self) -> usize {
-        20
-    }
-    fn action_dim(&self) -> usize {
-        2
-    }
-    fn max_steps(&self) -> usize {
-        Self::MAX_STEPS
-    }
-    fn action_bounds(&self) -> (Vec<f32>, Vec<f32>) {
-        (vec![0.0; 2], vec![WORKSPACE; 2])
+    fn episode_mut(&mut self) -> &mut EpisodeState {
+        &mut self.episode
     }
 
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn start(&mut self, seed: u64) {
         let mut rng = Rng::new(seed, TASK_STREAM);
         let agent = [rng.int_range(50, 450) as f64, rng.int_range(50, 450) as f64];
         let bx = rng.int_range(100, 400) as f64;
         let by = rng.int_range(100, 400) as f64;
         let theta = wrap_angle(rng.normal() * 2.0 * std::f64::consts::PI - std::f64::consts::PI);
         self.set_state(agent, Pose::new(bx, by, theta));
-        self.observation()
     }
 
-    fn step(&mut self, action: &[f32]) -> Result<StepResult, TaskError> {
-        if self.done {
-            return Err(TaskError::EpisodeOver);
-        }
-        let (lo, hi) = self.action_bounds();
-        let a = checked_action(action, &lo, &hi)?;
-        self.target = [a[0], a[1]];
-        self.sim.control_step([a[0] as f32, a[1] as f32]);
-        self.steps += 1;
+    fn advance(&mut self, target: Pt) -> Outcome {
+        self.sim.control_step([target[0] as f32, target[1] as f32]);
         self.coverage = t_coverage(&self.sim.block_pose(), &GOAL);
         let reward = reward_of(self.coverage);
-        self.best_reward = self.best_reward.max(reward);
-        self.done = self.coverage > SUCCESS_COVERAGE || self.steps >= Self::MAX_STEPS;
-        Ok(StepResult { observation: self.observation(), reward: reward as f32, done: self.done })
+        Outcome { success: self.coverage > SUCCESS_COVERAGE, failed: false, reward: reward as f32, measure: reward }
     }
 
-    fn observation(&self) -> Vec<f32> {
+    fn observe(&self) -> Vec<f32> {
         keypoint_obs(&self.sim.block_pose(), self.sim.agent_pos())
     }
 
-    fn score(&self) -> f32 {
-        self.best_reward as f32
-    }
-    fn success(&self) -> bool {
-        self.coverage > SUCCESS_COVERAGE
-    }
-    fn done(&self) -> bool {
-        self.done
-    }
-    fn steps(&self) -> usize {
-        self.steps
-    }
-
-    fn snapshot(&self) -> Snapshot {
+    fn draw(&self) -> Snapshot {
         let agent = self.sim.agent_pos();
+        let target = self.episode.target;
         Snapshot {
             min: [0.0, 0.0],
             max: [WORKSPACE, WORKSPACE],
             shapes: vec![
                 Shape::Polygon { points: outline_world(&GOAL), role: Role::Goal },
                 Shape::Polygon { points: outline_world(&self.sim.block_pose()), role: Role::Object },
-                Shape::Circle {
-                    center: [self.target[0] as f32, self.target[1] as f32],
-                    radius: 3.0,
-                    role: Role::Target,
-                },
+                Shape::Circle { center: [target[0] as f32, target[1] as f32], radius: 3.0, role: Role::Target },
                 Shape::Circle { center: [agent[0] as f32, agent[1] as f32], radius: AGENT_RADIUS, role: Role::Agent },
             ],
-            step: self.steps,
+            step: self.episode.steps,
         }
     }
 }

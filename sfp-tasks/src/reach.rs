@@ -20,7 +20,8 @@
 
 use crate::geom::{norm, point_convex_distance, rect, sub, Pt};
 use crate::rng::Rng;
-use crate::{checked_action, Expert, Role, Shape, Snapshot, StepResult, Task, TaskError};
+use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
+use crate::{Expert, Role, Shape, Snapshot};
 
 /// Agent radius.
 pub const AGENT_RADIUS: f64 = 0.04;
@@ -41,13 +42,8 @@ pub struct Reach {
     pos: Pt,
     vel: Pt,
     goal: Pt,
-    target: Pt,
-    start_dist: f64,
-    best_dist: f64,
-    steps: usize,
     collided: bool,
-    success: bool,
-    done: bool,
+    episode: EpisodeState,
 }
 
 impl Default for Reach {
@@ -60,22 +56,11 @@ impl Reach {
     /// Episode length limit (8 s).
     pub const MAX_STEPS: usize = 80;
 
-    /// A task; call [`Task::reset`] before stepping.
+    /// A task; call [`crate::Task::reset`] before stepping.
     pub fn new() -> Self {
-        let mut task = Self {
-            pos: [0.0; 2],
-            vel: [0.0; 2],
-            goal: [0.0; 2],
-            target: [0.0; 2],
-            start_dist: 1.0,
-            best_dist: 1.0,
-            steps: 0,
-            collided: false,
-            success: false,
-            done: true,
-        };
-        task.reset(0);
-        task.done = true;
+        let mut task = Self { pos: [0.0; 2], vel: [0.0; 2], goal: [0.0; 2], collided: false, episode: EpisodeState::over() };
+        task.start(0);
+        task.episode.done = true;
         task
     }
 
@@ -99,50 +84,35 @@ impl Reach {
     }
 }
 
-impl Task for Reach {
-    fn name(&self) -> &'static str {
-        "reach"
+impl TaskModel for Reach {
+    const NAME: &'static str = "reach";
+    const OBS_DIM: usize = 4;
+    const MAX_STEPS: usize = Reach::MAX_STEPS;
+    const ACTION_RANGE: [f32; 2] = [-1.0, 1.0];
+
+    fn episode(&self) -> &EpisodeState {
+        &self.episode
     }
-    fn obs_dim(&self) -> usize {
-        4
-    }
-    fn action_dim(&self) -> usize {
-        2
-    }
-    fn max_steps(&self) -> usize {
-        Self::MAX_STEPS
-    }
-    fn action_bounds(&self) -> (Vec<f32>, Vec<f32>) {
-        (vec![-1.0; 2], vec![1.0; 2])
+    fn episode_mut(&mut self) -> &mut EpisodeState {
+        &mut self.episode
     }
 
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn start(&mut self, seed: u64) {
         let mut rng = Rng::new(seed, TASK_STREAM);
         self.pos = [rng.range(-0.15, 0.15), rng.range(-0.85, -0.7)];
         self.goal = [rng.range(-0.15, 0.15), rng.range(0.7, 0.85)];
         self.vel = [0.0; 2];
-        self.target = self.pos;
-        self.start_dist = norm(sub(self.goal, self.pos));
-        self.best_dist = self.start_dist;
-        self.steps = 0;
         self.collided = false;
-        self.success = false;
-        self.done = false;
-        self.observation()
+        let start = norm(sub(self.goal, self.pos));
+        self.episode = EpisodeState::begin(self.pos, Progress::Distance { start, best: start });
     }
 
-    fn step(&mut self, action: &[f32]) -> Result<StepResult, TaskError> {
-        if self.done {
-            return Err(TaskError::EpisodeOver);
-        }
-        let (lo, hi) = self.action_bounds();
-        let a = checked_action(action, &lo, &hi)?;
-        self.target = [a[0], a[1]];
+    fn advance(&mut self, target: Pt) -> Outcome {
         let obstacle = Self::obstacle();
         let bound = 1.0 - AGENT_RADIUS;
         for _ in 0..SUBSTEPS {
             for k in 0..2 {
-                self.vel[k] += (KP * (self.target[k] - self.pos[k]) - KD * self.vel[k]) * DT;
+                self.vel[k] += (KP * (target[k] - self.pos[k]) - KD * self.vel[k]) * DT;
                 self.pos[k] += self.vel[k] * DT;
                 if self.pos[k].abs() > bound {
                     self.pos[k] = self.pos[k].clamp(-bound, bound);
@@ -154,41 +124,16 @@ impl Task for Reach {
                 break;
             }
         }
-        self.steps += 1;
         let dist = norm(sub(self.goal, self.pos));
-        self.best_dist = self.best_dist.min(dist);
-        let mut reward = 0.0;
-        if !self.collided && dist < GOAL_RADIUS {
-            self.success = true;
-            reward = 1.0;
-        }
-        self.done = self.success || self.collided || self.steps >= Self::MAX_STEPS;
-        Ok(StepResult { observation: self.observation(), reward, done: self.done })
+        let success = !self.collided && dist < GOAL_RADIUS;
+        Outcome { success, failed: self.collided, reward: if success { 1.0 } else { 0.0 }, measure: dist }
     }
 
-    fn observation(&self) -> Vec<f32> {
+    fn observe(&self) -> Vec<f32> {
         vec![self.pos[0] as f32, self.pos[1] as f32, self.goal[0] as f32, self.goal[1] as f32]
     }
 
-    fn score(&self) -> f32 {
-        if self.success {
-            1.0
-        } else {
-            (0.5 * (1.0 - self.best_dist / self.start_dist).clamp(0.0, 1.0)) as f32
-        }
-    }
-
-    fn success(&self) -> bool {
-        self.success
-    }
-    fn done(&self) -> bool {
-        self.done
-    }
-    fn steps(&self) -> usize {
-        self.steps
-    }
-
-    fn snapshot(&self) -> Snapshot {
+    fn draw(&self) -> Snapshot {
         let f = |p: Pt| [p[0] as f32, p[1] as f32];
         Snapshot {
             min: [-1.0, -1.0],
@@ -196,10 +141,10 @@ impl Task for Reach {
             shapes: vec![
                 Shape::Polygon { points: Self::obstacle().into_iter().map(f).collect(), role: Role::Obstacle },
                 Shape::Circle { center: f(self.goal), radius: GOAL_RADIUS as f32, role: Role::Goal },
-                Shape::Circle { center: f(self.target), radius: 0.01, role: Role::Target },
+                Shape::Circle { center: f(self.episode.target), radius: 0.01, role: Role::Target },
                 Shape::Circle { center: f(self.pos), radius: AGENT_RADIUS as f32, role: Role::Agent },
             ],
-            step: self.steps,
+            step: self.episode.steps,
         }
     }
 }
@@ -275,7 +220,7 @@ impl Expert<Reach> for ReachExpert {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run_expert_episode;
+    use crate::{run_expert_episode, Task};
 
     #[test]
     fn expert_succeeds_on_both_sides() {
