@@ -29,8 +29,9 @@ pub const FORMAT_VERSION: u16 = 1;
 pub const PREFIX_LEN: usize = 16;
 /// Alignment of the data section and of every tensor in it.
 pub const DATA_ALIGN: usize = 16;
-/// The CRC used over the blob.
-pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+/// The CRC used over the blob and the serial link's frames (CRC-32/ISO-HDLC, as zlib computes
+/// it). A `static`, so its lookup table exists once in flash.
+pub static CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// Numeric format of a blob's network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -2,8 +2,9 @@
 
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
-use serde_json::{json, Value};
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
 
 /// The keys of a record, exactly, in the order they are written.
 pub const KEYS: [&str; 10] = [
@@ -22,8 +23,9 @@ pub const KEYS: [&str; 10] = [
 /// Keys written after [`KEYS`]: measurements beyond the list (optional when read).
 pub const EXTRA_KEYS: [&str; 1] = ["mcu_peak_instructions_per_step"];
 
-/// The result of evaluating one policy on one task on one target.
-#[derive(Clone, Debug, PartialEq)]
+/// The result of evaluating one policy on one task on one target. Written and read with serde:
+/// the fields are the JSON keys, in [`KEYS`] then [`EXTRA_KEYS`] order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Record {
     /// Task name (`reach`, `pusht`, `pushbox`).
     pub task: String,
@@ -49,60 +51,20 @@ pub struct Record {
     /// The most instructions one control step took after an episode's first (worst-case
     /// latency in motion; the chunked sampler's re-planning steps). Not one of the issue's
     /// [`KEYS`]: written after them, and absent in older files reads as `None`.
+    #[serde(default)]
     pub mcu_peak_instructions_per_step: Option<f64>,
 }
 
 impl Record {
     /// The record as a JSON object with exactly the keys of the JSON schema (see the README).
     pub fn to_json(&self) -> Value {
-        json!({
-            "task": self.task,
-            "policy": self.policy,
-            "target": self.target,
-            "episodes": self.episodes,
-            "success_rate": self.success_rate,
-            "ci95": [self.ci95.0, self.ci95.1],
-            "mean_score": self.mean_score,
-            "evals_per_action": self.evals_per_action,
-            "host_us_per_action": self.host_us_per_action,
-            "mcu_instructions_per_action": self.mcu_instructions_per_action,
-            "mcu_peak_instructions_per_step": self.mcu_peak_instructions_per_step,
-        })
+        // A struct of strings, numbers and options always serialises.
+        serde_json::to_value(self).unwrap_or(Value::Null)
     }
 
-    /// Reads a record back; every missing or ill-typed key is named.
+    /// Reads a record back; a missing or ill-typed key is named.
     pub fn from_json(value: &Value) -> Result<Self> {
-        let obj = value.as_object().context("a record must be a JSON object")?;
-        let get = |key: &str| obj.get(key).with_context(|| format!("record has no \"{key}\""));
-        let string = |key: &str| -> Result<String> {
-            get(key)?.as_str().map(str::to_string).with_context(|| format!("\"{key}\" must be a string"))
-        };
-        let number =
-            |key: &str| -> Result<f64> { get(key)?.as_f64().with_context(|| format!("\"{key}\" must be a number")) };
-        let optional = |key: &str| -> Result<Option<f64>> {
-            match get(key)? {
-                Value::Null => Ok(None),
-                v => v.as_f64().map(Some).with_context(|| format!("\"{key}\" must be a number or null")),
-            }
-        };
-        let ci = get("ci95")?.as_array().filter(|a| a.len() == 2).context("\"ci95\" must be [lo, hi]")?;
-        let bound = |v: &Value| v.as_f64().context("\"ci95\" must hold two numbers");
-        Ok(Self {
-            task: string("task")?,
-            policy: string("policy")?,
-            target: string("target")?,
-            episodes: get("episodes")?.as_u64().context("\"episodes\" must be a non-negative integer")? as usize,
-            success_rate: number("success_rate")?,
-            ci95: (bound(&ci[0])?, bound(&ci[1])?),
-            mean_score: number("mean_score")?,
-            evals_per_action: optional("evals_per_action")?,
-            host_us_per_action: optional("host_us_per_action")?,
-            mcu_instructions_per_action: optional("mcu_instructions_per_action")?,
-            mcu_peak_instructions_per_step: match obj.get("mcu_peak_instructions_per_step") {
-                None => None,
-                Some(_) => optional("mcu_peak_instructions_per_step")?,
-            },
-        })
+        serde_path_to_error::deserialize(value).map_err(|e| anyhow::anyhow!("record: {e}"))
     }
 
     /// What identifies a record in a file: one record per (task, policy, target).
@@ -114,12 +76,11 @@ impl Record {
 /// Parses a JSON file's text: an array of records, or one record.
 pub fn parse_records(text: &str) -> Result<Vec<Record>> {
     let value: Value = serde_json::from_str(text).context("not JSON")?;
-    match &value {
+    match value {
         Value::Array(items) => {
             items.iter().enumerate().map(|(i, v)| Record::from_json(v).with_context(|| format!("record {i}"))).collect()
         }
-        Value::Object(_) => Ok(vec![Record::from_json(&value)?]),
-        _ => bail!("expected an array of records or one record"),
+        one => Ok(vec![Record::from_json(&one)?]),
     }
 }
 
@@ -139,8 +100,7 @@ pub fn merge_into_file(path: &Path, record: &Record) -> Result<()> {
         Some(slot) => *slot = record.clone(),
         None => records.push(record.clone()),
     }
-    let array = Value::Array(records.iter().map(Record::to_json).collect());
-    let text = serde_json::to_string_pretty(&array)? + "\n";
+    let text = serde_json::to_string_pretty(&records)? + "\n";
     std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
 }
 

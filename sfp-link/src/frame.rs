@@ -8,15 +8,15 @@
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
-use crate::cobs;
+use crate::cobs_encode;
 use crate::protocol::MAX_PAYLOAD;
 
-/// The CRC of a frame (CRC-32/ISO-HDLC, as zlib and the blob use).
-pub static CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+/// The CRC of a frame: the blob's own (CRC-32/ISO-HDLC, as zlib computes it).
+pub use sfp_core::blob::CRC;
 /// Bytes of the checksum at the end of a decoded frame.
 pub const CRC_LEN: usize = 4;
 /// Longest encoded frame, without its delimiter: the receive buffer size.
-pub const MAX_FRAME: usize = cobs::max_encoded_len(MAX_PAYLOAD + CRC_LEN);
+pub const MAX_FRAME: usize = cobs_encode::max_encoded_len(MAX_PAYLOAD + CRC_LEN);
 /// The frame delimiter. An empty frame (two delimiters in a row) is ignored, so a host may
 /// send a lone `0x00` to flush whatever partial bytes a receiver holds.
 pub const DELIMITER: u8 = 0x00;
@@ -55,7 +55,7 @@ pub fn write_frame<T: Serialize>(
     let len = postcard::to_slice(message, &mut scratch[..MAX_PAYLOAD]).map_err(|_| FrameError::Encode)?.len();
     let crc = CRC.checksum(&scratch[..len]);
     scratch[len..len + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
-    cobs::encode(&scratch[..len + CRC_LEN], &mut sink);
+    cobs_encode::encode(&scratch[..len + CRC_LEN], &mut sink);
     sink(DELIMITER);
     Ok(())
 }

@@ -37,7 +37,7 @@
 #![no_std]
 #![forbid(unsafe_code)]
 
-pub mod cobs;
+pub mod cobs_encode;
 pub mod frame;
 pub mod handler;
 pub mod noise_queue;

@@ -14,11 +14,11 @@
 //!   uniform in `[−π, π)`; redrawn while the block centre is within `2 · GOAL_TOLERANCE` of the goal
 //!   (an episode never starts solved).
 
+use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
 use crate::geom::{norm, rect, sub, Pose, Pt};
 use crate::physics::{BlockSpec, PushSim, AGENT_RADIUS, WORKSPACE};
 use crate::planner::{BlockGeometry, PushObjective, PushPlanner};
 use crate::rng::Rng;
-use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
 use crate::{Expert, Role, Shape, Snapshot};
 
 /// Goal position of the block's centre.

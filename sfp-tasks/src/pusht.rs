@@ -22,11 +22,11 @@
 //! Mass properties: the COM rule above is that of two boxes of equal mass, so the moment of
 //! inertia is that of two uniform boxes of mass 0.5 each about `(0, 45)`: 1 912.5.
 
+use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
 use crate::geom::{t_coverage, wrap_angle, Pose, Pt, T_OUTLINE};
 use crate::physics::{BlockSpec, PushSim, AGENT_RADIUS, WORKSPACE};
 use crate::planner::{BlockGeometry, PushObjective, PushPlanner};
 use crate::rng::Rng;
-use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
 use crate::{Expert, Role, Shape, Snapshot};
 
 /// Goal pose of the block.

@@ -18,9 +18,9 @@
 //! - **Score**: 1 on success; otherwise `0.5 · clamp(1 − d_best / d_start, 0, 1)` where `d` is
 //!   the distance to the goal — progress made, never above 0.5.
 
+use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
 use crate::geom::{norm, point_convex_distance, rect, sub, Pt};
 use crate::rng::Rng;
-use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
 use crate::{Expert, Role, Shape, Snapshot};
 
 /// Agent radius.
@@ -58,7 +58,8 @@ impl Reach {
 
     /// A task; call [`crate::Task::reset`] before stepping.
     pub fn new() -> Self {
-        let mut task = Self { pos: [0.0; 2], vel: [0.0; 2], goal: [0.0; 2], collided: false, episode: EpisodeState::over() };
+        let mut task =
+            Self { pos: [0.0; 2], vel: [0.0; 2], goal: [0.0; 2], collided: false, episode: EpisodeState::over() };
         task.start(0);
         task.episode.done = true;
         task

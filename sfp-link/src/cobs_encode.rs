@@ -1,23 +1,18 @@
-//! Consistent Overhead Byte Stuffing: removes every `0x00` from a frame so `0x00` can mark
-//! frame ends on the wire. A receiver that joins mid-stream, or loses bytes, resynchronises
-//! at the next `0x00`; no length field can be misread into a long wait.
+//! Consistent Overhead Byte Stuffing, the sending half: removes every `0x00` from a frame so
+//! `0x00` can mark frame ends on the wire. A receiver that joins mid-stream, or loses bytes,
+//! resynchronises at the next `0x00`; no length field can be misread into a long wait.
 //!
 //! Encoding: each block is a code byte `n` (1 to 255) followed by `n - 1` non-zero bytes; a
 //! block with `n < 255` stands for its bytes plus one `0x00`, except at the end of the frame.
 //! Overhead is one byte per 254, plus one.
+//!
+//! Receiving uses the `cobs` crate (`cobs::decode_in_place`). Sending stays here because the
+//! crate encodes into a second frame-sized buffer, and this encoder streams each byte to the
+//! UART instead (one buffer less on the device); the tests hold it to the crate's encoding.
 
 /// Bytes COBS needs for an input of `len` bytes (without the frame delimiter).
 pub const fn max_encoded_len(len: usize) -> usize {
     len + len / 254 + 1
-}
-
-/// Why a received block sequence is not valid COBS.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum CobsError {
-    /// A `0x00` inside the frame, where only the delimiter may have one.
-    ZeroByte,
-    /// A code byte promises more bytes than the frame has.
-    Truncated,
 }
 
 /// Encodes `input`, handing the encoded bytes (never `0x00`) to `sink` one at a time.
@@ -38,42 +33,13 @@ pub fn encode(input: &[u8], mut sink: impl FnMut(u8)) {
                 sink(max as u8 + 1);
                 rest[..max].iter().for_each(|&b| sink(b));
                 at += max;
-                if max < 254 {
+                // A full block that ends the input needs no empty block after it.
+                if max < 254 || at == input.len() {
                     return;
                 }
             }
         }
     }
-}
-
-/// Decodes a frame (without its delimiter) in place and returns the decoded length.
-///
-/// Decoded bytes are never longer than encoded ones, so the write position never passes the
-/// read position and no second buffer is needed.
-pub fn decode_in_place(buf: &mut [u8]) -> Result<usize, CobsError> {
-    let (mut read, mut write) = (0, 0);
-    while read < buf.len() {
-        let code = buf[read] as usize;
-        if code == 0 {
-            return Err(CobsError::ZeroByte);
-        }
-        read += 1;
-        let end = read + code - 1;
-        if end > buf.len() {
-            return Err(CobsError::Truncated);
-        }
-        if buf[read..end].contains(&0) {
-            return Err(CobsError::ZeroByte);
-        }
-        buf.copy_within(read..end, write);
-        write += end - read;
-        read = end;
-        if code < 255 && read < buf.len() {
-            buf[write] = 0;
-            write += 1;
-        }
-    }
-    Ok(write)
 }
 
 #[cfg(test)]
@@ -88,12 +54,18 @@ mod tests {
         encode(input, |b| encoded.push(b));
         assert!(!encoded.contains(&0), "encoded {input:?} contains a zero");
         assert!(encoded.len() <= max_encoded_len(input.len()), "len {} for {}", encoded.len(), input.len());
-        let n = decode_in_place(&mut encoded).unwrap();
+        // The crate writes nothing for an empty input; a frame always has its code byte.
+        if !input.is_empty() {
+            let mut by_crate = std::vec![0u8; cobs::max_encoding_length(input.len())];
+            let n = cobs::encode(input, &mut by_crate);
+            assert_eq!(encoded, by_crate[..n], "the crate encodes {input:?} the same way");
+        }
+        let n = cobs::decode_in_place(&mut encoded).unwrap();
         assert_eq!(&encoded[..n], input);
     }
 
     #[test]
-    fn roundtrips_edge_cases() {
+    fn roundtrips_through_the_cobs_crate() {
         roundtrip(&[]);
         roundtrip(&[0]);
         roundtrip(&[0, 0, 0]);
@@ -116,12 +88,5 @@ mod tests {
         let mut out = Vec::new();
         encode(&[0x11, 0x22, 0x00, 0x33], |b| out.push(b));
         assert_eq!(out, [0x03, 0x11, 0x22, 0x02, 0x33]);
-    }
-
-    #[test]
-    fn rejects_invalid() {
-        assert_eq!(decode_in_place(&mut [0x05, 1, 2]), Err(CobsError::Truncated));
-        assert_eq!(decode_in_place(&mut [0x03, 1, 0]), Err(CobsError::ZeroByte));
-        assert_eq!(decode_in_place(&mut [0x00]), Err(CobsError::ZeroByte));
     }
 }
