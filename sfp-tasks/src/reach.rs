@@ -112,8 +112,8 @@ impl TaskModel for Reach {
         let obstacle = Self::obstacle();
         let bound = 1.0 - AGENT_RADIUS;
         for _ in 0..SUBSTEPS {
-            for k in 0..2 {
-                self.vel[k] += (KP * (target[k] - self.pos[k]) - KD * self.vel[k]) * DT;
+            for (k, &t) in target.iter().enumerate() {
+                self.vel[k] += (KP * (t - self.pos[k]) - KD * self.vel[k]) * DT;
                 self.pos[k] += self.vel[k] * DT;
                 if self.pos[k].abs() > bound {
                     self.pos[k] = self.pos[k].clamp(-bound, bound);
