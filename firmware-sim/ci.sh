@@ -51,5 +51,30 @@ else
     echo "FAILED: link check" >&2
     failed=$((failed + 1))
 fi
+# The serial-port path a real board uses (--device serial, the port opened and set up by the
+# harness): QEMU puts the board's UART on a pseudo-terminal, the harness drives it there.
+echo "=== firmware golden run over a serial port (QEMU UART on a pty)" >&2
+qemu="${SFP_QEMU:-qemu-system-arm}"
+elf="$("$here/build-firmware")"
+"$qemu" -machine mps2-an386 -cpu cortex-m4 -display none -monitor none -icount shift=0 -serial pty \
+    -semihosting-config enable=on,target=native -kernel "$elf" \
+    -device "loader,file=$out/small_w8_k5-f32.sfp,addr=0x40000,force-raw=on" >"$out/pty.log" 2>&1 &
+qemu_pid=$!
+pts=""
+for _ in $(seq 50); do
+    pts=$(grep -o '/dev/pts/[0-9]*' "$out/pty.log" 2>/dev/null | head -1 || true)
+    [ -n "$pts" ] && break
+    sleep 0.1
+done
+if [ -n "$pts" ] && "$harness" golden "$out/small_w8_k5-f32.sfp" --io "$fixtures/small_w8_k5/io.safetensors" \
+    -o "$out/serial.action.safetensors" --report "$out/serial.report.json" --device serial --port "$pts" \
+    --timeout 60 >/dev/null; then
+    passed=$((passed + 1))
+else
+    echo "FAILED: serial-port golden run (pty ${pts:-not found})" >&2
+    failed=$((failed + 1))
+fi
+kill "$qemu_pid" 2>/dev/null || true
+wait "$qemu_pid" 2>/dev/null || true
 echo "firmware-sim: $passed passed, $failed failed"
 [ "$failed" -eq 0 ]

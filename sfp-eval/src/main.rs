@@ -69,9 +69,12 @@ struct DeviceArgs {
     /// The QEMU executable (default $SFP_QEMU, else qemu-system-arm).
     #[arg(long)]
     qemu: Option<PathBuf>,
-    /// The serial port of a board (with --device serial).
+    /// The serial port of a board (with --device serial); opened and set up raw, 8N1.
     #[arg(long)]
     port: Option<PathBuf>,
+    /// The serial port's baud rate (with --device serial).
+    #[arg(long, default_value_t = sfp_harness::transport::DEFAULT_BAUD)]
+    baud: u32,
     /// Longest wait for one reply, in seconds (a warm-up under emulation is the slowest).
     #[arg(long, default_value_t = 120)]
     timeout: u64,
@@ -100,6 +103,7 @@ impl DeviceArgs {
             }
             DeviceKind::Serial => Device::Serial {
                 path: self.port.clone().context("--device serial needs --port <PATH>")?,
+                baud: self.baud,
                 firmware: firmware.exists().then_some(firmware),
             },
         })

@@ -27,6 +27,8 @@ pub enum Device {
     Serial {
         /// The port, e.g. `/dev/ttyACM0`.
         path: PathBuf,
+        /// Its baud rate.
+        baud: u32,
         /// The firmware ELF, for the size figures (optional).
         firmware: Option<PathBuf>,
     },
@@ -91,9 +93,9 @@ pub fn with_device<R>(
             let opened = Opened { sizes: Some(image.sizes), board: Some(board), description };
             Ok((session(&mut client)?, opened))
         }
-        Device::Serial { path, firmware } => {
+        Device::Serial { path, baud, firmware } => {
             let image = firmware.as_deref().map(Firmware::read).transpose()?;
-            let mut transport = SerialPort::open(path)?;
+            let mut transport = SerialPort::open(path, *baud)?;
             let mut client = Client::new(&mut transport as &mut dyn Transport, timeout)?;
             let (sizes, board) = image.map_or((None, None), |i| (Some(i.sizes), i.board));
             let opened = Opened { sizes, board, description: format!("serial port {}", path.display()) };

@@ -72,9 +72,12 @@ struct DeviceArgs {
     /// The QEMU executable.
     #[arg(long, default_value = "qemu-system-arm")]
     qemu: PathBuf,
-    /// The serial port of a board (with --device serial).
+    /// The serial port of a board (with --device serial); opened and set up raw, 8N1.
     #[arg(long)]
     port: Option<PathBuf>,
+    /// The serial port's baud rate (with --device serial).
+    #[arg(long, default_value_t = sfp_harness::transport::DEFAULT_BAUD)]
+    baud: u32,
     /// Longest wait for one reply, in seconds.
     #[arg(long, default_value_t = 120)]
     timeout: u64,
@@ -90,6 +93,7 @@ impl DeviceArgs {
             },
             Kind::Serial => Device::Serial {
                 path: self.port.ok_or_else(|| anyhow::anyhow!("--device serial needs --port <PATH>"))?,
+                baud: self.baud,
                 firmware: self.firmware,
             },
         };

@@ -40,13 +40,21 @@ pub enum Silence {
 }
 
 impl ByteReader {
-    /// Starts a thread that reads `source` until it ends.
+    /// Starts a thread that reads `source` until it ends (or, for a source with a read
+    /// timeout, until this reader is dropped).
     pub fn spawn(mut source: impl Read + Send + 'static) -> Self {
         let (tx, chunks) = mpsc::channel();
         std::thread::spawn(move || {
             let mut buf = [0u8; 4096];
             loop {
                 match source.read(&mut buf) {
+                    // A read timeout is no data yet; the empty chunk finds out whether anyone
+                    // still listens.
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
+                        if tx.send(Vec::new()).is_err() {
+                            break;
+                        }
+                    }
                     Ok(0) | Err(_) => break,
                     Ok(n) => {
                         if tx.send(buf[..n].to_vec()).is_err() {
@@ -75,26 +83,32 @@ impl ByteReader {
     }
 }
 
-/// A board's serial port (or any character device / FIFO) opened read-write.
-///
-/// No line settings are made here (that would need termios); set the port up first, e.g.
-/// `stty -F /dev/ttyACM0 115200 raw -echo`.
+/// A board's serial port, opened and set up (raw, 8N1, no flow control) with the
+/// `serialport` crate.
 pub struct SerialPort {
-    writer: std::fs::File,
+    writer: Box<dyn serialport::SerialPort>,
     reader: ByteReader,
     path: String,
 }
 
+/// The baud rate the boards' firmware sets up (QEMU ignores it; a USB CDC port too).
+pub const DEFAULT_BAUD: u32 = 115_200;
+
 impl SerialPort {
-    /// Opens `path`.
-    pub fn open(path: &std::path::Path) -> Result<Self> {
-        let file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .open(path)
-            .map_err(|e| anyhow::anyhow!("cannot open serial port {}: {e}", path.display()))?;
-        let reader = ByteReader::spawn(file.try_clone()?);
-        Ok(Self { writer: file, reader, path: path.display().to_string() })
+    /// Opens `path` at `baud`.
+    pub fn open(path: &std::path::Path, baud: u32) -> Result<Self> {
+        let name = path.display().to_string();
+        let port = serialport::new(&name, baud)
+            .data_bits(serialport::DataBits::Eight)
+            .parity(serialport::Parity::None)
+            .stop_bits(serialport::StopBits::One)
+            .flow_control(serialport::FlowControl::None)
+            // The reader thread waits in short slices so it notices when the port closes.
+            .timeout(std::time::Duration::from_millis(200))
+            .open()
+            .map_err(|e| anyhow::anyhow!("cannot open serial port {name}: {e}"))?;
+        let reader = ByteReader::spawn(port.try_clone()?);
+        Ok(Self { writer: port, reader, path: name })
     }
 }
 
