@@ -45,7 +45,12 @@ pub mod quant;
 mod sampler;
 pub mod schedule;
 pub mod tensor;
+#[cfg(test)]
+mod testing;
 pub mod window;
+
+#[cfg(test)]
+extern crate std;
 
 pub use config::{ModelConfig, MAX_LEVELS};
 pub use error::{Buffer, ConfigError, Error};

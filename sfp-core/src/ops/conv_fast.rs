@@ -282,94 +282,52 @@ impl TransposeTile<'_> {
 
 #[cfg(test)]
 mod tests {
+    use proptest::prelude::*;
+
     use super::super::conv::{conv1d, conv_transpose1d};
     use super::*;
+    use crate::testing::{conv_shape, values};
+    use std::vec;
+    use std::vec::Vec;
 
-    /// Big enough for every shape the tests draw: cin, cout ≤ 40, kernel ≤ 7, len ≤ 20.
-    const N: usize = 40 * 40 * 7;
-
-    /// xorshift32: deterministic values in [-1, 1) and small integers.
-    struct Rng(u32);
-
-    impl Rng {
-        fn next(&mut self) -> u32 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 17;
-            self.0 ^= self.0 << 5;
-            self.0
-        }
-        fn below(&mut self, n: usize) -> usize {
-            (self.next() % n as u32) as usize
-        }
-        fn fill(&mut self, v: &mut [f32]) {
-            for x in v {
-                *x = (self.next() >> 8) as f32 / (1u32 << 23) as f32 - 1.0;
-            }
-        }
+    /// A shape with its input, weights, bias, and garbage for the output and the scratch
+    /// (which must not matter).
+    fn case(transpose: bool) -> impl Strategy<Value = (Conv1dShape, usize, [Vec<f32>; 5])> {
+        conv_shape(transpose, 40, 20).prop_flat_map(move |(s, len)| {
+            let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
+            let need = if transpose { conv_transpose1d_scratch_len(&s, len) } else { conv1d_scratch_len(&s, len) };
+            let parts = [s.cin * len, s.cout * s.cin * s.kernel, s.cout, s.cout * out_len, need];
+            (Just(s), Just(len), parts.map(values))
+        })
     }
 
-    /// A random shape within the test bounds, with `out_len ≥ 1` for the plain convolution
-    /// (kernels 1, 3, 5, 7) or the transposed one (also 2, 4 as the UNet's upsampling uses).
-    fn shape(rng: &mut Rng, transpose: bool) -> (Conv1dShape, usize) {
-        loop {
-            let kernel = [1, 3, 5, 7, 2, 4][rng.below(if transpose { 6 } else { 4 })];
-            let s = Conv1dShape {
-                cin: 1 + rng.below(40),
-                cout: 1 + rng.below(40),
-                kernel,
-                stride: 1 + rng.below(2),
-                padding: rng.below(kernel / 2 + 1),
-            };
-            let len = 1 + rng.below(20);
-            let valid =
-                if transpose { (len - 1) * s.stride + kernel > 2 * s.padding } else { len + 2 * s.padding >= kernel };
-            if valid {
-                return (s, len);
-            }
-        }
-    }
-
-    /// Runs the reference and the fast kernel on random values and requires equal results.
-    /// Scratch and output start out as garbage, which must not matter.
-    fn check(rng: &mut Rng, s: &Conv1dShape, len: usize, transpose: bool) {
-        let (mut x, mut w, mut b) = ([0.0; N], [0.0; N], [0.0; 40]);
-        let (mut want, mut got, mut scratch) = ([0.0; N], [0.0; N], [0.0; N]);
-        let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
-        let (nx, nw, no) = (s.cin * len, s.cout * s.cin * s.kernel, s.cout * out_len);
-        let need = if transpose { conv_transpose1d_scratch_len(s, len) } else { conv1d_scratch_len(s, len) };
-        rng.fill(&mut x[..nx]);
-        rng.fill(&mut w[..nw]);
-        rng.fill(&mut b[..s.cout]);
-        rng.fill(&mut scratch);
-        rng.fill(&mut got[..no]);
-        let (x, w, b) = (&x[..nx], &w[..nw], &b[..s.cout]);
+    /// Runs the reference and the fast kernel and requires equal results.
+    fn check(s: &Conv1dShape, len: usize, [x, w, b, mut got, mut scratch]: [Vec<f32>; 5], transpose: bool) {
+        let mut want = vec![0.0; got.len()];
         if transpose {
-            conv_transpose1d(s, x, len, w, b, &mut want[..no]);
-            conv_transpose1d_fast(s, x, len, w, b, &mut got[..no], &mut scratch[..need]);
+            conv_transpose1d(s, &x, len, &w, &b, &mut want);
+            conv_transpose1d_fast(s, &x, len, &w, &b, &mut got, &mut scratch);
         } else {
-            conv1d(s, x, len, w, b, &mut want[..no]);
-            conv1d_fast(s, x, len, w, b, &mut got[..no], &mut scratch[..need]);
+            conv1d(s, &x, len, &w, &b, &mut want);
+            conv1d_fast(s, &x, len, &w, &b, &mut got, &mut scratch);
         }
-        for (idx, (g, w)) in got[..no].iter().zip(&want[..no]).enumerate() {
+        let out_len = got.len() / s.cout;
+        for (idx, (g, w)) in got.iter().zip(&want).enumerate() {
             assert!(g == w, "{s:?} len {len} at [{}, {}]: {g} vs {w}", idx / out_len, idx % out_len);
         }
     }
 
-    #[test]
-    fn conv1d_fast_equals_reference_on_random_shapes() {
-        let mut rng = Rng(0x9e37_79b9);
-        for _ in 0..3000 {
-            let (s, len) = shape(&mut rng, false);
-            check(&mut rng, &s, len, false);
-        }
-    }
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(1000))]
 
-    #[test]
-    fn conv_transpose1d_fast_equals_reference_on_random_shapes() {
-        let mut rng = Rng(0x1234_5678);
-        for _ in 0..3000 {
-            let (s, len) = shape(&mut rng, true);
-            check(&mut rng, &s, len, true);
+        #[test]
+        fn conv1d_fast_equals_reference((s, len, parts) in case(false)) {
+            check(&s, len, parts, false);
+        }
+
+        #[test]
+        fn conv_transpose1d_fast_equals_reference((s, len, parts) in case(true)) {
+            check(&s, len, parts, true);
         }
     }
 
@@ -378,27 +336,32 @@ mod tests {
         // Output length 1 from a kernel as wide as the padded input, 1×1 convolutions, odd
         // lengths at stride 2, padding wider than the kernel's half, a stride beyond the kernel
         // (output positions no tap reaches), every tile remainder, and the largest shape.
-        let mut rng = Rng(7);
-        let conv = [
+        let ramp = |n: usize, k: f32| (0..n).map(|i| libm::sinf(i as f32 * k + 0.3)).collect::<Vec<f32>>();
+        let run = |s: Conv1dShape, len: usize, transpose: bool| {
+            let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
+            let need = if transpose { conv_transpose1d_scratch_len(&s, len) } else { conv1d_scratch_len(&s, len) };
+            let parts = [ramp(s.cin * len, 0.7), ramp(s.cout * s.cin * s.kernel, 1.3), ramp(s.cout, 2.1)];
+            let [x, w, b] = parts;
+            check(&s, len, [x, w, b, vec![9.0; s.cout * out_len], vec![9.0; need]], transpose);
+        };
+        for (s, len) in [
             (Conv1dShape { cin: 3, cout: 5, kernel: 7, stride: 1, padding: 3 }, 1),
             (Conv1dShape { cin: 9, cout: 3, kernel: 1, stride: 1, padding: 0 }, 7),
             (Conv1dShape { cin: 5, cout: 7, kernel: 3, stride: 2, padding: 1 }, 9),
             (Conv1dShape { cin: 1, cout: 1, kernel: 5, stride: 2, padding: 0 }, 5),
             (Conv1dShape { cin: 2, cout: 3, kernel: 3, stride: 1, padding: 3 }, 2),
             (Conv1dShape { cin: 40, cout: 40, kernel: 7, stride: 1, padding: 3 }, 20),
-        ];
-        for (s, len) in conv {
-            check(&mut rng, &s, len, false);
+        ] {
+            run(s, len, false);
         }
-        let transpose = [
+        for (s, len) in [
             (Conv1dShape { cin: 3, cout: 5, kernel: 4, stride: 2, padding: 1 }, 1),
             (Conv1dShape { cin: 6, cout: 9, kernel: 1, stride: 1, padding: 0 }, 7),
             (Conv1dShape { cin: 4, cout: 4, kernel: 2, stride: 3, padding: 0 }, 5),
             (Conv1dShape { cin: 2, cout: 3, kernel: 7, stride: 2, padding: 3 }, 3),
             (Conv1dShape { cin: 40, cout: 40, kernel: 4, stride: 2, padding: 1 }, 20),
-        ];
-        for (s, len) in transpose {
-            check(&mut rng, &s, len, true);
+        ] {
+            run(s, len, true);
         }
     }
 }

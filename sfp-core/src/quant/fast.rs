@@ -181,125 +181,76 @@ pub fn dot_acc_fast(weight: &[i8], x: &[i16]) -> i64 {
 
 #[cfg(test)]
 mod tests {
-    use super::super::kernels::{conv1d_acc, dot_acc};
+    use proptest::prelude::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    use super::super::kernels::{conv1d_acc, conv_transpose1d_acc, dot_acc};
     use super::*;
+    use crate::testing::{activations, conv_shape, weights};
 
-    struct Lcg(u32);
-    impl Lcg {
-        fn next(&mut self) -> u32 {
-            self.0 = self.0.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            self.0 >> 8
-        }
-        fn below(&mut self, n: usize) -> usize {
-            self.next() as usize % n
-        }
+    /// A shape with its activations and weights (extremes drawn often).
+    fn case<A: Activation + 'static>(transpose: bool) -> impl Strategy<Value = (Conv1dShape, usize, Vec<A>, Vec<i8>)> {
+        conv_shape(transpose, 48, 24).prop_flat_map(|(s, len)| {
+            (Just(s), Just(len), activations::<A>(s.cin * len), weights(s.cout * s.cin * s.kernel))
+        })
     }
 
-    fn check<A: Activation>(rng: &mut Lcg, extreme: bool) {
-        let kernel = [1, 3, 5, 7][rng.below(4)];
-        let stride = 1 + rng.below(2);
-        let padding = rng.below(kernel / 2 + 1);
-        let (cin, cout) = (1 + rng.below(48), 1 + rng.below(12));
-        let len = (kernel.saturating_sub(2 * padding)).max(1) + rng.below(17);
-        let s = Conv1dShape { cin, cout, kernel, stride, padding };
-        let mut x = [A::default(); 48 * 24];
-        let mut w = [0i8; 12 * 48 * 7];
-        for v in x[..cin * len].iter_mut() {
-            let r = if extreme { A::MAX as i64 * if rng.below(2) == 0 { 1 } else { -1 } } else { rng.next() as i64 };
-            *v = A::saturate(r % (A::MAX as i64 + 1) * if rng.below(2) == 0 { 1 } else { -1 });
+    /// The fast kernel emits every output exactly once, with the reference's accumulator.
+    fn check<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], transpose: bool) {
+        let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
+        let mut reference = vec![0i64; s.cout * out_len];
+        let mut seen = vec![0u32; s.cout * out_len];
+        if transpose {
+            conv_transpose1d_acc(s, x, len, w, |o, p, acc| reference[o * out_len + p] = acc);
+            let (nc, nw) = conv_transpose1d_fast_scratch_len(s, len);
+            let (mut cols, mut gathered) = (vec![A::default(); nc], vec![0i8; nw]);
+            conv_transpose1d_acc_fast(s, x, len, w, (&mut cols, &mut gathered), |o, p, acc| {
+                assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
+                seen[o * out_len + p] += 1;
+            });
+        } else {
+            conv1d_acc(s, x, len, w, |o, p, acc| reference[o * out_len + p] = acc);
+            let mut cols = vec![A::default(); conv1d_fast_scratch_len(s)];
+            conv1d_acc_fast(s, x, len, w, &mut cols, |o, p, acc| {
+                assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
+                seen[o * out_len + p] += 1;
+            });
         }
-        for v in w[..cout * cin * kernel].iter_mut() {
-            *v = if extreme { 127 } else { (rng.below(255) as i32 - 127) as i8 };
-        }
-        let out_len = s.conv_out_len(len);
-        let mut reference = [0i64; 12 * 24];
-        conv1d_acc(&s, &x[..cin * len], len, &w[..cout * cin * kernel], |o, p, acc| reference[o * out_len + p] = acc);
-        let mut cols = [A::default(); 48 * 7 * TILE];
-        let mut seen = 0;
-        conv1d_acc_fast(&s, &x[..cin * len], len, &w[..cout * cin * kernel], &mut cols, |o, p, acc| {
-            assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
-            seen += 1;
-        });
-        assert_eq!(seen, cout * out_len);
+        assert!(seen.iter().all(|&n| n == 1), "{s:?} len {len}: every output exactly once");
     }
 
-    #[test]
-    fn conv_is_bit_exact_to_the_reference_over_random_shapes() {
-        let mut rng = Lcg(12345);
-        for _ in 0..3000 {
-            check::<i16>(&mut rng, false);
-            check::<i8>(&mut rng, false);
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(1000))]
+
+        #[test]
+        fn conv_i16_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(false)) {
+            check(&s, len, &x, &w, false);
+        }
+
+        #[test]
+        fn conv_i8_is_bit_exact_to_the_reference((s, len, x, w) in case::<i8>(false)) {
+            check(&s, len, &x, &w, false);
+        }
+
+        #[test]
+        fn transposed_conv_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(true)) {
+            check(&s, len, &x, &w, true);
+        }
+
+        #[test]
+        fn dot_is_bit_exact((w, x) in (0usize..1600).prop_flat_map(|n| (weights(n), activations::<i16>(n)))) {
+            prop_assert_eq!(dot_acc_fast(&w, &x), dot_acc(&w, &x));
         }
     }
 
     #[test]
     fn conv_is_exact_at_the_extremes_where_i32_would_overflow_without_runs() {
-        let mut rng = Lcg(99);
-        for _ in 0..200 {
-            check::<i16>(&mut rng, true);
-        }
-    }
-
-    #[test]
-    fn transposed_conv_is_bit_exact_to_the_reference_over_random_shapes() {
-        use super::super::kernels::conv_transpose1d_acc;
-        let mut rng = Lcg(777);
-        for _ in 0..3000 {
-            let kernel = 1 + rng.below(6);
-            let stride = 1 + rng.below(3);
-            let padding = rng.below(kernel);
-            let (cin, cout) = (1 + rng.below(24), 1 + rng.below(10));
-            let len = 1 + rng.below(10);
-            if (len - 1) * stride + kernel <= 2 * padding {
-                continue;
-            }
-            let s = Conv1dShape { cin, cout, kernel, stride, padding };
-            let out_len = s.transpose_out_len(len);
-            let mut x = [0i16; 24 * 10];
-            let mut w = [0i8; 24 * 10 * 6];
-            for v in x[..cin * len].iter_mut() {
-                *v = (rng.next() % 65535) as i32 as i16;
-            }
-            for v in w[..cin * cout * kernel].iter_mut() {
-                *v = (rng.below(255) as i32 - 127) as i8;
-            }
-            let mut reference = [0i64; 10 * 40];
-            conv_transpose1d_acc(&s, &x[..cin * len], len, &w[..cin * cout * kernel], |o, p, a| {
-                reference[o * out_len + p] = a
-            });
-            let (nc, nw) = conv_transpose1d_fast_scratch_len(&s, len);
-            let mut cols = [0i16; 24 * 6 * 24];
-            let mut gathered = [0i8; 24 * 6];
-            let mut seen = 0;
-            conv_transpose1d_acc_fast(
-                &s,
-                &x[..cin * len],
-                len,
-                &w[..cin * cout * kernel],
-                (&mut cols[..nc], &mut gathered[..nw]),
-                |o, p, a| {
-                    assert_eq!(a, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
-                    seen += 1;
-                },
-            );
-            assert_eq!(seen, cout * out_len, "{s:?} len {len}: every output exactly once");
-        }
-    }
-
-    #[test]
-    fn dot_is_bit_exact_including_long_extreme_vectors() {
-        let mut rng = Lcg(5);
-        let mut w = [0i8; 1500];
-        let mut x = [0i16; 1500];
-        for n in [0, 1, 7, 515, 516, 517, 1500] {
-            for (a, b) in w[..n].iter_mut().zip(x[..n].iter_mut()) {
-                *a = (rng.below(255) as i32 - 127) as i8;
-                *b = (rng.next() % 65535) as i32 as i16;
-            }
-            assert_eq!(dot_acc_fast(&w[..n], &x[..n]), dot_acc(&w[..n], &x[..n]));
-            w[..n].fill(127);
-            x[..n].fill(i16::MAX);
-            assert_eq!(dot_acc_fast(&w[..n], &x[..n]), dot_acc(&w[..n], &x[..n]));
-        }
+        let s = Conv1dShape { cin: 48, cout: 3, kernel: 7, stride: 1, padding: 3 };
+        let len = 24;
+        check(&s, len, &vec![i16::MAX; s.cin * len], &vec![127i8; s.cout * s.cin * s.kernel], false);
+        check(&s, len, &vec![-i16::MAX; s.cin * len], &vec![127i8; s.cout * s.cin * s.kernel], false);
+        let n = 1500;
+        assert_eq!(dot_acc_fast(&vec![127; n], &vec![i16::MAX; n]), dot_acc(&vec![127; n], &vec![i16::MAX; n]));
     }
 }

@@ -124,80 +124,66 @@ impl<'a> MishTable<'a> {
 
 #[cfg(test)]
 mod tests {
+    use proptest::prelude::*;
+    use std::vec;
+    use std::vec::Vec;
+
     use super::*;
+    use crate::testing::conv_shape;
 
-    fn lcg(state: &mut u32) -> i32 {
-        *state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-        (*state >> 16) as i32
+    /// Small integers: every partial sum stays below 2^24, so the f32 reference kernels
+    /// compute these convolutions exactly and are an oracle for the integer ones.
+    fn small_case(transpose: bool) -> impl Strategy<Value = (Conv1dShape, usize, Vec<i16>, Vec<i8>)> {
+        conv_shape(transpose, 8, 12).prop_flat_map(|(s, len)| {
+            let x = prop::collection::vec(-100i16..=100, s.cin * len);
+            (Just(s), Just(len), x, prop::collection::vec(-127i8..=127, s.cout * s.cin * s.kernel))
+        })
     }
 
-    #[test]
-    fn conv_accumulators_match_the_f32_reference_exactly() {
-        // Small integers are exact in f32, so the f32 reference kernel is an oracle here.
-        let mut seed = 1;
-        for (cin, cout, kernel, stride, padding, len) in
-            [(3, 4, 3, 1, 1, 8), (2, 3, 3, 2, 1, 8), (1, 2, 7, 1, 3, 5), (4, 2, 5, 1, 2, 6)]
-        {
-            let s = Conv1dShape { cin, cout, kernel, stride, padding };
-            let mut x = [0i16; 64];
-            let mut w = [0i8; 128];
-            for v in x.iter_mut() {
-                *v = (lcg(&mut seed) % 200 - 100) as i16;
-            }
-            for v in w.iter_mut() {
-                *v = (lcg(&mut seed) % 254 - 127) as i8;
-            }
-            let (xf, wf) = (x.map(|v| v as f32), w.map(|v| v as f32));
+    fn f32s<T: Copy + Into<f32>>(v: &[T]) -> Vec<f32> {
+        v.iter().map(|&a| a.into()).collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(500))]
+
+        #[test]
+        fn conv_accumulators_match_the_f32_reference_exactly((s, len, x, w) in small_case(false)) {
             let out_len = s.conv_out_len(len);
-            let mut reference = [0.0f32; 64];
-            crate::ops::conv1d(
-                &s,
-                &xf[..cin * len],
-                len,
-                &wf[..cout * cin * kernel],
-                &[0.0; 8][..cout],
-                &mut reference[..cout * out_len],
-            );
-            conv1d_acc(&s, &x[..cin * len], len, &w[..cout * cin * kernel], |o, p, acc| {
+            let mut reference = vec![0.0f32; s.cout * out_len];
+            crate::ops::conv1d(&s, &f32s(&x), len, &f32s(&w), &vec![0.0; s.cout], &mut reference);
+            let mut seen = 0;
+            conv1d_acc(&s, &x, len, &w, |o, p, acc| {
                 assert_eq!(acc as f32, reference[o * out_len + p], "{s:?} o{o} p{p}");
+                seen += 1;
             });
+            prop_assert_eq!(seen, s.cout * out_len);
+        }
+
+        #[test]
+        fn transposed_accumulators_match_the_f32_reference_exactly((s, len, x, w) in small_case(true)) {
+            let out_len = s.transpose_out_len(len);
+            let mut reference = vec![0.0f32; s.cout * out_len];
+            crate::ops::conv_transpose1d(&s, &f32s(&x), len, &f32s(&w), &vec![0.0; s.cout], &mut reference);
+            let mut seen = 0;
+            conv_transpose1d_acc(&s, &x, len, &w, |o, p, acc| {
+                assert_eq!(acc as f32, reference[o * out_len + p], "{s:?} o{o} p{p}");
+                seen += 1;
+            });
+            prop_assert_eq!(seen, s.cout * out_len);
+        }
+
+        #[test]
+        fn acc_to_f32_is_the_correctly_rounded_conversion(acc in -(1i64 << 47) + 1..(1i64 << 47)) {
+            prop_assert_eq!(acc_to_f32(acc), acc as f32);
         }
     }
 
     #[test]
-    fn transposed_accumulators_match_the_f32_reference_exactly() {
-        let mut seed = 7;
-        let s = Conv1dShape { cin: 3, cout: 2, kernel: 4, stride: 2, padding: 1 };
-        let len = 4;
-        let mut x = [0i16; 12];
-        let mut w = [0i8; 24];
-        for v in x.iter_mut() {
-            *v = (lcg(&mut seed) % 200 - 100) as i16;
-        }
-        for v in w.iter_mut() {
-            *v = (lcg(&mut seed) % 254 - 127) as i8;
-        }
-        let mut reference = [0.0f32; 16];
-        crate::ops::conv_transpose1d(&s, &x.map(|v| v as f32), len, &w.map(|v| v as f32), &[0.0; 2], &mut reference);
-        let mut seen = 0;
-        conv_transpose1d_acc(&s, &x, len, &w, |o, p, acc| {
-            assert_eq!(acc as f32, reference[o * 8 + p]);
-            seen += 1;
-        });
-        assert_eq!(seen, 16);
-    }
-
-    #[test]
-    fn acc_to_f32_is_the_correctly_rounded_conversion() {
-        let mut seed = 3;
-        for _ in 0..10_000 {
-            let hi = lcg(&mut seed) as i64;
-            let lo = lcg(&mut seed) as i64;
-            let acc = ((hi << 32) ^ (lo << 16) ^ lo) >> 17; // |acc| < 2^47
-            assert_eq!(acc_to_f32(acc), acc as f32, "{acc}");
-        }
+    fn acc_to_f32_at_the_ends_of_its_range() {
         assert_eq!(acc_to_f32(-1), -1.0);
         assert_eq!(acc_to_f32((1 << 47) - 1), ((1i64 << 47) - 1) as f32);
+        assert_eq!(acc_to_f32(-(1 << 47) + 1), (-(1i64 << 47) + 1) as f32);
     }
 
     #[test]
