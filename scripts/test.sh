@@ -13,6 +13,13 @@ cargo test --workspace --release
 step "PyTorch reference tests (pytest), with the export round trip through the Rust CLI"
 cargo build --release -p sfp-export
 SFP_EXPORT="$PWD/target/release/sfp-export" .venv/bin/python -m pytest -q training/tests
+step "the README's device loop (sfp-core/examples/device.rs) on the bundled default policy, f32 and int8x16"
+mkdir -p target/example
+target/release/sfp-export convert policies/default -o target/example/default.sfp >/dev/null
+target/release/sfp-export convert policies/default -o target/example/default-int8.sfp --quantize int8 \
+    --calib policies/default/calib.safetensors >/dev/null
+cargo run --release -q -p sfp-core --example device -- target/example/default.sfp
+cargo run --release -q -p sfp-core --example device -- target/example/default-int8.sfp
 step "sfp-core builds for thumbv7em-none-eabihf (Cortex-M4F)"
 scripts/thumb-cargo build --release -p sfp-core --target-dir target/thumb
 step "firmware golden runs in QEMU"

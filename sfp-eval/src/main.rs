@@ -53,6 +53,9 @@ enum DeviceKind {
     InProcess,
 }
 
+/// First evaluation seed by default: above the seeds of every bundled policy's demonstrations.
+const EVAL_SEED: u64 = 1000;
+
 /// Where `run-golden` and `ci-smoke.sh` build the firmware, relative to the repository root.
 const DEFAULT_FIRMWARE: &str = "firmware-sim/target/mps2-an386/thumbv7em-none-eabihf/release/mps2-an386";
 
@@ -134,8 +137,9 @@ enum Command {
         /// Episodes (seeds S, S+1, ...).
         #[arg(short = 'n', long, default_value_t = 50)]
         episodes: usize,
-        /// First episode seed.
-        #[arg(long, default_value_t = 0)]
+        /// First episode seed. The default, 1000, lies above the demonstration seeds every
+        /// bundled policy was trained on (0–199), so a plain `run` evaluates on unseen starts.
+        #[arg(long, default_value_t = EVAL_SEED)]
         seed: u64,
         /// JSON file of records to write (or update).
         #[arg(long)]
@@ -200,8 +204,8 @@ enum PictureCommand {
         /// The policy blob.
         #[arg(long)]
         blob: PathBuf,
-        /// Episode seed.
-        #[arg(long, default_value_t = 0)]
+        /// Episode seed (default: the first evaluation seed, unseen in training).
+        #[arg(long, default_value_t = EVAL_SEED)]
         seed: u64,
         /// Control steps whose windows to draw (comma-separated; default: --windows evenly spaced).
         #[arg(long, value_delimiter = ',')]
@@ -223,8 +227,8 @@ enum PictureCommand {
         task: TaskKind,
         #[command(flatten)]
         policy: PolicyArgs,
-        /// Episode seed.
-        #[arg(long, default_value_t = 0)]
+        /// Episode seed (default: the first evaluation seed, unseen in training).
+        #[arg(long, default_value_t = EVAL_SEED)]
         seed: u64,
         /// Snapshots (4 to 6).
         #[arg(long, default_value_t = 5)]
