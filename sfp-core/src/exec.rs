@@ -269,10 +269,9 @@ pub struct ScratchPlan {
 impl ScratchPlan {
     /// The plan of format `F` for `program`.
     pub fn new<F: Format>(program: &Program) -> Self {
-        let words = |elements: usize| (elements * core::mem::size_of::<F::Act>()).div_ceil(4);
         Self {
-            activation_words: words(program.max_activation()),
-            skip_words: words(program.skip_len()),
+            activation_words: words::<F::Act>(program.max_activation()),
+            skip_words: words::<F::Act>(program.skip_len()),
             workspace_words: F::workspace_words(program),
         }
     }
@@ -418,11 +417,15 @@ fn acts<A: bytemuck::Pod>(words: &mut [f32]) -> &mut [A] {
     bytemuck::cast_slice_mut(words)
 }
 
+/// f32 words that hold `n` elements of `T`.
+pub(crate) fn words<T>(n: usize) -> usize {
+    (n * core::mem::size_of::<T>()).div_ceil(4)
+}
+
 /// Splits `n` elements of `T` off the front of `words`, which it views as `T`; the rest
 /// stays words. Formats lay out their workspace with it.
 pub(crate) fn carve<'s, T: bytemuck::Pod>(words: &mut &'s mut [f32], n: usize) -> &'s mut [T] {
-    let taken = (n * core::mem::size_of::<T>()).div_ceil(4);
-    let (head, tail) = core::mem::take(words).split_at_mut(taken);
+    let (head, tail) = core::mem::take(words).split_at_mut(self::words::<T>(n));
     *words = tail;
     &mut bytemuck::cast_slice_mut(head)[..n]
 }

@@ -84,24 +84,12 @@ pub struct Workspace<'s> {
     cols: &'s mut [f32],
 }
 
-struct Sizes {
-    embedding: usize,
-    hidden: usize,
-    cond: usize,
-    film: usize,
-    cols: usize,
-}
-
-fn sizes(program: &Program) -> Sizes {
+/// The workspace regions in order, in f32 words: embedding, hidden, cond, film, columns.
+fn regions(program: &Program) -> [usize; 5] {
     let cfg = program.config();
     let dsed = cfg.diffusion_step_embed_dim as usize;
-    Sizes {
-        embedding: cfg.window as usize * dsed,
-        hidden: 4 * dsed,
-        cond: cfg.cond_dim() as usize,
-        film: 2 * program.widest_block(),
-        cols: program.max_conv_scratch(|s, len, t| crate::backend::conv_scratch(s, len, t).f32_words),
-    }
+    let columns = program.max_conv_scratch(|s, len, t| crate::backend::conv_scratch(s, len, t).f32_words);
+    [cfg.window as usize * dsed, 4 * dsed, cfg.cond_dim() as usize, 2 * program.widest_block(), columns]
 }
 
 /// Takes a convolution's weight and bias for geometry `s`.
@@ -111,11 +99,9 @@ fn conv_weights<'a>(
     s: &Conv1dShape,
     transposed: bool,
 ) -> Result<Conv<'a>, Error> {
-    let (cin, cout, k) = (s.cin as u32, s.cout as u32, s.kernel as u32);
-    let w_shape = if transposed { Shape::d3(cin, cout, k) } else { Shape::d3(cout, cin, k) };
     Ok(Conv {
-        weight: src.take::<f32>(path(Param::Weight), w_shape)?,
-        bias: src.take::<f32>(path(Param::Bias), Shape::d1(cout))?,
+        weight: src.take::<f32>(path(Param::Weight), Shape::conv_weight(s, transposed))?,
+        bias: src.take::<f32>(path(Param::Bias), Shape::d1(s.cout as u32))?,
     })
 }
 
@@ -269,19 +255,12 @@ impl Format for Float {
     }
 
     fn workspace_words(program: &Program) -> usize {
-        let s = sizes(program);
-        s.embedding + s.hidden + s.cond + s.film + s.cols
+        regions(program).iter().sum()
     }
 
     fn workspace<'s>(program: &Program, mut words: &'s mut [f32]) -> Workspace<'s> {
-        let s = sizes(program);
-        Workspace {
-            embedding: carve(&mut words, s.embedding),
-            hidden: carve(&mut words, s.hidden),
-            cond: carve(&mut words, s.cond),
-            film: carve(&mut words, s.film),
-            cols: carve(&mut words, s.cols),
-        }
+        let [embedding, hidden, cond, film, cols] = regions(program).map(|n| carve(&mut words, n));
+        Workspace { embedding, hidden, cond, film, cols }
     }
 
     /// `Mish(g)` with `g = [time_encoder(timestep); global_cond]`: every FiLM Linear starts

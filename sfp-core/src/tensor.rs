@@ -43,6 +43,19 @@ impl Shape {
     }
 }
 
+impl Shape {
+    /// The weight shape of a convolution: `[cout, cin, k]`, or PyTorch's `[cin, cout, k]` for a
+    /// transposed one.
+    pub fn conv_weight(s: &crate::ops::Conv1dShape, transposed: bool) -> Self {
+        let (cin, cout, k) = (s.cin as u32, s.cout as u32, s.kernel as u32);
+        if transposed {
+            Self::d3(cin, cout, k)
+        } else {
+            Self::d3(cout, cin, k)
+        }
+    }
+}
+
 impl fmt::Display for Shape {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str("[")?;

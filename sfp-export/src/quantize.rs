@@ -212,7 +212,7 @@ impl Quantizer<'_> {
         let (q, s_w) = quantize_weights(w, cout, |i| i / (cin * k));
         let dequant: Vec<f32> = s_w.iter().map(|s| s_in * s).collect();
         let bias = self.f32_tensor(path(Param::Bias))?.to_vec();
-        self.put(path(Param::Weight), Shape::d3(cout as u32, cin as u32, k as u32), &q);
+        self.put(path(Param::Weight), Shape::conv_weight(conv, false), &q);
         self.put(path(Param::Dequant), Shape::d1(cout as u32), &dequant);
         self.put(path(Param::Bias), Shape::d1(cout as u32), &bias);
         Ok(())
@@ -248,12 +248,7 @@ impl Quantizer<'_> {
             })?;
             requant.extend([m, s]);
         }
-        let w_shape = if transposed {
-            Shape::d3(cin as u32, cout as u32, k as u32)
-        } else {
-            Shape::d3(cout as u32, cin as u32, k as u32)
-        };
-        self.put(path(Param::Weight), w_shape, &q);
+        self.put(path(Param::Weight), Shape::conv_weight(&conv, transposed), &q);
         self.put(path(Param::Bias), Shape::d1(cout as u32), &bias);
         self.put(path(Param::Requant), Shape::d2(cout as u32, 2), &requant);
         Ok(())

@@ -7,7 +7,7 @@ use core::marker::PhantomData;
 use super::kernels::{acc_to_f32, MishTable};
 use super::{quantize, requantize, Activation, MAX_MULTIPLIER, MAX_SHIFT};
 use crate::backend::{conv_scratch, Kernels};
-use crate::exec::{carve, channels_to_rows, BindContext, Bound, Format, Observer, Time};
+use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
 use crate::float::{norm_weights, resample_path, Norm};
 use crate::ops::{self, Conv1dShape};
 use crate::program::{Layer, Program, Site};
@@ -85,24 +85,14 @@ pub struct Workspace<'s, A> {
     gathered: &'s mut [i8],
 }
 
-struct Sizes {
-    activation: usize,
-    cond: usize,
-    film: usize,
-    columns: usize,
-    gathered: usize,
-}
-
-fn sizes(program: &Program) -> Sizes {
+/// The workspace regions in order, in elements: the two f32 epilogue buffers, `cond` (f32),
+/// `cond_q` (i16), `film` (f32), the kernels' columns (`A`), gathered weights (i8).
+fn regions(program: &Program) -> [usize; 7] {
     let scratch =
         |f: fn(crate::backend::ConvScratch) -> usize| program.max_conv_scratch(|s, len, t| f(conv_scratch(s, len, t)));
-    Sizes {
-        activation: program.max_activation(),
-        cond: program.config().cond_dim() as usize,
-        film: 2 * program.widest_block(),
-        columns: scratch(|c| c.act_elements),
-        gathered: scratch(|c| c.gathered_bytes),
-    }
+    let (activation, cond) = (program.max_activation(), program.config().cond_dim() as usize);
+    let film = 2 * program.widest_block();
+    [activation, activation, cond, cond, film, scratch(|c| c.act_elements), scratch(|c| c.gathered_bytes)]
 }
 
 fn check_finite(path: TensorPath, values: &[f32]) -> Result<(), Error> {
@@ -127,9 +117,9 @@ fn take_conv_f<'a>(
     path: impl Fn(Param) -> TensorPath,
     s: &Conv1dShape,
 ) -> Result<QConvF<'a>, Error> {
-    let (cin, cout, k) = (s.cin as u32, s.cout as u32, s.kernel as u32);
+    let cout = s.cout as u32;
     let conv = QConvF {
-        weight: src.take::<i8>(path(Param::Weight), Shape::d3(cout, cin, k))?,
+        weight: src.take::<i8>(path(Param::Weight), Shape::conv_weight(s, false))?,
         dequant: src.take::<f32>(path(Param::Dequant), Shape::d1(cout))?,
         bias: src.take::<f32>(path(Param::Bias), Shape::d1(cout))?,
     };
@@ -143,10 +133,9 @@ fn take_conv_q<'a>(
     s: &Conv1dShape,
     transposed: bool,
 ) -> Result<QConvQ<'a>, Error> {
-    let (cin, cout, k) = (s.cin as u32, s.cout as u32, s.kernel as u32);
-    let w_shape = if transposed { Shape::d3(cin, cout, k) } else { Shape::d3(cout, cin, k) };
+    let cout = s.cout as u32;
     let conv = QConvQ {
-        weight: src.take::<i8>(path(Param::Weight), w_shape)?,
+        weight: src.take::<i8>(path(Param::Weight), Shape::conv_weight(s, transposed))?,
         bias: src.take::<i32>(path(Param::Bias), Shape::d1(cout))?,
         requant: src.take::<i32>(path(Param::Requant), Shape::d2(cout, 2))?,
     };
@@ -266,27 +255,21 @@ impl<A: Activation> Format for Quant<A> {
     }
 
     fn workspace_words(program: &Program) -> usize {
-        let s = sizes(program);
-        let words = |bytes: usize| bytes.div_ceil(4);
-        2 * s.activation
-            + s.cond
-            + words(2 * s.cond)
-            + s.film
-            + words(s.columns * core::mem::size_of::<A>())
-            + words(s.gathered)
+        let [e1, e2, cond, cond_q, film, cols, gathered] = regions(program);
+        words::<f32>(e1 + e2 + cond + film) + words::<i16>(cond_q) + words::<A>(cols) + words::<i8>(gathered)
     }
 
     fn workspace<'s>(program: &Program, mut words: &'s mut [f32]) -> Workspace<'s, A> {
-        let s = sizes(program);
+        let [e1, e2, cond, cond_q, film, cols, gathered] = regions(program);
         Workspace {
-            e1: carve(&mut words, s.activation),
-            e2: carve(&mut words, s.activation),
-            cond: carve(&mut words, s.cond),
-            cond_q: carve(&mut words, s.cond),
+            e1: carve(&mut words, e1),
+            e2: carve(&mut words, e2),
+            cond: carve(&mut words, cond),
+            cond_q: carve(&mut words, cond_q),
             cond_scale: 1.0,
-            film: carve(&mut words, s.film),
-            cols: carve(&mut words, s.columns),
-            gathered: carve(&mut words, s.gathered),
+            film: carve(&mut words, film),
+            cols: carve(&mut words, cols),
+            gathered: carve(&mut words, gathered),
         }
     }
 
