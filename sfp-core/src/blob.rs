@@ -109,7 +109,7 @@ pub struct BlobHeader {
 }
 
 impl BlobHeader {
-    /// The decoded sampler.
+    /// The decoded sampler; fields that belong to another sampler must be zero.
     pub fn sampler(&self) -> Result<crate::SamplerKind, Error> {
         crate::SamplerKind::from_code(self.sampler, self.execute, self.euler_steps)
     }
@@ -145,8 +145,13 @@ fn read_u32(bytes: &[u8], at: usize) -> u32 {
 }
 
 impl<'a> Blob<'a> {
-    /// Validates magic, version, length, checksum and header; `bytes` may be longer than
-    /// the blob (a flash partition), never shorter. Nothing is copied.
+    /// Validates magic, version, reserved field, lengths, checksum, header and tensor table;
+    /// `bytes` may be longer than the blob (a flash partition), never shorter. Nothing is
+    /// copied.
+    ///
+    /// The table must be exactly what the writer lays out: `tensor_count` entries filling the
+    /// stated header length to the byte, each tensor inside the data section, 16-byte
+    /// aligned, after the one before it (so no two overlap or alias).
     pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
         let available = bytes.len() as u32;
         if bytes.len() < PREFIX_LEN + 4 {
@@ -159,6 +164,10 @@ impl<'a> Blob<'a> {
         let version = u16::from_le_bytes([bytes[4], bytes[5]]);
         if version != FORMAT_VERSION {
             return Err(Error::UnsupportedVersion { found: version, supported: FORMAT_VERSION });
+        }
+        let reserved = u16::from_le_bytes([bytes[6], bytes[7]]);
+        if reserved != 0 {
+            return Err(Error::ReservedField { found: reserved });
         }
         let total = read_u32(bytes, 8);
         if (total as usize) < PREFIX_LEN + 4 {
@@ -184,8 +193,33 @@ impl<'a> Blob<'a> {
         if bytes.as_ptr() as usize % 4 != 0 {
             return Err(Error::Misaligned);
         }
-        let data_start = header_end.next_multiple_of(DATA_ALIGN);
-        Ok(Self { bytes, header, entries, data_start })
+        let data_start = header_end.checked_next_multiple_of(DATA_ALIGN).filter(|&d| d <= body_end);
+        let blob = Self { bytes, header, entries, data_start: data_start.ok_or(Error::MalformedHeader)? };
+        blob.check_table()?;
+        Ok(blob)
+    }
+
+    /// Walks the tensor table once: every entry decodes, lies in the data section in order
+    /// without overlap, and the entries end exactly where the stated header ends.
+    fn check_table(&self) -> Result<(), Error> {
+        let data_len = self.bytes.len() - 4 - self.data_start;
+        let mut rest = self.entries;
+        let mut end = 0usize;
+        for index in 0..self.header.tensor_count {
+            let (entry, tail) = postcard::take_from_bytes::<TensorEntry>(rest).map_err(|_| Error::MalformedHeader)?;
+            rest = tail;
+            let start = entry.offset as usize;
+            let stop = start.checked_add(entry.byte_len as usize).ok_or(Error::TensorLayout { index })?;
+            if start % DATA_ALIGN != 0 || start < end || stop > data_len {
+                return Err(Error::TensorLayout { index });
+            }
+            end = stop;
+        }
+        if !rest.is_empty() {
+            let stated = read_u32(self.bytes, 12);
+            return Err(Error::HeaderLength { stated, decoded: stated - rest.len() as u32 });
+        }
+        Ok(())
     }
 
     /// The decoded header.
@@ -208,7 +242,7 @@ impl<'a> Blob<'a> {
         self.bytes.is_empty()
     }
 
-    /// The tensors, in the order the architecture takes them.
+    /// The tensors, in the order the program takes them.
     pub fn tensors(&self) -> BlobTensors<'a> {
         BlobTensors { blob: *self, rest: self.entries, remaining: self.header.tensor_count }
     }
@@ -248,7 +282,8 @@ impl<'a> BlobTensors<'a> {
 
     /// Bytes of a checked entry.
     fn bytes_of(&self, path: TensorPath, entry: &TensorEntry) -> Result<&'a [u8], Error> {
-        let start = self.blob.data_start + entry.offset as usize;
+        // Checked arithmetic: on a 32-bit part a hostile offset must not wrap around.
+        let start = self.blob.data_start.checked_add(entry.offset as usize).ok_or(Error::TensorBounds { path })?;
         let end = start.checked_add(entry.byte_len as usize).ok_or(Error::TensorBounds { path })?;
         let data_end = self.blob.bytes.len() - 4;
         if end > data_end || start % DATA_ALIGN != 0 {

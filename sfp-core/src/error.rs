@@ -185,6 +185,60 @@ pub enum Error {
         /// The sampler code in the header.
         code: u8,
     },
+    /// The blob prefix's reserved field is not zero (a newer or corrupted writer).
+    ReservedField {
+        /// The value found.
+        found: u16,
+    },
+    /// The header length field disagrees with the header and tensor table it frames.
+    HeaderLength {
+        /// Bytes the prefix states.
+        stated: u32,
+        /// Bytes the header and `tensor_count` entries take.
+        decoded: u32,
+    },
+    /// A tensor-table entry is misaligned, outside the data section, or overlaps the entry
+    /// before it.
+    TensorLayout {
+        /// Position of the entry in the table.
+        index: u32,
+    },
+    /// A header field that belongs to another sampler is set.
+    UnusedSamplerField {
+        /// The field.
+        field: &'static str,
+    },
+    /// A stored f32 value is NaN or infinite.
+    NonFiniteTensor {
+        /// The tensor.
+        path: TensorPath,
+        /// Index of the first bad value.
+        index: u32,
+    },
+    /// A stored value makes the policy degenerate (e.g. a zero action scale, whose inverse the
+    /// runtime would take).
+    DegenerateTensor {
+        /// The tensor.
+        path: TensorPath,
+        /// Index of the first bad value.
+        index: u32,
+    },
+    /// A normalised observation value is non-finite or beyond
+    /// [`crate::normalizer::OBSERVATION_LIMIT`]; the step was not taken.
+    ObservationOutOfRange {
+        /// Index of the offending value within the observation.
+        index: u32,
+    },
+    /// A noise value is NaN, infinite or beyond [`crate::noise::NOISE_LIMIT`]; the step was
+    /// not taken.
+    NoiseOutOfRange {
+        /// Index of the offending value within the values drawn for the step.
+        index: u32,
+    },
+    /// The network produced a non-finite velocity or action (a last line of defence: it does
+    /// not happen for blobs `sfp-export` writes). The step is refused and the policy restarts
+    /// its window: the next step warms up again.
+    NonFiniteOutput,
 }
 
 impl From<ConfigError> for Error {
@@ -264,6 +318,32 @@ impl fmt::Display for Error {
                 "a quantised blob evaluates only its sampler's time vectors (tau^0 … tau^(W-1) for the shifted sampler); this one is not among them",
             ),
             Error::UnsupportedSampler { code } => write!(f, "blob sampler code {code} is not supported"),
+            Error::ReservedField { found } => write!(f, "blob reserved field is {found:#06x}, must be 0"),
+            Error::HeaderLength { stated, decoded } => {
+                write!(f, "blob header length is {stated} bytes but the header and tensor table take {decoded}")
+            }
+            Error::TensorLayout { index } => write!(
+                f,
+                "tensor table entry {index} is misaligned, outside the data section or overlaps the one before"
+            ),
+            Error::UnusedSamplerField { field } => {
+                write!(f, "blob header field {field} does not apply to its sampler and must be 0")
+            }
+            Error::NonFiniteTensor { path, index } => write!(f, "tensor {path} value {index} is NaN or infinite"),
+            Error::DegenerateTensor { path, index } => {
+                write!(f, "tensor {path} value {index} makes the policy degenerate (e.g. a zero scale)")
+            }
+            Error::ObservationOutOfRange { index } => write!(
+                f,
+                "observation value {index} normalises outside ±{}; step rejected",
+                crate::normalizer::OBSERVATION_LIMIT
+            ),
+            Error::NoiseOutOfRange { index } => {
+                write!(f, "noise value {index} is NaN, infinite or beyond ±{}; step rejected", crate::noise::NOISE_LIMIT)
+            }
+            Error::NonFiniteOutput => {
+                f.write_str("the network produced a non-finite velocity or action; the policy restarts its window")
+            }
         }
     }
 }

@@ -38,7 +38,7 @@ pub mod exec;
 pub mod float;
 pub mod model;
 pub mod noise;
-mod normalizer;
+pub mod normalizer;
 pub mod ops;
 pub mod program;
 pub mod quant;

@@ -14,7 +14,7 @@ use crate::program::{Op, Program};
 use crate::quant::Quant;
 use crate::sampler::ArenaPlan;
 use crate::schedule::tau;
-use crate::tensor::TensorSource;
+use crate::tensor::{FiniteSource, TensorSource};
 use crate::window::RingView;
 use crate::{Error, ModelConfig, SamplerKind};
 
@@ -66,13 +66,15 @@ impl<'a> Model<'a> {
         Self::build_with(config, Precision::F32, SamplerKind::Shifted, source)
     }
 
-    /// Builds a model of `precision` driven by `sampler` from any tensor source.
+    /// Builds a model of `precision` driven by `sampler` from any tensor source. Every f32
+    /// value is checked to be finite on the way in ([`FiniteSource`]).
     pub fn build_with(
         config: &ModelConfig,
         precision: Precision,
         sampler: SamplerKind,
         source: &mut impl TensorSource<'a>,
     ) -> Result<Self, Error> {
+        let source = &mut FiniteSource(source);
         let program = Program::new(config)?;
         sampler.validate(config.window)?;
         let normalizer = Normalizer::build(config, source)?;

@@ -3,6 +3,18 @@
 
 use crate::Error;
 
+/// Largest magnitude a noise value may have; a step that draws anything beyond it (or NaN or
+/// infinity) is refused ([`Error::NoiseOutOfRange`]). A standard normal exceeds 64 with
+/// probability below 1e-890; [`GaussianNoise`] never exceeds 5.8.
+pub const NOISE_LIMIT: f32 = 64.0;
+
+/// SplitMix32's finaliser: a bijection of `u32` (xor-shifts and odd multipliers invert).
+fn mix32(mut z: u32) -> u32 {
+    z = (z ^ (z >> 16)).wrapping_mul(0x21f0_aaad);
+    z = (z ^ (z >> 15)).wrapping_mul(0x735a_2d97);
+    z ^ (z >> 15)
+}
+
 /// Fills buffers with standard-normal samples.
 pub trait NoiseSource {
     /// Fills `out` with the next `out.len()` samples of the stream. On error nothing is
@@ -18,21 +30,26 @@ pub struct GaussianNoise {
     spare: Option<f32>,
 }
 
+/// SplitMix32's increment (the golden ratio).
+const GOLDEN: u32 = 0x9e37_79b9;
+
 impl GaussianNoise {
     /// A generator seeded through SplitMix32, so nearby seeds give unrelated streams.
+    ///
+    /// All 64 bits of the seed count, and distinct seeds give distinct states: the low half
+    /// fills the state through SplitMix32 (`state[0]` alone is a bijection of it), and the
+    /// high half is mixed into `state[2]` through a bijection that maps 0 to 0, so seeds below
+    /// 2^32 keep the streams they had when only the low half was used (the bundled results'
+    /// seeds among them). No seed gives the all-zero state xoshiro cannot leave (tested).
     pub fn new(seed: u64) -> Self {
-        let mut x = (seed as u32) ^ ((seed >> 32) as u32).rotate_left(16);
+        let (low, high) = (seed as u32, (seed >> 32) as u32);
+        let mut x = low;
         let mut state = [0u32; 4];
         for s in &mut state {
-            x = x.wrapping_add(0x9e37_79b9);
-            let mut z = x;
-            z = (z ^ (z >> 16)).wrapping_mul(0x21f0_aaad);
-            z = (z ^ (z >> 15)).wrapping_mul(0x735a_2d97);
-            *s = z ^ (z >> 15);
+            x = x.wrapping_add(GOLDEN);
+            *s = mix32(x);
         }
-        if state == [0; 4] {
-            state[0] = 1;
-        }
+        state[2] ^= mix32(high) ^ mix32(0);
         Self { state, spare: None }
     }
 
@@ -120,6 +137,34 @@ mod tests {
         assert!(mean.abs() < 0.03, "mean {mean}");
         assert!((var - 1.0).abs() < 0.05, "var {var}");
         assert_ne!(GaussianNoise::new(8).next_gaussian(), GaussianNoise::new(7).next_gaussian());
+    }
+
+    #[test]
+    fn seeds_use_all_64_bits() {
+        let first = |seed: u64| GaussianNoise::new(seed).state;
+        // Pairs the old 32-bit fold made equal.
+        assert_ne!(first(1 << 32), first(1 << 16));
+        assert_ne!(first(u64::MAX), first(0));
+        assert_ne!(first(7 | 1 << 40), first(7));
+        // Seeds below 2^32 keep the streams of the 32-bit seeding (the bundled results').
+        for seed in [0u64, 1, 1000, 1049, 0xffff_ffff] {
+            let mut x = seed as u32;
+            let old: [u32; 4] = core::array::from_fn(|_| {
+                x = x.wrapping_add(GOLDEN);
+                mix32(x)
+            });
+            assert_eq!(first(seed), old, "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn no_seed_gives_the_all_zero_state() {
+        // state[0] = mix32(low + GOLDEN) is zero only for low = -GOLDEN (mix32 is a bijection
+        // with mix32(0) = 0); that low's state[1] = mix32(GOLDEN) is not zero, and state[1]
+        // does not depend on the high half.
+        let low = GOLDEN.wrapping_neg();
+        assert_eq!(mix32(low.wrapping_add(GOLDEN)), 0);
+        assert_ne!(GaussianNoise::new(low as u64).state[1], 0);
     }
 
     #[test]

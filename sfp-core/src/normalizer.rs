@@ -3,6 +3,14 @@
 use crate::tensor::{NormParam, Shape, TensorPath, TensorSource};
 use crate::{Error, ModelConfig};
 
+/// Largest magnitude a normalised observation value may have; beyond it a step is refused
+/// ([`Error::ObservationOutOfRange`]). Training data normalises to `[-1, 1]`: ±10 000 is four
+/// orders of magnitude past anything the policy has seen, i.e. a faulty sensor, and keeps every
+/// sum the FiLM Linears form far from f32 overflow. Values in between pass unchanged (not
+/// clamped): closed-loop observations slightly outside the training range are normal, and a
+/// clamped observation would be one the sensor never reported. See `docs/reliability.md`.
+pub const OBSERVATION_LIMIT: f32 = 1.0e4;
+
 /// Per-dimension affine maps for observations and actions.
 #[derive(Clone, Copy, Debug)]
 pub struct Normalizer<'a> {
@@ -17,12 +25,28 @@ impl<'a> Normalizer<'a> {
     pub fn build(config: &ModelConfig, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
         let obs = Shape::d1(config.obs_dim);
         let action = Shape::d1(config.action_dim);
-        Ok(Self {
+        let normalizer = Self {
             obs_scale: source.take::<f32>(TensorPath::Normalizer(NormParam::ObsScale), obs)?,
             obs_offset: source.take::<f32>(TensorPath::Normalizer(NormParam::ObsOffset), obs)?,
             action_scale: source.take::<f32>(TensorPath::Normalizer(NormParam::ActionScale), action)?,
             action_offset: source.take::<f32>(TensorPath::Normalizer(NormParam::ActionOffset), action)?,
-        })
+        };
+        // Unnormalising divides by the action scale.
+        if let Some(index) = normalizer.action_scale.iter().position(|&s| s == 0.0) {
+            let path = TensorPath::Normalizer(NormParam::ActionScale);
+            return Err(Error::DegenerateTensor { path, index: index as u32 });
+        }
+        Ok(normalizer)
+    }
+
+    /// Checks that `raw` normalises to finite values within [`OBSERVATION_LIMIT`], without
+    /// writing anything (so a refused observation leaves every buffer as it was).
+    pub fn check_obs(&self, raw: &[f32]) -> Result<(), Error> {
+        let mut values = raw.iter().zip(self.obs_scale).zip(self.obs_offset).map(|((&x, &s), &b)| x * s + b);
+        match values.position(|v: f32| v.is_nan() || v.abs() > OBSERVATION_LIMIT) {
+            Some(index) => Err(Error::ObservationOutOfRange { index: index as u32 }),
+            None => Ok(()),
+        }
     }
 
     /// Raw observation → network space.

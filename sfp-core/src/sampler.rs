@@ -4,7 +4,7 @@
 use crate::error::Buffer;
 use crate::exec::{NoObserver, Observer};
 use crate::model::Model;
-use crate::noise::NoiseSource;
+use crate::noise::{NoiseSource, NOISE_LIMIT};
 use crate::schedule::tau_vector;
 use crate::window::Ring;
 use crate::{Error, ModelConfig};
@@ -71,9 +71,12 @@ impl SamplerKind {
         }
     }
 
-    /// Decodes a blob header's sampler fields.
+    /// Decodes a blob header's sampler fields; the chunked sampler's fields must be zero for
+    /// the shifted sampler (a field that does not apply is an error, not ignored).
     pub fn from_code(code: u8, execute: u32, euler_steps: u32) -> Result<Self, Error> {
         match code {
+            0 if execute != 0 => Err(Error::UnusedSamplerField { field: "execute" }),
+            0 if euler_steps != 0 => Err(Error::UnusedSamplerField { field: "euler_steps" }),
             0 => Ok(SamplerKind::Shifted),
             1 => Ok(SamplerKind::Chunked { execute, euler_steps }),
             _ => Err(Error::UnsupportedSampler { code }),
@@ -131,8 +134,14 @@ impl ArenaPlan {
 /// # Ok(()) }
 /// ```
 ///
-/// Non-finite observations are rejected with [`Error::NonFiniteObservation`] before any state
-/// changes, so the caller can hold its last action and retry with the next observation.
+/// Bad inputs are refused before any state changes, so the caller can hold its last action and
+/// retry with the next observation: a non-finite observation ([`Error::NonFiniteObservation`]),
+/// one that normalises beyond ±[`OBSERVATION_LIMIT`](crate::normalizer::OBSERVATION_LIMIT)
+/// ([`Error::ObservationOutOfRange`]), a
+/// noise value that is non-finite or beyond ±[`NOISE_LIMIT`] ([`Error::NoiseOutOfRange`]).
+/// Every step that returns `Ok` wrote a finite action; should the network ever produce a
+/// non-finite value, the step returns [`Error::NonFiniteOutput`] and the next one warms up
+/// again (`docs/reliability.md`).
 ///
 /// Lifetimes: `'m` borrows the model, `'a` is the blob the model borrows, `'w` the arena.
 pub struct Policy<'m, 'a, 'w> {
@@ -238,13 +247,24 @@ impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
             return Err(Error::NonFiniteObservation { index: index as u32 });
         }
         let normalizer = *self.model.normalizer();
+        normalizer.check_obs(observation)?;
         let row = match self.model.sampler() {
-            SamplerKind::Shifted => self.shifted_step(observation, noise, observer)?,
+            SamplerKind::Shifted => self.shifted_step(observation, noise, observer),
             SamplerKind::Chunked { execute, euler_steps } => {
-                self.chunked_step(observation, noise, observer, execute, euler_steps)?
+                self.chunked_step(observation, noise, observer, execute, euler_steps)
             }
         };
+        let row = row.inspect_err(|e| {
+            if *e == Error::NonFiniteOutput {
+                // The window holds a non-finite value: start it afresh at the next step.
+                self.steps = 0;
+            }
+        })?;
         normalizer.unnormalize_action(self.window.view().row(row), action);
+        if !all_finite(action) {
+            self.steps = 0;
+            return Err(Error::NonFiniteOutput);
+        }
         self.steps = self.steps.saturating_add(1);
         Ok(())
     }
@@ -261,6 +281,7 @@ impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
         let dt = 1.0 / cfg.window as f32;
         if self.steps == 0 {
             noise.fill(self.window.storage_mut())?;
+            check_noise(self.window.values())?;
             self.record_observation(observation, true);
             self.history.copy_ordered(self.global_cond);
             for i in 0..cfg.window {
@@ -275,9 +296,10 @@ impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
                 }
             }
         } else {
-            // Draw the new noise row before touching any state, so a failing source leaves
-            // the policy as it was.
+            // Draw and check the new noise row before touching any state, so a failing source
+            // or a bad row leaves the policy as it was.
             noise.fill(&mut self.velocity[..d])?;
+            check_noise(&self.velocity[..d])?;
             self.record_observation(observation, false);
             self.history.copy_ordered(self.global_cond);
             // The shift: position 0 (just executed) drops out, fresh noise enters at W-1.
@@ -292,6 +314,7 @@ impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
                 }
             }
         }
+        self.check_window()?;
         Ok(0)
     }
 
@@ -312,6 +335,7 @@ impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
             return Ok(self.chunk_position as usize - 1);
         }
         noise.fill(self.window.storage_mut())?;
+        check_noise(self.window.values())?;
         self.record_observation(observation, self.steps == 0);
         self.history.copy_ordered(self.global_cond);
         let sampler = self.model.sampler();
@@ -323,8 +347,18 @@ impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
                 *a += v * dt;
             }
         }
+        self.check_window()?;
         self.chunk_position = 1;
         Ok(0)
+    }
+
+    /// The last line of defence: every value the window holds is finite.
+    fn check_window(&self) -> Result<(), Error> {
+        if all_finite(self.window.values()) {
+            Ok(())
+        } else {
+            Err(Error::NonFiniteOutput)
+        }
     }
 
     /// Normalises `observation` into the history as its newest row. Before the episode has
@@ -344,6 +378,23 @@ impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
 
     fn evaluate(&mut self, time_index: u32, observer: &mut impl Observer) -> Result<(), Error> {
         let (window, t, gc) = (self.window.view(), &*self.timestep, &*self.global_cond);
-        self.model.evaluate_observed(window, t, Some(time_index), gc, self.scratch, self.velocity, observer)
+        self.model.evaluate_observed(window, t, Some(time_index), gc, self.scratch, self.velocity, observer)?;
+        if all_finite(self.velocity) {
+            Ok(())
+        } else {
+            Err(Error::NonFiniteOutput)
+        }
+    }
+}
+
+fn all_finite(values: &[f32]) -> bool {
+    values.iter().all(|v| v.is_finite())
+}
+
+/// Every noise value the step drew is finite and within ±[`NOISE_LIMIT`].
+fn check_noise(values: &[f32]) -> Result<(), Error> {
+    match values.iter().position(|v| v.is_nan() || v.abs() > NOISE_LIMIT) {
+        Some(index) => Err(Error::NoiseOutOfRange { index: index as u32 }),
+        None => Ok(()),
     }
 }

@@ -268,9 +268,33 @@ impl Element for i32 {
     const DTYPE: crate::blob::DType = crate::blob::DType::I32;
 }
 
-/// Supplies the weights of a network in architecture order; implemented by the blob reader
+/// Supplies the weights of a network in program order; implemented by the blob reader
 /// (borrowing from flash) and by the exporter (borrowing from a checkpoint).
 pub trait TensorSource<'a> {
     /// Returns the tensor at `path`, which must have `shape` and element type `T`.
     fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error>;
+}
+
+impl<'a, S: TensorSource<'a> + ?Sized> TensorSource<'a> for &mut S {
+    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error> {
+        (**self).take(path, shape)
+    }
+}
+
+/// Passes tensors through from `S`, refusing any f32 tensor that holds a NaN or an infinity
+/// ([`crate::Error::NonFiniteTensor`], naming it). Every model is built through it, so no
+/// stored weight, bias, scale, table or normaliser value can be non-finite.
+pub struct FiniteSource<S>(pub S);
+
+impl<'a, S: TensorSource<'a>> TensorSource<'a> for FiniteSource<S> {
+    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error> {
+        let values = self.0.take::<T>(path, shape)?;
+        if T::DTYPE == crate::blob::DType::F32 {
+            let floats: &[f32] = bytemuck::cast_slice(values);
+            if let Some(index) = floats.iter().position(|v| !v.is_finite()) {
+                return Err(crate::Error::NonFiniteTensor { path, index: index as u32 });
+            }
+        }
+        Ok(values)
+    }
 }

@@ -35,9 +35,10 @@ pub fn values(n: usize) -> impl Strategy<Value = Vec<f32>> {
     prop::collection::vec(-1.0f32..1.0, n)
 }
 
-/// `n` int8 weights in `[-127, 127]`, the extremes drawn often.
+/// `n` int8 weights over the whole `i8` range (the exporter writes ±127; a blob may hold −128),
+/// the extremes drawn often.
 pub fn weights(n: usize) -> impl Strategy<Value = Vec<i8>> {
-    prop::collection::vec(prop_oneof![Just(127i8), Just(-127i8), -127i8..=127], n)
+    prop::collection::vec(prop_oneof![Just(127i8), Just(-128i8), any::<i8>()], n)
 }
 
 /// `n` activations over the whole symmetric range, the extremes drawn often (where an `i32`

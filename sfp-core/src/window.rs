@@ -94,7 +94,13 @@ impl<'s> Ring<'s> {
         }
     }
 
-    /// The raw storage in logical order from row 0, for filling before the first use.
+    /// Every value the ring holds, in storage order (whatever the head).
+    pub fn values(&self) -> &[f32] {
+        self.rows
+    }
+
+    /// The raw storage in logical order from row 0, for filling before the first use (it
+    /// resets the head).
     pub fn storage_mut(&mut self) -> &mut [f32] {
         self.head = 0;
         self.rows

@@ -80,6 +80,11 @@ impl<T: Transport> Client<T> {
     /// Starts an episode; returns what the device says about its model.
     pub fn reset(&mut self, seed: u64) -> Result<BlobInfo> {
         match self.request(&Request::Reset { seed })? {
+            Response::Ready(info) if info.protocol_version != sfp_link::protocol::PROTOCOL_VERSION => bail!(
+                "the device speaks link protocol {}, this host {}: rebuild and reflash the firmware",
+                info.protocol_version,
+                sfp_link::protocol::PROTOCOL_VERSION
+            ),
             Response::Ready(info) => Ok(info),
             other => bail!("reset: {}", unexpected(other)),
         }

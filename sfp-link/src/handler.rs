@@ -192,6 +192,11 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
                 Ok(Response::Action { k, values, evaluations, instructions })
             }
             Err(sfp_core::Error::NonFiniteObservation { index }) => Err(error(ErrorCode::NonFiniteObservation, index)),
+            Err(sfp_core::Error::ObservationOutOfRange { index }) => {
+                Err(error(ErrorCode::ObservationOutOfRange, index))
+            }
+            Err(sfp_core::Error::NoiseOutOfRange { index }) => Err(error(ErrorCode::NoiseOutOfRange, index)),
+            Err(sfp_core::Error::NonFiniteOutput) => Err(error(ErrorCode::NonFiniteOutput, 0)),
             Err(sfp_core::Error::NoiseExhausted) => Err(error(ErrorCode::NoiseExhausted, needed as u32)),
             Err(e) => Err(error(ErrorCode::Runtime, ModelFault::of(&e) as u32)),
         }

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use sfp_core::{ModelConfig, SamplerKind};
 
 /// Version of this protocol, sent in [`BlobInfo`]; bumped on any change to the wire format.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Most values in one [`Request::Observation`] (`O`; Push-T uses 20).
 pub const MAX_OBS_VALUES: usize = 64;
@@ -201,6 +201,15 @@ pub enum ErrorCode {
     NoiseExhausted,
     /// The runtime refused the step for another reason. `detail`: a [`ModelFault`] code.
     Runtime,
+    /// An observation value normalises beyond the runtime's limit; the step was not taken.
+    /// `detail`: its index. (Protocol version 2.)
+    ObservationOutOfRange,
+    /// A noise value (injected or drawn) is NaN, infinite or out of range; the step was not
+    /// taken. `detail`: its index among the step's noise values. (Protocol version 2.)
+    NoiseOutOfRange,
+    /// The network produced a non-finite value; the step was refused and the next one warms
+    /// up again. (Protocol version 2.)
+    NonFiniteOutput,
 }
 
 /// Why the model partition could not be loaded (the `detail` of [`ErrorCode::NoModel`]).
@@ -248,7 +257,13 @@ impl ModelFault {
             | E::TensorDtype { .. }
             | E::TensorBounds { .. }
             | E::UnexpectedTensors { .. }
-            | E::ArenaMismatch { .. } => ModelFault::Malformed,
+            | E::ArenaMismatch { .. }
+            | E::ReservedField { .. }
+            | E::HeaderLength { .. }
+            | E::TensorLayout { .. }
+            | E::UnusedSamplerField { .. }
+            | E::NonFiniteTensor { .. }
+            | E::DegenerateTensor { .. } => ModelFault::Malformed,
             _ => ModelFault::Other,
         }
     }

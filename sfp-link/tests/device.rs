@@ -261,3 +261,25 @@ fn chunked_sampler_draws_noise_only_at_replans_and_matches_the_library() {
         assert_eq!(values, reference[k * 2..k * 2 + 2].to_vec(), "step {k}");
     }
 }
+
+#[test]
+fn bad_inputs_are_refused_with_their_own_codes_and_the_episode_goes_on() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let mut arena = vec![0.0; ARENA];
+    let mut h = Handler::new(Ok(&loaded), &mut arena, Unmeasured);
+    let observe = |k: u32, values: HVec<f32, MAX_OBS_VALUES>| Request::Observation { k, values };
+    assert!(matches!(h.handle(&Request::Reset { seed: 1 }), Response::Ready(_)));
+    // An injected NaN in the warm-up window: refused with its index, nothing taken.
+    let mut warm = noise_stream(1);
+    warm[5] = f32::NAN;
+    h.handle(&rows(&warm));
+    assert_eq!(err(h.handle(&observe(0, obs(0)))), (ErrorCode::NoiseOutOfRange, 5));
+    // A huge finite observation on the PRNG: refused, and the same k is taken next.
+    assert!(matches!(h.handle(&Request::Reset { seed: 1 }), Response::Ready(_)));
+    let huge: HVec<f32, MAX_OBS_VALUES> = (0..3).map(|_| f32::MAX).collect();
+    assert_eq!(err(h.handle(&observe(0, huge))), (ErrorCode::ObservationOutOfRange, 0));
+    let (k, values, evaluations) = action(h.handle(&observe(0, obs(0))));
+    assert_eq!((k, evaluations), (0, 4));
+    assert!(values.iter().all(|v| v.is_finite()));
+}

@@ -1,7 +1,7 @@
 //! Faster integer kernels, bit-exact to the scalar references in `kernels.rs`.
 //!
 //! Integer sums do not depend on their order, so these only have to avoid overflow to be
-//! exact: they accumulate in `i32` over runs short enough that `127 · A::MAX · run < 2^31`,
+//! exact: they accumulate in `i32` over runs short enough that `128 · A::MAX · run < 2^31`,
 //! then widen to `i64`. The convolution unrolls the input into columns of four output
 //! positions (`cols[t·4 + q]`, `t = i·k + j`), so one int8 weight load feeds four
 //! multiply-accumulates and the inner loop has no bounds logic.
@@ -12,9 +12,10 @@ use crate::ops::Conv1dShape;
 /// Output positions computed together.
 const TILE: usize = 4;
 
-/// Longest run of products that cannot overflow an `i32` accumulator.
+/// Longest run of products that cannot overflow an `i32` accumulator, for any `i8` weight
+/// (−128 included: the exporter writes ±127, but a blob is not trusted to).
 fn safe_run<A: Activation>() -> usize {
-    (i32::MAX as usize) / (127 * A::MAX as usize)
+    (i32::MAX as usize) / (128 * A::MAX as usize)
 }
 
 /// Scratch elements [`conv1d_acc_fast`] needs for `s`.

@@ -1,0 +1,385 @@
+//! The reliability invariant (`docs/reliability.md`): for every blob `Model::from_blob`
+//! accepts, every observation and noise row `Policy::step` accepts gives finite actions, and a
+//! refused input leaves the policy as it was. One test per bad-input class of the issue, and
+//! random corruption of blobs with their CRC recomputed.
+
+use proptest::prelude::*;
+use sfp_core::blob::{BlobHeader, Precision, TensorEntry, DATA_ALIGN, PREFIX_LEN};
+use sfp_core::normalizer::OBSERVATION_LIMIT;
+use sfp_core::tensor::{NormParam, TensorPath};
+use sfp_core::{Error, GaussianNoise, Model, NoiseSource, Policy, StreamNoise};
+use sfp_export::quantize::{quantize_bundle, Calibration};
+use sfp_export::{AlignedBytes, Bundle, ExportError};
+use sfp_tests::fixtures_dir;
+
+fn small_bundle() -> Bundle {
+    Bundle::load(&fixtures_dir().join("small_w8_k5")).unwrap()
+}
+
+fn small_blob() -> Vec<u8> {
+    sfp_export::convert_f32(&small_bundle()).unwrap()
+}
+
+fn small_int8_blob() -> Vec<u8> {
+    let bundle = small_bundle();
+    let (model, _) = bundle.model().unwrap();
+    let calib = Calibration::from_sampler(&model, 2, 8, 1).unwrap();
+    quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap()
+}
+
+fn load(bytes: &[u8]) -> Result<(), Error> {
+    Model::from_blob(AlignedBytes::new(bytes).as_bytes()).map(|_| ())
+}
+
+/// Rewrites a blob's header and tensor table (and its lengths and CRC), keeping its data.
+fn rewrite(blob: &[u8], edit: impl FnOnce(&mut BlobHeader, &mut Vec<TensorEntry>)) -> Vec<u8> {
+    let header_len = u32::from_le_bytes(blob[12..16].try_into().unwrap()) as usize;
+    let (mut header, mut rest) = postcard::take_from_bytes::<BlobHeader>(&blob[PREFIX_LEN..]).unwrap();
+    let mut entries = Vec::new();
+    for _ in 0..header.tensor_count {
+        let (e, r) = postcard::take_from_bytes::<TensorEntry>(rest).unwrap();
+        entries.push(e);
+        rest = r;
+    }
+    let data = &blob[(PREFIX_LEN + header_len).next_multiple_of(DATA_ALIGN)..blob.len() - 4];
+    edit(&mut header, &mut entries);
+    let mut table = postcard::to_allocvec(&header).unwrap();
+    for e in &entries {
+        table.extend(postcard::to_allocvec(e).unwrap());
+    }
+    seal(&table, data)
+}
+
+/// A blob with `table` as its header region and `data` as its data section.
+fn seal(table: &[u8], data: &[u8]) -> Vec<u8> {
+    let data_start = (PREFIX_LEN + table.len()).next_multiple_of(DATA_ALIGN);
+    let total = data_start + data.len() + 4;
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"SFPB");
+    out.extend_from_slice(&sfp_core::blob::FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(table.len() as u32).to_le_bytes());
+    out.extend_from_slice(table);
+    out.resize(data_start, 0);
+    out.extend_from_slice(data);
+    reseal_append(out)
+}
+
+fn reseal_append(mut out: Vec<u8>) -> Vec<u8> {
+    let crc = sfp_core::blob::CRC.checksum(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// Recomputes the CRC of a whole blob in place.
+fn reseal(blob: &mut [u8]) {
+    let n = blob.len();
+    let crc = sfp_core::blob::CRC.checksum(&blob[..n - 4]);
+    blob[n - 4..].copy_from_slice(&crc.to_le_bytes());
+}
+
+/// The data-section byte offset of tensor `index`'s first value.
+fn tensor_bytes(blob: &[u8], index: usize) -> usize {
+    let header_len = u32::from_le_bytes(blob[12..16].try_into().unwrap()) as usize;
+    let (header, mut rest) = postcard::take_from_bytes::<BlobHeader>(&blob[PREFIX_LEN..]).unwrap();
+    assert!(index < header.tensor_count as usize);
+    let mut entry = None;
+    for _ in 0..=index {
+        let (e, r) = postcard::take_from_bytes::<TensorEntry>(rest).unwrap();
+        entry = Some(e);
+        rest = r;
+    }
+    (PREFIX_LEN + header_len).next_multiple_of(DATA_ALIGN) + entry.unwrap().offset as usize
+}
+
+/// Runs `steps` steps of a policy over `blob` on observations around the normaliser's
+/// centre, returning the actions.
+fn actions(blob: &[u8], observations: &[Vec<f32>], seed: u64) -> Vec<Result<Vec<f32>, Error>> {
+    let bytes = AlignedBytes::new(blob);
+    let model = Model::from_blob(bytes.as_bytes()).unwrap();
+    let mut arena = vec![0.0; model.arena_len()];
+    let mut policy = Policy::new(&model, &mut arena).unwrap();
+    let mut noise = GaussianNoise::new(seed);
+    let mut action = vec![0.0; model.config().action_dim as usize];
+    observations.iter().map(|o| policy.step(o, &mut noise, &mut action).map(|()| action.clone())).collect()
+}
+
+fn obs(value: f32) -> Vec<f32> {
+    vec![value; small_bundle().config.obs_dim as usize]
+}
+
+// --- Class 1: a finite but huge observation -------------------------------------------------
+
+#[test]
+fn a_huge_finite_observation_is_refused_and_leaves_the_episode_as_it_was() {
+    let blob = small_blob();
+    for huge in [f32::MAX, -1e30, 1e8] {
+        let with_glitch = actions(&blob, &[obs(0.1), obs(huge), obs(0.2), obs(0.3)], 5);
+        assert!(matches!(with_glitch[1], Err(Error::ObservationOutOfRange { index: 0 })), "{:?}", with_glitch[1]);
+        let without = actions(&blob, &[obs(0.1), obs(0.2), obs(0.3)], 5);
+        // The refused step drew no noise and changed nothing: the episode goes on bit for bit.
+        let ok: Vec<_> = with_glitch.into_iter().filter_map(Result::ok).collect();
+        let expected: Vec<_> = without.into_iter().map(Result::unwrap).collect();
+        assert_eq!(ok, expected, "huge {huge}");
+    }
+    // The first observation (the warm-up) is refused too, and the next one warms up.
+    let first = actions(&blob, &[obs(f32::MAX), obs(0.1)], 5);
+    assert!(first[0].is_err());
+    assert_eq!(first[1].as_ref().unwrap(), actions(&blob, &[obs(0.1)], 5)[0].as_ref().unwrap());
+}
+
+#[test]
+fn observations_up_to_the_limit_pass_unchanged() {
+    // Normalised values beyond the training range but inside the limit are used as they are.
+    let bundle = small_bundle();
+    let (model, _) = bundle.model().unwrap();
+    let n = model.normalizer();
+    let o = bundle.config.obs_dim as usize;
+    let mut raw = vec![0.0; o];
+    n.unnormalize_obs(&vec![0.5 * OBSERVATION_LIMIT; o], &mut raw);
+    let out = actions(&small_blob(), &[raw.clone(), raw], 3);
+    assert!(out.iter().all(|a| a.as_ref().is_ok_and(|a| a.iter().all(|v| v.is_finite()))), "{out:?}");
+}
+
+// --- Class 2: non-finite or degenerate stored values ----------------------------------------
+
+#[test]
+fn a_bundle_with_a_non_finite_value_is_refused_naming_the_tensor() {
+    for (name, value) in
+        [("model.final_conv.1.bias", f32::NAN), ("model.mid_modules.0.blocks.0.block.0.weight", f32::INFINITY)]
+    {
+        let mut bundle = small_bundle();
+        bundle.tensors.get_mut(name).unwrap().values[1] = value;
+        let err = sfp_export::convert_f32(&bundle).unwrap_err();
+        assert!(err.to_string().contains(name), "{err}");
+        assert!(matches!(err, ExportError::Core(Error::NonFiniteTensor { index: 1, .. })), "{err}");
+    }
+}
+
+#[test]
+fn a_zero_action_scale_is_refused() {
+    let mut bundle = small_bundle();
+    bundle.tensors.get_mut("normalizer.params_dict.action.scale").unwrap().values[2] = 0.0;
+    let err = sfp_export::convert_f32(&bundle).unwrap_err();
+    let path = TensorPath::Normalizer(NormParam::ActionScale);
+    assert!(matches!(err, ExportError::Core(Error::DegenerateTensor { path: p, index: 2 }) if p == path), "{err}");
+}
+
+#[test]
+fn a_blob_with_a_non_finite_stored_value_is_refused_in_every_format() {
+    for blob in [small_blob(), small_int8_blob()] {
+        // Tensor 4 is the time encoder's / the quantised io scales; poison the last tensor's
+        // first value too (the output conv's bias or dequant).
+        let bytes = AlignedBytes::new(&blob);
+        let model = Model::from_blob(bytes.as_bytes()).unwrap();
+        let count = sfp_core::blob::Blob::parse(bytes.as_bytes()).unwrap().header().tensor_count as usize;
+        drop(model);
+        for index in [0, 4, count - 1] {
+            let mut bad = blob.clone();
+            let at = tensor_bytes(&bad, index);
+            let is_f32 = {
+                let (_, mut rest) = postcard::take_from_bytes::<BlobHeader>(&bad[PREFIX_LEN..]).unwrap();
+                let mut e = None;
+                for _ in 0..=index {
+                    let (x, r) = postcard::take_from_bytes::<TensorEntry>(rest).unwrap();
+                    e = Some(x);
+                    rest = r;
+                }
+                e.unwrap().dtype == 0
+            };
+            if !is_f32 {
+                continue;
+            }
+            bad[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+            reseal(&mut bad);
+            assert!(
+                matches!(load(&bad), Err(Error::NonFiniteTensor { index: 0, .. })),
+                "tensor {index}: {:?}",
+                load(&bad)
+            );
+        }
+    }
+}
+
+// --- Class 3: overlapping or aliasing tensor-table entries ----------------------------------
+
+#[test]
+fn aliased_or_overlapping_entries_are_refused() {
+    let blob = small_blob();
+    // The action scale (entry 2) aliased onto the observation scale's bytes (entry 0).
+    let aliased = rewrite(&blob, |_, e| e[2].offset = e[0].offset);
+    assert_eq!(load(&aliased), Err(Error::TensorLayout { index: 2 }));
+    // An entry pointed past the data section, and one misaligned.
+    let beyond = rewrite(&blob, |_, e| e[5].offset = u32::MAX - 15);
+    assert_eq!(load(&beyond), Err(Error::TensorLayout { index: 5 }));
+    let misaligned = rewrite(&blob, |_, e| e[3].offset += 4);
+    assert_eq!(load(&misaligned), Err(Error::TensorLayout { index: 3 }));
+    // Untouched, the rewrite reproduces the blob exactly (so the cases above test one change).
+    assert_eq!(rewrite(&blob, |_, _| {}), blob);
+}
+
+// --- Class 4: lax format fields -------------------------------------------------------------
+
+#[test]
+fn a_non_zero_reserved_field_is_refused() {
+    let mut blob = small_blob();
+    blob[6] = 1;
+    reseal(&mut blob);
+    assert_eq!(load(&blob), Err(Error::ReservedField { found: 1 }));
+}
+
+#[test]
+fn a_header_length_beyond_the_header_is_refused() {
+    let blob = small_blob();
+    let header_len = u32::from_le_bytes(blob[12..16].try_into().unwrap()) as usize;
+    let data = &blob[(PREFIX_LEN + header_len).next_multiple_of(DATA_ALIGN)..blob.len() - 4];
+    // The same header and table followed by 16 stray bytes the header length claims.
+    let mut table = blob[PREFIX_LEN..PREFIX_LEN + header_len].to_vec();
+    table.extend_from_slice(&[0u8; 16]);
+    let padded = seal(&table, data);
+    assert_eq!(load(&padded), Err(Error::HeaderLength { stated: header_len as u32 + 16, decoded: header_len as u32 }));
+}
+
+#[test]
+fn sampler_fields_that_do_not_apply_are_refused() {
+    let blob = small_blob();
+    let with_execute = rewrite(&blob, |h, _| h.execute = 4);
+    assert_eq!(load(&with_execute), Err(Error::UnusedSamplerField { field: "execute" }));
+    let with_steps = rewrite(&blob, |h, _| h.euler_steps = 10);
+    assert_eq!(load(&with_steps), Err(Error::UnusedSamplerField { field: "euler_steps" }));
+}
+
+// --- Class 5: noise seeds -------------------------------------------------------------------
+
+#[test]
+fn distinct_64_bit_seeds_give_distinct_episodes() {
+    let blob = small_blob();
+    let run = |seed| actions(&blob, &[obs(0.1), obs(0.2)], seed).into_iter().map(Result::unwrap).collect::<Vec<_>>();
+    assert_ne!(run(1 << 32), run(1 << 16));
+    assert_ne!(run(u64::MAX), run(0));
+}
+
+// --- Class 6: injected noise ----------------------------------------------------------------
+
+#[test]
+fn non_finite_or_huge_injected_noise_is_refused_and_changes_nothing() {
+    let bytes = AlignedBytes::new(&small_blob());
+    let model = Model::from_blob(bytes.as_bytes()).unwrap();
+    let cfg = *model.config();
+    let (wd, d) = (cfg.window_len(), cfg.action_dim as usize);
+    let mut arena = vec![0.0; model.arena_len()];
+    let mut action = vec![0.0; d];
+    for bad in [f32::NAN, f32::INFINITY, 1e6] {
+        // A bad value in the warm-up window.
+        let mut warm = vec![0.5f32; wd];
+        warm[3] = bad;
+        let mut policy = Policy::new(&model, &mut arena).unwrap();
+        let err = policy.step(&obs(0.1), &mut StreamNoise::new(&warm), &mut action).unwrap_err();
+        assert_eq!(err, Error::NoiseOutOfRange { index: 3 });
+        assert_eq!(policy.steps_taken(), 0);
+        // A bad row at a steady step: refused, and the next good row continues the episode
+        // exactly as if the bad one never came.
+        let good: Vec<f32> = (0..wd + 2 * d).map(|i| ((i * 7919) % 17) as f32 / 17.0 - 0.5).collect();
+        let mut with_bad = good[..wd + d].to_vec();
+        with_bad.extend(std::iter::repeat_n(bad, d));
+        with_bad.extend_from_slice(&good[wd + d..]);
+        let mut policy = Policy::new(&model, &mut arena).unwrap();
+        let mut noise = StreamNoise::new(&with_bad);
+        policy.step(&obs(0.1), &mut noise, &mut action).unwrap();
+        policy.step(&obs(0.2), &mut noise, &mut action).unwrap();
+        assert_eq!(policy.step(&obs(0.3), &mut noise, &mut action), Err(Error::NoiseOutOfRange { index: 0 }));
+        policy.step(&obs(0.3), &mut noise, &mut action).unwrap();
+        let after_bad = action.clone();
+        let mut policy = Policy::new(&model, &mut arena).unwrap();
+        let mut noise = StreamNoise::new(&good);
+        for o in [0.1, 0.2, 0.3] {
+            policy.step(&obs(o), &mut noise, &mut action).unwrap();
+        }
+        assert_eq!(after_bad, action, "bad {bad}");
+    }
+}
+
+// --- The last line of defence ---------------------------------------------------------------
+
+#[test]
+fn a_network_that_overflows_is_refused_and_warms_up_again() {
+    // Finite but huge output weights: every value is finite, the velocity is not.
+    let mut bundle = small_bundle();
+    for v in &mut bundle.tensors.get_mut("model.final_conv.1.weight").unwrap().values {
+        *v = 3e38;
+    }
+    let blob = sfp_export::convert_f32(&bundle).unwrap();
+    let bytes = AlignedBytes::new(&blob);
+    let model = Model::from_blob(bytes.as_bytes()).unwrap();
+    let mut arena = vec![0.0; model.arena_len()];
+    let mut policy = Policy::new(&model, &mut arena).unwrap();
+    let mut action = vec![0.0; model.config().action_dim as usize];
+    let err = policy.step(&obs(0.1), &mut GaussianNoise::new(1), &mut action).unwrap_err();
+    assert_eq!(err, Error::NonFiniteOutput);
+    assert_eq!(policy.steps_taken(), 0);
+    assert_eq!(policy.evaluations_next_step(), model.config().window, "the next step warms up again");
+}
+
+// --- Random corruption with the CRC recomputed ----------------------------------------------
+
+/// Every corruption of a valid blob, resealed so it passes the checksum, is either refused
+/// with a typed error or runs several steps with finite actions (or refuses a step with one).
+fn corrupted_blob_is_an_error_or_finite(blob: &[u8], flips: &[(usize, u8)]) {
+    let mut bad = blob.to_vec();
+    for &(at, mask) in flips {
+        let at = at % (bad.len() - 4);
+        bad[at] ^= mask.max(1);
+    }
+    reseal(&mut bad);
+    let bytes = AlignedBytes::new(&bad);
+    let Ok(model) = Model::from_blob(bytes.as_bytes()) else { return };
+    if model.arena_len() > 1 << 20 {
+        return;
+    }
+    let mut arena = vec![0.0; model.arena_len()];
+    let mut policy = Policy::new(&model, &mut arena).unwrap();
+    let cfg = *model.config();
+    let mut action = vec![0.0; cfg.action_dim as usize];
+    let mut noise = GaussianNoise::new(3);
+    for k in 0..3 {
+        let o = vec![0.1 * k as f32; cfg.obs_dim as usize];
+        if policy.step(&o, &mut noise, &mut action).is_ok() {
+            assert!(action.iter().all(|v| v.is_finite()), "step {k}: {action:?}");
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    #[test]
+    fn corrupted_f32_blobs_give_errors_or_finite_actions(flips in prop::collection::vec((any::<usize>(), any::<u8>()), 1..6)) {
+        corrupted_blob_is_an_error_or_finite(&SMALL_F32.with(|b| b.clone()), &flips);
+    }
+
+    #[test]
+    fn corrupted_int8_blobs_give_errors_or_finite_actions(flips in prop::collection::vec((any::<usize>(), any::<u8>()), 1..6)) {
+        corrupted_blob_is_an_error_or_finite(&SMALL_INT8.with(|b| b.clone()), &flips);
+    }
+
+    #[test]
+    fn corrupted_headers_give_errors_or_finite_actions(flips in prop::collection::vec((0usize..160, any::<u8>()), 1..4)) {
+        // Concentrated on the prefix, the postcard header and the tensor table.
+        corrupted_blob_is_an_error_or_finite(&SMALL_F32.with(|b| b.clone()), &flips);
+    }
+}
+
+thread_local! {
+    static SMALL_F32: Vec<u8> = small_blob();
+    static SMALL_INT8: Vec<u8> = small_int8_blob();
+}
+
+#[test]
+fn noise_sources_fill_nothing_on_error() {
+    // The contract the policy relies on to stay unchanged when noise runs out.
+    let mut short = StreamNoise::new(&[1.0, 2.0]);
+    let mut out = [9.0; 3];
+    assert_eq!(short.fill(&mut out), Err(Error::NoiseExhausted));
+    assert_eq!(out, [9.0; 3]);
+}
