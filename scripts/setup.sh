@@ -23,6 +23,12 @@ if [ ${#missing[@]} -gt 0 ]; then
     DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
+# cargo-fuzz for the fuzz targets (scripts/fuzz.sh); it runs on rustup's nightly toolchain.
+if ! cargo fuzz --version >/dev/null 2>&1; then
+    echo "setup: installing cargo-fuzz"
+    cargo install -q cargo-fuzz --locked
+fi
+
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi

@@ -26,4 +26,6 @@ step "firmware golden runs in QEMU"
 firmware-sim/ci.sh
 step "closed-loop episode on the emulated MCU (sfp-eval smoke)"
 sfp-eval/ci-smoke.sh
+step "fuzz targets (blob load + steps, the device's serial server, config.json + bundles), 60 s each"
+scripts/fuzz.sh "${SFP_FUZZ_SECONDS:-60}"
 step "all checks passed"

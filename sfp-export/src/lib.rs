@@ -12,7 +12,7 @@ pub mod synthetic;
 mod tensors;
 pub mod writer;
 
-pub use bundle::Bundle;
+pub use bundle::{Bundle, ConfigFile};
 pub use error::{read_file, write_file, ExportError, Result};
 pub use golden::{eval_golden, GoldenFile, GoldenOutputs};
 pub use inspect::BlobSummary;

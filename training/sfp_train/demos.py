@@ -91,7 +91,22 @@ def load_demos(path: str | Path) -> Demos:
     for key in REQUIRED_METADATA:
         if key not in metadata:
             raise ValueError(f"demo file {path} has no '{key}' metadata field")
-    return Demos(tensors["obs"], tensors["action"], tensors["episode_ends"], metadata)
+    demos = Demos(tensors["obs"], tensors["action"], tensors["episode_ends"], metadata)
+    check_metadata(demos, path)
+    return demos
+
+
+def check_metadata(demos: Demos, path: str | Path) -> None:
+    """The widths and episode count the metadata states (when it states them, as the Rust demo
+    writer does) must be the tensors' own: a file that disagrees with itself is refused rather
+    than trained into a bundle of the wrong shape."""
+    stated = {"obs_dim": demos.obs_dim, "action_dim": demos.action_dim, "episodes": demos.n_episodes}
+    for key, actual in stated.items():
+        if key not in demos.metadata:
+            continue
+        value = demos.metadata[key]
+        if not value.isdigit() or int(value) != actual:
+            raise ValueError(f"demo file {path}: metadata '{key}' is {value!r} but the tensors have {actual}")
 
 
 def save_demos(demos: Demos, path: str | Path) -> Path:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import save_file
 
 from .bundle import CONFIG_FILE, save_bundle
@@ -441,9 +442,19 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
     return TrainConfig(**values), args
 
 
+#: What a user can get wrong (a bad demos file, a missing path, a config that breaks SPEC §4):
+#: reported as one line and exit status 2, like a usage error, not as a traceback.
+USER_ERRORS = (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError,
+               SafetensorError)
+
+
 def main(argv: Iterable[str] | None = None) -> None:
     cfg, args = parse_args(argv)
-    result = train(cfg, args.demos, args.out, resume=args.resume, ckpt=args.ckpt)
+    try:
+        result = train(cfg, args.demos, args.out, resume=args.resume, ckpt=args.ckpt)
+    except USER_ERRORS as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
     tail = result.losses[-50:]
     msg = f"step {result.step}/{cfg.steps}, {result.steps_per_s:.2f} steps/s"
     if tail:

@@ -117,3 +117,32 @@ def test_demo_file_roundtrip_and_validation(tmp_path: Path) -> None:
     save_file({"obs": obs, "episode_ends": torch.tensor([n])}, str(tmp_path / "n.safetensors"), metadata=META)
     with pytest.raises(ValueError, match="'action'"):
         load_demos(tmp_path / "n.safetensors")
+
+
+def test_demo_metadata_that_disagrees_with_the_tensors_is_refused(tmp_path: Path) -> None:
+    demos = indexed_demos([3, 8])
+    for key, value in [("obs_dim", "18"), ("action_dim", "3"), ("episodes", "5"), ("obs_dim", "two")]:
+        path = save_demos(Demos(demos.obs, demos.action, demos.episode_ends, {**META, key: value}),
+                          tmp_path / f"{key}-{value}.safetensors")
+        with pytest.raises(ValueError, match=f"metadata '{key}' is '{value}' but the tensors have"):
+            load_demos(path)
+    agreeing = {**META, "obs_dim": "2", "action_dim": "2", "episodes": "2"}
+    path = save_demos(Demos(demos.obs, demos.action, demos.episode_ends, agreeing), tmp_path / "ok.safetensors")
+    assert load_demos(path).obs_dim == 2
+
+
+def test_the_trainer_reports_user_errors_in_one_line_with_status_2(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    demos = indexed_demos([3, 8])
+    bad = save_demos(Demos(demos.obs, demos.action, demos.episode_ends, {**META, "obs_dim": "20"}),
+                     tmp_path / "bad.safetensors")
+    for demos_path in [bad, tmp_path / "missing.safetensors"]:
+        run = subprocess.run([sys.executable, "-m", "sfp_train.train", "--demos", str(demos_path),
+                              "--out", str(tmp_path / "out"), "--steps", "1"],
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 2, run.stderr
+        lines = run.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: "), run.stderr
+        assert "Traceback" not in run.stderr
