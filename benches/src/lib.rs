@@ -37,7 +37,8 @@ pub fn blob(config: &ModelConfig) -> AlignedBytes {
 /// sampler path (one short episode: latency does not depend on the calibration).
 pub fn int8_blob(config: &ModelConfig) -> AlignedBytes {
     let bundle = sfp_export::synthetic::random_bundle(config, SEED);
-    let (model, _) = bundle.model().expect("a random bundle builds");
+    let blob_bytes = bundle.f32_blob().expect("a random bundle builds");
+    let model = blob_bytes.model().expect("a random bundle builds");
     let calib = sfp_export::quantize::Calibration::from_sampler(&model, 1, 4, 1).expect("calibration runs");
     let bytes = sfp_export::quantize::quantize_bundle(&bundle, &calib, sfp_core::blob::Precision::Int8x16)
         .expect("a random bundle quantises");

@@ -21,7 +21,8 @@ fn main() {
     for (name, sampler) in samplers {
         let bundle = sfp_fuzz::tiny_bundle(sampler, 7);
         let f32_blob = sfp_export::convert_f32(&bundle).expect("converts");
-        let (model, _) = bundle.model().expect("builds");
+        let blob_bytes = bundle.f32_blob().expect("builds");
+        let model = blob_bytes.model().expect("builds");
         let calib = Calibration::from_sampler(&model, 2, 8, 1).expect("calibrates");
         for (precision, tag) in [(Precision::Int8x16, "int8x16"), (Precision::Int8x8, "int8x8")] {
             let q = quantize_bundle(&bundle, &calib, precision).expect("quantises");

@@ -150,8 +150,8 @@ impl<'a> Blob<'a> {
     /// copied.
     ///
     /// The table must be exactly what the writer lays out: `tensor_count` entries filling the
-    /// stated header length to the byte, each tensor inside the data section, 16-byte
-    /// aligned, after the one before it (so no two overlap or alias).
+    /// stated header length to the byte, each tensor inside the data section at the next
+    /// 16-byte boundary after the one before it (so no two overlap or alias).
     pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
         let available = bytes.len() as u32;
         if bytes.len() < PREFIX_LEN + 4 {
@@ -199,8 +199,10 @@ impl<'a> Blob<'a> {
         Ok(blob)
     }
 
-    /// Walks the tensor table once: every entry decodes, lies in the data section in order
-    /// without overlap, and the entries end exactly where the stated header ends.
+    /// Walks the tensor table once: every entry decodes, lies in the data section at the next
+    /// 16-byte boundary after the one before (the writer's layout: no gap, overlap or alias,
+    /// so tensors can later be found from their shapes alone), and the entries end exactly
+    /// where the stated header ends.
     fn check_table(&self) -> Result<(), Error> {
         let data_len = self.bytes.len() - 4 - self.data_start;
         let mut rest = self.entries;
@@ -210,7 +212,7 @@ impl<'a> Blob<'a> {
             rest = tail;
             let start = entry.offset as usize;
             let stop = start.checked_add(entry.byte_len as usize).ok_or(Error::TensorLayout { index })?;
-            if start % DATA_ALIGN != 0 || start < end || stop > data_len {
+            if start != end.next_multiple_of(DATA_ALIGN) || stop > data_len {
                 return Err(Error::TensorLayout { index });
             }
             end = stop;
@@ -240,6 +242,11 @@ impl<'a> Blob<'a> {
     /// Whether the blob is empty (never, once parsed).
     pub fn is_empty(&self) -> bool {
         self.bytes.is_empty()
+    }
+
+    /// The data section: every tensor, in the canonical layout `parse` checked.
+    pub fn data(&self) -> &'a [u8] {
+        &self.bytes[self.data_start..self.bytes.len() - 4]
     }
 
     /// The tensors, in the order the program takes them.

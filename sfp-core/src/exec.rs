@@ -10,7 +10,7 @@
 
 use crate::backend::Kernels;
 use crate::error::Buffer;
-use crate::program::{Layer, Op, Program, Site, MAX_LAYERS};
+use crate::program::{Layer, Op, Program, Site};
 use crate::tensor::{BlockId, TensorSource};
 use crate::window::RingView;
 use crate::{Error, ModelConfig};
@@ -26,6 +26,12 @@ pub trait Observer {
     /// (`real = q · scale`), for per-layer error reports. Ignored by default.
     fn observe_quantized<A: crate::quant::Activation>(&mut self, site: Site, values: &[A], scale: f32) {
         let _ = (site, values, scale);
+    }
+
+    /// Called after layer `index` of the program has run (per-layer profiles). Ignored by
+    /// default.
+    fn layer_done(&mut self, index: usize) {
+        let _ = index;
     }
 }
 
@@ -230,31 +236,6 @@ impl<F: Format> core::fmt::Debug for Bound<'_, F> {
     }
 }
 
-/// A network in format `F`: its globals and every layer's tensors, in program order.
-///
-/// The layers live in a plain array (unused slots hold [`Bound::SaveSkip`]), not a
-/// `heapless::Vec`: a `Net` has no drop glue, so a model borrowed for its blob's whole
-/// lifetime can still go out of scope (format types make `Net` invariant in `'a`).
-pub struct Net<'a, F: Format> {
-    globals: F::Globals<'a>,
-    layers: [Bound<'a, F>; MAX_LAYERS],
-    len: usize,
-}
-
-impl<F: Format> Clone for Net<'_, F> {
-    fn clone(&self) -> Self {
-        *self
-    }
-}
-
-impl<F: Format> Copy for Net<'_, F> {}
-
-impl<F: Format> core::fmt::Debug for Net<'_, F> {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Net").field("globals", &self.globals).field("layers", &self.layers()).finish()
-    }
-}
-
 /// How the scratch words of one evaluation are divided.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ScratchPlan {
@@ -282,115 +263,123 @@ impl ScratchPlan {
     }
 }
 
-impl<'a, F: Format> Net<'a, F> {
-    /// Takes every tensor of `program` from `source` in program order.
-    pub fn bind(program: &Program, time_rows: u32, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
-        let cx = BindContext { config: program.config(), time_rows };
-        let globals = F::bind_globals(cx, source)?;
-        let mut layers = [Bound::SaveSkip; MAX_LAYERS];
-        for (slot, layer) in layers.iter_mut().zip(program.layers()) {
-            let bound = match layer.op {
-                Op::Condition => Bound::Condition(F::bind_condition(cx, source)?),
-                Op::Input => Bound::Input,
-                Op::ResBlock { block, .. } => Bound::Res(F::bind_res(cx, layer, block, source)?),
-                Op::SaveSkip { .. } => Bound::SaveSkip,
-                Op::Downsample { .. } | Op::Upsample { .. } => Bound::Resample(F::bind_resample(cx, layer, source)?),
-                Op::Concat { .. } => Bound::Concat(F::bind_concat(cx, layer, source)?),
-                Op::FinalBlock => Bound::Final(F::bind_final(cx, layer, source)?),
-                Op::Output => Bound::Output(F::bind_output(cx, layer, source)?),
-            };
-            *slot = bound;
-        }
-        Ok(Self { globals, layers, len: program.layers().len() })
+/// Takes layer `layer`'s tensors from `source` in format `F`.
+pub fn bind_layer<'a, F: Format>(
+    cx: BindContext<'_>,
+    layer: &Layer,
+    source: &mut impl TensorSource<'a>,
+) -> Result<Bound<'a, F>, Error> {
+    Ok(match layer.op {
+        Op::Condition => Bound::Condition(F::bind_condition(cx, source)?),
+        Op::Input => Bound::Input,
+        Op::ResBlock { block, .. } => Bound::Res(F::bind_res(cx, layer, block, source)?),
+        Op::SaveSkip { .. } => Bound::SaveSkip,
+        Op::Downsample { .. } | Op::Upsample { .. } => Bound::Resample(F::bind_resample(cx, layer, source)?),
+        Op::Concat { .. } => Bound::Concat(F::bind_concat(cx, layer, source)?),
+        Op::FinalBlock => Bound::Final(F::bind_final(cx, layer, source)?),
+        Op::Output => Bound::Output(F::bind_output(cx, layer, source)?),
+    })
+}
+
+/// Takes every tensor of `program` in format `F` from `source` (the globals, then each layer
+/// in program order): what a blob of the format holds after its normaliser. Used at load time
+/// to check a blob, and by tools that list, write or check a format's tensors.
+pub fn bind_all<'a, F: Format>(
+    program: &Program,
+    time_rows: u32,
+    source: &mut impl TensorSource<'a>,
+) -> Result<(), Error> {
+    let cx = BindContext { config: program.config(), time_rows };
+    F::bind_globals(cx, source)?;
+    for layer in program.layers() {
+        bind_layer::<F>(cx, layer, source)?;
     }
+    Ok(())
+}
 
-    /// The globals.
-    pub fn globals(&self) -> &F::Globals<'a> {
-        &self.globals
+/// One evaluation `v_θ(sample, timestep, global_cond)` of `program` in format `F` with
+/// kernels `K`, taking the network's tensors from `source` as it goes (the blob's data, checked
+/// when it was loaded; binding a layer costs a few instructions per tensor, and the model keeps
+/// no per-tensor table in RAM).
+///
+/// `sample` is the window as rows of `D` (row `w` = position `w`), `global_cond` has `H·O`
+/// values (normalised, oldest observation first), `velocity` receives `[W, D]`; `scratch`
+/// needs [`ScratchPlan::total`] words.
+#[allow(clippy::too_many_arguments)]
+pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
+    program: &Program,
+    time_rows: u32,
+    source: &mut impl TensorSource<'a>,
+    sample: RingView<'_>,
+    time: Time<'_>,
+    global_cond: &[f32],
+    scratch: &mut [f32],
+    velocity: &mut [f32],
+    observer: &mut O,
+) -> Result<(), Error> {
+    let cfg = program.config();
+    check_len(Buffer::Sample, sample.len() * sample.dim(), cfg.window_len())?;
+    check_len(Buffer::Sample, sample.dim(), cfg.action_dim as usize)?;
+    check_len(Buffer::Timestep, time.vector.len(), cfg.window as usize)?;
+    check_len(Buffer::GlobalCond, global_cond.len(), cfg.global_cond_dim() as usize)?;
+    check_len(Buffer::Velocity, velocity.len(), cfg.window_len())?;
+    let plan = ScratchPlan::new::<F>(program);
+    if scratch.len() < plan.total() {
+        return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: scratch.len() as u32 });
     }
+    let (a, rest) = scratch.split_at_mut(plan.activation_words);
+    let (b, rest) = rest.split_at_mut(plan.activation_words);
+    let (c, rest) = rest.split_at_mut(plan.activation_words);
+    let (skips, rest) = rest.split_at_mut(plan.skip_words);
+    let mut ws = F::workspace(program, &mut rest[..plan.workspace_words]);
+    let (mut x, h, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b), acts::<F::Act>(c));
+    let skips = acts::<F::Act>(skips);
+    let cx = BindContext { config: cfg, time_rows };
+    let g = &F::bind_globals(cx, source)?;
 
-    /// Every layer's tensors, in program order.
-    pub fn layers(&self) -> &[Bound<'a, F>] {
-        &self.layers[..self.len]
-    }
-
-    /// One evaluation `v_θ(sample, timestep, global_cond)` with kernels `K`.
-    ///
-    /// `sample` is the window as rows of `D` (row `w` = position `w`), `global_cond` has `H·O`
-    /// values (normalised, oldest observation first), `velocity` receives `[W, D]`; `scratch`
-    /// needs [`ScratchPlan::total`] words.
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward<K: Kernels, O: Observer>(
-        &self,
-        program: &Program,
-        sample: RingView<'_>,
-        time: Time<'_>,
-        global_cond: &[f32],
-        scratch: &mut [f32],
-        velocity: &mut [f32],
-        observer: &mut O,
-    ) -> Result<(), Error> {
-        let cfg = program.config();
-        check_len(Buffer::Sample, sample.len() * sample.dim(), cfg.window_len())?;
-        check_len(Buffer::Sample, sample.dim(), cfg.action_dim as usize)?;
-        check_len(Buffer::Timestep, time.vector.len(), cfg.window as usize)?;
-        check_len(Buffer::GlobalCond, global_cond.len(), cfg.global_cond_dim() as usize)?;
-        check_len(Buffer::Velocity, velocity.len(), cfg.window_len())?;
-        let plan = ScratchPlan::new::<F>(program);
-        if scratch.len() < plan.total() {
-            return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: scratch.len() as u32 });
-        }
-        let (a, rest) = scratch.split_at_mut(plan.activation_words);
-        let (b, rest) = rest.split_at_mut(plan.activation_words);
-        let (c, rest) = rest.split_at_mut(plan.activation_words);
-        let (skips, rest) = rest.split_at_mut(plan.skip_words);
-        let mut ws = F::workspace(program, &mut rest[..plan.workspace_words]);
-        let (mut x, h, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b), acts::<F::Act>(c));
-        let skips = acts::<F::Act>(skips);
-        let g = &self.globals;
-
-        for (layer, bound) in program.layers().iter().zip(self.layers()) {
-            let (n_in, n_out) = (layer.input_len(), layer.output_len());
-            match (layer.op, bound) {
-                (Op::Condition, Bound::Condition(w)) => F::condition::<K>(g, w, time, global_cond, &mut ws)?,
-                (Op::Input, Bound::Input) => {
-                    // Channel-major: x[c, w] = sample[w, c].
-                    let w_len = sample.len();
-                    for w in 0..w_len {
-                        for (ch, &v) in sample.row(w).iter().enumerate() {
-                            x[ch * w_len + w] = F::input(g, v);
-                        }
+    for (index, layer) in program.layers().iter().enumerate() {
+        let (n_in, n_out) = (layer.input_len(), layer.output_len());
+        let bound = bind_layer::<F>(cx, layer, source)?;
+        match (layer.op, &bound) {
+            (Op::Condition, Bound::Condition(w)) => F::condition::<K>(g, w, time, global_cond, &mut ws)?,
+            (Op::Input, Bound::Input) => {
+                // Channel-major: x[c, w] = sample[w, c].
+                let w_len = sample.len();
+                for w in 0..w_len {
+                    for (ch, &v) in sample.row(w).iter().enumerate() {
+                        x[ch * w_len + w] = F::input(g, v);
                     }
                 }
-                (Op::ResBlock { .. }, Bound::Res(w)) => {
-                    F::res_block::<K, O>(g, layer, w, &x[..n_in], &mut y[..n_out], h, &mut ws, observer);
-                    core::mem::swap(&mut x, &mut y);
-                }
-                (Op::SaveSkip { offset }, Bound::SaveSkip) => {
-                    skips[offset as usize..][..n_in].copy_from_slice(&x[..n_in]);
-                }
-                (Op::Downsample { .. } | Op::Upsample { .. }, Bound::Resample(w)) => {
-                    F::resample::<K>(layer, w, &x[..n_in], &mut y[..n_out], &mut ws);
-                    core::mem::swap(&mut x, &mut y);
-                }
-                (Op::Concat { skip_offset, .. }, Bound::Concat(w)) => {
-                    let skip = &skips[skip_offset as usize..][..n_out - n_in];
-                    F::concat(layer, w, &mut x[..n_out], skip);
-                }
-                (Op::FinalBlock, Bound::Final(w)) => {
-                    F::final_block::<K>(g, layer, w, &x[..n_in], &mut y[..n_out], &mut ws);
-                    core::mem::swap(&mut x, &mut y);
-                }
-                (Op::Output, Bound::Output(w)) => F::output::<K>(layer, w, &x[..n_in], h, velocity, &mut ws),
-                // Binding follows the program, so every layer has its own kind of tensors.
-                _ => return Err(Error::MalformedHeader),
             }
-            if let Some(site) = layer.output_site() {
-                F::observe(observer, site, &x[..n_out], g, bound);
+            (Op::ResBlock { .. }, Bound::Res(w)) => {
+                F::res_block::<K, O>(g, layer, w, &x[..n_in], &mut y[..n_out], h, &mut ws, observer);
+                core::mem::swap(&mut x, &mut y);
             }
+            (Op::SaveSkip { offset }, Bound::SaveSkip) => {
+                skips[offset as usize..][..n_in].copy_from_slice(&x[..n_in]);
+            }
+            (Op::Downsample { .. } | Op::Upsample { .. }, Bound::Resample(w)) => {
+                F::resample::<K>(layer, w, &x[..n_in], &mut y[..n_out], &mut ws);
+                core::mem::swap(&mut x, &mut y);
+            }
+            (Op::Concat { skip_offset, .. }, Bound::Concat(w)) => {
+                let skip = &skips[skip_offset as usize..][..n_out - n_in];
+                F::concat(layer, w, &mut x[..n_out], skip);
+            }
+            (Op::FinalBlock, Bound::Final(w)) => {
+                F::final_block::<K>(g, layer, w, &x[..n_in], &mut y[..n_out], &mut ws);
+                core::mem::swap(&mut x, &mut y);
+            }
+            (Op::Output, Bound::Output(w)) => F::output::<K>(layer, w, &x[..n_in], h, velocity, &mut ws),
+            // `bind_layer` binds each op's own kind of tensors.
+            _ => return Err(Error::MalformedHeader),
         }
-        Ok(())
+        if let Some(site) = layer.output_site() {
+            F::observe(observer, site, &x[..n_out], g, &bound);
+        }
+        observer.layer_done(index);
     }
+    Ok(())
 }
 
 fn check_len(buffer: Buffer, found: usize, expected: usize) -> Result<(), Error> {

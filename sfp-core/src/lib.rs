@@ -54,7 +54,7 @@ extern crate std;
 
 pub use config::{ModelConfig, MAX_LEVELS};
 pub use error::{Buffer, ConfigError, Error};
-pub use model::{Backbone, Model};
+pub use model::Model;
 pub use noise::{GaussianNoise, NoiseSource, StreamNoise};
 pub use normalizer::Normalizer;
 pub use sampler::{ArenaPlan, Policy, SamplerKind};

@@ -1,48 +1,41 @@
-//! A loaded policy: its layer program, sampler, normaliser and network tensors, all borrowing
-//! the blob.
+//! A loaded policy: its layer program, sampler and normaliser, and the blob's checked tensor
+//! data, all borrowing the blob.
 //!
 //! The numeric format and the kernel backend are chosen here and nowhere else: the format by
-//! the blob's precision code ([`Backbone`]), the backend by the type parameter of
-//! [`Model::evaluate_with`] ([`DefaultKernels`] for [`Model::evaluate`]).
+//! the blob's precision code (the `with_format!` macro is the one match on it), the backend by
+//! the type parameter of [`Model::evaluate_with`] ([`DefaultKernels`] for [`Model::evaluate`]).
+//!
+//! A model is small (the program and a few slice headers: about 2 KiB on a 32-bit part)
+//! because it keeps no per-tensor table: the loader checks every tensor once, and each
+//! evaluation takes the tensors again from the data section, where the writer's layout puts
+//! each at a place its shape determines ([`Sequential`]).
 
 use crate::backend::{DefaultKernels, Kernels};
 use crate::blob::{Blob, Precision};
-use crate::exec::{Format, Net, NoObserver, Observer, ScratchPlan, Time};
+use crate::exec::{bind_all, bind_layer, BindContext, Bound, Format, NoObserver, Observer, ScratchPlan, Time};
 use crate::float::Float;
 use crate::normalizer::Normalizer;
 use crate::program::{Op, Program};
 use crate::quant::Quant;
 use crate::sampler::ArenaPlan;
 use crate::schedule::tau;
-use crate::tensor::{FiniteSource, TensorSource};
+use crate::tensor::{LoadChecks, Sequential, TensorSource};
 use crate::window::RingView;
 use crate::{Error, ModelConfig, SamplerKind};
 
-/// The velocity network's tensors in one of the blob precisions.
-#[derive(Clone, Debug)]
-pub enum Backbone<'a> {
-    /// f32 weights and activations.
-    F32(Net<'a, Float>),
-    /// int8 weights, int16 activations.
-    Int8x16(Net<'a, Quant<i16>>),
-    /// int8 weights, int8 activations.
-    Int8x8(Net<'a, Quant<i8>>),
-}
-
-/// Runs `$body` with `$net` bound to the backbone's network and `$F` to its [`Format`]: the
-/// one place a precision is matched.
+/// Runs `$body` with `$F` the [`Format`] of `$precision`: the one place a precision is matched.
 macro_rules! with_format {
-    ($backbone:expr, $net:pat, $F:ident => $body:expr) => {
-        match $backbone {
-            Backbone::F32($net) => {
+    ($precision:expr, $F:ident => $body:expr) => {
+        match $precision {
+            Precision::F32 => {
                 type $F = Float;
                 $body
             }
-            Backbone::Int8x16($net) => {
+            Precision::Int8x16 => {
                 type $F = Quant<i16>;
                 $body
             }
-            Backbone::Int8x8($net) => {
+            Precision::Int8x8 => {
                 type $F = Quant<i8>;
                 $body
             }
@@ -50,44 +43,40 @@ macro_rules! with_format {
     };
 }
 
-/// A policy ready to run: nothing here owns memory beyond slice headers and the program.
+/// A policy ready to run: nothing here owns memory beyond the program and slice headers.
 #[derive(Clone, Debug)]
 pub struct Model<'a> {
     program: Program,
     sampler: SamplerKind,
+    precision: Precision,
     normalizer: Normalizer<'a>,
-    backbone: Backbone<'a>,
+    /// The blob's data section.
+    data: &'a [u8],
+    /// Where in it the network's tensors start (after the normaliser's).
+    network: usize,
 }
 
 impl<'a> Model<'a> {
-    /// Builds an f32 model from any tensor source (normaliser first, then the network in
-    /// program order). The caller checks that the source has nothing left over.
-    pub fn build(config: &ModelConfig, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
-        Self::build_with(config, Precision::F32, SamplerKind::Shifted, source)
-    }
-
-    /// Builds a model of `precision` driven by `sampler` from any tensor source. Every f32
-    /// value is checked to be finite on the way in ([`FiniteSource`]).
-    pub fn build_with(
+    /// Takes every tensor a model of `precision` driven by `sampler` needs from `source`, in
+    /// blob order (normaliser first, then the network in program order), with the load-time
+    /// value checks ([`LoadChecks`]). What the loader runs over a blob's table; tools run it
+    /// over other sources to check, list or order a format's tensors.
+    pub fn check_tensors(
         config: &ModelConfig,
         precision: Precision,
         sampler: SamplerKind,
         source: &mut impl TensorSource<'a>,
-    ) -> Result<Self, Error> {
-        let source = &mut FiniteSource(source);
+    ) -> Result<(), Error> {
         let program = Program::new(config)?;
         sampler.validate(config.window)?;
-        let normalizer = Normalizer::build(config, source)?;
+        let source = &mut LoadChecks(source);
+        Normalizer::build(config, source)?;
         let rows = sampler.time_vectors(config.window);
-        let backbone = match precision {
-            Precision::F32 => Backbone::F32(Net::bind(&program, rows, source)?),
-            Precision::Int8x16 => Backbone::Int8x16(Net::bind(&program, rows, source)?),
-            Precision::Int8x8 => Backbone::Int8x8(Net::bind(&program, rows, source)?),
-        };
-        Ok(Self { program, sampler, normalizer, backbone })
+        with_format!(precision, F => bind_all::<F>(&program, rows, source))
     }
 
-    /// Parses and checks a blob (see [`Blob::parse`]) and borrows its weights.
+    /// Parses and checks a blob (see [`Blob::parse`]): every tensor's name, shape, element type
+    /// and values, and the working-memory figure; then borrows its data.
     ///
     /// ```
     /// # fn demo(flash: &[u8]) -> Result<(), sfp_core::Error> {
@@ -97,11 +86,23 @@ impl<'a> Model<'a> {
     /// ```
     pub fn from_blob(bytes: &'a [u8]) -> Result<Self, Error> {
         let blob = Blob::parse(bytes)?;
-        let mut tensors = blob.tensors();
         let precision = Precision::from_code(blob.header().precision)?;
         let sampler = blob.header().sampler()?;
-        let model = Self::build_with(blob.config(), precision, sampler, &mut tensors)?;
+        let config = blob.config();
+        let mut tensors = blob.tensors();
+        Self::check_tensors(config, precision, sampler, &mut tensors)?;
         tensors.finish()?;
+        // The checked table is the canonical layout, so the same tensors follow from the shapes.
+        let mut data = Sequential::new(blob.data(), 0);
+        let normalizer = Normalizer::build(config, &mut data)?;
+        let model = Self {
+            program: Program::new(config)?,
+            sampler,
+            precision,
+            normalizer,
+            data: blob.data(),
+            network: data.position(),
+        };
         let needed = model.arena_len() as u32;
         let stated = blob.header().arena_words;
         if stated != needed {
@@ -130,33 +131,37 @@ impl<'a> Model<'a> {
         &self.normalizer
     }
 
-    /// The network's tensors.
-    pub fn backbone(&self) -> &Backbone<'a> {
-        &self.backbone
-    }
-
     /// The numeric format.
     pub fn precision(&self) -> Precision {
-        match self.backbone {
-            Backbone::F32(_) => Precision::F32,
-            Backbone::Int8x16(_) => Precision::Int8x16,
-            Backbone::Int8x8(_) => Precision::Int8x8,
-        }
+        self.precision
+    }
+
+    /// The network's tensors, from the first one after the normaliser's.
+    fn network_tensors(&self) -> Sequential<'a> {
+        Sequential::new(self.data, self.network)
     }
 
     /// Multiply-accumulates of one network evaluation (= one steady-state control step).
     pub fn macs(&self) -> u64 {
-        with_format!(&self.backbone, _, F => self.program.macs(F::TIME_TABULATED))
+        with_format!(self.precision, F => self.program.macs(F::TIME_TABULATED))
     }
 
     /// Scratch words one [`Model::evaluate`] needs.
     pub fn scratch_len(&self) -> usize {
-        with_format!(&self.backbone, _, F => ScratchPlan::new::<F>(&self.program).total())
+        with_format!(self.precision, F => ScratchPlan::new::<F>(&self.program).total())
     }
 
     /// f32 words of working memory a [`crate::Policy`] needs (window, history and scratch).
     pub fn arena_len(&self) -> usize {
         ArenaPlan::with_scratch(self.config(), self.scratch_len()).total()
+    }
+
+    /// [`Model::arena_len`] of a model of `config` in `precision`, without a blob (what a
+    /// writer puts in the blob header, and what a board sizes its arena from).
+    pub fn arena_words(config: &ModelConfig, precision: Precision) -> Result<usize, Error> {
+        let program = Program::new(config)?;
+        let scratch = with_format!(precision, F => ScratchPlan::new::<F>(&program).total());
+        Ok(ArenaPlan::with_scratch(config, scratch).total())
     }
 
     /// One network evaluation. `timestep` is the time vector; quantised backbones evaluate
@@ -203,29 +208,34 @@ impl<'a> Model<'a> {
         velocity: &mut [f32],
         observer: &mut impl Observer,
     ) -> Result<(), Error> {
-        with_format!(&self.backbone, net, F => {
+        let rows = self.sampler.time_vectors(self.config().window);
+        let source = &mut self.network_tensors();
+        with_format!(self.precision, F => {
             let index = match time.index {
                 None if F::TIME_TABULATED => Some(self.schedule_index(time.vector)?),
                 index => index,
             };
             let time = Time { index, ..time };
-            net.forward::<K, _>(&self.program, sample, time, global_cond, scratch, velocity, observer)
+            crate::exec::forward::<F, K, _>(&self.program, rows, source, sample, time, global_cond, scratch, velocity, observer)
         })
     }
 
     /// `Mish(time_encoder(timestep))` of an f32 model into `out` (`dsed` values): what a
     /// quantised blob tabulates. `scratch` needs [`Model::scratch_len`] words.
     pub fn time_feature(&self, timestep: &[f32], scratch: &mut [f32], out: &mut [f32]) -> Result<(), Error> {
-        let Backbone::F32(net) = &self.backbone else {
-            return Err(Error::UnsupportedPrecision { code: self.precision() as u8 });
-        };
-        let condition = self.program.layers().iter().zip(net.layers()).find(|(l, _)| l.op == Op::Condition);
-        let Some((_, crate::exec::Bound::Condition(w))) = condition else { return Err(Error::MalformedHeader) };
+        if self.precision != Precision::F32 {
+            return Err(Error::UnsupportedPrecision { code: self.precision as u8 });
+        }
+        // The condition layer is the program's first, its tensors the first after the globals.
+        let (cx, source) = (BindContext { config: self.config(), time_rows: 0 }, &mut self.network_tensors());
+        Float::bind_globals(cx, source)?;
+        let layer = self.program.layers().first().filter(|l| l.op == Op::Condition).ok_or(Error::MalformedHeader)?;
+        let Bound::Condition(w) = bind_layer::<Float>(cx, layer, source)? else { return Err(Error::MalformedHeader) };
         let plan = ScratchPlan::new::<Float>(&self.program);
         let (needed, available) = (plan.workspace_words as u32, scratch.len() as u32);
         let words = scratch.get_mut(..plan.workspace_words).ok_or(Error::ArenaTooSmall { needed, available })?;
         let mut ws = Float::workspace(&self.program, words);
-        Float::time_feature::<DefaultKernels>(w, self.config().time_embed_scale, timestep, &mut ws);
+        Float::time_feature::<DefaultKernels>(&w, self.config().time_embed_scale, timestep, &mut ws);
         let feature = &Float::conditioning(&ws)[..out.len()];
         for (o, &v) in out.iter_mut().zip(feature) {
             *o = crate::ops::mish(v);

@@ -142,10 +142,8 @@ impl ArenaPlan {
 /// Every step that returns `Ok` wrote a finite action; should the network ever produce a
 /// non-finite value, the step returns [`Error::NonFiniteOutput`] and the next one warms up
 /// again (`docs/reliability.md`).
-///
-/// Lifetimes: `'m` borrows the model, `'a` is the blob the model borrows, `'w` the arena.
-pub struct Policy<'m, 'a, 'w> {
-    model: &'m Model<'a>,
+pub struct Policy<'m, 'w> {
+    model: &'m Model<'m>,
     window: Ring<'w>,
     history: Ring<'w>,
     velocity: &'w mut [f32],
@@ -157,9 +155,9 @@ pub struct Policy<'m, 'a, 'w> {
     chunk_position: u32,
 }
 
-impl<'m, 'a, 'w> Policy<'m, 'a, 'w> {
+impl<'m, 'w> Policy<'m, 'w> {
     /// Lays the policy's state out in `arena` (at least [`Model::arena_len`] words).
-    pub fn new(model: &'m Model<'a>, arena: &'w mut [f32]) -> Result<Self, Error> {
+    pub fn new(model: &'m Model<'m>, arena: &'w mut [f32]) -> Result<Self, Error> {
         let cfg = model.config();
         let plan = ArenaPlan::with_scratch(cfg, model.scratch_len());
         if arena.len() < plan.total() {

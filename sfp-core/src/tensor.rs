@@ -194,6 +194,19 @@ pub enum TensorPath {
     },
 }
 
+impl TensorPath {
+    /// Whether the tensor holds fixed-point `[multiplier, shift]` requantisation pairs.
+    pub fn is_requant(&self) -> bool {
+        matches!(
+            self,
+            TensorPath::Concat(_)
+                | TensorPath::Downsample(_, Param::Requant)
+                | TensorPath::Upsample(_, Param::Requant)
+                | TensorPath::Res { param: Param::Requant, .. }
+        )
+    }
+}
+
 impl fmt::Display for Param {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
@@ -281,20 +294,65 @@ impl<'a, S: TensorSource<'a> + ?Sized> TensorSource<'a> for &mut S {
     }
 }
 
-/// Passes tensors through from `S`, refusing any f32 tensor that holds a NaN or an infinity
-/// ([`crate::Error::NonFiniteTensor`], naming it). Every model is built through it, so no
-/// stored weight, bias, scale, table or normaliser value can be non-finite.
-pub struct FiniteSource<S>(pub S);
+/// Passes tensors through from `S` with the value checks of loading a blob: no f32 tensor may
+/// hold a NaN or an infinity ([`crate::Error::NonFiniteTensor`], naming it), and every
+/// fixed-point requantisation pair must be in range ([`crate::Error::QuantParam`]). Every
+/// model's tensors pass through it once, when it is loaded; the formats' binders only check
+/// shapes, so binding again at every evaluation costs nothing more.
+pub struct LoadChecks<S>(pub S);
 
-impl<'a, S: TensorSource<'a>> TensorSource<'a> for FiniteSource<S> {
+impl<'a, S: TensorSource<'a>> TensorSource<'a> for LoadChecks<S> {
     fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error> {
         let values = self.0.take::<T>(path, shape)?;
-        if T::DTYPE == crate::blob::DType::F32 {
-            let floats: &[f32] = bytemuck::cast_slice(values);
-            if let Some(index) = floats.iter().position(|v| !v.is_finite()) {
-                return Err(crate::Error::NonFiniteTensor { path, index: index as u32 });
+        match T::DTYPE {
+            crate::blob::DType::F32 => {
+                let floats: &[f32] = bytemuck::cast_slice(values);
+                if let Some(index) = floats.iter().position(|v| !v.is_finite()) {
+                    return Err(crate::Error::NonFiniteTensor { path, index: index as u32 });
+                }
             }
+            crate::blob::DType::I32 if path.is_requant() => {
+                let pairs: &[i32] = bytemuck::cast_slice(values);
+                let (m, s) = (0..=crate::quant::MAX_MULTIPLIER, 1..=crate::quant::MAX_SHIFT);
+                if !pairs.chunks_exact(2).all(|p| m.contains(&p[0]) && s.contains(&p[1])) {
+                    return Err(crate::Error::QuantParam { path });
+                }
+            }
+            _ => {}
         }
         Ok(values)
+    }
+}
+
+/// The tensors of a checked blob's data section, taken in order: each starts at the next
+/// 16-byte boundary after the one before, as the writer lays them out and the loader verified
+/// (`Blob::parse` refuses any other layout). So a tensor's place follows from the shapes alone:
+/// binding a layer at evaluation time needs no table.
+#[derive(Clone, Copy, Debug)]
+pub struct Sequential<'a> {
+    data: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Sequential<'a> {
+    /// Tensors from `at` bytes into `data` (a data section).
+    pub fn new(data: &'a [u8], at: usize) -> Self {
+        Self { data, at }
+    }
+
+    /// Where the next tensor starts.
+    pub fn position(&self) -> usize {
+        self.at.next_multiple_of(crate::blob::DATA_ALIGN)
+    }
+}
+
+impl<'a> TensorSource<'a> for Sequential<'a> {
+    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error> {
+        let start = self.position();
+        let len = shape.numel().checked_mul(core::mem::size_of::<T>()).ok_or(crate::Error::TensorBounds { path })?;
+        let end = start.checked_add(len).ok_or(crate::Error::TensorBounds { path })?;
+        let bytes = self.data.get(start..end).ok_or(crate::Error::TensorBounds { path })?;
+        self.at = end;
+        bytemuck::try_cast_slice(bytes).map_err(|_| crate::Error::Misaligned)
     }
 }

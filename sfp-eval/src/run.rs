@@ -86,15 +86,15 @@ fn record(summary: &EvalSummary, label: &str, target: &str) -> Record {
 /// The host policy as a [`ClosedLoopPolicy`]: `Policy::reset` and a fresh
 /// `GaussianNoise::new(seed)` per episode; evaluations counted with
 /// `Policy::evaluations_next_step`, and the wall time of `Policy::step` alone.
-struct HostPolicy<'p, 'm, 'a, 'w> {
-    policy: &'p mut Policy<'m, 'a, 'w>,
+struct HostPolicy<'p, 'm, 'w> {
+    policy: &'p mut Policy<'m, 'w>,
     noise: GaussianNoise,
     action: Vec<f32>,
     costs: Vec<EpisodeCost>,
     step_time: Duration,
 }
 
-impl ClosedLoopPolicy for HostPolicy<'_, '_, '_, '_> {
+impl ClosedLoopPolicy for HostPolicy<'_, '_, '_> {
     fn reset(&mut self, seed: u64) {
         self.policy.reset();
         self.noise = GaussianNoise::new(seed);

@@ -5,7 +5,7 @@ use sfp_core::{Model, Policy, SamplerKind};
 /// The rows the last step left in the window that are still to come, unnormalised (raw action
 /// space), from the row just executed on: all `W` rows for the shifted sampler, the rest of
 /// the chunk for the chunked one (row `(steps − 1) mod execute` was executed).
-pub fn window_rows(policy: &Policy<'_, '_, '_>, model: &Model<'_>) -> Vec<Vec<f32>> {
+pub fn window_rows(policy: &Policy<'_, '_>, model: &Model<'_>) -> Vec<Vec<f32>> {
     let d = model.config().action_dim as usize;
     let first = match model.sampler() {
         SamplerKind::Shifted => 0,

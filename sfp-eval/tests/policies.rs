@@ -20,7 +20,8 @@ fn bundled() -> Vec<PathBuf> {
 }
 
 fn int8_blob(bundle: &Bundle, dir: &Path) -> Vec<u8> {
-    let (model, _) = bundle.model().unwrap();
+    let blob_bytes = bundle.f32_blob().unwrap();
+    let model = blob_bytes.model().unwrap();
     let calibration = Calibration::from_file(&model, &dir.join("calib.safetensors")).unwrap();
     quantize_bundle(bundle, &calibration, sfp_core::blob::Precision::Int8x16).unwrap()
 }

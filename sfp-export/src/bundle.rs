@@ -11,6 +11,7 @@ use sfp_core::{Model, ModelConfig, SamplerKind};
 
 use crate::error::{read_file, ExportError, Result};
 use crate::tensors::{f32_values, parse_safetensors};
+use crate::AlignedBytes;
 
 /// An f32 tensor held on the host.
 #[derive(Clone, Debug, PartialEq)]
@@ -75,11 +76,11 @@ impl Bundle {
         Ok(Self { config, sampler, tensors })
     }
 
-    /// Builds the runtime model over this bundle's tensors, checking names and shapes exactly
-    /// as the device checks a blob, and returns it with the tensors in architecture order.
-    pub fn model(&self) -> Result<(Model<'_>, Vec<TakenTensor<'_>>)> {
+    /// The bundle's tensors in the order an f32 blob holds them, checked exactly as the device
+    /// checks a blob (names, shapes, finite values); an extra `model.*` tensor is an error.
+    pub fn tensors_in_order(&self) -> Result<Vec<TakenTensor<'_>>> {
         let mut source = BundleSource { bundle: self, taken: Vec::new() };
-        let model = Model::build_with(&self.config, Precision::F32, self.sampler, &mut source)?;
+        Model::check_tensors(&self.config, Precision::F32, self.sampler, &mut source)?;
         if let Some(name) = self
             .tensors
             .keys()
@@ -87,7 +88,13 @@ impl Bundle {
         {
             return Err(ExportError::UnexpectedTensor { name: name.clone() });
         }
-        Ok((model, source.taken))
+        Ok(source.taken)
+    }
+
+    /// The bundle as an f32 blob in aligned memory, loaded once by the device's loader; load
+    /// a model over it with [`AlignedBytes::model`].
+    pub fn f32_blob(&self) -> Result<AlignedBytes> {
+        Ok(AlignedBytes::new(&crate::convert_f32(self)?))
     }
 }
 

@@ -66,7 +66,7 @@ impl BlobSummary {
         let model = Model::from_blob(bytes)?;
         let blob = Blob::parse(bytes)?;
         let mut recording = Recording { inner: blob.tensors(), taken: Vec::new(), scales: Vec::new() };
-        Model::build_with(blob.config(), model.precision(), model.sampler(), &mut recording)?;
+        Model::check_tensors(blob.config(), model.precision(), model.sampler(), &mut recording)?;
         let bytes = |pred: &dyn Fn(&TensorPath) -> bool| -> usize {
             recording.taken.iter().filter(|(p, _, _)| pred(p)).map(|(_, s, d)| s.numel() * d.size()).sum()
         };

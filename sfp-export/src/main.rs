@@ -105,7 +105,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let blob = match precision(quantize, activations) {
                 Precision::F32 => convert_f32(&bundle)?,
                 precision => {
-                    let (model, _) = bundle.model()?;
+                    let blob = bundle.f32_blob()?;
+                    let model = blob.model()?;
                     let calibration = match calib {
                         Some(path) => Calibration::from_file(&model, &path)?,
                         None => {

@@ -369,7 +369,8 @@ pub fn quantize_bundle(bundle: &Bundle, calib: &Calibration, precision: Precisio
         Precision::Int8x8 => i8::MAX as f32,
         Precision::F32 => return Err(ExportError::IoFile("quantize_bundle needs an integer precision".into())),
     };
-    let (model, _) = bundle.model()?;
+    let blob = bundle.f32_blob()?;
+    let model = blob.model()?;
     let time_features = schedule_time_features(&model)?;
     // 16-bit activations have resolution to spare: 1.25× the calibrated range costs 0.3 bit
     // and keeps inputs slightly outside the calibration set from saturating (measured on the
@@ -379,8 +380,8 @@ pub fn quantize_bundle(bundle: &Bundle, calib: &Calibration, precision: Precisio
     q.run(model.program())?;
     let config: ModelConfig = bundle.config;
     let mut source = MapSource { map: &q.out, order: Vec::new() };
-    let qmodel = Model::build_with(&config, precision, bundle.sampler, &mut source)?;
-    let arena_words = qmodel.arena_len() as u32;
+    Model::check_tensors(&config, precision, bundle.sampler, &mut source)?;
+    let arena_words = Model::arena_words(&config, precision)? as u32;
     debug_assert_eq!(source.order.len(), q.out.len(), "every prepared tensor is used");
     let entries: Vec<BlobTensor<'_>> = source
         .order

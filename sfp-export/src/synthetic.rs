@@ -34,7 +34,7 @@ pub fn tensor_shapes(config: &ModelConfig) -> Vec<(TensorPath, Shape)> {
     }
     let mut collect = Collect(Vec::new());
     // Building over empty slices only records the shapes; the model itself is discarded.
-    let _ = Model::build(config, &mut collect);
+    let _ = Model::check_tensors(config, sfp_core::blob::Precision::F32, sfp_core::SamplerKind::Shifted, &mut collect);
     collect.0
 }
 

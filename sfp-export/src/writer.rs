@@ -89,8 +89,9 @@ pub fn write_f32_blob(
 
 /// Converts a bundle to an f32 blob and proves it loads (the device's own checks, run here).
 pub fn convert_f32(bundle: &Bundle) -> Result<Vec<u8>> {
-    let (model, tensors) = bundle.model()?;
-    let blob = write_f32_blob(&bundle.config, bundle.sampler, model.arena_len() as u32, &tensors)?;
+    let tensors = bundle.tensors_in_order()?;
+    let arena = Model::arena_words(&bundle.config, Precision::F32)? as u32;
+    let blob = write_f32_blob(&bundle.config, bundle.sampler, arena, &tensors)?;
     let aligned = AlignedBytes::new(&blob);
     Model::from_blob(aligned.as_bytes())?;
     Ok(blob)
@@ -120,5 +121,10 @@ impl AlignedBytes {
     /// The bytes.
     pub fn as_bytes(&self) -> &[u8] {
         &bytemuck::cast_slice::<u32, u8>(&self.words)[..self.len]
+    }
+
+    /// The model over these bytes (which must be a blob).
+    pub fn model(&self) -> Result<Model<'_>> {
+        Ok(Model::from_blob(self.as_bytes())?)
     }
 }

@@ -42,7 +42,7 @@ impl Platform for Unmeasured {
 struct Episode<'m, 'w> {
     info: BlobInfo,
     sampler: SamplerKind,
-    policy: Policy<'m, 'm, 'w>,
+    policy: Policy<'m, 'w>,
     rng: GaussianNoise,
     queue: NoiseQueue,
     /// Whether this episode takes its noise from the queue (set by the first `Noise`).

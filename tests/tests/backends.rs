@@ -34,7 +34,8 @@ fn velocities<K: Kernels>(model: &Model<'_>, net: &sfp_export::golden::NetInputs
 fn every_backend_computes_what_the_reference_computes() {
     for dir in fixture_dirs() {
         let bundle = Bundle::load(&dir).unwrap();
-        let (f32_model, _) = bundle.model().unwrap();
+        let f32_model_blob = bundle.f32_blob().unwrap();
+        let f32_model = f32_model_blob.model().unwrap();
         let calib = Calibration::from_file(&f32_model, &dir.join("calib.safetensors")).unwrap();
         let io = sfp_export::read_file(&dir.join("io.safetensors")).unwrap();
         let golden = sfp_export::GoldenFile::parse(&io, &bundle.config).unwrap();

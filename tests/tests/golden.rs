@@ -74,7 +74,8 @@ fn chunked_rollout_matches_pytorch() {
         assert!(rel <= 1e-3, "step {} dim {}: {a} vs {r}", i / d, i % d);
     }
     // The same policy quantised (its time table has one row per Euler step) stays close.
-    let (fmodel, _) = bundle.model().unwrap();
+    let fmodel_blob = bundle.f32_blob().unwrap();
+    let fmodel = fmodel_blob.model().unwrap();
     let calib = sfp_export::quantize::Calibration::from_sampler(&fmodel, 4, 16, 3).unwrap();
     let qblob = sfp_export::quantize::quantize_bundle(&bundle, &calib, sfp_core::blob::Precision::Int8x16).unwrap();
     let qblob = sfp_export::AlignedBytes::new(&qblob);

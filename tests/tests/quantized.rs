@@ -61,7 +61,8 @@ fn int8_accuracy_and_size_on_every_fixture() {
     for dir in fixture_dirs() {
         let f = Fixture::load(&dir);
         let bundle = Bundle::load(&dir).unwrap();
-        let (fmodel, _) = bundle.model().unwrap();
+        let fmodel_blob = bundle.f32_blob().unwrap();
+        let fmodel = fmodel_blob.model().unwrap();
         let calib_file = sfp_export::read_file(&dir.join("calib.safetensors")).unwrap();
         let calib_inputs = sfp_export::GoldenFile::parse(&calib_file, &bundle.config).unwrap();
         let from_file = Calibration::from_net_inputs(&fmodel, calib_inputs.net.as_ref().unwrap()).unwrap();
@@ -99,7 +100,8 @@ fn per_layer_error_report() {
     let dir = sfp_tests::fixtures_dir().join("default");
     let f = Fixture::load(&dir);
     let bundle = Bundle::load(&dir).unwrap();
-    let (fmodel, _) = bundle.model().unwrap();
+    let fmodel_blob = bundle.f32_blob().unwrap();
+    let fmodel = fmodel_blob.model().unwrap();
     let calib_file = sfp_export::read_file(&dir.join("calib.safetensors")).unwrap();
     let calib_inputs = sfp_export::GoldenFile::parse(&calib_file, &bundle.config).unwrap();
     let calib = Calibration::from_net_inputs(&fmodel, calib_inputs.net.as_ref().unwrap()).unwrap();
@@ -121,7 +123,8 @@ fn small_dir() -> std::path::PathBuf {
 #[test]
 fn empty_calibration_file_is_an_error() {
     let bundle = Bundle::load(&small_dir()).unwrap();
-    let (model, _) = bundle.model().unwrap();
+    let blob_bytes = bundle.f32_blob().unwrap();
+    let model = blob_bytes.model().unwrap();
     let empty = sfp_export::golden::NetInputs { batch: 0, sample: vec![], timestep: vec![], global_cond: vec![] };
     let err = Calibration::from_net_inputs(&model, &empty).unwrap_err();
     assert!(err.to_string().contains("calibration file has no net.* items"), "{err}");
@@ -146,7 +149,8 @@ fn constant_zero_activation_gets_the_documented_fallback_scale() {
             t.values.iter_mut().for_each(|v| *v = 0.0);
         }
     }
-    let (model, _) = bundle.model().unwrap();
+    let blob_bytes = bundle.f32_blob().unwrap();
+    let model = blob_bytes.model().unwrap();
     let calib = Calibration::from_sampler(&model, 1, 8, 1).unwrap();
     assert_eq!(calib.degenerate_sites(), vec![sfp_core::program::Site::ResFilm(0)]);
     let blob = AlignedBytes::new(&quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap());
@@ -156,7 +160,8 @@ fn constant_zero_activation_gets_the_documented_fallback_scale() {
 #[test]
 fn quantisation_parameters_out_of_range_are_a_typed_error() {
     let bundle = Bundle::load(&small_dir()).unwrap();
-    let (model, _) = bundle.model().unwrap();
+    let blob_bytes = bundle.f32_blob().unwrap();
+    let model = blob_bytes.model().unwrap();
     let calib = Calibration::from_sampler(&model, 1, 8, 1).unwrap();
     let blob = quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap();
     // Find the Downsample's requant tensor: the first i32 [cout, 2] entry of the table.

@@ -22,7 +22,8 @@ fn small_blob() -> Vec<u8> {
 
 fn small_int8_blob() -> Vec<u8> {
     let bundle = small_bundle();
-    let (model, _) = bundle.model().unwrap();
+    let blob_bytes = bundle.f32_blob().unwrap();
+    let model = blob_bytes.model().unwrap();
     let calib = Calibration::from_sampler(&model, 2, 8, 1).unwrap();
     quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap()
 }
@@ -133,7 +134,8 @@ fn a_huge_finite_observation_is_refused_and_leaves_the_episode_as_it_was() {
 fn observations_up_to_the_limit_pass_unchanged() {
     // Normalised values beyond the training range but inside the limit are used as they are.
     let bundle = small_bundle();
-    let (model, _) = bundle.model().unwrap();
+    let blob_bytes = bundle.f32_blob().unwrap();
+    let model = blob_bytes.model().unwrap();
     let n = model.normalizer();
     let o = bundle.config.obs_dim as usize;
     let mut raw = vec![0.0; o];

@@ -5,7 +5,7 @@
 use core::marker::PhantomData;
 
 use super::kernels::{acc_to_f32, MishTable};
-use super::{quantize, requantize, Activation, MAX_MULTIPLIER, MAX_SHIFT};
+use super::{quantize, requantize, Activation};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
 use crate::float::{norm_weights, resample_path, Norm};
@@ -95,23 +95,6 @@ fn regions(program: &Program) -> [usize; 7] {
     [activation, activation, cond, cond, film, scratch(|c| c.act_elements), scratch(|c| c.gathered_bytes)]
 }
 
-fn check_finite(path: TensorPath, values: &[f32]) -> Result<(), Error> {
-    if values.iter().all(|v| v.is_finite()) {
-        Ok(())
-    } else {
-        Err(Error::QuantParam { path })
-    }
-}
-
-fn check_requant(path: TensorPath, pairs: &[i32]) -> Result<(), Error> {
-    let valid = pairs.chunks_exact(2).all(|p| (0..=MAX_MULTIPLIER).contains(&p[0]) && (1..=MAX_SHIFT).contains(&p[1]));
-    if valid {
-        Ok(())
-    } else {
-        Err(Error::QuantParam { path })
-    }
-}
-
 fn take_conv_f<'a>(
     src: &mut impl TensorSource<'a>,
     path: impl Fn(Param) -> TensorPath,
@@ -123,7 +106,6 @@ fn take_conv_f<'a>(
         dequant: src.take::<f32>(path(Param::Dequant), Shape::d1(cout))?,
         bias: src.take::<f32>(path(Param::Bias), Shape::d1(cout))?,
     };
-    check_finite(path(Param::Dequant), conv.dequant)?;
     Ok(conv)
 }
 
@@ -139,7 +121,6 @@ fn take_conv_q<'a>(
         bias: src.take::<i32>(path(Param::Bias), Shape::d1(cout))?,
         requant: src.take::<i32>(path(Param::Requant), Shape::d2(cout, 2))?,
     };
-    check_requant(path(Param::Requant), conv.requant)?;
     Ok(conv)
 }
 
@@ -182,16 +163,13 @@ impl<A: Activation> Format for Quant<A> {
 
     fn bind_globals<'a>(_: BindContext<'_>, src: &mut impl TensorSource<'a>) -> Result<QGlobals<'a>, Error> {
         let io = src.take::<f32>(TensorPath::QuantIo, Shape::d1(2))?;
-        check_finite(TensorPath::QuantIo, io)?;
         let mish = MishTable::new(src.take::<f32>(TensorPath::MishTable, Shape::d1(MishTable::LEN as u32))?);
         Ok(QGlobals { io, mish })
     }
 
     fn bind_condition<'a>(cx: BindContext<'_>, src: &mut impl TensorSource<'a>) -> Result<&'a [f32], Error> {
         let shape = Shape::d2(cx.time_rows, cx.config.diffusion_step_embed_dim);
-        let time = src.take::<f32>(TensorPath::TimeTable, shape)?;
-        check_finite(TensorPath::TimeTable, time)?;
-        Ok(time)
+        src.take::<f32>(TensorPath::TimeTable, shape)
     }
 
     fn bind_res<'a>(
@@ -219,8 +197,6 @@ impl<A: Activation> Format for Quant<A> {
             },
             scales: src.take::<f32>(block.scales(), Shape::d1(3))?,
         };
-        check_finite(film_path(Param::Dequant), blk.film.dequant)?;
-        check_finite(block.scales(), blk.scales)?;
         Ok(blk)
     }
 
@@ -234,9 +210,7 @@ impl<A: Activation> Format for Quant<A> {
 
     fn bind_concat<'a>(_: BindContext<'_>, layer: &Layer, src: &mut impl TensorSource<'a>) -> Result<&'a [i32], Error> {
         let crate::program::Op::Concat { level, .. } = layer.op else { return Err(Error::MalformedHeader) };
-        let concat = src.take::<i32>(TensorPath::Concat(level), Shape::d2(2, 2))?;
-        check_requant(TensorPath::Concat(level), concat)?;
-        Ok(concat)
+        src.take::<i32>(TensorPath::Concat(level), Shape::d2(2, 2))
     }
 
     fn bind_final<'a>(_: BindContext<'_>, layer: &Layer, src: &mut impl TensorSource<'a>) -> Result<QFinal<'a>, Error> {
