@@ -28,6 +28,10 @@ pub trait Observer {
         let _ = (site, values, scale);
     }
 
+    /// Called when an evaluation starts, before its first layer (per-layer profiles).
+    /// Ignored by default.
+    fn evaluation_begin(&mut self) {}
+
     /// Called after layer `index` of the program has run (per-layer profiles). Ignored by
     /// default.
     fn layer_done(&mut self, index: usize) {
@@ -334,6 +338,7 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
     let mut ws = F::workspace(program, &mut rest[..plan.workspace_words]);
     let (mut x, h, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b), acts::<F::Act>(c));
     let skips = acts::<F::Act>(skips);
+    observer.evaluation_begin();
     let cx = BindContext { config: cfg, time_rows };
     let g = &F::bind_globals(cx, source)?;
 
@@ -355,7 +360,7 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
                 F::res_block::<K, O>(g, layer, w, &x[..n_in], &mut y[..n_out], h, &mut ws, observer);
                 core::mem::swap(&mut x, &mut y);
             }
-            (Op::SaveSkip { offset }, Bound::SaveSkip) => {
+            (Op::SaveSkip { offset, .. }, Bound::SaveSkip) => {
                 skips[offset as usize..][..n_in].copy_from_slice(&x[..n_in]);
             }
             (Op::Downsample { .. } | Op::Upsample { .. }, Bound::Resample(w)) => {

@@ -143,7 +143,12 @@ impl<'a> Model<'a> {
 
     /// Multiply-accumulates of one network evaluation (= one steady-state control step).
     pub fn macs(&self) -> u64 {
-        with_format!(self.precision, F => self.program.macs(F::TIME_TABULATED))
+        self.program.macs(Self::time_tabulated(self.precision))
+    }
+
+    /// Whether `precision` tabulates the time encoder (which then costs no MACs).
+    pub fn time_tabulated(precision: Precision) -> bool {
+        with_format!(precision, F => F::TIME_TABULATED)
     }
 
     /// Scratch words one [`Model::evaluate`] needs.

@@ -58,6 +58,8 @@ pub enum Op {
     },
     /// Stores the activation as the skip connection of a down level (levels 1 … n-1).
     SaveSkip {
+        /// The down level whose output it stores.
+        level: u8,
         /// Where in the skip store, in elements.
         offset: u32,
     },
@@ -215,6 +217,28 @@ impl Layer {
     }
 }
 
+/// A short name (`down1.res0`, `mid.res1`, `up0.upsample`, `final_block`, …) for profiles and
+/// reports.
+impl core::fmt::Display for Layer {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.op {
+            Op::Condition => f.write_str("condition"),
+            Op::Input => f.write_str("input"),
+            Op::ResBlock { block, .. } => match block.stage {
+                Stage::Down => write!(f, "down{}.res{}", block.level, block.block),
+                Stage::Mid => write!(f, "mid.res{}", block.block),
+                Stage::Up => write!(f, "up{}.res{}", block.level, block.block),
+            },
+            Op::SaveSkip { level, .. } => write!(f, "down{level}.skip"),
+            Op::Downsample { level } => write!(f, "down{level}.downsample"),
+            Op::Concat { level, .. } => write!(f, "up{level}.concat"),
+            Op::Upsample { level } => write!(f, "up{level}.upsample"),
+            Op::FinalBlock => f.write_str("final_block"),
+            Op::Output => f.write_str("output"),
+        }
+    }
+}
+
 /// The network of one config as a list of layers.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Program {
@@ -283,7 +307,7 @@ impl Program {
             if l >= 1 {
                 // The skip of down level 0 is never used (as in diffusion_policy).
                 *skip = (b.skip_len, b.site);
-                b.push(Op::SaveSkip { offset: b.skip_len }, c, b.len);
+                b.push(Op::SaveSkip { level, offset: b.skip_len }, c, b.len);
                 b.skip_len += c * b.len;
             }
             if l + 1 < n {

@@ -122,6 +122,14 @@ impl<T: Transport> Client<T> {
             other => bail!("stats: {}", unexpected(other)),
         }
     }
+
+    /// Instructions per program layer of the device's last control step.
+    pub fn profile(&mut self) -> Result<Vec<u64>> {
+        match self.request(&Request::Profile)? {
+            Response::Profile { layers } => Ok(layers.to_vec()),
+            other => bail!("profile: {}", unexpected(other)),
+        }
+    }
 }
 
 fn name(request: &Request) -> &'static str {
@@ -130,6 +138,7 @@ fn name(request: &Request) -> &'static str {
         Request::Observation { .. } => "Observation",
         Request::Noise { .. } => "Noise",
         Request::Stats => "Stats",
+        Request::Profile => "Profile",
     }
 }
 

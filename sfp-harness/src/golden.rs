@@ -37,6 +37,9 @@ pub struct DeviceRollout {
     pub steps: Vec<Step>,
     /// Resource use after the rollout.
     pub stats: DeviceStats,
+    /// Instructions per program layer of the last step (a steady-state step when the
+    /// rollout has more than one).
+    pub layers: Vec<u64>,
 }
 
 impl DeviceRollout {
@@ -96,7 +99,8 @@ pub fn drive_rollout<T: Transport>(
         steps.push(client.observe(k as u32, obs)?);
     }
     let stats = client.stats()?;
-    Ok(DeviceRollout { info, steps, stats })
+    let layers = client.profile()?;
+    Ok(DeviceRollout { info, steps, stats, layers })
 }
 
 /// Runs the golden file through the device and compares.

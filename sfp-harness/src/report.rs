@@ -75,6 +75,31 @@ fn ratio(num: Option<u64>, den: u64) -> Value {
     }
 }
 
+/// `{name, macs, instructions}` for every layer of the program of the device's policy, from
+/// its profile of the last step; empty where the device measured nothing.
+fn layers(rollout: &DeviceRollout, measured: bool) -> Value {
+    let info = &rollout.info;
+    let (Ok(program), Ok(precision)) =
+        (sfp_core::program::Program::new(&info.config), sfp_core::blob::Precision::from_code(info.precision))
+    else {
+        return json!([]);
+    };
+    if !measured || rollout.layers.len() != program.layers().len() {
+        return json!([]);
+    }
+    let tabulated = sfp_core::Model::time_tabulated(precision);
+    let rows: Vec<Value> = program
+        .layers()
+        .iter()
+        .zip(&rollout.layers)
+        .map(|(layer, &instructions)| {
+            let macs = layer.macs(&info.config, tabulated);
+            json!({ "name": layer.to_string(), "macs": macs, "instructions": instructions })
+        })
+        .collect();
+    Value::Array(rows)
+}
+
 impl Report {
     /// Builds the report of one golden run.
     pub fn new(
@@ -159,6 +184,8 @@ impl Report {
             "tolerance_vs_host": if vs_host.exact { "bit-exact".to_string() } else { format!("{F32_TOLERANCE:e} relative") },
             "matches_host": vs_host.passes,
             "max_abs_diff_vs_reference": vs_reference.map(|c| finite(c.max_abs_diff)),
+            "layers": layers(rollout, measured),
+            "layers_statistic": "instructions of each program layer in the last control step (steady state: one network evaluation); the rest of the step is the sampler's own work",
         }))
     }
 }

@@ -8,6 +8,7 @@
 //! [`Response::Error`]; nothing here panics or blocks.
 
 use heapless::Vec;
+use sfp_core::program::MAX_LAYERS;
 use sfp_core::{GaussianNoise, NoiseSource, Policy, SamplerKind};
 
 use crate::frame::{FrameError, MAX_FRAME};
@@ -63,6 +64,36 @@ pub struct Handler<'m, 'w, P> {
     state: State<'m, 'w>,
     platform: P,
     steps: u32,
+    /// Instructions per program layer in the last step.
+    profile: Vec<u64, MAX_LAYERS>,
+}
+
+/// Counts the instructions of each layer of a step through the platform's counter.
+struct LayerTimer<'p, P> {
+    platform: &'p mut P,
+    last: u64,
+    layers: &'p mut Vec<u64, MAX_LAYERS>,
+}
+
+impl<P: Platform> sfp_core::exec::Observer for LayerTimer<'_, P> {
+    #[inline(always)]
+    fn observe(&mut self, _: sfp_core::program::Site, _: &[f32]) {}
+
+    fn evaluation_begin(&mut self) {
+        self.last = self.platform.instructions();
+    }
+
+    fn layer_done(&mut self, index: usize) {
+        let now = self.platform.instructions();
+        let spent = now.wrapping_sub(self.last);
+        self.last = now;
+        while self.layers.len() <= index {
+            if self.layers.push(0).is_err() {
+                return;
+            }
+        }
+        self.layers[index] = self.layers[index].wrapping_add(spent);
+    }
 }
 
 fn error(code: ErrorCode, detail: u32) -> Response {
@@ -88,7 +119,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
                 }),
             },
         };
-        Self { state, platform, steps: 0 }
+        Self { state, platform, steps: 0, profile: Vec::new() }
     }
 
     /// The model summary, if a model is loaded.
@@ -111,6 +142,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             Request::Reset { seed } => self.reset(*seed),
             Request::Noise { rows } => self.noise(rows),
             Request::Observation { k, values } => self.observe(*k, values),
+            Request::Profile => Ok(Response::Profile { layers: self.profile.clone() }),
         };
         result.unwrap_or_else(|e| e)
     }
@@ -154,8 +186,12 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
     }
 
     fn observe(&mut self, k: u32, observation: &[f32]) -> Result<Response, Response> {
-        let (episode, platform) = self.parts()?;
-        let response = Self::step(episode, platform, k, observation)?;
+        let profile = &mut self.profile;
+        let (episode, platform) = match &mut self.state {
+            State::Loaded(episode) => (episode, &mut self.platform),
+            State::NoModel(fault) => return Err(error(ErrorCode::NoModel, *fault as u32)),
+        };
+        let response = Self::step(episode, platform, profile, k, observation)?;
         self.steps = self.steps.saturating_add(1);
         Ok(response)
     }
@@ -163,6 +199,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
     fn step(
         episode: &mut Episode<'m, 'w>,
         platform: &mut P,
+        profile: &mut Vec<u64, MAX_LAYERS>,
         k: u32,
         observation: &[f32],
     ) -> Result<Response, Response> {
@@ -182,11 +219,14 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         }
         let noise: &mut dyn NoiseSource = if episode.injected { &mut episode.queue } else { &mut episode.rng };
         let mut action = [0.0f32; MAX_ACTION_VALUES];
+        let mut layers = Vec::new();
         let start = platform.instructions();
-        let result = episode.policy.step(observation, &mut DynNoise(noise), &mut action[..d]);
-        let instructions = platform.instructions().wrapping_sub(start);
+        let mut timer = LayerTimer { platform, last: start, layers: &mut layers };
+        let result = episode.policy.step_observed(observation, &mut DynNoise(noise), &mut action[..d], &mut timer);
+        let instructions = timer.platform.instructions().wrapping_sub(start);
         match result {
             Ok(()) => {
+                *profile = layers;
                 episode.next_k = Some(k.wrapping_add(1));
                 let values = Vec::from_slice(&action[..d]).unwrap_or_default();
                 Ok(Response::Action { k, values, evaluations, instructions })

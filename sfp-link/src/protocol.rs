@@ -60,6 +60,9 @@ pub enum Request {
     },
     /// Ask for the device's resource use. Answered with [`Response::Stats`].
     Stats,
+    /// Ask for the per-layer instruction counts of the last control step. Answered with
+    /// [`Response::Profile`]. (Protocol version 2.)
+    Profile,
 }
 
 /// What the device found in its model partition.
@@ -165,6 +168,14 @@ pub enum Response {
         code: ErrorCode,
         /// A number that narrows it down (see each code).
         detail: u32,
+    },
+    /// The reply to [`Request::Profile`]: instructions each layer of the program took in the
+    /// last control step (summed over its network evaluations), in program order; the rest of
+    /// the step (input checks, the window update) is the step's count minus their sum. Empty
+    /// before the first step. (Protocol version 2.)
+    Profile {
+        /// Instructions per layer.
+        layers: Vec<u64, { sfp_core::program::MAX_LAYERS }>,
     },
 }
 
