@@ -96,8 +96,16 @@ impl<P: Platform> sfp_core::exec::Observer for LayerTimer<'_, P> {
     }
 }
 
-fn error(code: ErrorCode, detail: u32) -> Response {
-    Response::Error { code, detail }
+/// Why a request was refused: what becomes its `Error` reply (kept small, so the handler's
+/// results do not carry a whole reply around).
+#[derive(Clone, Copy, Debug)]
+struct Refusal {
+    code: ErrorCode,
+    detail: u32,
+}
+
+fn error(code: ErrorCode, detail: u32) -> Refusal {
+    Refusal { code, detail }
 }
 
 impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
@@ -144,7 +152,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             Request::Observation { k, values } => self.observe(*k, values),
             Request::Profile => Ok(Response::Profile { layers: self.profile.clone() }),
         };
-        result.unwrap_or_else(|e| e)
+        result.unwrap_or_else(|r| Response::Error { code: r.code, detail: r.detail })
     }
 
     fn stats(&mut self) -> Response {
@@ -152,14 +160,14 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
     }
 
     /// The episode and the platform, or the `NoModel` reply.
-    fn parts(&mut self) -> Result<(&mut Episode<'m, 'w>, &mut P), Response> {
+    fn parts(&mut self) -> Result<(&mut Episode<'m, 'w>, &mut P), Refusal> {
         match &mut self.state {
             State::Loaded(episode) => Ok((episode, &mut self.platform)),
             State::NoModel(fault) => Err(error(ErrorCode::NoModel, *fault as u32)),
         }
     }
 
-    fn reset(&mut self, seed: u64) -> Result<Response, Response> {
+    fn reset(&mut self, seed: u64) -> Result<Response, Refusal> {
         let (episode, _) = self.parts()?;
         episode.policy.reset();
         episode.rng = GaussianNoise::new(seed);
@@ -169,7 +177,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         Ok(Response::Ready(episode.info))
     }
 
-    fn noise(&mut self, rows: &[f32]) -> Result<Response, Response> {
+    fn noise(&mut self, rows: &[f32]) -> Result<Response, Refusal> {
         let (episode, _) = self.parts()?;
         let d = episode.info.config.action_dim;
         if episode.next_k.is_none() {
@@ -185,7 +193,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         Ok(Response::Queued { values: episode.queue.len() as u32 })
     }
 
-    fn observe(&mut self, k: u32, observation: &[f32]) -> Result<Response, Response> {
+    fn observe(&mut self, k: u32, observation: &[f32]) -> Result<Response, Refusal> {
         let profile = &mut self.profile;
         let (episode, platform) = match &mut self.state {
             State::Loaded(episode) => (episode, &mut self.platform),
@@ -202,7 +210,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         profile: &mut Vec<u64, MAX_LAYERS>,
         k: u32,
         observation: &[f32],
-    ) -> Result<Response, Response> {
+    ) -> Result<Response, Refusal> {
         let cfg = episode.info.config;
         let expected = episode.next_k.ok_or(error(ErrorCode::NotReset, 0))?;
         if k != expected {
@@ -245,10 +253,10 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
     /// The reply to a frame that could not be read.
     pub fn frame_error(&self, e: FrameError) -> Response {
         match e {
-            FrameError::Oversized => error(ErrorCode::Oversized, MAX_FRAME as u32),
-            FrameError::Framing | FrameError::Short => error(ErrorCode::Framing, 0),
-            FrameError::Checksum { computed } => error(ErrorCode::Checksum, computed),
-            FrameError::Decode | FrameError::Encode => error(ErrorCode::Decode, 0),
+            FrameError::Oversized => Response::Error { code: ErrorCode::Oversized, detail: MAX_FRAME as u32 },
+            FrameError::Framing | FrameError::Short => Response::Error { code: ErrorCode::Framing, detail: 0 },
+            FrameError::Checksum { computed } => Response::Error { code: ErrorCode::Checksum, detail: computed },
+            FrameError::Decode | FrameError::Encode => Response::Error { code: ErrorCode::Decode, detail: 0 },
         }
     }
 }
