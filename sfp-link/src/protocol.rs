@@ -138,7 +138,10 @@ pub struct DeviceStats {
 }
 
 /// Device → host.
+///
+/// As for [`Request`], the bounded vectors live inline, so variants differ in size by design.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(clippy::large_enum_variant)]
 pub enum Response {
     /// The reply to [`Request::Reset`]: the policy is loaded and the episode starts.
     Ready(BlobInfo),
