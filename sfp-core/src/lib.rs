@@ -25,7 +25,9 @@
 //! # Ok::<(), sfp_core::Error>(())
 //! ```
 #![no_std]
-#![forbid(unsafe_code)]
+// `unsafe` is denied everywhere but the Cortex-M DSP kernels' inline assembly
+// (`backend/cortex_m_dsp.rs`, one `// SAFETY:` note per block).
+#![deny(unsafe_code)]
 
 #[cfg(target_endian = "big")]
 compile_error!("sfp-core borrows little-endian weights in place; big-endian targets are not supported");

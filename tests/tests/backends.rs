@@ -2,7 +2,7 @@
 //! outputs as the scalar reference backend: equal f32 values (the fast f32 kernels add the
 //! same products in the same order) and bit-equal results for the integer formats.
 
-use sfp_core::backend::{Kernels, Portable, Reference};
+use sfp_core::backend::{CortexMDsp, Kernels, Portable, Reference};
 use sfp_core::blob::Precision;
 use sfp_core::exec::{NoObserver, Time};
 use sfp_core::window::RingView;
@@ -48,11 +48,18 @@ fn every_backend_computes_what_the_reference_computes() {
             let blob = AlignedBytes::new(&blob);
             let model = Model::from_blob(blob.as_bytes()).unwrap();
             let reference = velocities::<Reference>(&model, net);
-            let portable = velocities::<Portable>(&model, net);
             assert!(!reference.is_empty(), "{}: no schedule-vector items", dir.display());
             assert!(reference.iter().all(|v| v.is_finite()));
-            // `==` on f32: the fast kernels may give +0.0 where the reference has -0.0.
-            assert!(reference == portable, "{} {}: the portable backend differs", dir.display(), precision.name());
+            // `==` on f32: the fast kernels may give +0.0 where the reference has -0.0. On the
+            // host the DSP backend runs its portable twin (the firmware golden runs check the
+            // assembly).
+            let backends = [
+                ("portable", velocities::<Portable>(&model, net)),
+                ("cortex-m-dsp", velocities::<CortexMDsp>(&model, net)),
+            ];
+            for (name, got) in backends {
+                assert!(reference == got, "{} {}: the {name} backend differs", dir.display(), precision.name());
+            }
         }
     }
 }

@@ -10,6 +10,7 @@
 //! | --- | --- | --- |
 //! | [`Reference`] | `ops::conv1d`, `ops::conv_transpose1d` | `quant::conv1d_acc`, … (i64 sums) |
 //! | [`Portable`] | tiled `ops::conv1d_fast` (LLVM vectorises it) | 4-position tiles with i32 runs |
+//! | [`CortexMDsp`] | as `Portable` | dual 16-bit MACs (`smlad`) on the Arm DSP extension; its portable twin elsewhere |
 //!
 //! [`DefaultKernels`] is the backend [`crate::Model::evaluate`] uses: chosen here, for the
 //! target being compiled, and nowhere else.
@@ -17,9 +18,12 @@
 //! Scratch: every backend must run in the column space [`conv_scratch`] reserves (the largest
 //! need of any backend), so a blob's working-memory figure holds on every target.
 
+#[allow(unsafe_code)]
+mod cortex_m_dsp;
 mod portable;
 mod reference;
 
+pub use cortex_m_dsp::CortexMDsp;
 pub use portable::Portable;
 pub use reference::Reference;
 
@@ -49,13 +53,14 @@ pub trait Kernels {
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]);
 
     /// Integer `Conv1d` accumulators, handed to `emit(o, p, acc)` exactly once per output, as
-    /// `quant::conv1d_acc`.
+    /// `quant::conv1d_acc`. `cols` is column scratch of [`ConvScratch::columns`] 16-bit
+    /// elements (whatever the activation type).
     fn conv1d_acc<A: Activation>(
         s: &Conv1dShape,
         x: &[A],
         len: usize,
         weight: &[i8],
-        cols: &mut [A],
+        cols: &mut [i16],
         emit: impl FnMut(usize, usize, i64),
     );
 
@@ -66,15 +71,23 @@ pub trait Kernels {
         x: &[A],
         len: usize,
         weight: &[i8],
-        scratch: (&mut [A], &mut [i8]),
+        scratch: (&mut [i16], &mut [i8]),
         emit: impl FnMut(usize, usize, i64),
     );
 
-    /// `Σ w[i]·x[i]` exactly, as `quant::dot_acc`.
-    fn dot_acc(weight: &[i8], x: &[i16]) -> i64;
+    /// An integer Linear without bias: `emit(o, Σ_i w[o, i]·x[i])` exactly for every row `o` of
+    /// `weight` (`[rows, x.len()]`), as `quant::dot_acc` per row. `scratch` holds at least
+    /// `x.len()` elements.
+    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64));
 }
 
-/// The backend of [`crate::Model::evaluate`] on this target.
+/// The backend of [`crate::Model::evaluate`] on this target: the DSP kernels where the core
+/// has the DSP extension (Cortex-M4/M7/M33/M55), else the portable ones.
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+pub type DefaultKernels = CortexMDsp;
+/// The backend of [`crate::Model::evaluate`] on this target: the DSP kernels where the core
+/// has the DSP extension (Cortex-M4/M7/M33/M55), else the portable ones.
+#[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
 pub type DefaultKernels = Portable;
 
 /// Kernel scratch one convolution needs, in the units of the buffers that hold it.
@@ -82,8 +95,8 @@ pub type DefaultKernels = Portable;
 pub struct ConvScratch {
     /// f32 words of the f32 kernels' columns.
     pub f32_words: usize,
-    /// Activation elements of the integer kernels' columns.
-    pub act_elements: usize,
+    /// 16-bit elements of the integer kernels' columns (each holds one activation, widened).
+    pub columns: usize,
     /// Bytes of the integer transposed kernel's gathered weights.
     pub gathered_bytes: usize,
 }
@@ -93,7 +106,7 @@ impl ConvScratch {
     pub fn max(self, other: Self) -> Self {
         Self {
             f32_words: self.f32_words.max(other.f32_words),
-            act_elements: self.act_elements.max(other.act_elements),
+            columns: self.columns.max(other.columns),
             gathered_bytes: self.gathered_bytes.max(other.gathered_bytes),
         }
     }
@@ -101,6 +114,6 @@ impl ConvScratch {
 
 /// The scratch that covers every backend for one convolution of shape `s` over `len` inputs.
 pub fn conv_scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
-    // The references need none; the portable kernels need the most.
-    portable::scratch(s, len, transposed)
+    // The references need none.
+    portable::scratch(s, len, transposed).max(cortex_m_dsp::scratch(s, len, transposed))
 }

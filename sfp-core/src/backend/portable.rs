@@ -13,11 +13,11 @@ pub struct Portable;
 /// What these kernels need for one convolution.
 pub(super) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
     if transposed {
-        let (act_elements, gathered_bytes) = quant::conv_transpose1d_fast_scratch_len(s, len);
-        ConvScratch { f32_words: ops::conv_transpose1d_scratch_len(s, len), act_elements, gathered_bytes }
+        let (columns, gathered_bytes) = quant::conv_transpose1d_fast_scratch_len(s, len);
+        ConvScratch { f32_words: ops::conv_transpose1d_scratch_len(s, len), columns, gathered_bytes }
     } else {
-        let act_elements = quant::conv1d_fast_scratch_len(s);
-        ConvScratch { f32_words: ops::conv1d_scratch_len(s, len), act_elements, gathered_bytes: 0 }
+        let columns = quant::conv1d_fast_scratch_len(s);
+        ConvScratch { f32_words: ops::conv1d_scratch_len(s, len), columns, gathered_bytes: 0 }
     }
 }
 
@@ -47,10 +47,10 @@ impl Kernels for Portable {
         x: &[A],
         len: usize,
         weight: &[i8],
-        cols: &mut [A],
+        cols: &mut [i16],
         emit: impl FnMut(usize, usize, i64),
     ) {
-        quant::conv1d_acc_fast(s, x, len, weight, cols, emit);
+        quant::conv1d_acc_fast(s, x, len, weight, bytemuck::cast_slice_mut(cols), emit);
     }
 
     fn conv_transpose1d_acc<A: Activation>(
@@ -58,13 +58,15 @@ impl Kernels for Portable {
         x: &[A],
         len: usize,
         weight: &[i8],
-        scratch: (&mut [A], &mut [i8]),
+        (cols, gathered): (&mut [i16], &mut [i8]),
         emit: impl FnMut(usize, usize, i64),
     ) {
-        quant::conv_transpose1d_acc_fast(s, x, len, weight, scratch, emit);
+        quant::conv_transpose1d_acc_fast(s, x, len, weight, (bytemuck::cast_slice_mut(cols), gathered), emit);
     }
 
-    fn dot_acc(weight: &[i8], x: &[i16]) -> i64 {
-        quant::dot_acc_fast(weight, x)
+    fn linear_acc(weight: &[i8], x: &[i16], _: &mut [i16], mut emit: impl FnMut(usize, i64)) {
+        for (o, row) in weight.chunks_exact(x.len().max(1)).enumerate() {
+            emit(o, quant::dot_acc_fast(row, x));
+        }
     }
 }

@@ -34,7 +34,7 @@ impl Kernels for Reference {
         x: &[A],
         len: usize,
         weight: &[i8],
-        _: &mut [A],
+        _: &mut [i16],
         emit: impl FnMut(usize, usize, i64),
     ) {
         quant::conv1d_acc(s, x, len, weight, emit);
@@ -45,13 +45,15 @@ impl Kernels for Reference {
         x: &[A],
         len: usize,
         weight: &[i8],
-        _: (&mut [A], &mut [i8]),
+        _: (&mut [i16], &mut [i8]),
         emit: impl FnMut(usize, usize, i64),
     ) {
         quant::conv_transpose1d_acc(s, x, len, weight, emit);
     }
 
-    fn dot_acc(weight: &[i8], x: &[i16]) -> i64 {
-        quant::dot_acc(weight, x)
+    fn linear_acc(weight: &[i8], x: &[i16], _: &mut [i16], mut emit: impl FnMut(usize, i64)) {
+        for (o, row) in weight.chunks_exact(x.len().max(1)).enumerate() {
+            emit(o, quant::dot_acc(row, x));
+        }
     }
 }

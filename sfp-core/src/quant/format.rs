@@ -81,18 +81,22 @@ pub struct Workspace<'s, A> {
     cond_q: &'s mut [i16],
     cond_scale: f32,
     film: &'s mut [f32],
-    cols: &'s mut [A],
+    /// The kernels' columns (16-bit whatever `A`), also the Linear's scratch.
+    cols: &'s mut [i16],
     gathered: &'s mut [i8],
+    _activation: PhantomData<A>,
 }
 
 /// The workspace regions in order, in elements: the two f32 epilogue buffers, `cond` (f32),
-/// `cond_q` (i16), `film` (f32), the kernels' columns (`A`), gathered weights (i8).
+/// `cond_q` (i16), `film` (f32), the kernels' columns (i16; the FiLM Linear's scratch too),
+/// gathered weights (i8).
 fn regions(program: &Program) -> [usize; 7] {
     let scratch =
         |f: fn(crate::backend::ConvScratch) -> usize| program.max_conv_scratch(|s, len, t| f(conv_scratch(s, len, t)));
     let (activation, cond) = (program.max_activation(), program.config().cond_dim() as usize);
     let film = 2 * program.widest_block();
-    [activation, activation, cond, cond, film, scratch(|c| c.act_elements), scratch(|c| c.gathered_bytes)]
+    let columns = scratch(|c| c.columns).max(cond);
+    [activation, activation, cond, cond, film, columns, scratch(|c| c.gathered_bytes)]
 }
 
 fn take_conv_f<'a>(
@@ -131,7 +135,7 @@ fn conv_f32<K: Kernels, A: Activation>(
     x: &[A],
     len: usize,
     out: &mut [f32],
-    cols: &mut [A],
+    cols: &mut [i16],
 ) {
     let out_len = s.conv_out_len(len);
     K::conv1d_acc(s, x, len, conv.weight, cols, |o, p, acc| {
@@ -230,7 +234,7 @@ impl<A: Activation> Format for Quant<A> {
 
     fn workspace_words(program: &Program) -> usize {
         let [e1, e2, cond, cond_q, film, cols, gathered] = regions(program);
-        words::<f32>(e1 + e2 + cond + film) + words::<i16>(cond_q) + words::<A>(cols) + words::<i8>(gathered)
+        words::<f32>(e1 + e2 + cond + film) + words::<i16>(cond_q) + words::<i16>(cols) + words::<i8>(gathered)
     }
 
     fn workspace<'s>(program: &Program, mut words: &'s mut [f32]) -> Workspace<'s, A> {
@@ -244,6 +248,7 @@ impl<A: Activation> Format for Quant<A> {
             film: carve(&mut words, film),
             cols: carve(&mut words, cols),
             gathered: carve(&mut words, gathered),
+            _activation: PhantomData,
         }
     }
 
@@ -295,11 +300,10 @@ impl<A: Activation> Format for Quant<A> {
         conv_f32::<K, A>(&layer.conv(), &blk.conv1, x, len, e1, ws.cols);
         ops::group_norm_in_place(e1, cout, groups, blk.norm1.gamma, blk.norm1.beta);
         let film = &mut ws.film[..2 * cout];
-        let n_cond = ws.cond_q.len();
-        for (o, f) in film.iter_mut().enumerate() {
-            let acc = K::dot_acc(&blk.film.weight[o * n_cond..(o + 1) * n_cond], ws.cond_q);
-            *f = acc_to_f32(acc) * blk.film.dequant[o] * ws.cond_scale + blk.film.bias[o];
-        }
+        let cond_scale = ws.cond_scale;
+        K::linear_acc(blk.film.weight, ws.cond_q, ws.cols, |o, acc| {
+            film[o] = acc_to_f32(acc) * blk.film.dequant[o] * cond_scale + blk.film.bias[o];
+        });
         let (scale, bias) = film.split_at(cout);
         for (((q_row, e_row), &s), &b) in h.chunks_exact_mut(len).zip(e1.chunks_exact(len)).zip(scale).zip(bias) {
             for (q, &v) in q_row.iter_mut().zip(e_row) {

@@ -1,0 +1,448 @@
+//! Integer kernels for Cortex-M cores with the DSP extension (Cortex-M4, M7, M33, M55):
+//! dual 16-bit multiply-accumulates, `smlad`, two MACs per instruction.
+//!
+//! Layout, chosen so one 32-bit load feeds two MACs with no repacking:
+//! - Weights stay in the blob's PyTorch order (`[cout, cin·k]`, int8). One `ldr` fetches four
+//!   taps `w0 w1 w2 w3`; `sxtb16` and `sxtb16 …, ror #8` sign-extend them into the halfword
+//!   pairs `(w0, w2)` and `(w1, w3)`.
+//! - The column buffer (the input unrolled for a tile of four output positions, `im2col`)
+//!   holds each position's taps as 16-bit values in the matching order: per group of four taps
+//!   `x0 x2 x1 x3`, so `ldrd` fetches the pairs `(x0, x2), (x1, x3)` for the two `smlad`s. The
+//!   permutation costs nothing: the unrolling writes every value once anyway. Taps past the
+//!   last whole group (`cin·k mod 4`) follow, position by position, in plain order.
+//! - The inner loop, per group and output channel: one weight load, two unpacks, four `ldrd`
+//!   and eight `smlad` for sixteen MACs over the tile's four positions.
+//!
+//! Exactness: products are at most `128 · 32767` in magnitude (activations saturate at
+//! ±[`Activation::MAX`](crate::quant::Activation)), so an `i32` accumulator is exact for
+//! [`RUN_GROUPS`] groups; runs are widened into `i64` between them, and the tail taps are added
+//! in `i64`. Every output therefore equals the scalar reference's, bit for bit
+//! (`tests/tests/backends.rs`, the property tests below, and the firmware golden runs).
+//!
+//! On other targets the same layouts and loops run with the `smlad` loop written in Rust (the
+//! portable twin), so the host tests check everything but the inline assembly, which the
+//! firmware golden runs in QEMU check bit for bit.
+
+use super::{ConvScratch, Kernels, Portable};
+use crate::ops::Conv1dShape;
+use crate::quant::Activation;
+
+/// Cortex-M DSP kernels (the f32 kernels are [`Portable`]'s).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CortexMDsp;
+
+/// Output positions per tile.
+const TILE: usize = 4;
+/// Taps per `smlad` group.
+const GROUP: usize = 4;
+/// Column values of one group of one tile.
+const GROUP_VALUES: usize = GROUP * TILE;
+/// Groups an `i32` accumulator holds exactly: `127 · 4 · 128 · 32767 < 2^31`.
+const RUN_GROUPS: usize = 127;
+
+/// Scratch of these kernels for one convolution (the same as the portable kernels': one
+/// tile's columns, or a transposed phase's).
+pub(super) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
+    if transposed {
+        let (columns, gathered_bytes) = crate::quant::conv_transpose1d_fast_scratch_len(s, len);
+        ConvScratch { f32_words: 0, columns, gathered_bytes }
+    } else {
+        ConvScratch { f32_words: 0, columns: s.cin * s.kernel * TILE, gathered_bytes: 0 }
+    }
+}
+
+/// Where tap `t` of tile position `q` goes in a tile's columns of `taps` taps.
+#[inline(always)]
+fn column_index(t: usize, q: usize, taps: usize) -> usize {
+    let groups = taps / GROUP;
+    let (g, r) = (t / GROUP, t % GROUP);
+    if g < groups {
+        // x0 x2 x1 x3 within the group.
+        g * GROUP_VALUES + q * GROUP + [0, 2, 1, 3][r]
+    } else {
+        groups * GROUP_VALUES + q * (taps % GROUP) + r
+    }
+}
+
+/// `Σ_t w[t] · cols(t, q)` for the tile's four positions, exactly, from a row of `taps`
+/// weights and a tile's columns laid out by [`column_index`].
+#[inline(always)]
+fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
+    let groups = taps / GROUP;
+    let mut total = [0i64; TILE];
+    let mut g = 0;
+    while g < groups {
+        let n = RUN_GROUPS.min(groups - g);
+        let acc = group_loop(&w[g * GROUP..(g + n) * GROUP], &cols[g * GROUP_VALUES..(g + n) * GROUP_VALUES]);
+        for (t, a) in total.iter_mut().zip(acc) {
+            *t += a as i64;
+        }
+        g += n;
+    }
+    let rem = taps % GROUP;
+    if rem > 0 {
+        let tail = &cols[groups * GROUP_VALUES..groups * GROUP_VALUES + TILE * rem];
+        for (r, &wv) in w[groups * GROUP..taps].iter().enumerate() {
+            for (q, t) in total.iter_mut().enumerate() {
+                *t += wv as i64 * tail[q * rem + r] as i64;
+            }
+        }
+    }
+    total
+}
+
+/// The `smlad` loop over whole groups (at most [`RUN_GROUPS`]): `w` holds `4n` weights,
+/// `cols` `16n` column values.
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+#[inline(always)]
+fn group_loop(w: &[i8], cols: &[i16]) -> [i32; TILE] {
+    let n = w.len() / GROUP;
+    let [mut a0, mut a1, mut a2, mut a3] = [0i32; TILE];
+    if n == 0 || cols.len() < n * GROUP_VALUES {
+        return [0; TILE];
+    }
+    // SAFETY: the loop reads exactly `4n` bytes from `w` and `16n` halfwords (32n bytes) from
+    // `cols`, both checked above to be in bounds; `cols` is 4-byte aligned (the workspace is
+    // carved from f32 words and every tile and group starts on a multiple of 16 halfwords), as
+    // `ldrd` needs; `ldr` of the weights may be unaligned, which ARMv7-M and ARMv8-M allow. It
+    // writes only the registers named, touches no stack and no memory.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldr {w}, [{wp}], #4",
+            "sxtb16 {wb}, {w}, ror #8",
+            "sxtb16 {w}, {w}",
+            "ldrd {c0}, {c1}, [{cp}], #8",
+            "smlad {a0}, {w}, {c0}, {a0}",
+            "smlad {a0}, {wb}, {c1}, {a0}",
+            "ldrd {c0}, {c1}, [{cp}], #8",
+            "smlad {a1}, {w}, {c0}, {a1}",
+            "smlad {a1}, {wb}, {c1}, {a1}",
+            "ldrd {c0}, {c1}, [{cp}], #8",
+            "smlad {a2}, {w}, {c0}, {a2}",
+            "smlad {a2}, {wb}, {c1}, {a2}",
+            "ldrd {c0}, {c1}, [{cp}], #8",
+            "smlad {a3}, {w}, {c0}, {a3}",
+            "smlad {a3}, {wb}, {c1}, {a3}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            wp = inout(reg) w.as_ptr() => _,
+            cp = inout(reg) cols.as_ptr() => _,
+            n = inout(reg) n => _,
+            w = out(reg) _,
+            wb = out(reg) _,
+            c0 = out(reg) _,
+            c1 = out(reg) _,
+            a0 = inout(reg) a0,
+            a1 = inout(reg) a1,
+            a2 = inout(reg) a2,
+            a3 = inout(reg) a3,
+            options(nostack, readonly),
+        );
+    }
+    [a0, a1, a2, a3]
+}
+
+/// The portable twin of the `smlad` loop: the same layout and pairing, in Rust.
+#[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+#[inline(always)]
+fn group_loop(w: &[i8], cols: &[i16]) -> [i32; TILE] {
+    let mut acc = [0i32; TILE];
+    for (wg, cg) in w.chunks_exact(GROUP).zip(cols.chunks_exact(GROUP_VALUES)) {
+        // sxtb16 and sxtb16 ror 8: (w0, w2) and (w1, w3).
+        let (wa, wb) = ([wg[0] as i32, wg[2] as i32], [wg[1] as i32, wg[3] as i32]);
+        for (a, c) in acc.iter_mut().zip(cg.chunks_exact(GROUP)) {
+            // smlad: a + lo·lo + hi·hi, on the pairs (x0, x2) and (x1, x3).
+            *a = a.wrapping_add(wa[0] * c[0] as i32 + wa[1] * c[1] as i32);
+            *a = a.wrapping_add(wb[0] * c[2] as i32 + wb[1] * c[3] as i32);
+        }
+    }
+    acc
+}
+
+/// `Σ w[i]·x[i]` over whole groups with `x` already permuted (`x0 x2 x1 x3`), at most
+/// [`RUN_GROUPS`] groups.
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+#[inline(always)]
+fn dot_groups(w: &[i8], x: &[i16]) -> i32 {
+    let n = w.len() / GROUP;
+    let mut acc = 0i32;
+    if n == 0 || x.len() < n * GROUP {
+        return 0;
+    }
+    // SAFETY: reads exactly `4n` bytes of `w` and `4n` halfwords of `x`, checked in bounds
+    // above; `x` is 4-byte aligned (the workspace is carved from f32 words); no stack or
+    // memory is written.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldr {w}, [{wp}], #4",
+            "sxtb16 {wb}, {w}, ror #8",
+            "sxtb16 {w}, {w}",
+            "ldrd {c0}, {c1}, [{xp}], #8",
+            "smlad {a}, {w}, {c0}, {a}",
+            "smlad {a}, {wb}, {c1}, {a}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            wp = inout(reg) w.as_ptr() => _,
+            xp = inout(reg) x.as_ptr() => _,
+            n = inout(reg) n => _,
+            w = out(reg) _,
+            wb = out(reg) _,
+            c0 = out(reg) _,
+            c1 = out(reg) _,
+            a = inout(reg) acc,
+            options(nostack, readonly),
+        );
+    }
+    acc
+}
+
+/// The portable twin of [`dot_groups`].
+#[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+#[inline(always)]
+fn dot_groups(w: &[i8], x: &[i16]) -> i32 {
+    w.chunks_exact(GROUP).zip(x.chunks_exact(GROUP)).fold(0i32, |a, (wg, c)| {
+        let a = a.wrapping_add(wg[0] as i32 * c[0] as i32 + wg[2] as i32 * c[1] as i32);
+        a.wrapping_add(wg[1] as i32 * c[2] as i32 + wg[3] as i32 * c[3] as i32)
+    })
+}
+
+/// Unrolls the input for output positions `p0 … p0 + 3` of a stride-`s.stride` convolution
+/// into `cols` ([`column_index`] layout; zero for taps in the padding or past the output).
+fn im2col<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p0: usize, cols: &mut [i16]) {
+    let taps = s.cin * s.kernel;
+    for q in 0..TILE {
+        let p = p0 + q;
+        for (i, x_i) in x.chunks_exact(len).enumerate().take(s.cin) {
+            for j in 0..s.kernel {
+                let pos = p * s.stride + j;
+                let v = if p < out_len && pos >= s.padding && pos - s.padding < len {
+                    x_i[pos - s.padding].widen() as i16
+                } else {
+                    0
+                };
+                cols[column_index(i * s.kernel + j, q, taps)] = v;
+            }
+        }
+    }
+}
+
+impl Kernels for CortexMDsp {
+    fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
+        Portable::conv1d(s, x, len, weight, bias, out, cols);
+    }
+
+    fn conv_transpose1d(
+        s: &Conv1dShape,
+        x: &[f32],
+        len: usize,
+        weight: &[f32],
+        bias: &[f32],
+        out: &mut [f32],
+        cols: &mut [f32],
+    ) {
+        Portable::conv_transpose1d(s, x, len, weight, bias, out, cols);
+    }
+
+    fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+        Portable::linear(input, weight, bias, out);
+    }
+
+    fn conv1d_acc<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        cols: &mut [i16],
+        mut emit: impl FnMut(usize, usize, i64),
+    ) {
+        let out_len = s.conv_out_len(len);
+        let taps = s.cin * s.kernel;
+        let cols = &mut cols[..taps * TILE];
+        for p0 in (0..out_len).step_by(TILE) {
+            im2col(s, x, len, out_len, p0, cols);
+            let tile = TILE.min(out_len - p0);
+            for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
+                let total = tile_row(w, cols, taps);
+                for (q, &acc) in total.iter().enumerate().take(tile) {
+                    emit(o, p0 + q, acc);
+                }
+            }
+        }
+    }
+
+    /// Per phase of the output (`p mod stride`), a stride-1 correlation over the taps that
+    /// reach it, as the portable kernel does: its inputs unrolled for every tile of the phase
+    /// once, each output channel's weights for those taps gathered once.
+    fn conv_transpose1d_acc<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        (cols, gathered): (&mut [i16], &mut [i8]),
+        mut emit: impl FnMut(usize, usize, i64),
+    ) {
+        let out_len = s.transpose_out_len(len);
+        for r in 0..s.stride.min(out_len) {
+            let j0 = (r + s.padding) % s.stride;
+            let taps = if j0 < s.kernel { (s.kernel - j0).div_ceil(s.stride) } else { 0 };
+            let outputs = (out_len - r).div_ceil(s.stride);
+            let tiles = outputs.div_ceil(TILE);
+            let width = s.cin * taps;
+            if width == 0 {
+                // No tap reaches this phase (kernel < stride): its outputs are empty sums.
+                for o in 0..s.cout {
+                    for m in 0..outputs {
+                        emit(o, r + m * s.stride, 0);
+                    }
+                }
+                continue;
+            }
+            let cols = &mut cols[..width * TILE * tiles];
+            for (tile, chunk) in cols.chunks_exact_mut(width * TILE).enumerate() {
+                for q in 0..TILE {
+                    let m = tile * TILE + q;
+                    for i in 0..s.cin {
+                        for t in 0..taps {
+                            let j = j0 + t * s.stride;
+                            let shifted = r + m * s.stride + s.padding;
+                            let v = if m < outputs && shifted >= j && (shifted - j) / s.stride < len {
+                                x[i * len + (shifted - j) / s.stride].widen() as i16
+                            } else {
+                                0
+                            };
+                            chunk[column_index(i * taps + t, q, width)] = v;
+                        }
+                    }
+                }
+            }
+            let gathered = &mut gathered[..width];
+            for o in 0..s.cout {
+                for (it, g) in gathered.iter_mut().enumerate() {
+                    let (i, t) = (it / taps, it % taps);
+                    *g = weight[(i * s.cout + o) * s.kernel + j0 + t * s.stride];
+                }
+                for (tile, chunk) in cols.chunks_exact(width * TILE).enumerate() {
+                    let total = tile_row(gathered, chunk, width);
+                    for (q, &acc) in total.iter().enumerate() {
+                        let m = tile * TILE + q;
+                        if m < outputs {
+                            emit(o, r + m * s.stride, acc);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The input permuted once into `scratch` (`x0 x2 x1 x3` per group), then one `smlad`
+    /// loop per row.
+    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], mut emit: impl FnMut(usize, i64)) {
+        let n = x.len();
+        let groups = n / GROUP;
+        let xp = &mut scratch[..n];
+        for (dst, src) in xp.chunks_exact_mut(GROUP).zip(x.chunks_exact(GROUP)) {
+            dst.copy_from_slice(&[src[0], src[2], src[1], src[3]]);
+        }
+        xp[groups * GROUP..].copy_from_slice(&x[groups * GROUP..]);
+        let xp = &*xp;
+        for (o, w) in weight.chunks_exact(n.max(1)).enumerate() {
+            let mut total = 0i64;
+            let mut g = 0;
+            while g < groups {
+                let k = RUN_GROUPS.min(groups - g);
+                total += dot_groups(&w[g * GROUP..(g + k) * GROUP], &xp[g * GROUP..(g + k) * GROUP]) as i64;
+                g += k;
+            }
+            for (&wv, &xv) in w[groups * GROUP..].iter().zip(&x[groups * GROUP..]) {
+                total += wv as i64 * xv as i64;
+            }
+            emit(o, total);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use proptest::prelude::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    use super::*;
+    use crate::backend::Reference;
+    use crate::testing::{activations, conv_shape, weights};
+
+    fn case<A: Activation + 'static>(transpose: bool) -> impl Strategy<Value = (Conv1dShape, usize, Vec<A>, Vec<i8>)> {
+        conv_shape(transpose, 48, 24).prop_flat_map(|(s, len)| {
+            (Just(s), Just(len), activations::<A>(s.cin * len), weights(s.cout * s.cin * s.kernel))
+        })
+    }
+
+    /// Every output exactly once, with the reference's accumulator.
+    fn check<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], transpose: bool) {
+        let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
+        let mut reference = vec![0i64; s.cout * out_len];
+        let mut seen = vec![0u32; s.cout * out_len];
+        let need = scratch(s, len, transpose);
+        let mut cols = vec![7i16; need.columns];
+        let mut gathered = vec![7i8; need.gathered_bytes];
+        if transpose {
+            Reference::conv_transpose1d_acc(s, x, len, w, (&mut [], &mut []), |o, p, a| reference[o * out_len + p] = a);
+            CortexMDsp::conv_transpose1d_acc(s, x, len, w, (&mut cols, &mut gathered), |o, p, acc| {
+                assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
+                seen[o * out_len + p] += 1;
+            });
+        } else {
+            Reference::conv1d_acc(s, x, len, w, &mut [], |o, p, a| reference[o * out_len + p] = a);
+            CortexMDsp::conv1d_acc(s, x, len, w, &mut cols, |o, p, acc| {
+                assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
+                seen[o * out_len + p] += 1;
+            });
+        }
+        assert!(seen.iter().all(|&n| n == 1), "{s:?} len {len}: every output exactly once");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(1000))]
+
+        #[test]
+        fn conv_i16_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(false)) {
+            check(&s, len, &x, &w, false);
+        }
+
+        #[test]
+        fn conv_i8_is_bit_exact_to_the_reference((s, len, x, w) in case::<i8>(false)) {
+            check(&s, len, &x, &w, false);
+        }
+
+        #[test]
+        fn transposed_conv_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(true)) {
+            check(&s, len, &x, &w, true);
+        }
+
+        #[test]
+        fn linear_is_bit_exact_to_the_reference(
+            (rows, w, x) in (1usize..6, 0usize..1600).prop_flat_map(|(r, n)| (Just(r), weights(r * n), activations::<i16>(n)))
+        ) {
+            let mut want = vec![0i64; rows];
+            Reference::linear_acc(&w, &x, &mut [], |o, a| want[o] = a);
+            let mut scratch = vec![0i16; x.len()];
+            let mut got = vec![None; rows];
+            if !x.is_empty() {
+                CortexMDsp::linear_acc(&w, &x, &mut scratch, |o, a| got[o] = Some(a));
+                prop_assert_eq!(got.into_iter().map(Option::unwrap).collect::<Vec<_>>(), want);
+            }
+        }
+    }
+
+    #[test]
+    fn long_runs_at_the_extremes_stay_exact() {
+        // 768 taps (up level 0 of the default policy) of the largest products: more than one
+        // i32 run.
+        let s = Conv1dShape { cin: 256, cout: 2, kernel: 3, stride: 1, padding: 1 };
+        let len = 8;
+        check(&s, len, &vec![i16::MAX; s.cin * len], &vec![-128i8; s.cout * s.cin * s.kernel], false);
+        check(&s, len, &vec![-i16::MAX; s.cin * len], &vec![127i8; s.cout * s.cin * s.kernel], false);
+    }
+}
