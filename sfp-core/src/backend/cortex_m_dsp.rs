@@ -65,8 +65,9 @@ fn column_index(t: usize, q: usize, taps: usize) -> usize {
 }
 
 /// `Σ_t w[t] · cols(t, q)` for the tile's four positions, exactly, from a row of `taps`
-/// weights and a tile's columns laid out by [`column_index`].
-#[inline(always)]
+/// weights and a tile's columns laid out by [`column_index`]. Not inlined: in its own frame the
+/// loop keeps its accumulators in registers instead of spilling them around the caller's.
+#[inline(never)]
 fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
     let groups = taps / GROUP;
     let mut total = [0i64; TILE];
@@ -101,31 +102,47 @@ fn group_loop(w: &[i8], cols: &[i16]) -> [i32; TILE] {
     if n == 0 || cols.len() < n * GROUP_VALUES {
         return [0; TILE];
     }
+    // One group's worth: a weight word, its two unpacked pairs, four column pairs, eight smlad.
+    macro_rules! group {
+        () => {
+            concat!(
+                "ldr {w}, [{wp}], #4\n",
+                "sxtb16 {wb}, {w}, ror #8\n",
+                "sxtb16 {w}, {w}\n",
+                "ldrd {c0}, {c1}, [{cp}], #8\n",
+                "smlad {a0}, {w}, {c0}, {a0}\n",
+                "smlad {a0}, {wb}, {c1}, {a0}\n",
+                "ldrd {c0}, {c1}, [{cp}], #8\n",
+                "smlad {a1}, {w}, {c0}, {a1}\n",
+                "smlad {a1}, {wb}, {c1}, {a1}\n",
+                "ldrd {c0}, {c1}, [{cp}], #8\n",
+                "smlad {a2}, {w}, {c0}, {a2}\n",
+                "smlad {a2}, {wb}, {c1}, {a2}\n",
+                "ldrd {c0}, {c1}, [{cp}], #8\n",
+                "smlad {a3}, {w}, {c0}, {a3}\n",
+                "smlad {a3}, {wb}, {c1}, {a3}\n",
+            )
+        };
+    }
     // SAFETY: the loop reads exactly `4n` bytes from `w` and `16n` halfwords (32n bytes) from
     // `cols`, both checked above to be in bounds; `cols` is 4-byte aligned (the workspace is
     // carved from f32 words and every tile and group starts on a multiple of 16 halfwords), as
     // `ldrd` needs; `ldr` of the weights may be unaligned, which ARMv7-M and ARMv8-M allow. It
-    // writes only the registers named, touches no stack and no memory.
+    // writes only the registers named, touches no stack and no memory. Two groups per
+    // iteration (one first when `n` is odd) halve the loop's branch overhead.
     unsafe {
         core::arch::asm!(
-            "2:",
-            "ldr {w}, [{wp}], #4",
-            "sxtb16 {wb}, {w}, ror #8",
-            "sxtb16 {w}, {w}",
-            "ldrd {c0}, {c1}, [{cp}], #8",
-            "smlad {a0}, {w}, {c0}, {a0}",
-            "smlad {a0}, {wb}, {c1}, {a0}",
-            "ldrd {c0}, {c1}, [{cp}], #8",
-            "smlad {a1}, {w}, {c0}, {a1}",
-            "smlad {a1}, {wb}, {c1}, {a1}",
-            "ldrd {c0}, {c1}, [{cp}], #8",
-            "smlad {a2}, {w}, {c0}, {a2}",
-            "smlad {a2}, {wb}, {c1}, {a2}",
-            "ldrd {c0}, {c1}, [{cp}], #8",
-            "smlad {a3}, {w}, {c0}, {a3}",
-            "smlad {a3}, {wb}, {c1}, {a3}",
+            "lsrs {n}, {n}, #1",
+            "bcc 3f",
+            group!(),
+            "cmp {n}, #0",
+            "beq 4f",
+            "3:",
+            group!(),
+            group!(),
             "subs {n}, {n}, #1",
-            "bne 2b",
+            "bne 3b",
+            "4:",
             wp = inout(reg) w.as_ptr() => _,
             cp = inout(reg) cols.as_ptr() => _,
             n = inout(reg) n => _,
@@ -208,21 +225,51 @@ fn dot_groups(w: &[i8], x: &[i16]) -> i32 {
     })
 }
 
-/// Unrolls the input for output positions `p0 … p0 + 3` of a stride-`s.stride` convolution
-/// into `cols` ([`column_index`] layout; zero for taps in the padding or past the output).
+/// Where tap `t`'s value for tile position 0 goes ([`column_index`]); position `q`'s is
+/// `q · GROUP` further for taps in whole groups, `q · rem` for the tail.
+#[inline(always)]
+fn tap_slot(t: usize, groups: usize) -> usize {
+    const PERMUTED: [usize; GROUP] = [0, 2, 1, 3];
+    let g = t / GROUP;
+    if g < groups {
+        g * GROUP_VALUES + PERMUTED[t % GROUP]
+    } else {
+        groups * GROUP_VALUES + (t - groups * GROUP)
+    }
+}
+
+/// Unrolls the input for output positions `p0 … p0 + 3` of a convolution into `cols`
+/// ([`column_index`] layout; zero for taps in the padding or past the output). Taps run
+/// kernel offset by kernel offset, so for each offset the positions that read inside the
+/// input are found once, not per value.
+#[inline(never)]
 fn im2col<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p0: usize, cols: &mut [i16]) {
-    let taps = s.cin * s.kernel;
-    for q in 0..TILE {
-        let p = p0 + q;
-        for (i, x_i) in x.chunks_exact(len).enumerate().take(s.cin) {
-            for j in 0..s.kernel {
-                let pos = p * s.stride + j;
-                let v = if p < out_len && pos >= s.padding && pos - s.padding < len {
-                    x_i[pos - s.padding].widen() as i16
-                } else {
-                    0
-                };
-                cols[column_index(i * s.kernel + j, q, taps)] = v;
+    let (k, stride) = (s.kernel, s.stride);
+    let taps = s.cin * k;
+    let groups = taps / GROUP;
+    let rem = taps % GROUP;
+    let tile = TILE.min(out_len - p0);
+    // Input position of tile position 0 at kernel offset 0 (padding counted).
+    let s0 = p0 * stride;
+    for j in 0..k {
+        // Tile positions q whose input s0 + j + q·stride − padding lies in 0..len.
+        let first = (s.padding.saturating_sub(s0 + j)).div_ceil(stride).min(tile);
+        let end = (len + s.padding).saturating_sub(s0 + j).div_ceil(stride).min(tile).max(first);
+        for (i, row) in x.chunks_exact(len).enumerate().take(s.cin) {
+            let t = i * k + j;
+            let slot = tap_slot(t, groups);
+            let step = if t < groups * GROUP { GROUP } else { rem };
+            if first == 0 && end == TILE {
+                let at = s0 + j - s.padding;
+                let v = [row[at], row[at + stride], row[at + 2 * stride], row[at + 3 * stride]];
+                for (q, v) in v.iter().enumerate() {
+                    cols[slot + q * step] = v.widen() as i16;
+                }
+            } else {
+                for q in 0..TILE {
+                    cols[slot + q * step] =
+                        if q >= first && q < end { row[s0 + j + q * stride - s.padding].widen() as i16 } else { 0 };
+                }
             }
         }
     }

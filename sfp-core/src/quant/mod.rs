@@ -106,9 +106,17 @@ pub fn fixed_point(real: f64) -> Option<(i32, i32)> {
 
 /// `sat(roundf(v · inv_scale))`: the one rounding of the f32 epilogue (half away from zero;
 /// NaN becomes 0).
+///
+/// Computed as `libm::roundf` defines it, `trunc(x + copysign(0.5 − ε/4, x))`, with the
+/// truncation done by the float-to-int conversion itself (one `vcvt` on a Cortex-M4F, which
+/// rounds toward zero and saturates): the same integer for every `x`, NaN and infinities
+/// included (checked against `libm::roundf` on all 2^32 floats), at a fraction of the cost of
+/// the bit-twiddling `truncf`.
 #[inline(always)]
 pub fn quantize<A: Activation>(v: f32, inv_scale: f32) -> A {
-    A::saturate(libm::roundf(v * inv_scale) as i64)
+    let x = v * inv_scale;
+    let half = 0.5 - 0.25 * f32::EPSILON;
+    A::saturate((x + libm::copysignf(half, x)) as i32 as i64)
 }
 
 #[cfg(test)]
@@ -138,6 +146,41 @@ mod tests {
         // Extreme accumulator and multiplier stay exact.
         let acc = (1i64 << 47) - 1;
         assert_eq!(requantize(acc, 1 << 15, 62), ((acc << 15) + (1 << 61)) >> 62);
+    }
+
+    /// The libm-defined rounding, for comparison.
+    fn quantize_by_roundf<A: Activation>(v: f32, inv_scale: f32) -> A {
+        A::saturate(libm::roundf(v * inv_scale) as i64)
+    }
+
+    /// Every one of the 2^32 f32 bit patterns (about a minute in release; run by hand:
+    /// `cargo test --release -p sfp-core -- --ignored quantize_equals_roundf_on_every_f32`).
+    #[test]
+    #[ignore = "exhaustive over 2^32 floats; the sampled test below runs in CI"]
+    fn quantize_equals_roundf_on_every_f32() {
+        for bits in 0..=u32::MAX {
+            let x = f32::from_bits(bits);
+            assert_eq!(quantize::<i16>(x, 1.0), quantize_by_roundf::<i16>(x, 1.0), "{x:e}");
+            assert_eq!(quantize::<i8>(x, 1.0), quantize_by_roundf::<i8>(x, 1.0), "{x:e}");
+        }
+    }
+
+    #[test]
+    fn quantize_equals_roundf_on_every_float_near_the_activation_range() {
+        // Every seventh f32 bit pattern of magnitude below 2^17 (beyond ±MAX of int16), every
+        // pattern just above 0.5 (the first tie), the specials.
+        let mut checked = 0u64;
+        for bits in (0u32..0x4800_0000).step_by(7).chain(0x3f00_0000..0x3f00_1000) {
+            for x in [f32::from_bits(bits), -f32::from_bits(bits)] {
+                assert_eq!(quantize::<i16>(x, 1.0), quantize_by_roundf::<i16>(x, 1.0), "{x:e}");
+                assert_eq!(quantize::<i8>(x, 1.0), quantize_by_roundf::<i8>(x, 1.0), "{x:e}");
+                checked += 1;
+            }
+        }
+        for x in [f32::MAX, f32::MIN, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 2.5e9, -2.5e9, 32767.5, -32767.5] {
+            assert_eq!(quantize::<i16>(x, 1.0), quantize_by_roundf::<i16>(x, 1.0), "{x:e}");
+        }
+        assert!(checked > 300_000_000);
     }
 
     #[test]
