@@ -241,35 +241,68 @@ fn tap_slot(t: usize, groups: usize) -> usize {
 /// Unrolls the input for output positions `p0 … p0 + 3` of a convolution into `cols`
 /// ([`column_index`] layout; zero for taps in the padding or past the output). Taps run
 /// kernel offset by kernel offset, so for each offset the positions that read inside the
-/// input are found once, not per value.
+/// input are found once, not per value; inside, each tap is four loads and four stores.
 #[inline(never)]
 fn im2col<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p0: usize, cols: &mut [i16]) {
-    let (k, stride) = (s.kernel, s.stride);
-    let taps = s.cin * k;
+    let (k, stride, cin) = (s.kernel, s.stride, s.cin);
+    let taps = cin * k;
     let groups = taps / GROUP;
     let rem = taps % GROUP;
     let tile = TILE.min(out_len - p0);
+    if x.len() < cin * len || cols.len() < taps * TILE || tile == 0 {
+        return;
+    }
     // Input position of tile position 0 at kernel offset 0 (padding counted).
     let s0 = p0 * stride;
     for j in 0..k {
         // Tile positions q whose input s0 + j + q·stride − padding lies in 0..len.
         let first = (s.padding.saturating_sub(s0 + j)).div_ceil(stride).min(tile);
         let end = (len + s.padding).saturating_sub(s0 + j).div_ceil(stride).min(tile).max(first);
-        for (i, row) in x.chunks_exact(len).enumerate().take(s.cin) {
-            let t = i * k + j;
-            let slot = tap_slot(t, groups);
-            let step = if t < groups * GROUP { GROUP } else { rem };
-            if first == 0 && end == TILE {
-                let at = s0 + j - s.padding;
-                let v = [row[at], row[at + stride], row[at + 2 * stride], row[at + 3 * stride]];
-                for (q, v) in v.iter().enumerate() {
-                    cols[slot + q * step] = v.widen() as i16;
+        let mut t = j;
+        let mut row = 0;
+        if first == 0 && end == TILE {
+            let at = s0 + j - s.padding;
+            for _ in 0..cin {
+                let (slot, step) = (tap_slot(t, groups), if t < groups * GROUP { GROUP } else { rem });
+                let src = row + at;
+                // SAFETY: `src + 3·stride = i·len + at + 3·stride < (i + 1)·len` because all four
+                // positions read inside the input (`end == TILE`), and `i < cin` with
+                // `x.len() ≥ cin·len` (checked above); `slot + 3·step` is tap `t`'s place for
+                // position 3 (`column_index`), below `taps·TILE ≤ cols.len()` (checked above).
+                unsafe {
+                    let v = [
+                        x.get_unchecked(src).widen() as i16,
+                        x.get_unchecked(src + stride).widen() as i16,
+                        x.get_unchecked(src + 2 * stride).widen() as i16,
+                        x.get_unchecked(src + 3 * stride).widen() as i16,
+                    ];
+                    *cols.get_unchecked_mut(slot) = v[0];
+                    *cols.get_unchecked_mut(slot + step) = v[1];
+                    *cols.get_unchecked_mut(slot + 2 * step) = v[2];
+                    *cols.get_unchecked_mut(slot + 3 * step) = v[3];
                 }
-            } else {
-                for q in 0..TILE {
-                    cols[slot + q * step] =
-                        if q >= first && q < end { row[s0 + j + q * stride - s.padding].widen() as i16 } else { 0 };
+                t += k;
+                row += len;
+            }
+        } else {
+            // Per position: where in a channel's row it reads, or nothing (zero).
+            let source: [Option<usize>; TILE] =
+                core::array::from_fn(|q| (q >= first && q < end).then(|| s0 + j + q * stride - s.padding));
+            for _ in 0..cin {
+                let (slot, step) = (tap_slot(t, groups), if t < groups * GROUP { GROUP } else { rem });
+                for (q, src) in source.iter().enumerate() {
+                    // SAFETY: a `Some` offset is a position inside the input (`first ≤ q < end`),
+                    // so `row + offset < (i + 1)·len ≤ x.len()`; the store's index is below
+                    // `taps·TILE ≤ cols.len()` as in the full case (both checked above).
+                    unsafe {
+                        *cols.get_unchecked_mut(slot + q * step) = match src {
+                            Some(o) => x.get_unchecked(row + o).widen() as i16,
+                            None => 0,
+                        };
+                    }
                 }
+                t += k;
+                row += len;
             }
         }
     }
