@@ -238,73 +238,122 @@ fn tap_slot(t: usize, groups: usize) -> usize {
     }
 }
 
-/// Unrolls the input for output positions `p0 … p0 + 3` of a convolution into `cols`
-/// ([`column_index`] layout; zero for taps in the padding or past the output). Taps run
-/// kernel offset by kernel offset, so for each offset the positions that read inside the
-/// input are found once, not per value; inside, each tap is four loads and four stores.
-#[inline(never)]
-fn im2col<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p0: usize, cols: &mut [i16]) {
-    let (k, stride, cin) = (s.kernel, s.stride, s.cin);
-    let taps = cin * k;
+/// Writes a tile's columns ([`column_index`] layout) for `cin` channels of `per_channel` taps
+/// each (tap `i·per_channel + jj`): `source(jj)` says, for each of the tile's four positions,
+/// where in a channel's row of `len` values tap `jj` reads, or `None` for a zero (padding, or a
+/// position past the output). Each (tap, channel) is then four loads and four stores.
+#[inline(always)]
+fn fill_columns<A: Activation>(
+    x: &[A],
+    len: usize,
+    cin: usize,
+    per_channel: usize,
+    cols: &mut [i16],
+    source: impl Fn(usize) -> [Option<usize>; TILE],
+) {
+    let taps = cin * per_channel;
     let groups = taps / GROUP;
     let rem = taps % GROUP;
-    let tile = TILE.min(out_len - p0);
-    if x.len() < cin * len || cols.len() < taps * TILE || tile == 0 {
+    if x.len() < cin * len || cols.len() < taps * TILE {
         return;
     }
-    // Input position of tile position 0 at kernel offset 0 (padding counted).
-    let s0 = p0 * stride;
-    for j in 0..k {
-        // Tile positions q whose input s0 + j + q·stride − padding lies in 0..len.
-        let first = (s.padding.saturating_sub(s0 + j)).div_ceil(stride).min(tile);
-        let end = (len + s.padding).saturating_sub(s0 + j).div_ceil(stride).min(tile).max(first);
-        let mut t = j;
+    for jj in 0..per_channel {
+        let src = source(jj);
+        // Every offset a `source` gives lies inside a row (its contract; debug-checked).
+        debug_assert!(src.iter().flatten().all(|&o| o < len));
+        let mut t = jj;
         let mut row = 0;
-        if first == 0 && end == TILE {
-            let at = s0 + j - s.padding;
+        if let [Some(o0), Some(o1), Some(o2), Some(o3)] = src {
             for _ in 0..cin {
                 let (slot, step) = (tap_slot(t, groups), if t < groups * GROUP { GROUP } else { rem });
-                let src = row + at;
-                // SAFETY: `src + 3·stride = i·len + at + 3·stride < (i + 1)·len` because all four
-                // positions read inside the input (`end == TILE`), and `i < cin` with
-                // `x.len() ≥ cin·len` (checked above); `slot + 3·step` is tap `t`'s place for
-                // position 3 (`column_index`), below `taps·TILE ≤ cols.len()` (checked above).
+                // SAFETY: `row = i·len` with `i < cin` and every offset below `len`, so each
+                // load is inside `x` (`x.len() ≥ cin·len`, checked above); `slot + 3·step` is
+                // tap `t`'s place for position 3 (`column_index`), below `taps·TILE ≤
+                // cols.len()` (checked above).
                 unsafe {
                     let v = [
-                        x.get_unchecked(src).widen() as i16,
-                        x.get_unchecked(src + stride).widen() as i16,
-                        x.get_unchecked(src + 2 * stride).widen() as i16,
-                        x.get_unchecked(src + 3 * stride).widen() as i16,
+                        x.get_unchecked(row + o0).widen() as i16,
+                        x.get_unchecked(row + o1).widen() as i16,
+                        x.get_unchecked(row + o2).widen() as i16,
+                        x.get_unchecked(row + o3).widen() as i16,
                     ];
                     *cols.get_unchecked_mut(slot) = v[0];
                     *cols.get_unchecked_mut(slot + step) = v[1];
                     *cols.get_unchecked_mut(slot + 2 * step) = v[2];
                     *cols.get_unchecked_mut(slot + 3 * step) = v[3];
                 }
-                t += k;
+                t += per_channel;
                 row += len;
             }
         } else {
-            // Per position: where in a channel's row it reads, or nothing (zero).
-            let source: [Option<usize>; TILE] =
-                core::array::from_fn(|q| (q >= first && q < end).then(|| s0 + j + q * stride - s.padding));
             for _ in 0..cin {
                 let (slot, step) = (tap_slot(t, groups), if t < groups * GROUP { GROUP } else { rem });
-                for (q, src) in source.iter().enumerate() {
-                    // SAFETY: a `Some` offset is a position inside the input (`first ≤ q < end`),
-                    // so `row + offset < (i + 1)·len ≤ x.len()`; the store's index is below
-                    // `taps·TILE ≤ cols.len()` as in the full case (both checked above).
+                for (q, offset) in src.iter().enumerate() {
+                    // SAFETY: as above, for the positions that read (`Some`); zeros elsewhere.
                     unsafe {
-                        *cols.get_unchecked_mut(slot + q * step) = match src {
+                        *cols.get_unchecked_mut(slot + q * step) = match offset {
                             Some(o) => x.get_unchecked(row + o).widen() as i16,
                             None => 0,
                         };
                     }
                 }
-                t += k;
+                t += per_channel;
                 row += len;
             }
         }
+    }
+}
+
+/// Unrolls the input for output positions `p0 … p0 + 3` of a convolution into `cols`
+/// (zero for taps in the padding or past the output).
+#[inline(never)]
+fn im2col<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p0: usize, cols: &mut [i16]) {
+    fill_columns(x, len, s.cin, s.kernel, cols, |j| {
+        core::array::from_fn(|q| {
+            let p = p0 + q;
+            // Padded input position p·stride + j, inside the input?
+            let at = (p * s.stride + j).checked_sub(s.padding).filter(|&a| a < len);
+            at.filter(|_| p < out_len)
+        })
+    });
+}
+
+/// Unrolls a transposed convolution's input for one tile of one output phase: output
+/// `m = 4·tile + q` of the phase reads tap `t` from input `base + m − t` (`base` is where the
+/// phase's first tap lands), zero outside the input or past the phase's `outputs`.
+#[inline(never)]
+fn transposed_columns<A: Activation>(
+    x: &[A],
+    len: usize,
+    cin: usize,
+    (taps, base, outputs, tile): (usize, usize, usize, usize),
+    cols: &mut [i16],
+) {
+    fill_columns(x, len, cin, taps, cols, |t| {
+        core::array::from_fn(|q| {
+            let m = tile * TILE + q;
+            (base + m).checked_sub(t).filter(|&l| l < len && m < outputs)
+        })
+    });
+}
+
+/// One output channel's weights for one phase of a transposed convolution, in column order
+/// (`i·taps + t`): `weight[i, o, j0 + t·stride]` of the `[cin, cout, k]` tensor.
+#[inline(never)]
+fn gather(s: &Conv1dShape, weight: &[i8], o: usize, (j0, taps): (usize, usize), out: &mut [i8]) {
+    let per_input = s.cout * s.kernel;
+    if out.len() < s.cin * taps || weight.len() < s.cin * per_input || o >= s.cout || j0 + (taps.max(1) - 1) * s.stride >= s.kernel {
+        return;
+    }
+    let mut from = o * s.kernel + j0;
+    for chunk in out.chunks_exact_mut(taps.max(1)).take(s.cin) {
+        for (t, g) in chunk.iter_mut().enumerate() {
+            // SAFETY: `from = i·cout·k + o·k + j0` with `i < cin`, `o < cout` and
+            // `j0 + t·stride < k` (checked above), so the index is below `cin·cout·k ≤
+            // weight.len()`.
+            *g = unsafe { *weight.get_unchecked(from + t * s.stride) };
+        }
+        from += per_input;
     }
 }
 
@@ -380,29 +429,14 @@ impl Kernels for CortexMDsp {
                 continue;
             }
             let cols = &mut cols[..width * TILE * tiles];
+            // Where the phase's first tap lands: r + padding − j0 is a multiple of the stride.
+            let base = (r + s.padding - j0) / s.stride;
             for (tile, chunk) in cols.chunks_exact_mut(width * TILE).enumerate() {
-                for q in 0..TILE {
-                    let m = tile * TILE + q;
-                    for i in 0..s.cin {
-                        for t in 0..taps {
-                            let j = j0 + t * s.stride;
-                            let shifted = r + m * s.stride + s.padding;
-                            let v = if m < outputs && shifted >= j && (shifted - j) / s.stride < len {
-                                x[i * len + (shifted - j) / s.stride].widen() as i16
-                            } else {
-                                0
-                            };
-                            chunk[column_index(i * taps + t, q, width)] = v;
-                        }
-                    }
-                }
+                transposed_columns(x, len, s.cin, (taps, base, outputs, tile), chunk);
             }
             let gathered = &mut gathered[..width];
             for o in 0..s.cout {
-                for (it, g) in gathered.iter_mut().enumerate() {
-                    let (i, t) = (it / taps, it % taps);
-                    *g = weight[(i * s.cout + o) * s.kernel + j0 + t * s.stride];
-                }
+                gather(s, weight, o, (j0, taps), gathered);
                 for (tile, chunk) in cols.chunks_exact(width * TILE).enumerate() {
                     let total = tile_row(gathered, chunk, width);
                     for (q, &acc) in total.iter().enumerate() {
