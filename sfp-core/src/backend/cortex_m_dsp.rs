@@ -51,8 +51,9 @@ pub(super) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScra
     }
 }
 
-/// Where tap `t` of tile position `q` goes in a tile's columns of `taps` taps.
-#[inline(always)]
+/// Where tap `t` of tile position `q` goes in a tile's columns of `taps` taps: the layout's
+/// definition, which the fast [`tap_slot`] + stride arithmetic is tested against.
+#[cfg(test)]
 fn column_index(t: usize, q: usize, taps: usize) -> usize {
     let groups = taps / GROUP;
     let (g, r) = (t / GROUP, t % GROUP);
@@ -65,7 +66,7 @@ fn column_index(t: usize, q: usize, taps: usize) -> usize {
 }
 
 /// `Σ_t w[t] · cols(t, q)` for the tile's four positions, exactly, from a row of `taps`
-/// weights and a tile's columns laid out by [`column_index`]. Not inlined: in its own frame the
+/// weights and a tile's columns laid out by `column_index`. Not inlined: in its own frame the
 /// loop keeps its accumulators in registers instead of spilling them around the caller's.
 #[inline(never)]
 fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
@@ -225,7 +226,7 @@ fn dot_groups(w: &[i8], x: &[i16]) -> i32 {
     })
 }
 
-/// Where tap `t`'s value for tile position 0 goes ([`column_index`]); position `q`'s is
+/// Where tap `t`'s value for tile position 0 goes (the `column_index` layout); position `q`'s is
 /// `q · GROUP` further for taps in whole groups, `q · rem` for the tail.
 #[inline(always)]
 fn tap_slot(t: usize, groups: usize) -> usize {
@@ -238,7 +239,7 @@ fn tap_slot(t: usize, groups: usize) -> usize {
     }
 }
 
-/// Writes a tile's columns ([`column_index`] layout) for `cin` channels of `per_channel` taps
+/// Writes a tile's columns (the `column_index` layout) for `cin` channels of `per_channel` taps
 /// each (tap `i·per_channel + jj`): `source(jj)` says, for each of the tile's four positions,
 /// where in a channel's row of `len` values tap `jj` reads, or `None` for a zero (padding, or a
 /// position past the output). Each (tap, channel) is then four loads and four stores.
@@ -342,7 +343,11 @@ fn transposed_columns<A: Activation>(
 #[inline(never)]
 fn gather(s: &Conv1dShape, weight: &[i8], o: usize, (j0, taps): (usize, usize), out: &mut [i8]) {
     let per_input = s.cout * s.kernel;
-    if out.len() < s.cin * taps || weight.len() < s.cin * per_input || o >= s.cout || j0 + (taps.max(1) - 1) * s.stride >= s.kernel {
+    if out.len() < s.cin * taps
+        || weight.len() < s.cin * per_input
+        || o >= s.cout
+        || j0 + (taps.max(1) - 1) * s.stride >= s.kernel
+    {
         return;
     }
     let mut from = o * s.kernel + j0;
@@ -519,6 +524,17 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(1000))]
+
+        #[test]
+        fn tap_slot_follows_the_column_layout(taps in 1usize..200) {
+            let (groups, rem) = (taps / GROUP, taps % GROUP);
+            for t in 0..taps {
+                let step = if t < groups * GROUP { GROUP } else { rem };
+                for q in 0..TILE {
+                    prop_assert_eq!(tap_slot(t, groups) + q * step, column_index(t, q, taps));
+                }
+            }
+        }
 
         #[test]
         fn conv_i16_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(false)) {
