@@ -2,8 +2,8 @@
 # Runs every fuzz target (fuzz/fuzz_targets) for SECONDS each (default 60) from a copy of its
 # seed corpus (fuzz/corpus/<target>), and fails on any crash: a panic, a hang, or an accepted
 # input that gave a non-finite action (the targets assert it). Needs the nightly toolchain and
-# cargo-fuzz (scripts/setup.sh installs cargo-fuzz). Without sanitizers: sfp's crates forbid
-# `unsafe`, and the plain build runs several times as many inputs per second.
+# cargo-fuzz (scripts/setup.sh installs cargo-fuzz). Without sanitizers: the host default backend
+# is safe Rust (docs/reliability.md), and the plain build runs several times as many inputs per second.
 #
 #   scripts/fuzz.sh [SECONDS] [TARGET ...]
 set -euo pipefail
