@@ -11,14 +11,18 @@ shift || true
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=(blob link bundle)
 cargo +nightly fuzz build -s none
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
+# Corpora and logs are kept (target/fuzz-campaign/) so a run's figures can be re-read.
+work=$PWD/../target/fuzz-campaign
+rm -rf "$work"
+mkdir -p "$work"
 for t in "${targets[@]}"; do
     cp -r "corpus/$t" "$work/$t"
     start=$(date +%s)
     cargo +nightly fuzz run -s none "$t" "$work/$t" -- -runs="$runs" -timeout=10 -print_final_stats=1 \
         2>"$work/$t.log" || { tail -40 "$work/$t.log"; echo "campaign: $t FAILED"; exit 1; }
     end=$(date +%s)
-    done_line=$(grep -E "^#[0-9]+ +DONE" "$work/$t.log" | tail -1)
-    echo "campaign: $t: $(grep -o 'stat::number_of_executed_units: *[0-9]*' "$work/$t.log") in $((end - start)) s; $done_line"
+    # libFuzzer separates its fields with tabs.
+    done_line=$(grep -E "^#[0-9]+[[:space:]]+DONE" "$work/$t.log" | tail -1 || true)
+    units=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$work/$t.log" || true)
+    echo "campaign: $t: $units in $((end - start)) s; $done_line"
 done
