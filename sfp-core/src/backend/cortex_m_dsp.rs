@@ -71,11 +71,15 @@ fn column_index(t: usize, q: usize, taps: usize) -> usize {
 #[inline(never)]
 fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
     let groups = taps / GROUP;
+    if taps % GROUP == 0 && groups <= RUN_GROUPS {
+        // Every convolution of the default policy but the first: one run, no tail.
+        return group_loop(w, cols, groups).map(i64::from);
+    }
     let mut total = [0i64; TILE];
     let mut g = 0;
     while g < groups {
         let n = RUN_GROUPS.min(groups - g);
-        let acc = group_loop(&w[g * GROUP..(g + n) * GROUP], &cols[g * GROUP_VALUES..(g + n) * GROUP_VALUES]);
+        let acc = group_loop(&w[g * GROUP..], &cols[g * GROUP_VALUES..], n);
         for (t, a) in total.iter_mut().zip(acc) {
             *t += a as i64;
         }
@@ -93,14 +97,13 @@ fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
     total
 }
 
-/// The `smlad` loop over whole groups (at most [`RUN_GROUPS`]): `w` holds `4n` weights,
-/// `cols` `16n` column values.
+/// The `smlad` loop over the first `n` whole groups (at most [`RUN_GROUPS`]) of `w` (`4n`
+/// weights) and `cols` (`16n` column values); zeros if either is shorter.
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 #[inline(always)]
-fn group_loop(w: &[i8], cols: &[i16]) -> [i32; TILE] {
-    let n = w.len() / GROUP;
+fn group_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
     let [mut a0, mut a1, mut a2, mut a3] = [0i32; TILE];
-    if n == 0 || cols.len() < n * GROUP_VALUES {
+    if n == 0 || w.len() < n * GROUP || cols.len() < n * GROUP_VALUES {
         return [0; TILE];
     }
     // One group's worth: a weight word, its two unpacked pairs, four column pairs, eight smlad.
@@ -164,9 +167,12 @@ fn group_loop(w: &[i8], cols: &[i16]) -> [i32; TILE] {
 /// The portable twin of the `smlad` loop: the same layout and pairing, in Rust.
 #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
 #[inline(always)]
-fn group_loop(w: &[i8], cols: &[i16]) -> [i32; TILE] {
+fn group_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
     let mut acc = [0i32; TILE];
-    for (wg, cg) in w.chunks_exact(GROUP).zip(cols.chunks_exact(GROUP_VALUES)) {
+    if w.len() < n * GROUP || cols.len() < n * GROUP_VALUES {
+        return acc;
+    }
+    for (wg, cg) in w.chunks_exact(GROUP).zip(cols.chunks_exact(GROUP_VALUES)).take(n) {
         // sxtb16 and sxtb16 ror 8: (w0, w2) and (w1, w3).
         let (wa, wb) = ([wg[0] as i32, wg[2] as i32], [wg[1] as i32, wg[3] as i32]);
         for (a, c) in acc.iter_mut().zip(cg.chunks_exact(GROUP)) {

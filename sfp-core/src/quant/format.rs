@@ -167,7 +167,16 @@ impl<A: Activation> Format for Quant<A> {
 
     fn bind_globals<'a>(_: BindContext<'_>, src: &mut impl TensorSource<'a>) -> Result<QGlobals<'a>, Error> {
         let io = src.take::<f32>(TensorPath::QuantIo, Shape::d1(2))?;
-        let mish = MishTable::new(src.take::<f32>(TensorPath::MishTable, Shape::d1(MishTable::LEN as u32))?);
+        let shape = Shape::d1(MishTable::LEN as u32);
+        let values = src.take::<f32>(TensorPath::MishTable, shape)?;
+        // `take` checked the shape, so the conversion cannot fail; it is still an error, not
+        // a panic, should a source ever break that promise.
+        let values = values.try_into().map_err(|_| Error::TensorShape {
+            path: TensorPath::MishTable,
+            expected: shape,
+            found: Shape::d1(values.len() as u32),
+        })?;
+        let mish = MishTable::new(values);
         Ok(QGlobals { io, mish })
     }
 

@@ -71,6 +71,10 @@ pub fn dot_acc(weight: &[i8], x: &[i16]) -> i64 {
 /// `|acc| < 2^48` the high part is exact in f32 and the sum rounds once.
 #[inline(always)]
 pub fn acc_to_f32(acc: i64) -> f32 {
+    // Most accumulators fit 32 bits, where one conversion (also correctly rounded) does.
+    if let Ok(small) = i32::try_from(acc) {
+        return small as f32;
+    }
     let high = (acc >> 24) as i32;
     let low = (acc & 0x00ff_ffff) as i32;
     high as f32 * 16_777_216.0 + low as f32
@@ -81,7 +85,7 @@ pub fn acc_to_f32(acc: i64) -> f32 {
 /// first entry. Interpolation error is below `2e-5` (measured in the tests).
 #[derive(Clone, Copy, Debug)]
 pub struct MishTable<'a> {
-    values: &'a [f32],
+    values: &'a [f32; MishTable::LEN],
 }
 
 impl<'a> MishTable<'a> {
@@ -94,8 +98,8 @@ impl<'a> MishTable<'a> {
     /// Number of entries (`(HIGH − LOW) · PER_UNIT + 1`).
     pub const LEN: usize = 1537;
 
-    /// Wraps `values` (exactly [`MishTable::LEN`] entries, checked by the loader).
-    pub fn new(values: &'a [f32]) -> Self {
+    /// Wraps `values` (its length is in the type, so lookups need no bounds checks).
+    pub fn new(values: &'a [f32; MishTable::LEN]) -> Self {
         Self { values }
     }
 
