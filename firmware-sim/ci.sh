@@ -9,13 +9,19 @@ root="$(dirname "$here")"
 out="${SFP_FIRMWARE_CI_OUT:-$root/target/firmware-sim-ci}"
 mkdir -p "$out"
 
-# "run name|fixture directory under tests/fixtures|extra sfp-export convert arguments".
-# f32 blobs must match the host library to 1e-5 relative, quantised ones bit for bit.
+# "run name|fixture directory under tests/fixtures|extra sfp-export convert arguments|extra
+# run-golden arguments". f32 blobs must match the host library to 1e-5 relative, quantised
+# ones bit for bit. The int8 runs go through both builds: the default one (every format) and
+# the int8-only one (`--int8-only`: its own arena and flash figures), and so through the
+# Cortex-M DSP kernels in QEMU in every int8 layer.
 fixtures="$root/tests/fixtures"
+int8="--quantize int8 --calib $fixtures/default/calib.safetensors"
 runs=(
-    "default-f32|default|"
-    "small_w8_k5-f32|small_w8_k5|"
-    "default-int8x16|default|--quantize int8 --calib $fixtures/default/calib.safetensors"
+    "default-f32|default||"
+    "small_w8_k5-f32|small_w8_k5||"
+    "default-int8x16|default|$int8|"
+    "default-int8x16-int8only|default|$int8|--int8-only"
+    "default-int8x8-int8only|default|$int8 --activations 8|--int8-only"
 )
 
 (cd "$root" && cargo build --release --quiet -p sfp-export)
@@ -25,12 +31,13 @@ case "$export_bin" in /*) ;; *) export_bin="$root/$export_bin" ;; esac
 failed=0
 passed=0
 for run in "${runs[@]}"; do
-    IFS='|' read -r name fixture args <<<"$run"
+    IFS='|' read -r name fixture args golden_args <<<"$run"
     echo "=== firmware golden run: $name" >&2
-    # shellcheck disable=SC2086 # $args is a list of words
+    # shellcheck disable=SC2086 # $args and $golden_args are lists of words
     "$export_bin" convert "$fixtures/$fixture" $args -o "$out/$name.sfp" >&2
+    # shellcheck disable=SC2086
     if "$here/run-golden" "$out/$name.sfp" --io "$fixtures/$fixture/io.safetensors" \
-        -o "$out/$name.action.safetensors" --report "$out/$name.report.json" >/dev/null; then
+        -o "$out/$name.action.safetensors" --report "$out/$name.report.json" $golden_args >/dev/null; then
         passed=$((passed + 1))
         grep -E '^  "(instructions_per_warmup|instructions_per_step|instructions_per_mac|max_abs_diff_vs_host|stack_bytes|flash_bytes|ram_bytes|ram_bytes_with_stack)"' \
             "$out/$name.report.json" | sed 's/^ */  /' >&2

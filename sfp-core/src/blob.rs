@@ -57,6 +57,18 @@ impl Precision {
         }
     }
 
+    /// Every precision the blob format defines.
+    pub const ALL: [Precision; 3] = [Precision::F32, Precision::Int8x16, Precision::Int8x8];
+
+    /// Whether this build of sfp-core runs blobs of this precision (f32 needs the `f32`
+    /// feature; the int8 formats are always built in).
+    pub const fn built_in(self) -> bool {
+        match self {
+            Precision::F32 => cfg!(feature = "f32"),
+            Precision::Int8x16 | Precision::Int8x8 => true,
+        }
+    }
+
     /// Short name for reports (`f32`, `int8x16`, `int8x8`).
     pub fn name(self) -> &'static str {
         match self {

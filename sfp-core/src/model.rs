@@ -12,10 +12,11 @@
 
 use crate::backend::{DefaultKernels, Kernels};
 use crate::blob::{Blob, Precision};
-use crate::exec::{bind_all, bind_layer, BindContext, Bound, Format, NoObserver, Observer, ScratchPlan, Time};
+use crate::exec::{bind_all, Format, NoObserver, Observer, ScratchPlan, Time};
+#[cfg(feature = "f32")]
 use crate::float::Float;
 use crate::normalizer::Normalizer;
-use crate::program::{Op, Program};
+use crate::program::Program;
 use crate::quant::Quant;
 use crate::sampler::ArenaPlan;
 use crate::schedule::tau;
@@ -27,10 +28,14 @@ use crate::{Error, ModelConfig, SamplerKind};
 macro_rules! with_format {
     ($precision:expr, $F:ident => $body:expr) => {
         match $precision {
+            #[cfg(feature = "f32")]
             Precision::F32 => {
                 type $F = Float;
                 $body
             }
+            // Built without the f32 format: its blobs are refused by name.
+            #[cfg(not(feature = "f32"))]
+            Precision::F32 => return Err(Error::UnsupportedPrecision { code: Precision::F32 as u8 }),
             Precision::Int8x16 => {
                 type $F = Quant<i16>;
                 $body
@@ -148,12 +153,24 @@ impl<'a> Model<'a> {
 
     /// Whether `precision` tabulates the time encoder (which then costs no MACs).
     pub fn time_tabulated(precision: Precision) -> bool {
-        with_format!(precision, F => F::TIME_TABULATED)
+        // Only a format this build lacks gives an error, and f32 (the one that can be left
+        // out) does not tabulate.
+        Self::format_time_tabulated(precision).unwrap_or(false)
+    }
+
+    fn format_time_tabulated(precision: Precision) -> Result<bool, Error> {
+        Ok(with_format!(precision, F => F::TIME_TABULATED))
     }
 
     /// Scratch words one [`Model::evaluate`] needs.
     pub fn scratch_len(&self) -> usize {
-        with_format!(self.precision, F => ScratchPlan::new::<F>(&self.program).total())
+        // A model exists only in a format this build runs, so this is never the fallback.
+        Self::scratch_words(&self.program, self.precision).unwrap_or(0)
+    }
+
+    /// Scratch words of `program` in `precision`, or the error for a format not built in.
+    fn scratch_words(program: &Program, precision: Precision) -> Result<usize, Error> {
+        Ok(with_format!(precision, F => ScratchPlan::new::<F>(program).total()))
     }
 
     /// f32 words of working memory a [`crate::Policy`] needs (window, history and scratch).
@@ -165,7 +182,7 @@ impl<'a> Model<'a> {
     /// writer puts in the blob header, and what a board sizes its arena from).
     pub fn arena_words(config: &ModelConfig, precision: Precision) -> Result<usize, Error> {
         let program = Program::new(config)?;
-        let scratch = with_format!(precision, F => ScratchPlan::new::<F>(&program).total());
+        let scratch = Self::scratch_words(&program, precision)?;
         Ok(ArenaPlan::with_scratch(config, scratch).total())
     }
 
@@ -227,7 +244,11 @@ impl<'a> Model<'a> {
 
     /// `Mish(time_encoder(timestep))` of an f32 model into `out` (`dsed` values): what a
     /// quantised blob tabulates. `scratch` needs [`Model::scratch_len`] words.
+    #[cfg(feature = "f32")]
     pub fn time_feature(&self, timestep: &[f32], scratch: &mut [f32], out: &mut [f32]) -> Result<(), Error> {
+        use crate::exec::{bind_layer, BindContext, Bound};
+        use crate::program::Op;
+
         if self.precision != Precision::F32 {
             return Err(Error::UnsupportedPrecision { code: self.precision as u8 });
         }

@@ -1,12 +1,14 @@
 //! What the host reads from a firmware ELF (with the `object` crate): section sizes, the model
-//! partition (`_model_start`/`_model_end` from the board's `memory.x`) and the board's own
-//! description (`SFP_BOARD`, see `sfp_firmware::board_info!`). So the partition address and
-//! the QEMU machine each have one source: the board crate.
+//! partition (`_model_start`/`_model_end` from the board's `memory.x`), the board's own
+//! description (`SFP_BOARD`, see `sfp_firmware::board_info!`), its arena (`SFP_ARENA`) and
+//! what the build runs (`SFP_BUILD`). So the partition address, the QEMU machine and the arena
+//! size each have one source: the board crate.
 
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use object::{Object, ObjectSection, ObjectSymbol, SectionFlags, SectionKind};
+use sfp_core::blob::Precision;
 
 /// Section sizes of a firmware image, by what they cost on the part.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -59,6 +61,16 @@ impl BoardInfo {
     }
 }
 
+/// The `precisions=` line of a build description: `sfp_core::Precision` names.
+fn parse_precisions(text: &str) -> Result<Vec<Precision>> {
+    let line = text.lines().find_map(|l| l.strip_prefix("precisions=")).context("SFP_BUILD has no precisions")?;
+    line.split_whitespace()
+        .map(|name| {
+            Precision::ALL.into_iter().find(|p| p.name() == name).with_context(|| format!("unknown precision {name}"))
+        })
+        .collect()
+}
+
 /// What a firmware ELF says about itself.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Firmware {
@@ -68,6 +80,11 @@ pub struct Firmware {
     pub partition: Option<(u32, u32)>,
     /// The board description, when the image has one.
     pub board: Option<BoardInfo>,
+    /// The policy arena's capacity in f32 words (from the size of `SFP_ARENA`, a `repr(C)`
+    /// `sfp_firmware::Arena`: `4·words + 4` bytes), when the image has one.
+    pub arena_words: Option<u32>,
+    /// The blob precisions the image runs (`precisions=` of `SFP_BUILD`), when it says.
+    pub precisions: Option<Vec<Precision>>,
 }
 
 /// ELF section flags.
@@ -105,16 +122,17 @@ impl Firmware {
             (Some(start), Some(end)) if end > start => Some((start, end)),
             _ => None,
         };
-        let board = match symbol("SFP_BOARD") {
-            None => None,
-            Some(s) => {
-                let section = s.section_index().and_then(|i| file.section_by_index(i).ok());
-                let data = section.and_then(|sec| sec.data_range(s.address(), s.size()).ok().flatten());
-                let data = data.context("SFP_BOARD lies outside the image's sections")?;
-                Some(BoardInfo::parse(std::str::from_utf8(data).context("SFP_BOARD is not UTF-8")?)?)
-            }
+        let text = |name: &str| -> Result<Option<&str>> {
+            let Some(s) = symbol(name) else { return Ok(None) };
+            let section = s.section_index().and_then(|i| file.section_by_index(i).ok());
+            let data = section.and_then(|sec| sec.data_range(s.address(), s.size()).ok().flatten());
+            let data = data.with_context(|| format!("{name} lies outside the image's sections"))?;
+            Ok(Some(std::str::from_utf8(data).with_context(|| format!("{name} is not UTF-8"))?))
         };
-        Ok(Self { sizes, partition, board })
+        let board = text("SFP_BOARD")?.map(BoardInfo::parse).transpose()?;
+        let precisions = text("SFP_BUILD")?.map(parse_precisions).transpose()?;
+        let arena_words = symbol("SFP_ARENA").map(|s| (s.size().saturating_sub(4) / 4) as u32);
+        Ok(Self { sizes, partition, board, arena_words, precisions })
     }
 
     /// Reads the ELF at `path`.
@@ -140,10 +158,12 @@ mod tests {
         let rodata = w.add_section(vec![], b".rodata".to_vec(), SectionKind::ReadOnlyData);
         w.append_section_data(rodata, &[0u8; 20], 4);
         let offset = w.append_section_data(rodata, board, 1);
+        let build = b"precisions=int8x16 int8x8\n";
+        let build_at = w.append_section_data(rodata, build, 1);
         let data = w.add_section(vec![], b".data".to_vec(), SectionKind::Data);
         w.append_section_data(data, &[0u8; 8], 4);
         let bss = w.add_section(vec![], b".bss".to_vec(), SectionKind::UninitializedData);
-        w.append_section_bss(bss, 4096, 4);
+        let arena_at = w.append_section_bss(bss, 4096, 4);
         let mut symbol = |name: &str, value: u64, size: u64, section: SymbolSection| {
             w.add_symbol(Symbol {
                 name: name.as_bytes().to_vec(),
@@ -159,6 +179,9 @@ mod tests {
         symbol("_model_start", 0x40000, 0, SymbolSection::Absolute);
         symbol("_model_end", 0x80000, 0, SymbolSection::Absolute);
         symbol("SFP_BOARD", offset, board.len() as u64, SymbolSection::Section(rodata));
+        symbol("SFP_BUILD", build_at, build.len() as u64, SymbolSection::Section(rodata));
+        // An arena of 1000 words: 4·1000 + 4 bytes.
+        symbol("SFP_ARENA", arena_at, 4004, SymbolSection::Section(bss));
         w.write().unwrap()
     }
 
@@ -166,7 +189,10 @@ mod tests {
     fn sizes_partition_and_board() {
         let board = b"name=mps2-an386\ncpu=cortex-m4\nqemu_machine=mps2-an386\nclock=40 per tick\n";
         let fw = Firmware::parse(&tiny_elf(board)).unwrap();
-        assert_eq!(fw.sizes, Sizes { text: 100, rodata: 20 + board.len() as u64, data: 8, bss: 4096 });
+        let build_len = "precisions=int8x16 int8x8\n".len() as u64;
+        assert_eq!(fw.sizes, Sizes { text: 100, rodata: 20 + board.len() as u64 + build_len, data: 8, bss: 4096 });
+        assert_eq!(fw.arena_words, Some(1000));
+        assert_eq!(fw.precisions, Some(vec![Precision::Int8x16, Precision::Int8x8]));
         assert_eq!(fw.sizes.ram(), 4104);
         assert_eq!(fw.partition, Some((0x40000, 0x80000)));
         let info = fw.board.unwrap();

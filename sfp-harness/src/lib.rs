@@ -12,7 +12,10 @@
 //! noise injected, compares the actions with the host library's rollout of the same blob, and
 //! builds the [`report::Report`] (instructions per step and per MAC, flash, RAM, stack).
 //! Every wait has a deadline, so a silent or crashed device is an error, never a hang.
+//! [`build_check::check_build`] checks a board image's arena against the policies it is
+//! meant for.
 
+pub mod build_check;
 pub mod client;
 pub mod device;
 pub mod elf;

@@ -58,6 +58,17 @@ enum Command {
         #[command(flatten)]
         device: DeviceArgs,
     },
+    /// Check a board image's arena (`SFP_ARENA`) against the policies the board is meant for,
+    /// in every precision the image runs (`SFP_BUILD`); exits with status 1 if one does not
+    /// fit. `firmware-sim/build-firmware` runs it on every build.
+    CheckBuild {
+        /// The firmware ELF.
+        #[arg(long)]
+        firmware: PathBuf,
+        /// A policy directory (with config.json) the board must hold; repeatable.
+        #[arg(long = "sized-for", required = true)]
+        sized_for: Vec<PathBuf>,
+    },
 }
 
 /// How to reach the device (shared by the subcommands).
@@ -111,6 +122,11 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             }
             println!("link-check: all checks passed");
             return Ok(true);
+        }
+        Command::CheckBuild { firmware, sized_for } => {
+            let check = sfp_harness::build_check::check_build(&firmware, &sized_for)?;
+            eprint!("{check}");
+            return Ok(check.fits());
         }
     };
     let (device, timeout) = device.device()?;

@@ -3,8 +3,17 @@
 use core::cell::UnsafeCell;
 use core::sync::atomic::{AtomicBool, Ordering};
 
-/// `WORDS` f32 words of working memory in a `static`, for boards to declare:
-/// `static ARENA: Arena<{ 16 * 1024 }> = Arena::new();`.
+/// `WORDS` f32 words of working memory in a `static`, for boards to declare under the name the
+/// host looks for:
+///
+/// ```ignore
+/// #[no_mangle]
+/// static SFP_ARENA: Arena<ARENA_WORDS> = Arena::new();
+/// ```
+///
+/// `repr(C)`, the words first: the symbol's size is `4·WORDS + 4`, from which the host's
+/// build check (`sfp-harness check-build`) reads `WORDS` back.
+#[repr(C)]
 pub struct Arena<const WORDS: usize> {
     words: UnsafeCell<[f32; WORDS]>,
     taken: AtomicBool,
@@ -29,6 +38,9 @@ impl<const WORDS: usize> Arena<WORDS> {
         Some(unsafe { &mut *self.words.get() })
     }
 }
+
+// The layout the host relies on.
+const _: () = assert!(core::mem::size_of::<Arena<10>>() == 4 * 10 + 4);
 
 impl<const WORDS: usize> Default for Arena<WORDS> {
     fn default() -> Self {

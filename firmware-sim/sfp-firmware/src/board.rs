@@ -8,6 +8,19 @@
 /// The bytes of a board's description (`key=value` lines).
 pub type BoardInfo = &'static [u8];
 
+/// The blob precisions this build runs, as `sfp_core::Precision::name`s (f32 only with the
+/// `f32` feature).
+const BUILD_TEXT: &str = if cfg!(feature = "f32") {
+    "precisions=f32 int8x16 int8x8\n"
+} else {
+    "precisions=int8x16 int8x8\n"
+};
+
+/// What this build of the library runs (`key=value` lines), read from the ELF by the host
+/// with the board's `SFP_BOARD` and `SFP_ARENA`.
+#[no_mangle]
+pub static SFP_BUILD: [u8; BUILD_TEXT.len()] = bytes(BUILD_TEXT);
+
 /// Copies `text` into an array (used by [`board_info!`](crate::board_info) in a `static`).
 pub const fn bytes<const N: usize>(text: &str) -> [u8; N] {
     let mut out = [0u8; N];

@@ -40,8 +40,9 @@ pub fn run<L: embedded_io::Read + embedded_io::Write>(
     mut link: L,
     arena: &'static mut [f32],
 ) -> ! {
-    // Referenced from code, so the linker keeps the description in the image.
+    // Referenced from code, so the linker keeps the descriptions in the image.
     core::hint::black_box(board);
+    core::hint::black_box(&board::SFP_BUILD);
     clock::start(syst, instructions_per_tick);
     let loaded = sfp_link::load(partition::bytes(), arena.len());
     match &loaded {

@@ -20,16 +20,24 @@ sfp_firmware::board_info! {
 /// instruction per ns.
 const INSTRUCTIONS_PER_TICK: u32 = 40;
 
-/// Working memory for the policy, in f32 words: 64 KiB, the largest blob this firmware runs.
-/// The default policy (`down_dims [32, 64, 128]`, W 16) needs about 8 K words; a blob that
-/// needs more than this is refused with `Error{NoModel, ArenaTooSmall}`.
-pub const ARENA_WORDS: usize = 16 * 1024;
+/// Working memory for the policy, in f32 words: exactly what the largest policy this board is
+/// meant for needs (`sized-for` in Cargo.toml: the bundled default policy and the default test
+/// fixture), in the largest format this build runs. `build-firmware` checks the figure against
+/// those policies and fails if it is short; a bigger blob is refused at boot with
+/// `Error{NoModel, ArenaTooSmall}`.
+#[cfg(feature = "f32")]
+pub const ARENA_WORDS: usize = 8296;
+/// Without f32 the largest format is int8x16.
+#[cfg(not(feature = "f32"))]
+pub const ARENA_WORDS: usize = 6188;
 
-static ARENA: Arena<ARENA_WORDS> = Arena::new();
+/// The arena, under the name the host's build check reads.
+#[no_mangle]
+static SFP_ARENA: Arena<ARENA_WORDS> = Arena::new();
 
 #[entry]
 fn main() -> ! {
     let Some(core) = cortex_m::Peripherals::take() else { fatal("core peripherals taken twice") };
-    let Some(arena) = ARENA.take() else { fatal("arena taken twice") };
+    let Some(arena) = SFP_ARENA.take() else { fatal("arena taken twice") };
     sfp_firmware::run(&SFP_BOARD, core.SYST, INSTRUCTIONS_PER_TICK, uart::Uart0::take(), arena)
 }
