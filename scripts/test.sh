@@ -8,6 +8,7 @@ step "format"
 cargo fmt --all --check
 step "clippy"
 cargo clippy --workspace --all-targets -- -D warnings
+cargo clippy -p sfp-core --no-default-features --all-targets -- -D warnings
 step "Rust tests (unit, golden, bad input, doc)"
 cargo test --workspace --release
 step "PyTorch reference tests (pytest), with the export round trip through the Rust CLI"

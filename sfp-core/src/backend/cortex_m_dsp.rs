@@ -106,59 +106,63 @@ fn group_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
     if n == 0 || w.len() < n * GROUP || cols.len() < n * GROUP_VALUES {
         return [0; TILE];
     }
-    // One group's worth: a weight word, its two unpacked pairs, four column pairs, eight smlad.
+    // One group's worth: a weight word, its two unpacked pairs (lr, r12), the four positions'
+    // column pairs in two `ldm`s of four words (r2-r5, ascending, so word k of the tile's
+    // group lands in register 2 + k), eight smlad into r8-r11.
     macro_rules! group {
         () => {
             concat!(
-                "ldr {w}, [{wp}], #4\n",
-                "sxtb16 {wb}, {w}, ror #8\n",
-                "sxtb16 {w}, {w}\n",
-                "ldrd {c0}, {c1}, [{cp}], #8\n",
-                "smlad {a0}, {w}, {c0}, {a0}\n",
-                "smlad {a0}, {wb}, {c1}, {a0}\n",
-                "ldrd {c0}, {c1}, [{cp}], #8\n",
-                "smlad {a1}, {w}, {c0}, {a1}\n",
-                "smlad {a1}, {wb}, {c1}, {a1}\n",
-                "ldrd {c0}, {c1}, [{cp}], #8\n",
-                "smlad {a2}, {w}, {c0}, {a2}\n",
-                "smlad {a2}, {wb}, {c1}, {a2}\n",
-                "ldrd {c0}, {c1}, [{cp}], #8\n",
-                "smlad {a3}, {w}, {c0}, {a3}\n",
-                "smlad {a3}, {wb}, {c1}, {a3}\n",
+                "ldr r12, [r0], #4\n",
+                "sxtb16 lr, r12\n",
+                "sxtb16 r12, r12, ror #8\n",
+                "ldm r1!, {{r2, r3, r4, r5}}\n",
+                "smlad r8, lr, r2, r8\n",
+                "smlad r8, r12, r3, r8\n",
+                "smlad r9, lr, r4, r9\n",
+                "smlad r9, r12, r5, r9\n",
+                "ldm r1!, {{r2, r3, r4, r5}}\n",
+                "smlad r10, lr, r2, r10\n",
+                "smlad r10, r12, r3, r10\n",
+                "smlad r11, lr, r4, r11\n",
+                "smlad r11, r12, r5, r11\n",
             )
         };
     }
     // SAFETY: the loop reads exactly `4n` bytes from `w` and `16n` halfwords (32n bytes) from
     // `cols`, both checked above to be in bounds; `cols` is 4-byte aligned (the workspace is
     // carved from f32 words and every tile and group starts on a multiple of 16 halfwords), as
-    // `ldrd` needs; `ldr` of the weights may be unaligned, which ARMv7-M and ARMv8-M allow. It
-    // writes only the registers named, touches no stack and no memory. Two groups per
-    // iteration (one first when `n` is odd) halve the loop's branch overhead.
+    // `ldm` needs; `ldr` of the weights may be unaligned, which ARMv7-M and ARMv8-M allow.
+    // Registers: every one it writes is an operand, except r6 (LLVM's base pointer, which
+    // cannot be one), which holds the loop count and is pushed first and popped last, so the
+    // block leaves the stack and r6 as it found them. Two groups per iteration (one first when
+    // `n` is odd) halve the loop's branch overhead.
     unsafe {
         core::arch::asm!(
-            "lsrs {n}, {n}, #1",
+            "push {{r6}}",
+            "lsrs r6, r12, #1",
             "bcc 3f",
             group!(),
-            "cmp {n}, #0",
+            "cmp r6, #0",
             "beq 4f",
             "3:",
             group!(),
             group!(),
-            "subs {n}, {n}, #1",
+            "subs r6, r6, #1",
             "bne 3b",
             "4:",
-            wp = inout(reg) w.as_ptr() => _,
-            cp = inout(reg) cols.as_ptr() => _,
-            n = inout(reg) n => _,
-            w = out(reg) _,
-            wb = out(reg) _,
-            c0 = out(reg) _,
-            c1 = out(reg) _,
-            a0 = inout(reg) a0,
-            a1 = inout(reg) a1,
-            a2 = inout(reg) a2,
-            a3 = inout(reg) a3,
-            options(nostack, readonly),
+            "pop {{r6}}",
+            inout("r0") w.as_ptr() => _,
+            inout("r1") cols.as_ptr() => _,
+            out("r2") _,
+            out("r3") _,
+            out("r4") _,
+            out("r5") _,
+            inout("r8") a0,
+            inout("r9") a1,
+            inout("r10") a2,
+            inout("r11") a3,
+            inout("r12") n => _,
+            out("lr") _,
         );
     }
     [a0, a1, a2, a3]
@@ -230,6 +234,60 @@ fn dot_groups(w: &[i8], x: &[i16]) -> i32 {
         let a = a.wrapping_add(wg[0] as i32 * c[0] as i32 + wg[2] as i32 * c[1] as i32);
         a.wrapping_add(wg[1] as i32 * c[2] as i32 + wg[3] as i32 * c[3] as i32)
     })
+}
+
+/// [`dot_groups`] of two weight rows against the same `x`, sharing its loads: `(Σ w0·x,
+/// Σ w1·x)` over the first `n` groups (at most [`RUN_GROUPS`]); zeros if a slice is shorter.
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+#[inline(always)]
+fn dot2_groups(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
+    let (mut a0, mut a1) = (0i32, 0i32);
+    if n == 0 || w0.len() < n * GROUP || w1.len() < n * GROUP || x.len() < n * GROUP {
+        return (0, 0);
+    }
+    // SAFETY: reads exactly `4n` bytes of each of `w0` and `w1` and `4n` halfwords of `x`,
+    // checked in bounds above; `x` is 4-byte aligned (the workspace is carved from f32 words),
+    // as `ldrd` needs; no stack or memory is written.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldrd {c0}, {c1}, [{xp}], #8",
+            "ldr {w}, [{wp0}], #4",
+            "sxtb16 {wb}, {w}, ror #8",
+            "sxtb16 {w}, {w}",
+            "smlad {a0}, {w}, {c0}, {a0}",
+            "smlad {a0}, {wb}, {c1}, {a0}",
+            "ldr {w}, [{wp1}], #4",
+            "sxtb16 {wb}, {w}, ror #8",
+            "sxtb16 {w}, {w}",
+            "smlad {a1}, {w}, {c0}, {a1}",
+            "smlad {a1}, {wb}, {c1}, {a1}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            wp0 = inout(reg) w0.as_ptr() => _,
+            wp1 = inout(reg) w1.as_ptr() => _,
+            xp = inout(reg) x.as_ptr() => _,
+            n = inout(reg) n => _,
+            w = out(reg) _,
+            wb = out(reg) _,
+            c0 = out(reg) _,
+            c1 = out(reg) _,
+            a0 = inout(reg) a0,
+            a1 = inout(reg) a1,
+            options(nostack, readonly),
+        );
+    }
+    (a0, a1)
+}
+
+/// The portable twin of [`dot2_groups`].
+#[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+#[inline(always)]
+fn dot2_groups(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
+    if w0.len() < n * GROUP || w1.len() < n * GROUP || x.len() < n * GROUP {
+        return (0, 0);
+    }
+    (dot_groups(&w0[..n * GROUP], &x[..n * GROUP]), dot_groups(&w1[..n * GROUP], &x[..n * GROUP]))
 }
 
 /// Where tap `t`'s value for tile position 0 goes (the `column_index` layout); position `q`'s is
@@ -357,6 +415,18 @@ fn gather(s: &Conv1dShape, weight: &[i8], o: usize, (j0, taps): (usize, usize), 
         return;
     }
     let mut from = o * s.kernel + j0;
+    if taps == 2 {
+        // The UNet's upsampling (k 4, stride 2): two taps per phase, unrolled.
+        for pair in out.chunks_exact_mut(2).take(s.cin) {
+            // SAFETY: as below, for t = 0 and 1.
+            unsafe {
+                pair[0] = *weight.get_unchecked(from);
+                pair[1] = *weight.get_unchecked(from + s.stride);
+            }
+            from += per_input;
+        }
+        return;
+    }
     for chunk in out.chunks_exact_mut(taps.max(1)).take(s.cin) {
         for (t, g) in chunk.iter_mut().enumerate() {
             // SAFETY: `from = i·cout·k + o·k + j0` with `i < cin`, `o < cout` and
@@ -472,6 +542,21 @@ impl Kernels for CortexMDsp {
         }
         xp[groups * GROUP..].copy_from_slice(&x[groups * GROUP..]);
         let xp = &*xp;
+        if n % GROUP == 0 && (1..=RUN_GROUPS).contains(&groups) {
+            // Every FiLM projection of the default policy: rows two at a time, one run each.
+            let mut pairs = weight.chunks_exact(2 * n);
+            let mut o = 0;
+            for pair in pairs.by_ref() {
+                let (a, b) = dot2_groups(&pair[..n], &pair[n..], xp, groups);
+                emit(o, a as i64);
+                emit(o + 1, b as i64);
+                o += 2;
+            }
+            if let Some(w) = pairs.remainder().get(..n) {
+                emit(o, dot_groups(w, xp) as i64);
+            }
+            return;
+        }
         for (o, w) in weight.chunks_exact(n.max(1)).enumerate() {
             let mut total = 0i64;
             let mut g = 0;
