@@ -383,6 +383,52 @@ fn im2col<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p
     });
 }
 
+/// [`im2col`] for the UNet's own convolutions (`k 3, stride 1, padding 1`, channels in fours)
+/// on a tile of four positions inside the output: four channels' twelve taps are exactly three
+/// whole groups, so every column slot of such a block is a constant offset, and each channel's
+/// six input values (`p0 − 1 … p0 + 4`, zero where that is padding) are loaded once instead of
+/// once per tap. `false` (nothing written) where the shape or the tile does not qualify.
+#[inline(never)]
+fn im2col_k3<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, cols: &mut [i16]) -> bool {
+    const CHANNELS: usize = 4;
+    const BLOCK: usize = CHANNELS * 3 * TILE;
+    let fits = s.kernel == 3 && s.stride == 1 && s.padding == 1 && s.cin % CHANNELS == 0;
+    if !fits || p0 + TILE > len || x.len() < s.cin * len || cols.len() < s.cin * 3 * TILE {
+        return false;
+    }
+    // The padding at either end: read an in-bounds value and mask it away.
+    let (left, left_keep) = if p0 > 0 { (p0 - 1, -1i16) } else { (0, 0) };
+    let (right, right_keep) = if p0 + TILE < len { (p0 + TILE, -1i16) } else { (0, 0) };
+    for (b, block) in cols.chunks_exact_mut(BLOCK).take(s.cin / CHANNELS).enumerate() {
+        let Ok(block) = <&mut [i16; BLOCK]>::try_from(block) else { return false };
+        for c in 0..CHANNELS {
+            let row = (b * CHANNELS + c) * len;
+            // SAFETY: `row + len ≤ cin·len ≤ x.len()` (checked above) and every offset read
+            // (`left`, `p0 … p0 + 3`, `right`) is below `len`.
+            let v: [i16; TILE + 2] = unsafe {
+                [
+                    x.get_unchecked(row + left).widen() as i16 & left_keep,
+                    x.get_unchecked(row + p0).widen() as i16,
+                    x.get_unchecked(row + p0 + 1).widen() as i16,
+                    x.get_unchecked(row + p0 + 2).widen() as i16,
+                    x.get_unchecked(row + p0 + 3).widen() as i16,
+                    x.get_unchecked(row + right).widen() as i16 & right_keep,
+                ]
+            };
+            // Tap `jj` of channel `c` is the block's tap `3c + jj`; position `q` reads
+            // `p0 + q + jj − 1`, which is `v[q + jj]`.
+            for jj in 0..3 {
+                let t = 3 * c + jj;
+                let slot = (t / GROUP) * GROUP_VALUES + [0, 2, 1, 3][t % GROUP];
+                for q in 0..TILE {
+                    block[slot + q * GROUP] = v[q + jj];
+                }
+            }
+        }
+    }
+    true
+}
+
 /// Unrolls a transposed convolution's input for one tile of one output phase: output
 /// `m = 4·tile + q` of the phase reads tap `t` from input `base + m − t` (`base` is where the
 /// phase's first tap lands), zero outside the input or past the phase's `outputs`.
@@ -471,7 +517,9 @@ impl Kernels for CortexMDsp {
         let taps = s.cin * s.kernel;
         let cols = &mut cols[..taps * TILE];
         for p0 in (0..out_len).step_by(TILE) {
-            im2col(s, x, len, out_len, p0, cols);
+            if !im2col_k3(s, x, len, p0, cols) {
+                im2col(s, x, len, out_len, p0, cols);
+            }
             let tile = TILE.min(out_len - p0);
             for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
                 let total = tile_row(w, cols, taps);
@@ -589,6 +637,15 @@ mod tests {
         })
     }
 
+    /// The shapes `im2col_k3` takes (k 3, stride 1, padding 1, channels in fours), at lengths
+    /// with and without partial tiles.
+    fn unet_case() -> impl Strategy<Value = (Conv1dShape, usize, Vec<i16>, Vec<i8>)> {
+        (1usize..12, 1usize..9, 1usize..21).prop_flat_map(|(fours, cout, len)| {
+            let s = Conv1dShape { cin: 4 * fours, cout, kernel: 3, stride: 1, padding: 1 };
+            (Just(s), Just(len), activations::<i16>(s.cin * len), weights(cout * s.cin * 3))
+        })
+    }
+
     /// Every output exactly once, with the reference's accumulator.
     fn check<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], transpose: bool) {
         let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
@@ -625,6 +682,11 @@ mod tests {
                     prop_assert_eq!(tap_slot(t, groups) + q * step, column_index(t, q, taps));
                 }
             }
+        }
+
+        #[test]
+        fn unet_convolutions_are_bit_exact_to_the_reference((s, len, x, w) in unet_case()) {
+            check(&s, len, &x, &w, false);
         }
 
         #[test]
