@@ -133,24 +133,32 @@ fn group_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
     // carved from f32 words and every tile and group starts on a multiple of 16 halfwords), as
     // `ldm` needs; `ldr` of the weights may be unaligned, which ARMv7-M and ARMv8-M allow.
     // Registers: every one it writes is an operand, except r6 (LLVM's base pointer, which
-    // cannot be one), which holds the loop count and is pushed first and popped last, so the
-    // block leaves the stack and r6 as it found them. Two groups per iteration (one first when
-    // `n` is odd) halve the loop's branch overhead.
+    // cannot be one), which holds the loop count and is pushed first and popped last with
+    // `n` (read back from the stack for the remainder), so the block leaves the stack and r6
+    // as it found them. Four groups per iteration, then the remaining `n mod 4` one by one,
+    // quarter the loop's branch overhead.
     unsafe {
         core::arch::asm!(
-            "push {{r6}}",
-            "lsrs r6, r12, #1",
-            "bcc 3f",
+            "push {{r6, r12}}",
+            "lsrs r6, r12, #2",
+            "beq 2f",
+            "1:",
             group!(),
-            "cmp r6, #0",
+            group!(),
+            group!(),
+            group!(),
+            "subs r6, r6, #1",
+            "bne 1b",
+            "2:",
+            "ldr r6, [sp, #4]",
+            "ands r6, r6, #3",
             "beq 4f",
             "3:",
-            group!(),
             group!(),
             "subs r6, r6, #1",
             "bne 3b",
             "4:",
-            "pop {{r6}}",
+            "pop {{r6, r12}}",
             inout("r0") w.as_ptr() => _,
             inout("r1") cols.as_ptr() => _,
             out("r2") _,

@@ -72,7 +72,9 @@ pub fn dot_acc(weight: &[i8], x: &[i16]) -> i64 {
 #[inline(always)]
 pub fn acc_to_f32(acc: i64) -> f32 {
     // Most accumulators fit 32 bits, where one conversion (also correctly rounded) does.
-    if let Ok(small) = i32::try_from(acc) {
+    // (Compared this way it is one compare of the high word on a 32-bit core.)
+    let small = acc as i32;
+    if small as i64 == acc {
         return small as f32;
     }
     let high = (acc >> 24) as i32;
