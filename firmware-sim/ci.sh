@@ -46,6 +46,18 @@ for run in "${runs[@]}"; do
         failed=$((failed + 1))
     fi
 done
+# The DSP kernels on the target itself: the board's kernel-check binary (built with the
+# firmware) runs 20 000 pseudo-random cases against the scalar reference in QEMU and exits 0.
+echo "=== kernel check on the target (QEMU)" >&2
+qemu="${SFP_QEMU:-qemu-system-arm}"
+check_elf="$(dirname "$("$here/build-firmware")")/kernel-check"
+if timeout 300 "$qemu" -machine mps2-an386 -cpu cortex-m4 -display none -monitor none -icount shift=0 \
+    -semihosting-config enable=on,target=native -serial null -kernel "$check_elf" >&2; then
+    passed=$((passed + 1))
+else
+    echo "FAILED: kernel check" >&2
+    failed=$((failed + 1))
+fi
 # The link contract on the real firmware: bad frames get Error replies, the device keeps
 # serving, and a corrupted blob is reported to every request.
 echo "=== firmware link check (QEMU)" >&2
@@ -61,7 +73,6 @@ fi
 # The serial-port path a real board uses (--device serial, the port opened and set up by the
 # harness): QEMU puts the board's UART on a pseudo-terminal, the harness drives it there.
 echo "=== firmware golden run over a serial port (QEMU UART on a pty)" >&2
-qemu="${SFP_QEMU:-qemu-system-arm}"
 elf="$("$here/build-firmware")"
 "$qemu" -machine mps2-an386 -cpu cortex-m4 -display none -monitor none -icount shift=0 -serial pty \
     -semihosting-config enable=on,target=native -kernel "$elf" \

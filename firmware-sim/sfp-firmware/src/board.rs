@@ -10,11 +10,8 @@ pub type BoardInfo = &'static [u8];
 
 /// The blob precisions this build runs, as `sfp_core::Precision::name`s (f32 only with the
 /// `f32` feature).
-const BUILD_TEXT: &str = if cfg!(feature = "f32") {
-    "precisions=f32 int8x16 int8x8\n"
-} else {
-    "precisions=int8x16 int8x8\n"
-};
+const BUILD_TEXT: &str =
+    if cfg!(feature = "f32") { "precisions=f32 int8x16 int8x8\n" } else { "precisions=int8x16 int8x8\n" };
 
 /// What this build of the library runs (`key=value` lines), read from the ELF by the host
 /// with the board's `SFP_BOARD` and `SFP_ARENA`.

@@ -11,8 +11,24 @@ use cortex_m_rt::{exception, ExceptionFrame};
 
 /// Reports `message` and stops.
 pub fn fatal(message: &str) -> ! {
-    report(format_args!("fatal: {message}"));
+    fail(format_args!("fatal: {message}"))
+}
+
+/// Reports a formatted `message` and stops, as [`fatal`] does.
+pub fn fail(message: core::fmt::Arguments<'_>) -> ! {
+    report(message);
     stop()
+}
+
+/// Reports `message` and ends the run successfully (a check binary's last word): exit status 0
+/// under semihosting, a wait for interrupts without it.
+pub fn finish(message: core::fmt::Arguments<'_>) -> ! {
+    report(message);
+    #[cfg(feature = "semihosting")]
+    cortex_m_semihosting::debug::exit(cortex_m_semihosting::debug::EXIT_SUCCESS);
+    loop {
+        cortex_m::asm::wfi();
+    }
 }
 
 #[cfg(feature = "semihosting")]

@@ -17,6 +17,7 @@ pub mod arena;
 pub mod board;
 pub mod clock;
 pub mod fatal;
+pub mod kernel_check;
 mod log;
 mod partition;
 mod platform;

@@ -22,6 +22,7 @@
 mod cortex_m_dsp;
 mod portable;
 mod reference;
+pub mod self_check;
 
 pub use cortex_m_dsp::CortexMDsp;
 pub use portable::Portable;

@@ -1,0 +1,361 @@
+//! A backend's integer kernels against [`Reference`] on pseudo-random cases, `no_std` and in
+//! caller-given memory: what the `kernel-check` firmware runs on the target itself (QEMU in CI),
+//! where the property tests (host only) cannot go, so that the inline assembly of
+//! [`super::CortexMDsp`] is checked output for output on random shapes, not only on the
+//! default policy's. The host tests run the same cases on every backend.
+//!
+//! Cases cycle through: the UNet's own convolutions (k 3, stride 1, padding 1, channels in
+//! fours), any convolution, deep convolutions (more taps than one `i32` run holds), transposed
+//! convolutions and Linear rows, each with `i16` and `i8` activations; a quarter of the values
+//! are at the extremes of their range, where an accumulator without runs would overflow.
+
+use core::fmt;
+
+use super::{conv_scratch, Kernels, Reference};
+use crate::noise::GaussianNoise;
+use crate::ops::Conv1dShape;
+use crate::quant::Activation;
+
+/// Bytes of memory [`check_integer_kernels`] needs for any case it draws.
+pub const MEMORY_BYTES: usize = 40 * 1024;
+/// Most inputs of a Linear case.
+const MAX_LINEAR_INPUTS: usize = 600;
+
+/// Which kernel a case exercises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelKind {
+    /// `Kernels::conv1d_acc`.
+    Conv,
+    /// `Kernels::conv_transpose1d_acc`.
+    Transposed,
+    /// `Kernels::linear_acc` (`shape.cout` rows of `shape.cin` inputs).
+    Linear,
+}
+
+/// Why a check failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SelfCheckError {
+    /// An output differs from the reference's.
+    Mismatch {
+        /// The case number.
+        case: u32,
+        /// The kernel.
+        kernel: KernelKind,
+        /// The case's shape.
+        shape: Conv1dShape,
+        /// Its input length.
+        len: usize,
+        /// Output channel and position.
+        at: (usize, usize),
+        /// The reference's accumulator.
+        expected: i64,
+        /// The backend's.
+        found: i64,
+    },
+    /// An output was emitted other than exactly once (`times`).
+    Emitted {
+        /// The case number.
+        case: u32,
+        /// The kernel.
+        kernel: KernelKind,
+        /// Output channel and position.
+        at: (usize, usize),
+        /// How often it was emitted.
+        times: u8,
+    },
+    /// The memory given is smaller than the case needs (see [`MEMORY_BYTES`]).
+    Memory {
+        /// The case number.
+        case: u32,
+        /// Bytes it needs.
+        needed: usize,
+    },
+}
+
+impl fmt::Display for SelfCheckError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SelfCheckError::Mismatch { case, kernel, shape, len, at, expected, found } => write!(
+                f,
+                "case {case} ({kernel:?}, {shape:?}, len {len}): output {at:?} is {found}, the reference gives {expected}"
+            ),
+            SelfCheckError::Emitted { case, kernel, at, times } => {
+                write!(f, "case {case} ({kernel:?}): output {at:?} emitted {times} times")
+            }
+            SelfCheckError::Memory { case, needed } => write!(f, "case {case} needs {needed} bytes of memory"),
+        }
+    }
+}
+
+/// Runs `cases` cases drawn from `seed` on backend `K`, each against [`Reference`]; `memory`
+/// holds at least [`MEMORY_BYTES`] bytes. Returns the number of outputs compared.
+pub fn check_integer_kernels<K: Kernels>(seed: u64, cases: u32, memory: &mut [u64]) -> Result<u64, SelfCheckError> {
+    let mut rng = GaussianNoise::new(seed);
+    let mut compared = 0;
+    for case in 0..cases {
+        let (kernel, shape, len) = draw_case(&mut rng, case);
+        compared += if case % 2 == 0 {
+            run_case::<K, i16>(&mut rng, case, kernel, &shape, len, memory)?
+        } else {
+            run_case::<K, i8>(&mut rng, case, kernel, &shape, len, memory)?
+        };
+    }
+    Ok(compared)
+}
+
+/// A value in `0..n`.
+fn below(rng: &mut GaussianNoise, n: usize) -> usize {
+    ((rng.next_u32() as u64 * n as u64) >> 32) as usize
+}
+
+/// A value in `lo..=hi`.
+fn between(rng: &mut GaussianNoise, lo: usize, hi: usize) -> usize {
+    lo + below(rng, hi - lo + 1)
+}
+
+/// Case `case`'s kernel, shape and input length (the kind cycles with the case number).
+fn draw_case(rng: &mut GaussianNoise, case: u32) -> (KernelKind, Conv1dShape, usize) {
+    match (case / 2) % 5 {
+        0 => {
+            let shape = Conv1dShape {
+                cin: 4 * between(rng, 1, 8),
+                cout: between(rng, 1, 12),
+                kernel: 3,
+                stride: 1,
+                padding: 1,
+            };
+            (KernelKind::Conv, shape, between(rng, 1, 24))
+        }
+        1 => loop {
+            let kernel = [1, 2, 3, 5][below(rng, 4)];
+            let (stride, padding) = (between(rng, 1, 2), below(rng, kernel / 2 + 1));
+            let shape = Conv1dShape { cin: between(rng, 1, 24), cout: between(rng, 1, 12), kernel, stride, padding };
+            let len = between(rng, 1, 24);
+            if len + 2 * padding >= kernel {
+                break (KernelKind::Conv, shape, len);
+            }
+        },
+        // More than 127 groups of taps: the i32 runs split.
+        2 => {
+            let shape =
+                Conv1dShape { cin: between(rng, 100, 160), cout: between(rng, 1, 3), kernel: 5, stride: 1, padding: 2 };
+            (KernelKind::Conv, shape, between(rng, 1, 8))
+        }
+        3 => loop {
+            let kernel = between(rng, 1, 5);
+            let (stride, padding) = (between(rng, 1, 3), below(rng, kernel));
+            let shape = Conv1dShape { cin: between(rng, 1, 20), cout: between(rng, 1, 12), kernel, stride, padding };
+            let len = between(rng, 1, 16);
+            if (len - 1) * stride + kernel > 2 * padding {
+                break (KernelKind::Transposed, shape, len);
+            }
+        },
+        _ => {
+            let shape = Conv1dShape {
+                cin: between(rng, 1, MAX_LINEAR_INPUTS),
+                cout: between(rng, 1, 5),
+                kernel: 1,
+                stride: 1,
+                padding: 0,
+            };
+            (KernelKind::Linear, shape, 1)
+        }
+    }
+}
+
+/// A value over `[-max, max]`, at an extreme one time in four.
+fn value(rng: &mut GaussianNoise, max: i32) -> i32 {
+    match below(rng, 8) {
+        0 => max,
+        1 => -max,
+        _ => between(rng, 0, 2 * max as usize) as i32 - max,
+    }
+}
+
+/// Carves `n` elements of `T` off the front of `memory` (in whole `u64`s).
+fn carve<'m, T: bytemuck::Pod>(memory: &mut &'m mut [u64], n: usize) -> Option<&'m mut [T]> {
+    let words = (n * core::mem::size_of::<T>()).div_ceil(8);
+    if memory.len() < words {
+        return None;
+    }
+    let (head, tail) = core::mem::take(memory).split_at_mut(words);
+    *memory = tail;
+    bytemuck::cast_slice_mut::<u64, T>(head).get_mut(..n)
+}
+
+fn run_case<K: Kernels, A: Activation>(
+    rng: &mut GaussianNoise,
+    case: u32,
+    kernel: KernelKind,
+    s: &Conv1dShape,
+    len: usize,
+    memory: &mut [u64],
+) -> Result<u64, SelfCheckError> {
+    let (inputs, weights, out_len, scratch) = match kernel {
+        KernelKind::Conv => (s.cin * len, s.cout * s.cin * s.kernel, s.conv_out_len(len), conv_scratch(s, len, false)),
+        KernelKind::Transposed => {
+            (s.cin * len, s.cout * s.cin * s.kernel, s.transpose_out_len(len), conv_scratch(s, len, true))
+        }
+        KernelKind::Linear => {
+            (s.cin, s.cout * s.cin, 1, super::ConvScratch { f32_words: 0, columns: s.cin, gathered_bytes: 0 })
+        }
+    };
+    let outputs = s.cout * out_len;
+    let sizes = [
+        inputs * core::mem::size_of::<A>(),
+        weights,
+        8 * outputs,
+        outputs,
+        2 * scratch.columns,
+        scratch.gathered_bytes,
+    ];
+    let needed = sizes.iter().map(|b| b.div_ceil(8) * 8).sum();
+    let available = 8 * memory.len();
+    let too_small = SelfCheckError::Memory { case, needed };
+    if needed > available {
+        return Err(too_small);
+    }
+    let mut rest = memory;
+    let x = carve::<A>(&mut rest, inputs).ok_or(too_small)?;
+    let w = carve::<i8>(&mut rest, weights).ok_or(too_small)?;
+    let expected = carve::<i64>(&mut rest, outputs).ok_or(too_small)?;
+    let seen = carve::<u8>(&mut rest, outputs).ok_or(too_small)?;
+    let cols = carve::<i16>(&mut rest, scratch.columns).ok_or(too_small)?;
+    let gathered = carve::<i8>(&mut rest, scratch.gathered_bytes).ok_or(too_small)?;
+    for v in x.iter_mut() {
+        *v = A::saturate(value(rng, A::MAX) as i64);
+    }
+    for v in w.iter_mut() {
+        // The exporter writes ±127; a blob may hold −128.
+        *v = match below(rng, 8) {
+            0 => -128,
+            _ => value(rng, 127) as i8,
+        };
+    }
+    seen.fill(0);
+    // The linear kernels take 16-bit inputs.
+    let mut wide = [0i16; MAX_LINEAR_INPUTS];
+    let wide = wide.get_mut(..s.cin).ok_or(too_small)?;
+    for (d, v) in wide.iter_mut().zip(x.iter()) {
+        *d = v.widen() as i16;
+    }
+    match kernel {
+        KernelKind::Conv => Reference::conv1d_acc(s, x, len, w, &mut [], |o, p, a| expected[o * out_len + p] = a),
+        KernelKind::Transposed => {
+            Reference::conv_transpose1d_acc(s, x, len, w, (&mut [], &mut []), |o, p, a| expected[o * out_len + p] = a)
+        }
+        KernelKind::Linear => Reference::linear_acc(w, wide, &mut [], |o, a| expected[o] = a),
+    }
+    let mut mismatch = None;
+    let mut check = |o: usize, p: usize, acc: i64| {
+        let at = o * out_len + p;
+        if let (Some(e), Some(n)) = (expected.get(at), seen.get_mut(at)) {
+            *n = n.saturating_add(1);
+            if *e != acc && mismatch.is_none() {
+                mismatch = Some(SelfCheckError::Mismatch {
+                    case,
+                    kernel,
+                    shape: *s,
+                    len,
+                    at: (o, p),
+                    expected: *e,
+                    found: acc,
+                });
+            }
+        }
+    };
+    match kernel {
+        KernelKind::Conv => K::conv1d_acc(s, x, len, w, cols, &mut check),
+        KernelKind::Transposed => K::conv_transpose1d_acc(s, x, len, w, (cols, gathered), &mut check),
+        KernelKind::Linear => K::linear_acc(w, wide, cols, |o, a| check(o, 0, a)),
+    }
+    if let Some(e) = mismatch {
+        return Err(e);
+    }
+    if let Some(at) = seen.iter().position(|&n| n != 1) {
+        return Err(SelfCheckError::Emitted { case, kernel, at: (at / out_len, at % out_len), times: seen[at] });
+    }
+    Ok(outputs as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::string::ToString;
+    use std::vec;
+
+    use super::*;
+    use crate::backend::{CortexMDsp, Portable};
+
+    fn memory() -> std::vec::Vec<u64> {
+        vec![0u64; MEMORY_BYTES / 8]
+    }
+
+    #[test]
+    fn every_backend_passes_on_many_seeds() {
+        let mut mem = memory();
+        for seed in 0..8 {
+            assert!(check_integer_kernels::<Portable>(seed, 200, &mut mem).is_ok());
+            assert!(check_integer_kernels::<CortexMDsp>(seed, 200, &mut mem).is_ok());
+            assert!(check_integer_kernels::<Reference>(seed, 200, &mut mem).is_ok());
+        }
+    }
+
+    /// A backend that is off by one somewhere: the check must say so.
+    struct OffByOne;
+
+    impl Kernels for OffByOne {
+        fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, w: &[f32], b: &[f32], out: &mut [f32], cols: &mut [f32]) {
+            Reference::conv1d(s, x, len, w, b, out, cols);
+        }
+        fn conv_transpose1d(
+            s: &Conv1dShape,
+            x: &[f32],
+            len: usize,
+            w: &[f32],
+            b: &[f32],
+            out: &mut [f32],
+            cols: &mut [f32],
+        ) {
+            Reference::conv_transpose1d(s, x, len, w, b, out, cols);
+        }
+        fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+            Reference::linear(input, weight, bias, out);
+        }
+        fn conv1d_acc<A: Activation>(
+            s: &Conv1dShape,
+            x: &[A],
+            len: usize,
+            weight: &[i8],
+            cols: &mut [i16],
+            mut emit: impl FnMut(usize, usize, i64),
+        ) {
+            Reference::conv1d_acc(s, x, len, weight, cols, |o, p, a| emit(o, p, if o + p == 1 { a + 1 } else { a }));
+        }
+        fn conv_transpose1d_acc<A: Activation>(
+            s: &Conv1dShape,
+            x: &[A],
+            len: usize,
+            weight: &[i8],
+            scratch: (&mut [i16], &mut [i8]),
+            emit: impl FnMut(usize, usize, i64),
+        ) {
+            Reference::conv_transpose1d_acc(s, x, len, weight, scratch, emit);
+        }
+        fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
+            Reference::linear_acc(weight, x, scratch, emit);
+        }
+    }
+
+    #[test]
+    fn a_wrong_backend_is_caught_and_named() {
+        let err = check_integer_kernels::<OffByOne>(1, 50, &mut memory()).unwrap_err();
+        assert!(matches!(err, SelfCheckError::Mismatch { kernel: KernelKind::Conv, .. }), "{err}");
+        assert!(err.to_string().contains("the reference gives"), "{err}");
+    }
+
+    #[test]
+    fn too_little_memory_is_an_error_not_a_panic() {
+        let mut small = vec![0u64; 16];
+        assert!(matches!(check_integer_kernels::<Portable>(0, 4, &mut small), Err(SelfCheckError::Memory { .. })));
+    }
+}
