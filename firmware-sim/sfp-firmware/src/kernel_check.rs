@@ -14,6 +14,28 @@ pub const CASES: u32 = 20_000;
 /// The seed the cases are drawn from.
 pub const SEED: u64 = 0x5f9_c0de;
 
+/// Words of memory [`run`] needs.
+pub const MEMORY_WORDS: usize = sfp_core::backend::self_check::MEMORY_BYTES / 8;
+
+/// The whole of a board's `kernel-check` binary (`src/bin/kernel-check.rs`): its memory in
+/// `.bss` and an entry point that runs [`run`]. The board crate depends on `cortex-m-rt`.
+#[macro_export]
+macro_rules! kernel_check_main {
+    () => {
+        /// The check's working memory.
+        static mut SFP_KERNEL_CHECK_MEMORY: [u64; $crate::kernel_check::MEMORY_WORDS] =
+            [0; $crate::kernel_check::MEMORY_WORDS];
+
+        #[cortex_m_rt::entry]
+        fn main() -> ! {
+            // SAFETY: the one reference ever made to the memory, taken once at entry; no
+            // interrupt handler touches it.
+            let memory = unsafe { &mut *core::ptr::addr_of_mut!(SFP_KERNEL_CHECK_MEMORY) };
+            $crate::kernel_check::run(memory)
+        }
+    };
+}
+
 /// Runs the check in `memory` (at least `self_check::MEMORY_BYTES`) and ends the run: exit
 /// status 0 with the number of outputs compared, or a fatal error naming the first mismatch.
 pub fn run(memory: &mut [u64]) -> ! {

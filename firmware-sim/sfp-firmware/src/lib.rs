@@ -22,6 +22,7 @@ mod log;
 mod partition;
 mod platform;
 pub mod stack;
+pub mod uart;
 
 // The RTT transport defmt logs through (linked for its side effect).
 #[cfg(feature = "defmt")]

@@ -1,12 +1,11 @@
 //! sfp firmware for Arm's MPS2 AN386 FPGA image (Cortex-M4F), as QEMU `mps2-an386` emulates
-//! it: the reference board of the golden runs. Everything but the UART, the clock rate and
-//! the memory map (`memory.x`) is the shared `sfp_firmware` library.
+//! it: the reference board of the golden runs. Everything but the UART's address, the clock
+//! rate and the memory map (`memory.x`) is the shared `sfp_firmware` library.
 #![no_std]
 #![no_main]
 
-mod uart;
-
 use cortex_m_rt::entry;
+use sfp_firmware::uart::CmsdkUart;
 use sfp_firmware::{fatal::fatal, Arena};
 
 sfp_firmware::board_info! {
@@ -15,6 +14,9 @@ sfp_firmware::board_info! {
     qemu_machine = "mps2-an386",
     clock = "SysTick on the 25 MHz core clock: 40 instructions per tick under -icount shift=0",
 }
+
+/// UART0's registers: the link to the host.
+const UART0: usize = 0x4000_4000;
 
 /// SysTick ticks every 40 ns on the 25 MHz core clock; QEMU's `-icount shift=0` runs one
 /// instruction per ns.
@@ -39,5 +41,8 @@ static SFP_ARENA: Arena<ARENA_WORDS> = Arena::new();
 fn main() -> ! {
     let Some(core) = cortex_m::Peripherals::take() else { fatal("core peripherals taken twice") };
     let Some(arena) = SFP_ARENA.take() else { fatal("arena taken twice") };
-    sfp_firmware::run(&SFP_BOARD, core.SYST, INSTRUCTIONS_PER_TICK, uart::Uart0::take(), arena)
+    // SAFETY: UART0 of the MPS2 FPGA images is the CMSDK UART at 0x4000_4000 (QEMU's serial0),
+    // and nothing else in this firmware touches it.
+    let uart = unsafe { CmsdkUart::new(UART0) };
+    sfp_firmware::run(&SFP_BOARD, core.SYST, INSTRUCTIONS_PER_TICK, uart, arena)
 }

@@ -1,0 +1,50 @@
+//! sfp firmware for Arm's MPS2 AN500 FPGA image (Cortex-M7 with a double-precision FPU), as
+//! QEMU `mps2-an500` emulates it: the stand-in for Cortex-M7 parts (STM32F7/H7, i.MX RT).
+//! The image has the AN386's memory map and UART; only the core differs. Everything but the
+//! UART's address, the clock rate and the memory map (`memory.x`) is the shared `sfp_firmware`
+//! library.
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use sfp_firmware::uart::CmsdkUart;
+use sfp_firmware::{fatal::fatal, Arena};
+
+sfp_firmware::board_info! {
+    name = "mps2-an500",
+    cpu = "cortex-m7",
+    qemu_machine = "mps2-an500",
+    clock = "SysTick on the 25 MHz core clock: 40 instructions per tick under -icount shift=0",
+}
+
+/// UART0's registers: the link to the host.
+const UART0: usize = 0x4000_4000;
+
+/// SysTick ticks every 40 ns on the 25 MHz core clock; QEMU's `-icount shift=0` runs one
+/// instruction per ns.
+const INSTRUCTIONS_PER_TICK: u32 = 40;
+
+/// Working memory for the policy, in f32 words: exactly what the largest policy this board is
+/// meant for needs (`sized-for` in Cargo.toml: the bundled default policy and the default test
+/// fixture), in the largest format this build runs. `build-firmware` checks the figure against
+/// those policies and fails if it is short; a bigger blob is refused at boot with
+/// `Error{NoModel, ArenaTooSmall}`.
+#[cfg(feature = "f32")]
+pub const ARENA_WORDS: usize = 8296;
+/// Without f32 the largest format is int8x16.
+#[cfg(not(feature = "f32"))]
+pub const ARENA_WORDS: usize = 6188;
+
+/// The arena, under the name the host's build check reads.
+#[no_mangle]
+static SFP_ARENA: Arena<ARENA_WORDS> = Arena::new();
+
+#[entry]
+fn main() -> ! {
+    let Some(core) = cortex_m::Peripherals::take() else { fatal("core peripherals taken twice") };
+    let Some(arena) = SFP_ARENA.take() else { fatal("arena taken twice") };
+    // SAFETY: UART0 of the MPS2 FPGA images is the CMSDK UART at 0x4000_4000 (QEMU's serial0),
+    // and nothing else in this firmware touches it.
+    let uart = unsafe { CmsdkUart::new(UART0) };
+    sfp_firmware::run(&SFP_BOARD, core.SYST, INSTRUCTIONS_PER_TICK, uart, arena)
+}
