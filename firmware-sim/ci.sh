@@ -22,6 +22,15 @@ runs=(
     "default-int8x16|default|$int8|"
     "default-int8x16-int8only|default|$int8|--int8-only"
     "default-int8x8-int8only|default|$int8 --activations 8|--int8-only"
+    # Every other board: the default int8x16 policy, and f32 on the short fixture where the
+    # board runs f32 (netduinoplus2 is int8 only).
+    "mps2-an500-int8x16|default|$int8|--board mps2-an500"
+    "mps2-an500-small_w8_k5-f32|small_w8_k5||--board mps2-an500"
+    "mps2-an505-int8x16|default|$int8|--board mps2-an505"
+    "mps2-an505-small_w8_k5-f32|small_w8_k5||--board mps2-an505"
+    "mps3-an547-int8x16|default|$int8|--board mps3-an547"
+    "mps3-an547-small_w8_k5-f32|small_w8_k5||--board mps3-an547"
+    "netduinoplus2-int8x16|default|$int8|--board netduinoplus2"
 )
 
 (cd "$root" && cargo build --release --quiet -p sfp-export)
@@ -46,23 +55,24 @@ for run in "${runs[@]}"; do
         failed=$((failed + 1))
     fi
 done
-# The DSP kernels on the target itself: the board's kernel-check binary (built with the
-# firmware) runs 20 000 pseudo-random cases against the scalar reference in QEMU and exits 0.
-echo "=== kernel check on the target (QEMU)" >&2
-qemu="${SFP_QEMU:-qemu-system-arm}"
-check_elf="$(dirname "$("$here/build-firmware")")/kernel-check"
-if timeout 300 "$qemu" -machine mps2-an386 -cpu cortex-m4 -display none -monitor none -icount shift=0 \
-    -semihosting-config enable=on,target=native -serial null -kernel "$check_elf" >&2; then
-    passed=$((passed + 1))
-else
-    echo "FAILED: kernel check" >&2
-    failed=$((failed + 1))
-fi
+# The kernels on every board's own core: its kernel-check binary (built with its firmware)
+# runs 20 000 pseudo-random cases against the scalar reference in QEMU and exits 0.
+harness="${CARGO_TARGET_DIR:-$root/target}/release/sfp-harness"
+case "$harness" in /*) ;; *) harness="$root/$harness" ;; esac
+for board_dir in "$here"/boards/*/; do
+    board=$(basename "$board_dir")
+    echo "=== kernel check on $board (QEMU)" >&2
+    if "$harness" kernel-check --firmware "$("$here/build-firmware" --board "$board")" \
+        --qemu "${SFP_QEMU:-qemu-system-arm}" >&2; then
+        passed=$((passed + 1))
+    else
+        echo "FAILED: kernel check on $board" >&2
+        failed=$((failed + 1))
+    fi
+done
 # The link contract on the real firmware: bad frames get Error replies, the device keeps
 # serving, and a corrupted blob is reported to every request.
 echo "=== firmware link check (QEMU)" >&2
-harness="${CARGO_TARGET_DIR:-$root/target}/release/sfp-harness"
-case "$harness" in /*) ;; *) harness="$root/$harness" ;; esac
 if "$harness" link-check "$out/small_w8_k5-f32.sfp" --device qemu \
     --firmware "$("$here/build-firmware")" >&2; then
     passed=$((passed + 1))
@@ -73,6 +83,7 @@ fi
 # The serial-port path a real board uses (--device serial, the port opened and set up by the
 # harness): QEMU puts the board's UART on a pseudo-terminal, the harness drives it there.
 echo "=== firmware golden run over a serial port (QEMU UART on a pty)" >&2
+qemu="${SFP_QEMU:-qemu-system-arm}"
 elf="$("$here/build-firmware")"
 "$qemu" -machine mps2-an386 -cpu cortex-m4 -display none -monitor none -icount shift=0 -serial pty \
     -semihosting-config enable=on,target=native -kernel "$elf" \

@@ -10,6 +10,9 @@ use sfp_link::protocol::{
 
 use crate::transport::Transport;
 
+/// How long [`Client::sync`] waits for an answer before it probes again.
+pub const SYNC_RETRY: Duration = Duration::from_millis(500);
+
 /// One control step as the device answered it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Step {
@@ -45,11 +48,58 @@ pub fn describe(code: ErrorCode, detail: u32) -> String {
 impl<T: Transport> Client<T> {
     /// A client over `transport`; each reply must come within `timeout`.
     ///
-    /// Sends one `0x00` first, so whatever partial frame the device may hold (a host that
-    /// died mid-frame, line noise at power-up) is ended and cannot spoil the first request.
-    pub fn new(mut transport: T, timeout: Duration) -> Result<Self> {
-        transport.send(&[0])?;
-        Ok(Self { transport, rx: FrameDecoder::new(), scratch: [0; MAX_PAYLOAD + CRC_LEN], timeout })
+    /// First it makes sure the device is listening ([`Client::sync`]), so a device still
+    /// booting when the host starts talking — a board reset by the port opening, a UART that
+    /// drops bytes until it is enabled (the STM32's does) — costs a retry, not the session.
+    pub fn new(transport: T, timeout: Duration) -> Result<Self> {
+        let mut client = Self { transport, rx: FrameDecoder::new(), scratch: [0; MAX_PAYLOAD + CRC_LEN], timeout };
+        client.sync()?;
+        Ok(client)
+    }
+
+    /// Sends `0x00` (ending whatever partial frame the device may hold: a host that died
+    /// mid-frame, line noise at power-up) and a `Stats` request, every [`SYNC_RETRY`] until
+    /// any reply comes, within the client's timeout. A reply to a repeated probe may follow
+    /// the first; after a retry, replies keep being read and dropped until the line has been
+    /// quiet for [`SYNC_RETRY`], so the next request's reply is its own.
+    pub fn sync(&mut self) -> Result<()> {
+        let mut probe = vec![0u8];
+        write_frame(&Request::Stats, &mut self.scratch, |b| probe.push(b))
+            .map_err(|e| anyhow!("cannot encode: {e:?}"))?;
+        let give_up = Instant::now() + self.timeout;
+        let mut probes = 0;
+        loop {
+            self.transport.send(&probe)?;
+            probes += 1;
+            let deadline = (Instant::now() + SYNC_RETRY).min(give_up);
+            if self.read_frame(deadline)? {
+                break;
+            }
+            if Instant::now() >= give_up {
+                bail!("the device did not answer within {:?} ({probes} probes)", self.timeout);
+            }
+        }
+        if probes > 1 {
+            while self.read_frame(Instant::now() + SYNC_RETRY)? {}
+        }
+        self.rx = FrameDecoder::new();
+        Ok(())
+    }
+
+    /// Reads bytes until a whole frame (good or bad) has arrived: `true`, or `false` if the
+    /// deadline passed first.
+    fn read_frame(&mut self, deadline: Instant) -> Result<bool> {
+        loop {
+            match self.transport.recv(deadline) {
+                Ok(byte) => {
+                    if self.rx.push(byte).is_some() {
+                        return Ok(true);
+                    }
+                }
+                Err(e) if crate::transport::is_timeout(&e) => return Ok(false),
+                Err(e) => return Err(e.context("waiting for the device to answer")),
+            }
+        }
     }
 
     /// The transport.

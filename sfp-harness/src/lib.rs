@@ -21,6 +21,7 @@ pub mod device;
 pub mod elf;
 pub mod golden;
 pub mod in_process;
+pub mod kernel_check;
 pub mod link_check;
 pub mod qemu;
 pub mod report;

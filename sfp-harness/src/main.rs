@@ -61,6 +61,16 @@ enum Command {
     /// Check a board image's arena (`SFP_ARENA`) against the policies the board is meant for,
     /// in every precision the image runs (`SFP_BUILD`); exits with status 1 if one does not
     /// fit. `firmware-sim/build-firmware` runs it on every build.
+    /// Run a board's on-target kernel check: its `kernel-check` binary (beside the firmware)
+    /// in QEMU on the board's machine; exits with status 1 on any mismatch.
+    KernelCheck {
+        /// The board's firmware ELF (its description names the QEMU machine).
+        #[arg(long)]
+        firmware: PathBuf,
+        /// The QEMU executable.
+        #[arg(long, default_value = "qemu-system-arm")]
+        qemu: PathBuf,
+    },
     CheckBuild {
         /// The firmware ELF.
         #[arg(long)]
@@ -121,6 +131,10 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 println!("ok  {line}");
             }
             println!("link-check: all checks passed");
+            return Ok(true);
+        }
+        Command::KernelCheck { firmware, qemu } => {
+            println!("{}", sfp_harness::kernel_check::run_kernel_check(&qemu, &firmware)?);
             return Ok(true);
         }
         Command::CheckBuild { firmware, sized_for } => {

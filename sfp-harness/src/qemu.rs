@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-use crate::transport::{ByteReader, Silence, Transport};
+use crate::transport::{ByteReader, Silence, TimedOut, Transport};
 
 /// How to start QEMU.
 #[derive(Clone, Debug)]
@@ -97,7 +97,9 @@ impl Transport for Qemu {
     fn recv(&mut self, deadline: Instant) -> Result<u8> {
         match self.reader.next(deadline) {
             Ok(b) => Ok(b),
-            Err(Silence::Timeout) => bail!("no reply from the firmware before the deadline"),
+            Err(Silence::Timeout) => {
+                Err(anyhow::Error::new(TimedOut).context("no reply from the firmware before the deadline"))
+            }
             Err(Silence::Closed) => bail!("{}", self.exited()),
         }
     }

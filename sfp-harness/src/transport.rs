@@ -30,6 +30,24 @@ pub struct ByteReader {
     pending: std::collections::VecDeque<u8>,
 }
 
+/// The error a transport's `recv` gives when the deadline passed with nothing received
+/// (wrapped in context saying which device); [`is_timeout`] tells it from a closed link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TimedOut;
+
+impl std::fmt::Display for TimedOut {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("no reply before the deadline")
+    }
+}
+
+impl std::error::Error for TimedOut {}
+
+/// Whether a `recv` error is a [`TimedOut`] (the device is silent, not gone).
+pub fn is_timeout(e: &anyhow::Error) -> bool {
+    e.downcast_ref::<TimedOut>().is_some()
+}
+
 /// What a [`ByteReader`] found when no byte came.
 #[derive(Debug, PartialEq, Eq)]
 pub enum Silence {
@@ -121,7 +139,7 @@ impl Transport for SerialPort {
     fn recv(&mut self, deadline: Instant) -> Result<u8> {
         match self.reader.next(deadline) {
             Ok(b) => Ok(b),
-            Err(Silence::Timeout) => bail!("no reply from {} before the deadline", self.path),
+            Err(Silence::Timeout) => Err(anyhow::Error::new(TimedOut).context(format!("no reply from {}", self.path))),
             Err(Silence::Closed) => bail!("{} closed", self.path),
         }
     }

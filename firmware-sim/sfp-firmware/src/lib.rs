@@ -31,21 +31,22 @@ use sfp_link::{Handler, Server};
 
 pub use arena::Arena;
 pub use board::BoardInfo;
+pub use clock::TickRate;
 
 /// Serves the policy in the model partition over `link`, with `arena` as its working memory,
-/// counting `instructions_per_tick` per SysTick tick (see [`clock`]). `board` is the board's
+/// counting SysTick ticks at `rate` (see [`clock`]). `board` is the board's
 /// `SFP_BOARD` ([`board_info!`]), kept in the image for the host. Never returns.
 pub fn run<L: embedded_io::Read + embedded_io::Write>(
     board: BoardInfo,
     syst: cortex_m::peripheral::SYST,
-    instructions_per_tick: u32,
+    rate: clock::TickRate,
     mut link: L,
     arena: &'static mut [f32],
 ) -> ! {
     // Referenced from code, so the linker keeps the descriptions in the image.
     core::hint::black_box(board);
     core::hint::black_box(&board::SFP_BUILD);
-    clock::start(syst, instructions_per_tick);
+    clock::start(syst, rate);
     let loaded = sfp_link::load(partition::bytes(), arena.len());
     match &loaded {
         Ok(l) => log::info_loaded(l.info.blob_bytes, l.info.arena_words),

@@ -8,7 +8,7 @@
 
 use cortex_m_rt::entry;
 use sfp_firmware::uart::CmsdkUart;
-use sfp_firmware::{fatal::fatal, Arena};
+use sfp_firmware::{fatal::fatal, Arena, TickRate};
 
 sfp_firmware::board_info! {
     name = "mps2-an500",
@@ -22,7 +22,7 @@ const UART0: usize = 0x4000_4000;
 
 /// SysTick ticks every 40 ns on the 25 MHz core clock; QEMU's `-icount shift=0` runs one
 /// instruction per ns.
-const INSTRUCTIONS_PER_TICK: u32 = 40;
+const TICK_RATE: TickRate = TickRate::per_tick(40);
 
 /// Working memory for the policy, in f32 words: exactly what the largest policy this board is
 /// meant for needs (`sized-for` in Cargo.toml: the bundled default policy and the default test
@@ -46,5 +46,5 @@ fn main() -> ! {
     // SAFETY: UART0 of the MPS2 FPGA images is the CMSDK UART at 0x4000_4000 (QEMU's serial0),
     // and nothing else in this firmware touches it.
     let uart = unsafe { CmsdkUart::new(UART0) };
-    sfp_firmware::run(&SFP_BOARD, core.SYST, INSTRUCTIONS_PER_TICK, uart, arena)
+    sfp_firmware::run(&SFP_BOARD, core.SYST, TICK_RATE, uart, arena)
 }

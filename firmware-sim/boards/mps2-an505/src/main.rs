@@ -1,0 +1,49 @@
+//! sfp firmware for Arm's MPS2 AN505 FPGA image (Cortex-M33, Armv8-M Mainline with the DSP
+//! extension, in the IoTKit subsystem), as QEMU `mps2-an505` emulates it: the stand-in for
+//! Cortex-M33 parts (STM32U5, nRF5340, RP2350). It runs Secure and privileged, as it boots.
+//! Everything but the UART's address, the clock rate and the memory map (`memory.x`) is the
+//! shared `sfp_firmware` library.
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use sfp_firmware::uart::CmsdkUart;
+use sfp_firmware::{fatal::fatal, Arena, TickRate};
+
+sfp_firmware::board_info! {
+    name = "mps2-an505",
+    cpu = "cortex-m33",
+    qemu_machine = "mps2-an505",
+    clock = "SysTick on the 20 MHz core clock: 50 instructions per tick under -icount shift=0",
+}
+
+/// UART0's registers (Secure alias): the link to the host.
+const UART0: usize = 0x5020_0000;
+
+/// SysTick ticks every 50 ns on the 20 MHz MAINCLK; QEMU's `-icount shift=0` runs one
+/// instruction per ns.
+const TICK_RATE: TickRate = TickRate::per_tick(50);
+
+/// Working memory for the policy, in f32 words: exactly what the largest policy this board is
+/// meant for needs (`sized-for` in Cargo.toml), in the largest format this build runs.
+/// `build-firmware` checks the figure against those policies and fails if it is short; a
+/// bigger blob is refused at boot with `Error{NoModel, ArenaTooSmall}`.
+#[cfg(feature = "f32")]
+pub const ARENA_WORDS: usize = 8296;
+/// Without f32 the largest format is int8x16.
+#[cfg(not(feature = "f32"))]
+pub const ARENA_WORDS: usize = 6188;
+
+/// The arena, under the name the host's build check reads.
+#[no_mangle]
+static SFP_ARENA: Arena<ARENA_WORDS> = Arena::new();
+
+#[entry]
+fn main() -> ! {
+    let Some(core) = cortex_m::Peripherals::take() else { fatal("core peripherals taken twice") };
+    let Some(arena) = SFP_ARENA.take() else { fatal("arena taken twice") };
+    // SAFETY: UART0 of the IoTKit is the CMSDK UART at Secure 0x5020_0000 (QEMU's serial0),
+    // and nothing else in this firmware touches it.
+    let uart = unsafe { CmsdkUart::new(UART0) };
+    sfp_firmware::run(&SFP_BOARD, core.SYST, TICK_RATE, uart, arena)
+}
