@@ -6,7 +6,8 @@ use sfp_harness::transport::{ByteReader, Silence};
 use sfp_harness::{Client, Transport};
 use sfp_link::protocol::Request;
 
-/// A device that answers every request with the given bytes.
+/// A device that answers every request (the client's sync probe included) with the given
+/// bytes.
 struct Scripted(Vec<u8>, std::collections::VecDeque<u8>);
 
 impl Transport for Scripted {
@@ -27,8 +28,9 @@ fn corrupted_or_missing_replies_are_errors() {
         Client::new(Scripted(vec![0x02, 0x11, 0x00], Default::default()), Duration::from_millis(50)).unwrap();
     let e = client.request(&Request::Stats).unwrap_err();
     assert!(format!("{e:#}").contains("corrupted reply"), "{e:#}");
-    let mut client = Client::new(Scripted(vec![], Default::default()), Duration::from_millis(50)).unwrap();
-    assert!(client.reset(0).is_err());
+    // A device that never answers fails the connection itself, with a message.
+    let e = Client::new(Scripted(vec![], Default::default()), Duration::from_millis(50)).err().unwrap();
+    assert!(format!("{e:#}").contains("silent"), "{e:#}");
 }
 
 #[test]
@@ -57,4 +59,62 @@ fn link_check_passes_on_the_in_process_device() {
     let log = log.unwrap();
     assert!(log.iter().any(|l| l.contains("Oversized")));
     assert!(log.iter().any(|l| l.contains("NoModel, Checksum")));
+}
+
+/// A device that is deaf to the first `deaf` sends (still booting) and answers every later one
+/// with `Queued { values: n }`, `n` counting its replies. If `holds`, the sends it was deaf
+/// to were held (as QEMU holds input for a CMSDK UART not yet enabled) and are all answered
+/// at the first send after boot; otherwise they are lost (as the STM32 USART loses them).
+struct LateBooting {
+    deaf: usize,
+    holds: bool,
+    held: usize,
+    replies: u32,
+    queue: std::collections::VecDeque<u8>,
+}
+
+impl LateBooting {
+    fn new(deaf: usize, holds: bool) -> Self {
+        Self { deaf, holds, held: 0, replies: 0, queue: Default::default() }
+    }
+}
+
+impl Transport for LateBooting {
+    fn send(&mut self, _bytes: &[u8]) -> anyhow::Result<()> {
+        if self.deaf > 0 {
+            self.deaf -= 1;
+            self.held += usize::from(self.holds);
+            return Ok(());
+        }
+        for _ in 0..=std::mem::take(&mut self.held) {
+            self.replies += 1;
+            let mut scratch = [0u8; sfp_link::protocol::MAX_PAYLOAD + sfp_link::frame::CRC_LEN];
+            let reply = sfp_link::protocol::Response::Queued { values: self.replies };
+            sfp_link::frame::write_frame(&reply, &mut scratch, |b| self.queue.push_back(b)).unwrap();
+        }
+        Ok(())
+    }
+    fn recv(&mut self, deadline: Instant) -> anyhow::Result<u8> {
+        match self.queue.pop_front() {
+            Some(b) => Ok(b),
+            None => {
+                std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+                Err(anyhow::Error::new(sfp_harness::transport::TimedOut))
+            }
+        }
+    }
+}
+
+#[test]
+fn a_device_that_boots_late_is_probed_again_and_the_replies_stay_in_step() {
+    for holds in [false, true] {
+        let mut client = Client::new(LateBooting::new(2, holds), Duration::from_secs(5)).unwrap();
+        // Three probes went out; one (lost sends) or three (held sends) were answered, and the
+        // next request's reply is its own, not a stale answer to a probe.
+        let expected = if holds { 4 } else { 2 };
+        match client.request(&Request::Stats).unwrap() {
+            sfp_link::protocol::Response::Queued { values } => assert_eq!(values, expected, "holds {holds}"),
+            other => panic!("{other:?}"),
+        }
+    }
 }
