@@ -31,6 +31,8 @@ runs=(
     "mps3-an547-int8x16|default|$int8|--board mps3-an547"
     "mps3-an547-small_w8_k5-f32|small_w8_k5||--board mps3-an547"
     "netduinoplus2-int8x16|default|$int8|--board netduinoplus2"
+    # The very binary firmware-sim/flash puts on a real STM32F405 (SysTick counting cycles).
+    "netduinoplus2-silicon-int8x16|default|$int8|--board netduinoplus2 --silicon"
 )
 
 (cd "$root" && cargo build --release --quiet -p sfp-export)

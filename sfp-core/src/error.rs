@@ -8,6 +8,7 @@ use crate::tensor::{Shape, TensorPath};
 /// A configuration that breaks SPEC §4 "Valid shapes" or this runtime's maxima.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[non_exhaustive]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ConfigError {
     /// `down_dims` is empty or longer than [`crate::MAX_LEVELS`].
     Levels {
@@ -61,6 +62,7 @@ pub enum ConfigError {
 /// Which caller-supplied buffer has the wrong length.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[allow(missing_docs)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Buffer {
     Sample,
     Timestep,
@@ -74,6 +76,7 @@ pub enum Buffer {
 /// Everything that can go wrong in `sfp-core`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[non_exhaustive]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Error {
     /// The blob ends before `needed` bytes (it has `available`).
     Truncated {

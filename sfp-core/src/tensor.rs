@@ -6,6 +6,7 @@ use core::fmt;
 
 /// Shape of a weight tensor, rank 1 to 3.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Shape {
     rank: u8,
     dims: [u32; 3],
@@ -72,6 +73,7 @@ impl fmt::Display for Shape {
 /// Which parameter of a layer. `Weight` and `Bias` are the checkpoint's own (GroupNorm's
 /// affine too); the rest exist only in quantised blobs and are computed at export.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Param {
     /// The weight (int8 in quantised blobs).
     Weight,
@@ -88,6 +90,7 @@ pub enum Param {
 /// Which UNet stage a residual block belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 #[allow(missing_docs)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Stage {
     Down,
     Mid,
@@ -124,6 +127,7 @@ impl BlockId {
 
 /// A part of a `ConditionalResidualBlock1D`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ResPart {
     /// Convolution of `blocks.{n}` (n = 0, 1).
     Conv(u8),
@@ -138,6 +142,7 @@ pub enum ResPart {
 /// Which normaliser parameter.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 #[allow(missing_docs)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum NormParam {
     ObsScale,
     ObsOffset,
@@ -147,6 +152,7 @@ pub enum NormParam {
 
 /// Identity of one weight tensor; `Display` gives its SPEC §5 state-dict name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum TensorPath {
     /// `normalizer.params_dict.{obs,action}.{scale,offset}`.
     Normalizer(NormParam),

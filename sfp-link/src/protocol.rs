@@ -184,6 +184,7 @@ pub enum Response {
 
 /// Why a request failed. The device keeps serving after every one of these.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ErrorCode {
     /// The frame was longer than the receive buffer; it was discarded up to its delimiter.
     /// `detail`: the buffer size in bytes.
@@ -229,6 +230,7 @@ pub enum ErrorCode {
 /// Why the model partition could not be loaded (the `detail` of [`ErrorCode::NoModel`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u32)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ModelFault {
     /// The partition does not start with a blob prefix (magic `SFPB`).
     BadMagic = 1,

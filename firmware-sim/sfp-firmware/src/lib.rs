@@ -50,7 +50,7 @@ pub fn run<L: embedded_io::Read + embedded_io::Write>(
     let loaded = sfp_link::load(partition::bytes(), arena.len());
     match &loaded {
         Ok(l) => log::info_loaded(l.info.blob_bytes, l.info.arena_words),
-        Err(fault) => log::info_no_model(*fault as u32),
+        Err(fault) => log::info_no_model(*fault),
     }
     let handler = Handler::new(loaded.as_ref().map_err(|f| *f), arena, platform::Mcu);
     let mut server = Server::new(handler);

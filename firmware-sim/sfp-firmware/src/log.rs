@@ -11,9 +11,9 @@ pub fn info_loaded(blob_bytes: u32, arena_words: u32) {
     let _ = (blob_bytes, arena_words);
 }
 
-/// The model partition holds no usable blob.
-pub fn info_no_model(fault: u32) {
+/// The model partition holds no usable blob (the fault says why, by name under defmt).
+pub fn info_no_model(fault: sfp_link::ModelFault) {
     #[cfg(feature = "defmt")]
-    defmt::warn!("no model: fault {=u32}", fault);
+    defmt::warn!("no model: {}", fault);
     let _ = fault;
 }

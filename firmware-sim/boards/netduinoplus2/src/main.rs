@@ -2,7 +2,7 @@
 //! board (Netduino Plus 2, pyboard v1.1, Adafruit Feather STM32F405) and the one QEMU's
 //! `netduinoplus2` runs in the golden runs. The link is USART1 on PA9 (TX) / PA10 (RX) at
 //! 115 200 baud; the core runs at its reset clock (16 MHz HSI) on a real part, where SysTick
-//! then counts core cycles (build it with `--no-default-features`, see Cargo.toml). int8
+//! then counts core cycles (`build-firmware --silicon`, see Cargo.toml). int8
 //! blobs only (no f32 feature: it would not fit the flash).
 //! Everything but the USART, the clock rate and the memory map (`memory.x`) is the shared
 //! `sfp_firmware` library.
