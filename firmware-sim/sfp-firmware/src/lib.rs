@@ -33,6 +33,30 @@ pub use arena::Arena;
 pub use board::BoardInfo;
 pub use clock::TickRate;
 
+/// The parts of a board's `main.rs` that every board shares: the arena (`SFP_ARENA`, the name
+/// the host's build check reads) and the entry point, which takes the core peripherals and the
+/// arena, builds the link with `uart` (an expression, evaluated first thing) and calls [`run`]
+/// with the board's `SFP_BOARD` ([`board_info!`]) and SysTick `tick_rate`. The board crate
+/// depends on `cortex-m` and `cortex-m-rt`.
+#[macro_export]
+macro_rules! firmware_main {
+    (arena_words = $words:expr, tick_rate = $rate:expr, uart = $uart:expr $(,)?) => {
+        /// The arena, under the name the host's build check reads.
+        #[no_mangle]
+        static SFP_ARENA: $crate::Arena<{ $words }> = $crate::Arena::new();
+
+        #[cortex_m_rt::entry]
+        fn main() -> ! {
+            let Some(core) = cortex_m::Peripherals::take() else {
+                $crate::fatal::fatal("core peripherals taken twice")
+            };
+            let Some(arena) = SFP_ARENA.take() else { $crate::fatal::fatal("arena taken twice") };
+            let link = $uart;
+            $crate::run(&SFP_BOARD, core.SYST, $rate, link, arena)
+        }
+    };
+}
+
 /// Serves the policy in the model partition over `link`, with `arena` as its working memory,
 /// counting SysTick ticks at `rate` (see [`clock`]). `board` is the board's
 /// `SFP_BOARD` ([`board_info!`]), kept in the image for the host. Never returns.

@@ -6,9 +6,8 @@
 #![no_std]
 #![no_main]
 
-use cortex_m_rt::entry;
 use sfp_firmware::uart::CmsdkUart;
-use sfp_firmware::{fatal::fatal, Arena, TickRate};
+use sfp_firmware::TickRate;
 
 sfp_firmware::board_info! {
     name = "mps3-an547",
@@ -34,16 +33,10 @@ pub const ARENA_WORDS: usize = 8296;
 #[cfg(not(feature = "f32"))]
 pub const ARENA_WORDS: usize = 6188;
 
-/// The arena, under the name the host's build check reads.
-#[no_mangle]
-static SFP_ARENA: Arena<ARENA_WORDS> = Arena::new();
-
-#[entry]
-fn main() -> ! {
-    let Some(core) = cortex_m::Peripherals::take() else { fatal("core peripherals taken twice") };
-    let Some(arena) = SFP_ARENA.take() else { fatal("arena taken twice") };
+sfp_firmware::firmware_main! {
+    arena_words = ARENA_WORDS,
+    tick_rate = TICK_RATE,
     // SAFETY: UART0 of the SSE-300 image is the CMSDK UART at Secure 0x5930_3000 (QEMU's
     // serial0), and nothing else in this firmware touches it.
-    let uart = unsafe { CmsdkUart::new(UART0) };
-    sfp_firmware::run(&SFP_BOARD, core.SYST, TICK_RATE, uart, arena)
+    uart = unsafe { CmsdkUart::new(UART0) },
 }

@@ -9,9 +9,8 @@
 #![no_std]
 #![no_main]
 
-use cortex_m_rt::entry;
 use sfp_firmware::uart::Stm32Usart;
-use sfp_firmware::{fatal::fatal, Arena, TickRate};
+use sfp_firmware::TickRate;
 
 sfp_firmware::board_info! {
     name = "netduinoplus2",
@@ -34,15 +33,9 @@ const TICK_RATE: TickRate = TickRate::per_tick(1);
 /// bigger blob is refused at boot with `Error{NoModel, ArenaTooSmall}`.
 pub const ARENA_WORDS: usize = 6188;
 
-/// The arena, under the name the host's build check reads.
-#[no_mangle]
-static SFP_ARENA: Arena<ARENA_WORDS> = Arena::new();
-
-#[entry]
-fn main() -> ! {
-    let Some(core) = cortex_m::Peripherals::take() else { fatal("core peripherals taken twice") };
-    let Some(arena) = SFP_ARENA.take() else { fatal("arena taken twice") };
+sfp_firmware::firmware_main! {
+    arena_words = ARENA_WORDS,
+    tick_rate = TICK_RATE,
     // SAFETY: USART1, PA9/PA10 and their clock bits are used by nothing else in this firmware.
-    let uart = unsafe { Stm32Usart::usart1_pa9_pa10() };
-    sfp_firmware::run(&SFP_BOARD, core.SYST, TICK_RATE, uart, arena)
+    uart = unsafe { Stm32Usart::usart1_pa9_pa10() },
 }
