@@ -21,7 +21,25 @@ pub const KEYS: [&str; 10] = [
 ];
 
 /// Keys written after [`KEYS`]: measurements beyond the list (optional when read).
-pub const EXTRA_KEYS: [&str; 1] = ["mcu_peak_instructions_per_step"];
+pub const EXTRA_KEYS: [&str; 2] = ["mcu_peak_instructions_per_step", "per_episode"];
+
+/// One episode of an evaluation, so that two runs (host and MCU, before and after a change) can
+/// be compared episode by episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    /// The seed the task was reset with.
+    pub seed: u64,
+    /// Whether it succeeded.
+    pub success: bool,
+    /// The task's episode score.
+    pub score: f32,
+    /// Control steps taken.
+    pub steps: usize,
+    /// Network evaluations (`None` for the expert).
+    pub evals: Option<u64>,
+    /// Instructions the device measured (MCU target only, where measured).
+    pub mcu_instructions: Option<u64>,
+}
 
 /// The result of evaluating one policy on one task on one target. Written and read with serde:
 /// the fields are the JSON keys, in [`KEYS`] then [`EXTRA_KEYS`] order.
@@ -53,6 +71,9 @@ pub struct Record {
     /// [`KEYS`]: written after them, and absent in older files reads as `None`.
     #[serde(default)]
     pub mcu_peak_instructions_per_step: Option<f64>,
+    /// Every episode, in order (absent in older files: read as empty).
+    #[serde(default)]
+    pub per_episode: Vec<EpisodeRecord>,
 }
 
 impl Record {
@@ -178,6 +199,14 @@ mod tests {
             host_us_per_action: None,
             mcu_instructions_per_action: Some(14_555_680.0),
             mcu_peak_instructions_per_step: Some(14_555_000.0),
+            per_episode: vec![EpisodeRecord {
+                seed: 1000,
+                success: true,
+                score: 1.0,
+                steps: 13,
+                evals: Some(28),
+                mcu_instructions: Some(189_223_000),
+            }],
         }
     }
 

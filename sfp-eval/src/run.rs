@@ -10,7 +10,7 @@ use sfp_harness::{with_device, Device};
 use sfp_tasks::eval::{episode_seed, summarise};
 use sfp_tasks::{evaluate, ClosedLoopPolicy, EpisodeResult, EvalSummary, Task, TaskKind};
 
-use crate::record::Record;
+use crate::record::{EpisodeRecord, Record};
 
 /// Where the policy runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -80,6 +80,27 @@ fn record(summary: &EvalSummary, label: &str, target: &str) -> Record {
         host_us_per_action: None,
         mcu_instructions_per_action: None,
         mcu_peak_instructions_per_step: None,
+        per_episode: summary
+            .per_episode
+            .iter()
+            .map(|e| EpisodeRecord {
+                seed: e.seed,
+                success: e.success,
+                score: e.score,
+                steps: e.steps,
+                evals: None,
+                mcu_instructions: None,
+            })
+            .collect(),
+    }
+}
+
+/// Fills each episode's evaluations (and the device's instructions, where it measured them)
+/// from the costs, which are in episode order.
+fn add_costs(record: &mut Record, costs: &[EpisodeCost], mcu: bool) {
+    for (episode, cost) in record.per_episode.iter_mut().zip(costs) {
+        episode.evals = Some(cost.evaluations);
+        episode.mcu_instructions = (mcu && cost.instructions > 0).then_some(cost.instructions);
     }
 }
 
@@ -135,6 +156,7 @@ pub fn eval_host(
     let actions: u64 = host.costs.iter().map(|c| c.actions).sum();
     let mut record = record(&summary, label, "host");
     record.evals_per_action = evals_per_action(&host.costs);
+    add_costs(&mut record, &host.costs, false);
     record.host_us_per_action = (actions > 0).then(|| host.step_time.as_secs_f64() * 1e6 / actions as f64);
     Ok(Evaluation { summary, costs: host.costs, record })
 }
@@ -254,6 +276,7 @@ pub fn eval_mcu(
         }
     }
     record.evals_per_action = evals_per_action(&costs);
+    add_costs(&mut record, &costs, true);
     let actions: u64 = costs.iter().map(|c| c.actions).sum();
     let instructions: u64 = costs.iter().map(|c| c.instructions).sum();
     record.mcu_instructions_per_action =
