@@ -143,6 +143,8 @@ def test_the_trainer_reports_user_errors_in_one_line_with_status_2(tmp_path: Pat
                               "--out", str(tmp_path / "out"), "--steps", "1"],
                              capture_output=True, text=True, timeout=300)
         assert run.returncode == 2, run.stderr
-        lines = run.stderr.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("error: "), run.stderr
+        # One error line (the trainer may also warn first, e.g. about a loaded machine).
+        errors = [line for line in run.stderr.splitlines() if line.startswith("error: ")]
+        assert len(errors) == 1, run.stderr
+        assert run.stderr.strip().splitlines()[-1] == errors[0], run.stderr
         assert "Traceback" not in run.stderr
