@@ -153,8 +153,8 @@ fn conv_norm_mish<K: Kernels>(
     cols: &mut [f32],
 ) {
     K::conv1d(s, x, len, conv.weight, conv.bias, out, cols);
-    ops::group_norm_in_place(out, s.cout, groups, norm.gamma, norm.beta);
-    ops::mish_in_place(out);
+    K::group_norm_in_place(out, s.cout, groups, norm.gamma, norm.beta);
+    K::mish_in_place(out);
 }
 
 impl Float {
@@ -171,7 +171,7 @@ impl Float {
             ops::sinusoidal_embedding(t * time_embed_scale, e);
         }
         K::linear(ws.embedding, w.hidden.weight, w.hidden.bias, ws.hidden);
-        ops::mish_in_place(ws.hidden);
+        K::mish_in_place(ws.hidden);
         K::linear(ws.hidden, w.out.weight, w.out.bias, &mut ws.cond[..dsed]);
     }
 
@@ -275,7 +275,7 @@ impl Format for Float {
         Self::time_feature::<K>(w, time_embed_scale, time.vector, ws);
         let dsed = ws.hidden.len() / 4;
         ws.cond[dsed..].copy_from_slice(global_cond);
-        ops::mish_in_place(ws.cond);
+        K::mish_in_place(ws.cond);
         Ok(())
     }
 

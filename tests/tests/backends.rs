@@ -56,6 +56,9 @@ fn every_backend_computes_what_the_reference_computes() {
             let backends = [
                 ("portable", velocities::<Portable>(&model, net)),
                 ("cortex-m-dsp", velocities::<CortexMDsp>(&model, net)),
+                // AVX2 where this CPU has it, else the portable kernels again.
+                #[cfg(target_arch = "x86_64")]
+                ("x86-avx2", velocities::<sfp_core::backend::X86Avx2>(&model, net)),
             ];
             for (name, got) in backends {
                 assert!(reference == got, "{} {}: the {name} backend differs", dir.display(), precision.name());

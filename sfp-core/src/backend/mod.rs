@@ -11,6 +11,7 @@
 //! | [`Reference`] | `ops::conv1d`, `ops::conv_transpose1d` | `quant::conv1d_acc`, … (i64 sums) |
 //! | [`Portable`] | tiled `ops::conv1d_fast` (LLVM vectorises it) | 4-position tiles with i32 runs |
 //! | [`CortexMDsp`] | as `Portable` | dual 16-bit MACs (`smlad`) on the Arm DSP extension; its portable twin elsewhere |
+//! | `X86Avx2` (x86-64) | AVX2 conv, Linear, GroupNorm sums, Mish, 8 channels per vector; `Portable` without AVX2 | as `Portable` |
 //!
 //! [`DefaultKernels`] is the backend [`crate::Model::evaluate`] uses: chosen here, for the
 //! target being compiled, and nowhere else.
@@ -23,12 +24,17 @@ mod cortex_m_dsp;
 mod portable;
 mod reference;
 pub mod self_check;
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod x86_avx2;
 
 pub use cortex_m_dsp::CortexMDsp;
 pub use portable::Portable;
 pub use reference::Reference;
+#[cfg(target_arch = "x86_64")]
+pub use x86_avx2::{avx2_available, X86Avx2};
 
-use crate::ops::Conv1dShape;
+use crate::ops::{self, Conv1dShape};
 use crate::quant::Activation;
 
 /// The primitive kernels of one instruction set. Layouts are PyTorch's: activations
@@ -52,6 +58,16 @@ pub trait Kernels {
 
     /// `Linear` (f32), as `ops::linear`.
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]);
+
+    /// GroupNorm in place (f32, every format), as `ops::group_norm_in_place`.
+    fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
+        ops::group_norm_in_place(x, channels, groups, gamma, beta)
+    }
+
+    /// Mish of every element (f32), as `ops::mish_in_place`.
+    fn mish_in_place(values: &mut [f32]) {
+        ops::mish_in_place(values)
+    }
 
     /// Integer `Conv1d` accumulators, handed to `emit(o, p, acc)` exactly once per output, as
     /// `quant::conv1d_acc`. `cols` is column scratch of [`ConvScratch::columns`] 16-bit
@@ -86,9 +102,13 @@ pub trait Kernels {
 /// has the DSP extension (Cortex-M4/M7/M33/M55), else the portable ones.
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 pub type DefaultKernels = CortexMDsp;
+/// The backend of [`crate::Model::evaluate`] on this target: AVX2 where the x86-64 CPU has
+/// it (detected at run time), else the portable kernels.
+#[cfg(target_arch = "x86_64")]
+pub type DefaultKernels = X86Avx2;
 /// The backend of [`crate::Model::evaluate`] on this target: the DSP kernels where the core
 /// has the DSP extension (Cortex-M4/M7/M33/M55), else the portable ones.
-#[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+#[cfg(not(any(all(target_arch = "arm", target_feature = "dsp"), target_arch = "x86_64")))]
 pub type DefaultKernels = Portable;
 
 /// Kernel scratch one convolution needs, in the units of the buffers that hold it.

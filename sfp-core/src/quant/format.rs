@@ -307,7 +307,7 @@ impl<A: Activation> Format for Quant<A> {
         let [inv_film, in_scale, inv_out] = [blk.scales[0], blk.scales[1], blk.scales[2]];
 
         conv_f32::<K, A>(&layer.conv(), &blk.conv1, x, len, e1, ws.cols);
-        ops::group_norm_in_place(e1, cout, groups, blk.norm1.gamma, blk.norm1.beta);
+        K::group_norm_in_place(e1, cout, groups, blk.norm1.gamma, blk.norm1.beta);
         let film = &mut ws.film[..2 * cout];
         let cond_scale = ws.cond_scale;
         K::linear_acc(blk.film.weight, ws.cond_q, ws.cols, |o, acc| {
@@ -331,7 +331,7 @@ impl<A: Activation> Format for Quant<A> {
             }
         }
         conv_f32::<K, A>(&layer.conv2(), &blk.conv2, h, len, e1, ws.cols);
-        ops::group_norm_in_place(e1, cout, groups, blk.norm2.gamma, blk.norm2.beta);
+        K::group_norm_in_place(e1, cout, groups, blk.norm2.gamma, blk.norm2.beta);
         for ((q, &v), &r) in out.iter_mut().zip(e1.iter()).zip(e2.iter()) {
             *q = quantize(g.mish.eval(v) + r, inv_out);
         }
@@ -371,7 +371,7 @@ impl<A: Activation> Format for Quant<A> {
         let (channels, len) = (layer.cout as usize, layer.len_in as usize);
         let e = &mut ws.e1[..channels * len];
         conv_f32::<K, A>(&layer.conv(), &w.conv, x, len, e, ws.cols);
-        ops::group_norm_in_place(e, channels, layer.groups as usize, w.norm.gamma, w.norm.beta);
+        K::group_norm_in_place(e, channels, layer.groups as usize, w.norm.gamma, w.norm.beta);
         let inv_final = g.io[1];
         for (q, &v) in out.iter_mut().zip(e.iter()) {
             *q = quantize(g.mish.eval(v), inv_final);
