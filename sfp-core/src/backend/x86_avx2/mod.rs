@@ -26,6 +26,8 @@
 //! Integer kernels and the transposed convolution are [`Portable`]'s, as is everything on a
 //! CPU without AVX2 (detected once with `cpuid`; `core` has no `is_x86_feature_detected!`).
 
+mod mish;
+
 use core::arch::x86_64::*;
 use core::sync::atomic::{AtomicU8, Ordering};
 
@@ -113,7 +115,7 @@ impl Kernels for X86Avx2 {
     fn mish_in_place(values: &mut [f32]) {
         if avx2_available() {
             // SAFETY: the CPU has AVX2 (checked above).
-            unsafe { mish_in_place(values) }
+            unsafe { mish::mish_in_place(values) }
         } else {
             ops::mish_in_place(values)
         }
@@ -239,18 +241,27 @@ unsafe fn conv1d(
     }
     let cols = &*cols;
     let full = s.cout - s.cout % LANES;
-    for o in (0..full).step_by(LANES) {
-        let tile = Tile { w: &weight[o * ck..(o + LANES) * ck], bias: &bias[o..o + LANES], cols, ck };
-        let out_o = &mut out[o * out_len..(o + LANES) * out_len];
+    let mut o = 0;
+    while o < full {
+        // Two blocks of 8 channels where there are: twice the independent sums in flight
+        // (the additions' latency, not their number, bounds short position runs).
+        let blocks = if full - o >= 2 * LANES && out_len < 8 { 2 } else { 1 };
+        let rows = blocks * LANES;
+        let tile = Tile { w: &weight[o * ck..(o + rows) * ck], bias: &bias[o..o + rows], cols, ck };
+        let out_o = &mut out[o * out_len..(o + rows) * out_len];
         let mut p = 0;
         while p < out_len {
-            p += match out_len - p {
-                8.. => tile.run::<8>(p, out_o, out_len),
-                4.. => tile.run::<4>(p, out_o, out_len),
-                2.. => tile.run::<2>(p, out_o, out_len),
-                _ => tile.run::<1>(p, out_o, out_len),
+            p += match (blocks, out_len - p) {
+                (2, 4..) => tile.run::<2, 4>(p, out_o, out_len),
+                (2, 2..) => tile.run::<2, 2>(p, out_o, out_len),
+                (2, _) => tile.run::<2, 1>(p, out_o, out_len),
+                (_, 8..) => tile.run::<1, 8>(p, out_o, out_len),
+                (_, 4..) => tile.run::<1, 4>(p, out_o, out_len),
+                (_, 2..) => tile.run::<1, 2>(p, out_o, out_len),
+                _ => tile.run::<1, 1>(p, out_o, out_len),
             };
         }
+        o += rows;
     }
     // The last cout mod 8 channels, one output at a time in the same order.
     for o in full..s.cout {
@@ -295,7 +306,8 @@ fn im2col<const K: usize>(s: &Conv1dShape, x: &[f32], len: usize, cols: &mut [f3
     }
 }
 
-/// 8 output channels of a convolution: their weight rows, biases and the columns.
+/// `R` blocks of 8 output channels of a convolution: their weight rows, biases and the
+/// columns.
 struct Tile<'a> {
     w: &'a [f32],
     bias: &'a [f32],
@@ -304,58 +316,59 @@ struct Tile<'a> {
 }
 
 impl Tile<'_> {
-    /// Outputs `p0 .. p0 + P` of the 8 channels into `out` (`[8, out_len]`); returns `P`.
+    /// Outputs `p0 .. p0 + P` of the `8·R` channels into `out` (`[8·R, out_len]`); returns `P`.
     #[inline]
     #[target_feature(enable = "avx2")]
-    unsafe fn run<const P: usize>(&self, p0: usize, out: &mut [f32], out_len: usize) -> usize {
+    unsafe fn run<const R: usize, const P: usize>(&self, p0: usize, out: &mut [f32], out_len: usize) -> usize {
         let ck = self.ck;
         // The bounds every pointer below stays inside.
-        assert!(self.w.len() >= LANES * ck && self.cols.len() >= (p0 + P) * ck && self.bias.len() >= LANES);
-        let w = self.w.as_ptr();
+        assert!(self.w.len() >= R * LANES * ck && self.cols.len() >= (p0 + P) * ck && self.bias.len() >= R * LANES);
         // SAFETY: `cols` holds positions `p0 .. p0 + P` (asserted).
         let cols = unsafe { self.cols.as_ptr().add(p0 * ck) };
-        // SAFETY: `bias` holds 8 floats (asserted).
-        let b = unsafe { _mm256_loadu_ps(self.bias.as_ptr()) };
-        let mut acc = [b; P];
+        let mut acc = [[_mm256_setzero_ps(); P]; R];
+        for (r, acc_r) in acc.iter_mut().enumerate() {
+            // SAFETY: `bias` holds 8·R floats (asserted).
+            let b = unsafe { _mm256_loadu_ps(self.bias.as_ptr().add(r * LANES)) };
+            *acc_r = [b; P];
+        }
         let mut m = 0;
         while m + LANES <= ck {
-            // SAFETY: rows `i < 8` at taps `m .. m + 8 ≤ ck`, positions `q < P` at tap
+            // SAFETY: rows `< 8·R` at taps `m .. m + 8 ≤ ck`, positions `q < P` at tap
             // `m + j < ck`: inside the asserted lengths.
             unsafe {
-                let rows = [0, 1, 2, 3, 4, 5, 6, 7].map(|i| w.add(i * ck + m));
-                let w_t = transpose8([
-                    _mm256_loadu_ps(rows[0]),
-                    _mm256_loadu_ps(rows[1]),
-                    _mm256_loadu_ps(rows[2]),
-                    _mm256_loadu_ps(rows[3]),
-                    _mm256_loadu_ps(rows[4]),
-                    _mm256_loadu_ps(rows[5]),
-                    _mm256_loadu_ps(rows[6]),
-                    _mm256_loadu_ps(rows[7]),
-                ]);
-                for (j, w_j) in w_t.iter().enumerate() {
-                    for (q, a) in acc.iter_mut().enumerate() {
+                let mut w_t = [[_mm256_setzero_ps(); LANES]; R];
+                for (r, w_r) in w_t.iter_mut().enumerate() {
+                    *w_r = load_transposed(self.w, ck, r * LANES * ck + m);
+                }
+                for j in 0..LANES {
+                    for q in 0..P {
                         let c = _mm256_broadcast_ss(&*cols.add(q * ck + m + j));
-                        *a = _mm256_add_ps(*a, _mm256_mul_ps(*w_j, c));
+                        for (acc_r, w_r) in acc.iter_mut().zip(&w_t) {
+                            acc_r[q] = _mm256_add_ps(acc_r[q], _mm256_mul_ps(w_r[j], c));
+                        }
                     }
                 }
             }
             m += LANES;
         }
         while m < ck {
-            let w_m = column(self.w, ck, m);
-            for (q, a) in acc.iter_mut().enumerate() {
-                let c = _mm256_broadcast_ss(&self.cols[(p0 + q) * ck + m]);
-                *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, c));
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                let w_m = column(&self.w[r * LANES * ck..], ck, m);
+                for (q, a) in acc_r.iter_mut().enumerate() {
+                    let c = _mm256_broadcast_ss(&self.cols[(p0 + q) * ck + m]);
+                    *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, c));
+                }
             }
             m += 1;
         }
-        for (q, a) in acc.iter().enumerate() {
-            let mut lanes = [0.0f32; LANES];
-            // SAFETY: `lanes` holds 8 floats.
-            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
-            for (i, v) in lanes.iter().enumerate() {
-                out[i * out_len + p0 + q] = *v;
+        for (r, acc_r) in acc.iter().enumerate() {
+            for (q, a) in acc_r.iter().enumerate() {
+                let mut lanes = [0.0f32; LANES];
+                // SAFETY: `lanes` holds 8 floats.
+                unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
+                for (i, v) in lanes.iter().enumerate() {
+                    out[(r * LANES + i) * out_len + p0 + q] = *v;
+                }
             }
         }
         P
@@ -368,28 +381,59 @@ impl Tile<'_> {
 unsafe fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
     let n = input.len();
     let full = if n == 0 { 0 } else { out.len() - out.len() % LANES };
-    for o in (0..full).step_by(LANES) {
-        let w = &weight[o * n..(o + LANES) * n];
-        // The sum starts from the first product, as `Iterator::sum` (from −0.0) does.
-        let mut sum = _mm256_mul_ps(column(w, n, 0), _mm256_set1_ps(input[0]));
-        let mut i = 1;
-        while i + LANES <= n {
-            for (j, w_j) in load_transposed(w, n, i).iter().enumerate() {
-                sum = _mm256_add_ps(sum, _mm256_mul_ps(*w_j, _mm256_set1_ps(input[i + j])));
-            }
-            i += LANES;
-        }
-        while i < n {
-            sum = _mm256_add_ps(sum, _mm256_mul_ps(column(w, n, i), _mm256_set1_ps(input[i])));
-            i += 1;
-        }
-        // SAFETY: `bias[o..]` and `out[o..]` hold 8 floats.
-        unsafe {
-            let b = _mm256_loadu_ps(bias[o..o + LANES].as_ptr());
-            _mm256_storeu_ps(out[o..o + LANES].as_mut_ptr(), _mm256_add_ps(b, sum));
-        }
+    let mut o = 0;
+    while o < full {
+        // Up to 4 blocks of 8 rows: 4 independent sums in flight.
+        o += match (full - o) / LANES {
+            4.. => linear_rows::<4>(input, weight, bias, out, o),
+            2..=3 => linear_rows::<2>(input, weight, bias, out, o),
+            _ => linear_rows::<1>(input, weight, bias, out, o),
+        };
     }
     ops::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
+}
+
+/// Rows `o .. o + 8·R` of [`linear`]; returns `8·R`.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn linear_rows<const R: usize>(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32], o: usize) -> usize {
+    let n = input.len();
+    let w = &weight[o * n..(o + R * LANES) * n];
+    let block = |r: usize| &w[r * LANES * n..(r + 1) * LANES * n];
+    // The sum starts from the first product, as `Iterator::sum` (from −0.0) does.
+    let mut sum = [_mm256_setzero_ps(); R];
+    let mut i = 0;
+    while i + LANES <= n {
+        let mut w_t = [[_mm256_setzero_ps(); LANES]; R];
+        for (r, w_r) in w_t.iter_mut().enumerate() {
+            *w_r = load_transposed(w, n, r * LANES * n + i);
+        }
+        for j in 0..LANES {
+            let x = _mm256_set1_ps(input[i + j]);
+            for (s, w_r) in sum.iter_mut().zip(&w_t) {
+                let product = _mm256_mul_ps(w_r[j], x);
+                *s = if i + j == 0 { product } else { _mm256_add_ps(*s, product) };
+            }
+        }
+        i += LANES;
+    }
+    while i < n {
+        let x = _mm256_set1_ps(input[i]);
+        for (r, s) in sum.iter_mut().enumerate() {
+            let product = _mm256_mul_ps(column(block(r), n, i), x);
+            *s = if i == 0 { product } else { _mm256_add_ps(*s, product) };
+        }
+        i += 1;
+    }
+    for (r, s) in sum.iter().enumerate() {
+        let at = o + r * LANES;
+        // SAFETY: `bias[at..]` and `out[at..]` hold 8 floats.
+        unsafe {
+            let b = _mm256_loadu_ps(bias[at..at + LANES].as_ptr());
+            _mm256_storeu_ps(out[at..at + LANES].as_mut_ptr(), _mm256_add_ps(b, *s));
+        }
+    }
+    R * LANES
 }
 
 /// `v`, or `(v − mean)²`.
@@ -410,16 +454,17 @@ unsafe fn term(mean: Option<__m256>, v: __m256) -> __m256 {
 #[inline]
 #[target_feature(enable = "avx2")]
 unsafe fn group_sums(x: &[f32], gl: usize, mean: Option<__m256>) -> __m256 {
-    let mut sum = term(mean, column(x, gl, 0));
-    let mut i = 1;
+    let mut sum = _mm256_setzero_ps();
+    let mut i = 0;
     while i + LANES <= gl {
-        for v in load_transposed(x, gl, i) {
-            sum = _mm256_add_ps(sum, term(mean, v));
+        for (j, v) in load_transposed(x, gl, i).into_iter().enumerate() {
+            sum = if i + j == 0 { term(mean, v) } else { _mm256_add_ps(sum, term(mean, v)) };
         }
         i += LANES;
     }
     while i < gl {
-        sum = _mm256_add_ps(sum, term(mean, column(x, gl, i)));
+        let v = term(mean, column(x, gl, i));
+        sum = if i == 0 { v } else { _mm256_add_ps(sum, v) };
         i += 1;
     }
     sum
@@ -457,228 +502,11 @@ unsafe fn group_norm_in_place(x: &mut [f32], channels: usize, gamma: &[f32], bet
     }
 }
 
-/// [`ops::mish`] of every element: 8 at a time where all 8 lie in the vector path's domain.
-#[target_feature(enable = "avx2")]
-unsafe fn mish_in_place(values: &mut [f32]) {
-    let (lo, hi) = (_mm256_set1_ps(-MISH_DOMAIN), _mm256_set1_ps(MISH_DOMAIN));
-    let mut chunks = values.chunks_exact_mut(LANES);
-    for chunk in &mut chunks {
-        // SAFETY: `chunk` holds 8 floats.
-        let x = unsafe { _mm256_loadu_ps(chunk.as_ptr()) };
-        let inside = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(x, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(x, hi));
-        if _mm256_movemask_ps(inside) == 0xff {
-            // SAFETY: as above.
-            unsafe { _mm256_storeu_ps(chunk.as_mut_ptr(), mish8(x)) };
-        } else {
-            ops::mish_in_place(chunk);
-        }
-    }
-    ops::mish_in_place(chunks.into_remainder());
-}
-
-/// The vector Mish is exact for `|x| ≤` this (see the module docs).
-const MISH_DOMAIN: f32 = 16.0;
-
-/// `x · tanhf(log1pf(expf(x)))` for 8 values in `[−16, 16]`, bit-identical to `libm`.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn mish8(x: __m256) -> __m256 {
-    _mm256_mul_ps(x, tanhf_positive(log1pf_positive(expf(x))))
-}
-
-/// Helpers over 8 lanes.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn splat(bits: u32) -> __m256 {
-    _mm256_castsi256_ps(_mm256_set1_epi32(bits as i32))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn abs_bits(x: __m256) -> __m256i {
-    _mm256_and_si256(_mm256_castps_si256(x), _mm256_set1_epi32(0x7fff_ffff))
-}
-
-/// Lanes where `a > b` as unsigned integers below 2³¹ (all the bit patterns compared here).
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn gt(a: __m256i, b: u32) -> __m256 {
-    _mm256_castsi256_ps(_mm256_cmpgt_epi32(a, _mm256_set1_epi32(b as i32)))
-}
-
-/// `if mask { a } else { b }` per lane.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn select(mask: __m256, a: __m256, b: __m256) -> __m256 {
-    _mm256_blendv_ps(b, a, mask)
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn select_i(mask: __m256, a: __m256i, b: __m256i) -> __m256i {
-    _mm256_castps_si256(_mm256_blendv_ps(_mm256_castsi256_ps(b), _mm256_castsi256_ps(a), mask))
-}
-
-/// `2^k` for `k` in the normal exponent range.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn pow2(k: __m256i) -> __m256 {
-    _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(k, _mm256_set1_epi32(0x7f))))
-}
-
-/// Lanes where `k == v`.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn k_is(k: __m256i, v: i32) -> __m256 {
-    _mm256_castsi256_ps(_mm256_cmpeq_epi32(k, _mm256_set1_epi32(v)))
-}
-
-/// `−v`, exactly (the sign bit flipped).
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn neg(v: __m256) -> __m256 {
-    _mm256_xor_ps(v, splat(0x8000_0000))
-}
-
-/// `±0.5` with the sign of `x`.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn half_with_sign_of(x: __m256) -> __m256 {
-    let sign = _mm256_and_ps(x, splat(0x8000_0000));
-    _mm256_or_ps(_mm256_set1_ps(0.5), sign)
-}
-
-/// `libm::expf` for `x ∈ [−16, 16]`: reduction by `k·ln 2`, its rational approximation,
-/// scaling by `2^k`.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn expf(x: __m256) -> __m256 {
-    let (ln2_hi, ln2_lo, inv_ln2) = (splat(0x3f31_7200), splat(0x35bf_be8e), splat(0x3fb8_aa3b));
-    let (p1, p2) = (splat(0x3e2a_aa8f), splat(0xbb35_5215));
-    let hx = abs_bits(x);
-    let one = _mm256_set1_ps(1.0);
-    let negative = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_setzero_ps()));
-    // |x| > 1.5 ln 2: k = trunc(x / ln 2 ± 0.5); |x| > 0.5 ln 2: k = ±1; else 0.
-    let k_far = _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(inv_ln2, x), half_with_sign_of(x)));
-    let k_near = _mm256_or_si256(_mm256_set1_epi32(1), negative); // 1 or −1
-    let k = select_i(gt(hx, 0x3f85_1592), k_far, select_i(gt(hx, 0x3eb1_7218), k_near, _mm256_setzero_si256()));
-    let kf = _mm256_cvtepi32_ps(k);
-    // With k = 0 these give hi = x, lo = 0, r = x: the reference's middle branch.
-    let hi = _mm256_sub_ps(x, _mm256_mul_ps(kf, ln2_hi));
-    let lo = _mm256_mul_ps(kf, ln2_lo);
-    let r = _mm256_sub_ps(hi, lo);
-    let rr = _mm256_mul_ps(r, r);
-    let c = _mm256_sub_ps(r, _mm256_mul_ps(rr, _mm256_add_ps(p1, _mm256_mul_ps(rr, p2))));
-    let q = _mm256_div_ps(_mm256_mul_ps(r, c), _mm256_sub_ps(_mm256_set1_ps(2.0), c));
-    let y = _mm256_add_ps(one, _mm256_add_ps(_mm256_sub_ps(q, lo), hi));
-    let scaled = _mm256_mul_ps(y, pow2(k));
-    // |x| ≤ 2^−14: 1 + x.
-    select(gt(hx, 0x3900_0000), scaled, _mm256_add_ps(one, x))
-}
-
-/// `libm::log1pf` for `e ∈ [2^−24, 2^24)` (what `expf` gives on `[−16, 16]`).
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn log1pf_positive(e: __m256) -> __m256 {
-    let (ln2_hi, ln2_lo) = (splat(0x3f31_7180), splat(0x3717_f7d1));
-    let (lg1, lg2, lg3, lg4) = (splat(0x3f2a_aaaa), splat(0x3ecc_ce13), splat(0x3e91_e9ee), splat(0x3e78_9e26));
-    let one = _mm256_set1_ps(1.0);
-    // 1 + e ≥ √2 (roughly): reduce u = 1 + e to 2^k · (1 + f), with a correction term c.
-    let u = _mm256_add_ps(one, e);
-    let iu = _mm256_add_epi32(_mm256_castps_si256(u), _mm256_set1_epi32(0x3f80_0000 - 0x3f35_04f3));
-    let k = _mm256_sub_epi32(_mm256_srli_epi32::<23>(iu), _mm256_set1_epi32(0x7f));
-    let c_far = _mm256_sub_ps(one, _mm256_sub_ps(u, e));
-    let c_near = _mm256_sub_ps(e, _mm256_sub_ps(u, one));
-    let k_ge2 = _mm256_castsi256_ps(_mm256_cmpgt_epi32(k, _mm256_set1_epi32(1)));
-    let c_big = _mm256_div_ps(select(k_ge2, c_far, c_near), u);
-    let reduced =
-        _mm256_add_epi32(_mm256_and_si256(iu, _mm256_set1_epi32(0x007f_ffff)), _mm256_set1_epi32(0x3f35_04f3));
-    let f_big = _mm256_sub_ps(_mm256_castsi256_ps(reduced), one);
-    // e < √2 − 1: k = 0, c = 0, f = e.
-    let small = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(0x3ed4_13d0), _mm256_castps_si256(e)));
-    let f = select(small, e, f_big);
-    let c = select(small, _mm256_setzero_ps(), c_big);
-    let dk = select(small, _mm256_setzero_ps(), _mm256_cvtepi32_ps(k));
-    let s = _mm256_div_ps(f, _mm256_add_ps(_mm256_set1_ps(2.0), f));
-    let z = _mm256_mul_ps(s, s);
-    let w = _mm256_mul_ps(z, z);
-    let t1 = _mm256_mul_ps(w, _mm256_add_ps(lg2, _mm256_mul_ps(w, lg4)));
-    let t2 = _mm256_mul_ps(z, _mm256_add_ps(lg1, _mm256_mul_ps(w, lg3)));
-    let r = _mm256_add_ps(t2, t1);
-    let hfsq = _mm256_mul_ps(_mm256_mul_ps(_mm256_set1_ps(0.5), f), f);
-    let a = _mm256_add_ps(_mm256_mul_ps(s, _mm256_add_ps(hfsq, r)), _mm256_add_ps(_mm256_mul_ps(dk, ln2_lo), c));
-    _mm256_add_ps(_mm256_add_ps(_mm256_sub_ps(a, hfsq), f), _mm256_mul_ps(dk, ln2_hi))
-}
-
-/// `libm::tanhf` for `t ∈ (2^−126, 16]`.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn tanhf_positive(t: __m256) -> __m256 {
-    let w = _mm256_castps_si256(t);
-    let (one, two) = (_mm256_set1_ps(1.0), _mm256_set1_ps(2.0));
-    // t > log(5/3)/2: from expm1(2t); below: from expm1(−2t).
-    let above_low = gt(w, 0x3e82_c578);
-    let two_t = _mm256_mul_ps(two, t);
-    let y = select(above_low, two_t, neg(two_t));
-    let e = expm1f(y);
-    // 1 − 2/(e + 2), e/(e + 2) or −e/(e + 2): one division, of the numerator each lane needs.
-    let above_mid = gt(w, 0x3f0c_9f54);
-    let numerator = select(above_mid, two, select(above_low, e, neg(e)));
-    let q = _mm256_div_ps(numerator, _mm256_add_ps(e, two));
-    let r = select(above_mid, _mm256_sub_ps(one, q), q);
-    // t > 10: 1.
-    select(gt(w, 0x4120_0000), one, r)
-}
-
-/// `libm::expm1f` for `y ∈ [−1, 32]` (what `tanhf_positive` passes).
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn expm1f(y: __m256) -> __m256 {
-    let (ln2_hi, ln2_lo, inv_ln2) = (splat(0x3f31_7180), splat(0x3717_f7d1), splat(0x3fb8_aa3b));
-    let (q1, q2) = (splat(0xbd08_8868), splat(0x3acf_3010));
-    let (half, one) = (_mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
-    let hy = abs_bits(y);
-    let negative = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LT_OQ>(y, _mm256_setzero_ps()));
-    let k_far = _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(inv_ln2, y), half_with_sign_of(y)));
-    let k_near = _mm256_or_si256(_mm256_set1_epi32(1), negative);
-    let reduce = gt(hy, 0x3eb1_7218);
-    let far =
-        _mm256_xor_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(0x3f85_1592), hy)), splat(0xffff_ffff));
-    let k = select_i(reduce, select_i(far, k_far, k_near), _mm256_setzero_si256());
-    let kf = _mm256_cvtepi32_ps(k);
-    // With k = 0: hi = y, lo = 0, x = y, c = 0, as the reference's unreduced branch.
-    let hi = _mm256_sub_ps(y, _mm256_mul_ps(kf, ln2_hi));
-    let lo = _mm256_mul_ps(kf, ln2_lo);
-    let x = _mm256_sub_ps(hi, lo);
-    let c = _mm256_sub_ps(_mm256_sub_ps(hi, x), lo);
-    let hfx = _mm256_mul_ps(half, x);
-    let hxs = _mm256_mul_ps(x, hfx);
-    let r1 = _mm256_add_ps(one, _mm256_mul_ps(hxs, _mm256_add_ps(q1, _mm256_mul_ps(hxs, q2))));
-    let t = _mm256_sub_ps(_mm256_set1_ps(3.0), _mm256_mul_ps(r1, hfx));
-    let e = _mm256_mul_ps(
-        hxs,
-        _mm256_div_ps(_mm256_sub_ps(r1, t), _mm256_sub_ps(_mm256_set1_ps(6.0), _mm256_mul_ps(x, t))),
-    );
-    let k0 = _mm256_sub_ps(x, _mm256_sub_ps(_mm256_mul_ps(x, e), hxs));
-    let e = _mm256_sub_ps(_mm256_sub_ps(_mm256_mul_ps(x, _mm256_sub_ps(e, c)), c), hxs);
-    let km1 = _mm256_sub_ps(_mm256_mul_ps(half, _mm256_sub_ps(x, e)), half);
-    let k1_low = _mm256_mul_ps(_mm256_set1_ps(-2.0), _mm256_sub_ps(e, _mm256_add_ps(x, half)));
-    let k1_high = _mm256_add_ps(one, _mm256_mul_ps(_mm256_set1_ps(2.0), _mm256_sub_ps(x, e)));
-    let k1 = select(_mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_set1_ps(-0.25)), k1_low, k1_high);
-    let two_k = pow2(k);
-    let two_minus_k = pow2(_mm256_sub_epi32(_mm256_setzero_si256(), k));
-    let k_lt23 = _mm256_mul_ps(_mm256_add_ps(_mm256_sub_ps(x, e), _mm256_sub_ps(one, two_minus_k)), two_k);
-    let k_ge23 = _mm256_mul_ps(_mm256_add_ps(_mm256_sub_ps(x, _mm256_add_ps(e, two_minus_k)), one), two_k);
-    let large = select(_mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(23), k)), k_lt23, k_ge23);
-    let r = select(k_is(k, 0), k0, select(k_is(k, -1), km1, select(k_is(k, 1), k1, large)));
-    // |y| < 2^−25: y.
-    select(_mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(0x3300_0000), hy)), y, r)
-}
-
 #[cfg(test)]
 mod tests {
     use proptest::prelude::*;
 
+    use super::mish::{mish_in_place, MISH_DOMAIN};
     use super::*;
     use crate::testing::{conv_shape, values};
     use std::vec;
