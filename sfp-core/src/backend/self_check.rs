@@ -296,6 +296,8 @@ mod tests {
         for seed in 0..8 {
             assert!(check_integer_kernels::<Portable>(seed, 200, &mut mem).is_ok());
             assert!(check_integer_kernels::<CortexMDsp>(seed, 200, &mut mem).is_ok());
+            #[cfg(target_arch = "x86_64")]
+            assert!(check_integer_kernels::<crate::backend::X86Avx2>(seed, 200, &mut mem).is_ok());
             assert!(check_integer_kernels::<Reference>(seed, 200, &mut mem).is_ok());
         }
     }

@@ -93,7 +93,7 @@ fn tile_dot<A: Activation>(w: &[i8], cols: &[A], run: usize) -> [i64; TILE] {
 
 /// Taps of a transposed convolution that reach outputs of phase `r` (`p ≡ r mod stride`):
 /// `j ≡ (r + padding) mod stride`, so `(first tap, tap count)`.
-fn phase_taps(s: &Conv1dShape, r: usize) -> (usize, usize) {
+pub(crate) fn phase_taps(s: &Conv1dShape, r: usize) -> (usize, usize) {
     let j0 = (r + s.padding) % s.stride;
     (j0, if j0 < s.kernel { (s.kernel - j0).div_ceil(s.stride) } else { 0 })
 }

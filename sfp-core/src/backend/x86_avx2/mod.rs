@@ -23,9 +23,10 @@
 //! this was measured on (AMD Zen 3) multiplies and adds issue on separate pipes, so keeping
 //! them apart costs little throughput.
 //!
-//! Integer kernels and the transposed convolution are [`Portable`]'s, as is everything on a
-//! CPU without AVX2 (detected once with `cpuid`; `core` has no `is_x86_feature_detected!`).
+//! The integer kernels run along their reductions with `vpmaddwd` ([`integer`]); the f32
+//! transposed convolution is [`Portable`]'s, as is everything on a CPU without AVX2 (detected once with `cpuid`; `core` has no `is_x86_feature_detected!`).
 
+mod integer;
 mod mish;
 
 use core::arch::x86_64::*;
@@ -129,7 +130,12 @@ impl Kernels for X86Avx2 {
         cols: &mut [i16],
         emit: impl FnMut(usize, usize, i64),
     ) {
-        Portable::conv1d_acc(s, x, len, weight, cols, emit)
+        if avx2_available() {
+            // SAFETY: the CPU has AVX2 (checked above).
+            unsafe { integer::conv1d_acc(s, x, len, weight, cols, emit) }
+        } else {
+            Portable::conv1d_acc(s, x, len, weight, cols, emit)
+        }
     }
 
     fn conv_transpose1d_acc<A: Activation>(
@@ -140,11 +146,21 @@ impl Kernels for X86Avx2 {
         scratch: (&mut [i16], &mut [i8]),
         emit: impl FnMut(usize, usize, i64),
     ) {
-        Portable::conv_transpose1d_acc(s, x, len, weight, scratch, emit)
+        if avx2_available() {
+            // SAFETY: the CPU has AVX2 (checked above).
+            unsafe { integer::conv_transpose1d_acc(s, x, len, weight, scratch, emit) }
+        } else {
+            Portable::conv_transpose1d_acc(s, x, len, weight, scratch, emit)
+        }
     }
 
     fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
-        Portable::linear_acc(weight, x, scratch, emit)
+        if avx2_available() {
+            // SAFETY: the CPU has AVX2 (checked above).
+            unsafe { integer::linear_acc(weight, x, emit) }
+        } else {
+            Portable::linear_acc(weight, x, scratch, emit)
+        }
     }
 }
 

@@ -1,0 +1,203 @@
+//! The integer convolution with AVX2: `vpmaddwd` multiplies 16 weight/activation pairs and
+//! adds neighbouring products, 8 `i32` sums per instruction.
+//!
+//! Integer sums are exact in any order, so these kernels run along the reduction (the
+//! `cin·k` taps), which the f32 kernels must not. Weights are widened from `i8` to `i16` as
+//! they are loaded (PyTorch's order, as the blob stores them); the 4-position tile's columns
+//! are unrolled once per tile, position-major, widened to `i16` whatever the activation type,
+//! into the `cin·k·4` elements every backend's scratch holds.
+
+use core::arch::x86_64::*;
+
+use crate::ops::Conv1dShape;
+use crate::quant::Activation;
+
+/// Positions per tile (the scratch every backend reserves holds `cin·k` taps for 4).
+const TILE: usize = 4;
+
+/// Taps per `vpmaddwd`.
+const STEP: usize = 16;
+
+/// `vpmaddwd` steps an `i32` lane can take before it could overflow: each adds at most two
+/// products of `|w| ≤ 128` and `|x| ≤ 32768`.
+const SAFE_STEPS: usize = (i32::MAX as usize) / (2 * 128 * 32768);
+
+/// `quant::conv1d_acc` exactly: `emit(o, p, Σ w·x)` once per output.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn conv1d_acc<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    cols: &mut [i16],
+    mut emit: impl FnMut(usize, usize, i64),
+) {
+    let out_len = s.conv_out_len(len);
+    let ck = s.cin * s.kernel;
+    let cols = &mut cols[..TILE * ck];
+    let (k, pad) = (s.kernel, s.padding);
+    let mut p0 = 0;
+    while p0 < out_len {
+        let width = TILE.min(out_len - p0);
+        for (q, col) in cols.chunks_exact_mut(ck).enumerate() {
+            // Position p0 + q reads x[i, start − pad .. start − pad + k].
+            let start = (p0 + q) * s.stride;
+            let interior = q < width && start >= pad && start - pad + k <= len;
+            for (col_i, x_i) in col.chunks_exact_mut(k).zip(x.chunks_exact(len)) {
+                if interior {
+                    for (c, v) in col_i.iter_mut().zip(&x_i[start - pad..start - pad + k]) {
+                        *c = v.widen() as i16;
+                    }
+                    continue;
+                }
+                for (j, c) in col_i.iter_mut().enumerate() {
+                    let pos = start + j;
+                    let inside = q < width && pos >= pad && pos - pad < len;
+                    *c = if inside { x_i[pos - pad].widen() as i16 } else { 0 };
+                }
+            }
+        }
+        for (o, w_o) in weight.chunks_exact(ck).enumerate().take(s.cout) {
+            let sums = tile_dot(w_o, cols, ck);
+            for (q, &acc) in sums.iter().enumerate().take(width) {
+                emit(o, p0 + q, acc);
+            }
+        }
+        p0 += TILE;
+    }
+}
+
+/// `Σ_t w[t] · cols[q·ck + t]` for the 4 positions `q`, exactly.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn tile_dot(w: &[i8], cols: &[i16], ck: usize) -> [i64; TILE] {
+    assert!(w.len() >= ck && cols.len() >= TILE * ck);
+    let mut total = [0i64; TILE];
+    let vector_taps = ck - ck % STEP;
+    let mut t = 0;
+    while t < vector_taps {
+        let end = (t + SAFE_STEPS * STEP).min(vector_taps);
+        let mut acc = [_mm256_setzero_si256(); TILE];
+        while t < end {
+            // SAFETY: taps `t .. t + 16 ≤ ck` of `w` and of each position's columns, inside
+            // the asserted lengths.
+            unsafe {
+                let w16 = _mm256_cvtepi8_epi16(_mm_loadu_si128(w.as_ptr().add(t).cast()));
+                for (q, a) in acc.iter_mut().enumerate() {
+                    let c = _mm256_loadu_si256(cols.as_ptr().add(q * ck + t).cast());
+                    *a = _mm256_add_epi32(*a, _mm256_madd_epi16(w16, c));
+                }
+            }
+            t += STEP;
+        }
+        for (sum, a) in total.iter_mut().zip(&acc) {
+            *sum += horizontal_sum(*a);
+        }
+    }
+    for t in vector_taps..ck {
+        for (q, sum) in total.iter_mut().enumerate() {
+            *sum += w[t] as i64 * cols[q * ck + t] as i64;
+        }
+    }
+    total
+}
+
+/// The 8 lanes' sum, in `i64` (each lane is below 2³¹ in magnitude).
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn horizontal_sum(v: __m256i) -> i64 {
+    let mut lanes = [0i32; 8];
+    // SAFETY: `lanes` holds 8 i32.
+    unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast(), v) };
+    lanes.iter().map(|&l| l as i64).sum()
+}
+
+/// `quant::conv_transpose1d_acc` exactly. Outputs of one phase (`p ≡ r mod stride`) use the
+/// same taps, so each phase is a stride-1 correlation: its inputs are unrolled into
+/// position-major columns once, each output channel's weights for those taps gathered once
+/// (`scratch.1`), and the 4-position tiles run [`tile_dot`].
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn conv_transpose1d_acc<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    (cols, gathered): (&mut [i16], &mut [i8]),
+    mut emit: impl FnMut(usize, usize, i64),
+) {
+    let out_len = s.transpose_out_len(len);
+    for r in 0..s.stride.min(out_len) {
+        let (j0, taps) = crate::quant::phase_taps(s, r);
+        let outputs = (out_len - r).div_ceil(s.stride);
+        let width = s.cin * taps;
+        if width == 0 {
+            // No tap reaches this phase (kernel < stride): its outputs are empty sums.
+            for o in 0..s.cout {
+                for m in 0..outputs {
+                    emit(o, r + m * s.stride, 0);
+                }
+            }
+            continue;
+        }
+        let tiles = outputs.div_ceil(TILE);
+        let cols = &mut cols[..tiles * TILE * width];
+        // cols[m][i·taps + t] = x[i, l] with l·stride + j_t − padding = r + m·stride, where
+        // j_t = j0 + t·stride: l = base + m − t, base = (r + padding − j0) / stride (exact).
+        let base = (r + s.padding - j0) / s.stride;
+        for (m, col) in cols.chunks_exact_mut(width).enumerate() {
+            for (col_i, x_i) in col.chunks_exact_mut(taps).zip(x.chunks_exact(len)) {
+                for (t, c) in col_i.iter_mut().enumerate() {
+                    let l = (base + m).wrapping_sub(t);
+                    *c = if m < outputs && l < len { x_i[l].widen() as i16 } else { 0 };
+                }
+            }
+        }
+        let gathered = &mut gathered[..width];
+        for o in 0..s.cout {
+            for (i, g_i) in gathered.chunks_exact_mut(taps).enumerate() {
+                let w_io = &weight[(i * s.cout + o) * s.kernel..][..s.kernel];
+                for (t, g) in g_i.iter_mut().enumerate() {
+                    *g = w_io[j0 + t * s.stride];
+                }
+            }
+            for (tile, chunk) in cols.chunks_exact(TILE * width).enumerate() {
+                let sums = tile_dot(gathered, chunk, width);
+                for (q, &acc) in sums.iter().enumerate() {
+                    let m = tile * TILE + q;
+                    if m < outputs {
+                        emit(o, r + m * s.stride, acc);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `quant::dot_acc` of every row: `emit(o, Σ_i weight[o, i] · x[i])`.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn linear_acc(weight: &[i8], x: &[i16], mut emit: impl FnMut(usize, i64)) {
+    let n = x.len();
+    let vector = n - n % STEP;
+    for (o, row) in weight.chunks_exact(n.max(1)).enumerate() {
+        let mut total = 0i64;
+        let mut t = 0;
+        while t < vector {
+            let end = (t + SAFE_STEPS * STEP).min(vector);
+            let mut acc = _mm256_setzero_si256();
+            while t < end {
+                // SAFETY: elements `t .. t + 16 ≤ n` of `row` and `x`.
+                unsafe {
+                    let w16 = _mm256_cvtepi8_epi16(_mm_loadu_si128(row.as_ptr().add(t).cast()));
+                    let v = _mm256_loadu_si256(x.as_ptr().add(t).cast());
+                    acc = _mm256_add_epi32(acc, _mm256_madd_epi16(w16, v));
+                }
+                t += STEP;
+            }
+            total += horizontal_sum(acc);
+        }
+        for (&w, &v) in row[vector..].iter().zip(&x[vector..]) {
+            total += w as i64 * v as i64;
+        }
+        emit(o, total);
+    }
+}
