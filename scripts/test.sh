@@ -11,6 +11,8 @@ cargo clippy --workspace --all-targets -- -D warnings
 cargo clippy -p sfp-core --no-default-features --all-targets -- -D warnings
 step "Rust tests (unit, golden, bad input, doc)"
 cargo test --workspace --release
+step "the golden and backend tests through the portable kernels (the fallback of a CPU without AVX2)"
+RUSTFLAGS="--cfg sfp_portable_kernels" cargo test --release -q -p sfp-core -p sfp-tests --target-dir target/portable
 step "PyTorch reference tests (pytest), with the export round trip through the Rust CLI"
 cargo build --release -p sfp-export
 SFP_EXPORT="$PWD/target/release/sfp-export" .venv/bin/python -m pytest -q training/tests

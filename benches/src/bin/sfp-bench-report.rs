@@ -3,8 +3,10 @@
 //! `sfp-bench-report [TARGET_DIR]` (default `target`) reads criterion's medians of the
 //! `latency` bench from `TARGET_DIR/criterion/`, adds each size's parameters and MACs per
 //! step, writes them to `TARGET_DIR/bench/rust.json`, joins them with the PyTorch numbers in
-//! `TARGET_DIR/bench/pytorch.json` (from `python -m sfp_train.bench`) where that file exists,
-//! and prints a markdown table, also written to `TARGET_DIR/bench/table.md`.
+//! `TARGET_DIR/bench/pytorch.json` (from `python -m sfp_train.bench`) and the ONNX Runtime
+//! and tract numbers in `TARGET_DIR/bench/peers.json` (`python -m sfp_train.bench_peers`)
+//! where those files exist, and prints two markdown tables (the steady-state step against
+//! the peers; the warm-up), also written to `TARGET_DIR/bench/table.md`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -57,21 +59,35 @@ fn rust_rows(target: &Path) -> Vec<RustRow> {
         .collect()
 }
 
+/// The entry of a results file (a JSON list) for `row`'s size.
+fn entry_for<'v>(results: &'v Value, row: &RustRow) -> Option<&'v Value> {
+    results.as_array()?.iter().find(|r| {
+        let dims: Option<Vec<u32>> =
+            r["down_dims"].as_array().and_then(|a| a.iter().map(|d| d.as_u64().map(|d| d as u32)).collect());
+        dims.as_deref() == Some(&row.down_dims[..]) && r["kernel_size"].as_u64() == Some(u64::from(row.kernel_size))
+    })
+}
+
 /// PyTorch's `(step µs, warm-up µs)` for a size, from `pytorch.json`.
 fn pytorch_row(pytorch: &Value, row: &RustRow) -> Option<(f64, f64)> {
-    pytorch.as_array()?.iter().find_map(|r| {
-        let dims: Vec<u32> =
-            r["down_dims"].as_array()?.iter().map(|d| d.as_u64().map(|d| d as u32)).collect::<Option<_>>()?;
-        if dims != row.down_dims || r["kernel_size"].as_u64()? != u64::from(row.kernel_size) {
-            return None;
+    let r = entry_for(pytorch, row)?;
+    if let Some(params) = r["params"].as_u64() {
+        if params != row.params {
+            eprintln!("warning: {}: PyTorch counts {params} parameters, sfp-core {}", row.label, row.params);
         }
-        if let Some(params) = r["params"].as_u64() {
-            if params != row.params {
-                eprintln!("warning: {}: PyTorch counts {params} parameters, sfp-core {}", row.label, row.params);
-            }
+    }
+    Some((r["step_us_median"].as_f64()?, r["warmup_us_median"].as_f64()?))
+}
+
+/// A results file of `out_dir`, or `Null` (with a note) when it has not been written.
+fn read_results(out_dir: &Path, name: &str, what: &str) -> Result<Value, Box<dyn std::error::Error>> {
+    match std::fs::read_to_string(out_dir.join(name)) {
+        Ok(text) => Ok(serde_json::from_str(&text)?),
+        Err(_) => {
+            eprintln!("note: no {}; {what} columns left empty", out_dir.join(name).display());
+            Ok(Value::Null)
         }
-        Some((r["step_us_median"].as_f64()?, r["warmup_us_median"].as_f64()?))
-    })
+    }
 }
 
 fn fmt_us(v: Option<f64>) -> String {
@@ -108,35 +124,48 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .collect();
     std::fs::write(out_dir.join("rust.json"), serde_json::to_string_pretty(&rust_json)? + "\n")?;
 
-    let pytorch: Value = match std::fs::read_to_string(out_dir.join("pytorch.json")) {
-        Ok(text) => serde_json::from_str(&text)?,
-        Err(_) => {
-            eprintln!("note: no {}; PyTorch columns left empty", out_dir.join("pytorch.json").display());
-            Value::Null
-        }
-    };
+    let pytorch = read_results(&out_dir, "pytorch.json", "PyTorch")?;
+    let peers = read_results(&out_dir, "peers.json", "ONNX Runtime and tract")?;
 
     let mut table = String::new();
     table.push_str(
-        "| size | params | MACs/step | sfp-core f32 step µs | sfp-core f32 warm-up µs | sfp-core int8x16 step µs \
-         | sfp-core int8x16 warm-up µs | PyTorch step µs | PyTorch warm-up µs | speed-up f32 (step) | speed-up f32 (warm-up) |\n",
+        "| size | params | MACs/step | sfp-core f32 | sfp-core int8x16 | ONNX Runtime | tract | PyTorch eager \
+         | f32 vs best peer |\n",
     );
-    table.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    table.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in &rows {
-        let (pt_step, pt_warm) = pytorch_row(&pytorch, r).unzip();
+        let (pt_step, _) = pytorch_row(&pytorch, r).unzip();
+        let peer = entry_for(&peers, r);
+        let ort = peer.and_then(|p| p["onnxruntime_us_median"].as_f64());
+        let tract = peer.and_then(|p| p["tract_us_median"].as_f64());
+        let best_peer = [ort, tract, pt_step].into_iter().flatten().reduce(f64::min);
         writeln!(
             table,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.label,
             r.params,
             r.macs,
             fmt_us(r.step_us),
-            fmt_us(r.warmup_us),
             fmt_us(r.int8_step_us),
-            fmt_us(r.int8_warmup_us),
+            fmt_us(ort),
+            fmt_us(tract),
             fmt_us(pt_step),
+            fmt_ratio(best_peer, r.step_us),
+        )?;
+    }
+    table.push_str(
+        "\n| size | sfp-core f32 warm-up | sfp-core int8x16 warm-up | PyTorch eager warm-up | f32 vs PyTorch |\n",
+    );
+    table.push_str("|---|---:|---:|---:|---:|\n");
+    for r in &rows {
+        let (_, pt_warm) = pytorch_row(&pytorch, r).unzip();
+        writeln!(
+            table,
+            "| {} | {} | {} | {} | {} |",
+            r.label,
+            fmt_us(r.warmup_us),
+            fmt_us(r.int8_warmup_us),
             fmt_us(pt_warm),
-            fmt_ratio(pt_step, r.step_us),
             fmt_ratio(pt_warm, r.warmup_us),
         )?;
     }

@@ -104,11 +104,16 @@ pub trait Kernels {
 pub type DefaultKernels = CortexMDsp;
 /// The backend of [`crate::Model::evaluate`] on this target: AVX2 where the x86-64 CPU has
 /// it (detected at run time), else the portable kernels.
-#[cfg(target_arch = "x86_64")]
+#[cfg(all(target_arch = "x86_64", not(sfp_portable_kernels)))]
 pub type DefaultKernels = X86Avx2;
 /// The backend of [`crate::Model::evaluate`] on this target: the DSP kernels where the core
-/// has the DSP extension (Cortex-M4/M7/M33/M55), else the portable ones.
-#[cfg(not(any(all(target_arch = "arm", target_feature = "dsp"), target_arch = "x86_64")))]
+/// has the DSP extension (Cortex-M4/M7/M33/M55), else the portable ones (also on x86-64
+/// built with `--cfg sfp_portable_kernels`, which CI uses to run the golden tests through the
+/// fallback a CPU without AVX2 takes).
+#[cfg(not(any(
+    all(target_arch = "arm", target_feature = "dsp"),
+    all(target_arch = "x86_64", not(sfp_portable_kernels))
+)))]
 pub type DefaultKernels = Portable;
 
 /// Kernel scratch one convolution needs, in the units of the buffers that hold it.
