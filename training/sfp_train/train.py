@@ -2,6 +2,7 @@
 
     python -m sfp_train.train --demos DEMOS.safetensors --out BUNDLE_DIR [--mode sfp|chunked]
         [--config HPARAMS.json] [--steps N] [--batch B] [--lr LR] [--seed S] [--resume]
+    torchrun --nproc_per_node N -m sfp_train.train ...   (data-parallel: sfp_train.distributed)
 
 Mode `sfp` minimises SPEC §2's `L_CFM + L_Window` (`SfpPolicy.compute_loss`); mode `chunked`
 trains the same network with plain flow matching (`sfp_train.chunked.chunked_loss`), the
@@ -39,6 +40,8 @@ from .chunked import DEFAULT_EULER_STEPS, DEFAULT_EXECUTE, chunked_loss, chunked
 from .config import SfpConfig
 from .dataset import DemoWindows, EpochSampler, fit_normalizer
 from .demos import Demos, load_demos
+from . import distributed
+from .distributed import World
 from .ema import EmaModel
 from .policy import SfpPolicy
 
@@ -171,9 +174,11 @@ def _cpu_cores() -> int:
 class Trainer:
     """Holds the model, EMA, optimiser, schedule and RNG streams; checkpoints all of them."""
 
-    def __init__(self, cfg: TrainConfig, demos: Demos, device: torch.device) -> None:
+    def __init__(self, cfg: TrainConfig, demos: Demos, device: torch.device, world: World = World()) -> None:
         self.cfg = cfg
         self.device = device
+        self.world = world
+        distributed.check_batch(world, cfg.batch)
         torch.manual_seed(cfg.seed)
         self.policy = SfpPolicy(cfg.sfp_config(demos))
         fit_normalizer(self.policy.normalizer, demos)
@@ -188,22 +193,28 @@ class Trainer:
             self.optimizer, cosine_with_warmup(cfg.warmup_steps, cfg.steps))
         self.step = 0
 
-    def loss(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(self, obs: torch.Tensor, action: torch.Tensor, noise: torch.Tensor,
+             t: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         if self.cfg.mode == "sfp":
-            terms = self.policy.compute_loss(action, obs, generator=self.noise_gen)
+            terms = self.policy.compute_loss(action, obs, noise, t)
             return terms.total, {"cfm": terms.cfm.item(), "window": terms.window.item()}
-        return chunked_loss(self.policy, action, obs, generator=self.noise_gen), {}
+        return chunked_loss(self.policy, action, obs, noise, t), {}
 
     def train_step(self) -> tuple[float, dict[str, float]]:
+        # The global batch and its noise, identical on every rank; then this rank's slice.
         obs, action = self.data.gather(self.sampler.next().to(self.device))
-        loss, parts = self.loss(obs, action)
+        noise, t = self.policy.loss_inputs(action, None, None, self.noise_gen)
+        obs, action, noise, t = distributed.shard(self.world, obs, action, noise, t)
+        loss, parts = self.loss(obs, action, noise, t)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        distributed.average_gradients(self.world, self.policy.model.parameters())
         self.optimizer.step()
         self.scheduler.step()
         self.ema.step(self.policy)
         self.step += 1
-        return loss.item(), parts
+        values = distributed.average(self.world, {"loss": loss.item(), **parts})
+        return values.pop("loss"), values
 
     # ---- checkpoints ---------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -319,20 +330,27 @@ def train(cfg: TrainConfig, demos_path: str | Path, out: str | Path, resume: boo
     ends this run early after that step, with a checkpoint but no bundle.
     """
     threads = torch.get_num_threads()
+    world = distributed.launched_world()
     try:
-        return _train(cfg, Path(demos_path), Path(out), resume, ckpt)
+        return _train(cfg, Path(demos_path), Path(out), resume, ckpt, world)
     finally:
         torch.set_num_threads(threads)  # a library call leaves the process as it found it
+        distributed.stop(world)
 
 
-def _train(cfg: TrainConfig, demos_path: Path, out: Path, resume: bool, ckpt: str | Path | None) -> TrainResult:
+def _train(cfg: TrainConfig, demos_path: Path, out: Path, resume: bool, ckpt: str | Path | None,
+           world: World) -> TrainResult:
     ckpt_path = Path(ckpt) if ckpt else out / CKPT_DIR / CKPT_FILE
     device = pick_device(cfg.device)
+    if device.type == "cuda" and world.size > 1:
+        device = torch.device("cuda", world.local_rank)
     if device.type == "cpu":
-        torch.set_num_threads(cfg.threads or _cpu_cores())
+        # Under torchrun the processes share the cores.
+        torch.set_num_threads(cfg.threads or max(1, _cpu_cores() // world.size))
         _warn_if_contended(torch.get_num_threads())
+    distributed.start(world, device)
     demos = load_demos(demos_path)
-    trainer = Trainer(cfg, demos, device)
+    trainer = Trainer(cfg, demos, device, world)
     if resume:
         if not ckpt_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
@@ -340,8 +358,9 @@ def _train(cfg: TrainConfig, demos_path: Path, out: Path, resume: bool, ckpt: st
     out.mkdir(parents=True, exist_ok=True)
     end = cfg.steps if cfg.stop_after is None else min(cfg.steps, cfg.stop_after)
     result = TrainResult(out, trainer.step)
-    bar = _progress(cfg.steps, trainer.step, cfg.progress and trainer.step < end)
-    log = (out / LOG_FILE).open("a" if resume else "w")
+    main_rank = world.is_main
+    bar = _progress(cfg.steps, trainer.step, cfg.progress and trainer.step < end and main_rank)
+    log = (out / LOG_FILE).open("a" if resume else "w") if main_rank else open(os.devnull, "w")
     window_loss: list[float] = []
     t0 = time.perf_counter()
     first_step = trainer.step
@@ -364,7 +383,7 @@ def _train(cfg: TrainConfig, demos_path: Path, out: Path, resume: bool, ckpt: st
                 log.write(json.dumps(entry) + "\n")
                 log.flush()
                 window_loss.clear()
-            if trainer.step % cfg.ckpt_every == 0 or trainer.step == end:
+            if (trainer.step % cfg.ckpt_every == 0 or trainer.step == end) and main_rank:
                 trainer.save_checkpoint(ckpt_path)
     finally:
         log.close()
@@ -374,7 +393,8 @@ def _train(cfg: TrainConfig, demos_path: Path, out: Path, resume: bool, ckpt: st
     result.step = trainer.step
     result.steps_per_s = (trainer.step - first_step) / elapsed if elapsed > 0 and trainer.step > first_step else 0.0
     if trainer.step >= cfg.steps:
-        write_outputs(trainer, demos, out)
+        if main_rank:
+            write_outputs(trainer, demos, out)
         result.finished = True
     summary = {
         "train_config": cfg.to_dict(), "demos": str(demos_path), "demos_metadata": demos.metadata,
@@ -382,8 +402,10 @@ def _train(cfg: TrainConfig, demos_path: Path, out: Path, resume: bool, ckpt: st
         "threads": torch.get_num_threads(), "step": trainer.step, "finished": result.finished,
         "this_run": {"steps": trainer.step - first_step, "seconds": elapsed, "steps_per_s": result.steps_per_s},
         "params": sum(p.numel() for p in trainer.policy.model.parameters()),
+        "processes": world.size,
     }
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    if main_rank:
+        (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     return result
 
 
@@ -460,7 +482,8 @@ def main(argv: Iterable[str] | None = None) -> None:
     if tail:
         msg += f", loss {sum(tail) / len(tail):.4f}"
     msg += f"; bundle written to {result.out}" if result.finished else "; checkpoint saved, continue with --resume"
-    print(msg)
+    if distributed.launched_world().is_main:
+        print(msg)
 
 
 if __name__ == "__main__":

@@ -155,3 +155,47 @@ def test_toy_closed_loop_evaluation_runs(demos_file: Path, tmp_path: Path) -> No
     for r in results:
         assert 0.0 <= r["success_rate"] <= 1.0 and r["mean_final_dist"] >= 0.0
     assert results[0]["mean_start_dist"] == results[1]["mean_start_dist"]  # same goals for both samplers
+
+
+def _two_process_run(demos_file: Path, cfg: TrainConfig, out: Path) -> None:
+    """`torchrun --nproc_per_node 2 -m sfp_train.train` (gloo on CPU) with `cfg`."""
+    import subprocess
+    import sys
+
+    config = out.parent / f"{out.name}.json"
+    config.write_text(json.dumps(cfg.to_dict()))
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "sfp_train.train", "--demos", str(demos_file), "--out", str(out), "--config", str(config)]
+    subprocess.run(cmd, check=True, timeout=600, env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
+
+
+@pytest.mark.parametrize("mode", ["sfp", "chunked"])
+def test_two_processes_train_as_one(demos_file: Path, tmp_path: Path, mode: str) -> None:
+    # The same 6 steps in one process and data-parallel in two: the same loss curve and the
+    # same EMA bundle, up to float summation order (two half-batch means vs one batch mean).
+    cfg = tiny(mode=mode, steps=6, log_every=1)
+    train(cfg, demos_file, tmp_path / "one")
+    _two_process_run(demos_file, cfg, tmp_path / "two")
+    logs = [[json.loads(line) for line in (tmp_path / d / "log.jsonl").read_text().splitlines()] for d in ("one", "two")]
+    assert [e["step"] for e in logs[0]] == [e["step"] for e in logs[1]] == list(range(1, 7))
+    for a, b in zip(*logs):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-4)
+    one, two = (load_file(str(tmp_path / d / "model.safetensors")) for d in ("one", "two"))
+    assert one.keys() == two.keys()
+    # Adam moves a parameter by about lr per step whatever its gradient's size, so summation
+    # noise in a near-zero gradient can move that one parameter by up to steps·lr; the
+    # weights as a whole agree to 1e-3.
+    for k in one:
+        torch.testing.assert_close(two[k], one[k], rtol=0, atol=cfg.steps * cfg.lr)
+    diff = sum(float((two[k] - one[k]).pow(2).sum()) for k in one) ** 0.5
+    norm = sum(float(one[k].pow(2).sum()) for k in one) ** 0.5
+    assert diff < 1e-3 * norm
+    summary = json.loads((tmp_path / "two" / "train.json").read_text())
+    assert summary["processes"] == 2 and summary["finished"]
+
+
+def test_two_processes_need_an_even_split(demos_file: Path, tmp_path: Path) -> None:
+    import subprocess
+
+    with pytest.raises(subprocess.CalledProcessError):
+        _two_process_run(demos_file, tiny(batch=33, steps=2), tmp_path / "odd")
