@@ -259,11 +259,12 @@ fn cli_run_json_table_and_pictures() {
     run_ok(bin().args(["picture", "strip", "--task", "reach", "--policy", "expert", "--seed", "1", "-o"]).arg(&png));
     assert_png(&png);
 
-    // Mistakes are refused with a message, not a panic.
+    // Mistakes are refused with a message and exit status 2, not a panic.
     let out = bin().args(["run", "--task", "pusht", "--blob"]).arg(&blob).output().unwrap();
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("observation values"));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("observation values"));
     let out = bin().args(["run", "--task", "reach", "--policy", "expert", "--target", "mcu"]).output().unwrap();
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(2));
 }
 
 /// One reach episode through the firmware in QEMU. Needs `qemu-system-arm` and the firmware

@@ -165,9 +165,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
+        // Every error here is bad input (a missing or broken bundle, blob or golden file) or
+        // I/O: exit status 2, with the cause chain (the CLIs' shared convention, README).
         Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
         }
     }
 }

@@ -1,9 +1,10 @@
 //! `sfp-tasks`: write expert demonstrations and measure the experts.
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use sfp_tasks::demos::Demos;
 use sfp_tasks::eval::{episode_seed, summarise};
@@ -71,8 +72,29 @@ fn run_many(task: TaskKind, seeds: &[u64], jobs: usize) -> Vec<Episode> {
     })
 }
 
-fn main() -> Result<()> {
-    match Cli::parse().command {
+/// The expert failed too often for the demonstrations asked for: a failed check (exit 1),
+/// not bad input.
+#[derive(Debug, thiserror::Error)]
+#[error("only {kept} of {wanted} episodes succeeded in {tries} tries")]
+struct TooFewSuccesses {
+    kept: usize,
+    wanted: usize,
+    tries: usize,
+}
+
+/// Exit status 0 ok, 1 a failed check, 2 bad input or an error, with the cause chain.
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(if e.is::<TooFewSuccesses>() { 1 } else { 2 })
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
         Command::Demos { task, episodes, seed, output, jobs } => {
             let start = Instant::now();
             let mut kept: Vec<Episode> = Vec::with_capacity(episodes);
@@ -81,7 +103,7 @@ fn main() -> Result<()> {
             let max_tries = 3 * episodes + 10;
             while kept.len() < episodes {
                 if next >= max_tries {
-                    bail!("only {} of {episodes} episodes succeeded in {max_tries} tries", kept.len());
+                    return Err(TooFewSuccesses { kept: kept.len(), wanted: episodes, tries: max_tries }.into());
                 }
                 let batch = (episodes - kept.len()).min(max_tries - next);
                 let seeds: Vec<u64> = (next..next + batch).map(|i| episode_seed(seed, i)).collect();
