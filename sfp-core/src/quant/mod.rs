@@ -26,6 +26,7 @@ mod fast;
 mod format;
 mod kernels;
 
+#[cfg(target_arch = "x86_64")]
 pub(crate) use fast::phase_taps;
 pub use fast::{
     conv1d_acc_fast, conv1d_fast_scratch_len, conv_transpose1d_acc_fast, conv_transpose1d_fast_scratch_len,
