@@ -35,27 +35,14 @@ pub(super) unsafe fn conv1d_acc<A: Activation>(
     let out_len = s.conv_out_len(len);
     let ck = s.cin * s.kernel;
     let cols = &mut cols[..TILE * ck];
-    let (k, pad) = (s.kernel, s.padding);
     let mut p0 = 0;
     while p0 < out_len {
         let width = TILE.min(out_len - p0);
-        for (q, col) in cols.chunks_exact_mut(ck).enumerate() {
-            // Position p0 + q reads x[i, start − pad .. start − pad + k].
-            let start = (p0 + q) * s.stride;
-            let interior = q < width && start >= pad && start - pad + k <= len;
-            for (col_i, x_i) in col.chunks_exact_mut(k).zip(x.chunks_exact(len)) {
-                if interior {
-                    for (c, v) in col_i.iter_mut().zip(&x_i[start - pad..start - pad + k]) {
-                        *c = v.widen() as i16;
-                    }
-                    continue;
-                }
-                for (j, c) in col_i.iter_mut().enumerate() {
-                    let pos = start + j;
-                    let inside = q < width && pos >= pad && pos - pad < len;
-                    *c = if inside { x_i[pos - pad].widen() as i16 } else { 0 };
-                }
-            }
+        let widen = |v: A| v.widen() as i16;
+        match s.kernel {
+            3 => super::im2col::<3, A, i16>(s, (x, len), (p0, width), cols, widen),
+            5 => super::im2col::<5, A, i16>(s, (x, len), (p0, width), cols, widen),
+            _ => super::im2col::<0, A, i16>(s, (x, len), (p0, width), cols, widen),
         }
         for (o, w_o) in weight.chunks_exact(ck).enumerate().take(s.cout) {
             let sums = tile_dot(w_o, cols, ck);

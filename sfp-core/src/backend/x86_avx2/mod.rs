@@ -249,11 +249,12 @@ unsafe fn conv1d(
     let ck = s.cin * s.kernel;
     let cols = &mut cols[..out_len * ck];
     // The kernel sizes of the SPEC network get copies of known length (no `memcpy` calls).
+    let (input, positions) = ((x, len), (0, out_len));
     match s.kernel {
-        1 => im2col::<1>(s, x, len, cols),
-        3 => im2col::<3>(s, x, len, cols),
-        5 => im2col::<5>(s, x, len, cols),
-        _ => im2col::<0>(s, x, len, cols),
+        1 => im2col::<1, f32, f32>(s, input, positions, cols, |v| v),
+        3 => im2col::<3, f32, f32>(s, input, positions, cols, |v| v),
+        5 => im2col::<5, f32, f32>(s, input, positions, cols, |v| v),
+        _ => im2col::<0, f32, f32>(s, input, positions, cols, |v| v),
     }
     let cols = &*cols;
     let full = s.cout - s.cout % LANES;
@@ -292,23 +293,27 @@ unsafe fn conv1d(
     }
 }
 
-/// Position-major columns: `cols[p·cin·k + i·k + j] = x[i, p·stride + j − padding]`, zero
-/// outside the input. `K` is the kernel size, or 0 for "known at run time only".
+/// Position-major columns of positions `p0 ..`: entry `[q, i·k + j]` is `f` of input
+/// `x[i, (p0 + q)·stride + j − padding]`, zero outside the input and for `q ≥ width`. `K` is
+/// the kernel size, or 0 for "known at run time only" (the f32 and the integer convolutions
+/// share it).
 #[inline(always)]
-fn im2col<const K: usize>(s: &Conv1dShape, x: &[f32], len: usize, cols: &mut [f32]) {
+pub(super) fn im2col<const K: usize, T: Copy, U: Copy + Default>(
+    s: &Conv1dShape,
+    (x, len): (&[T], usize),
+    (p0, width): (usize, usize),
+    cols: &mut [U],
+    f: impl Fn(T) -> U,
+) {
     let (k, pad) = (if K > 0 { K } else { s.kernel }, s.padding);
-    for (p, col) in cols.chunks_exact_mut(s.cin * k).enumerate() {
-        // Position p reads x[i, start − pad .. start − pad + k].
-        let start = p * s.stride;
-        if start >= pad && start - pad + k <= len {
+    for (q, col) in cols.chunks_exact_mut(s.cin * k).enumerate() {
+        // Position p0 + q reads x[i, start − pad .. start − pad + k].
+        let start = (p0 + q) * s.stride;
+        if q < width && start >= pad && start - pad + k <= len {
             let lo = start - pad;
             for (col_i, x_i) in col.chunks_exact_mut(k).zip(x.chunks_exact(len)) {
-                if K > 0 {
-                    let taps: &[f32; K] = x_i[lo..lo + K].try_into().expect("K taps");
-                    let dst: &mut [f32; K] = col_i.try_into().expect("K taps");
-                    *dst = *taps;
-                } else {
-                    col_i.copy_from_slice(&x_i[lo..lo + k]);
+                for (c, v) in col_i.iter_mut().zip(&x_i[lo..lo + k]) {
+                    *c = f(*v);
                 }
             }
             continue;
@@ -316,7 +321,7 @@ fn im2col<const K: usize>(s: &Conv1dShape, x: &[f32], len: usize, cols: &mut [f3
         for (col_i, x_i) in col.chunks_exact_mut(k).zip(x.chunks_exact(len)) {
             for (j, c) in col_i.iter_mut().enumerate() {
                 let pos = start + j;
-                *c = if pos >= pad && pos - pad < len { x_i[pos - pad] } else { 0.0 };
+                *c = if q < width && pos >= pad && pos - pad < len { f(x_i[pos - pad]) } else { U::default() };
             }
         }
     }
