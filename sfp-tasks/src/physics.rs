@@ -18,12 +18,9 @@ pub const KP: f32 = 100.0;
 pub const KD: f32 = 20.0;
 /// Side of the square workspace.
 pub const WORKSPACE: f32 = 512.0;
-/// Inner faces of the walls (Push-T's wall segments run from 5 to 506).
-pub const WALL_LO: f32 = 5.0;
-/// See [`WALL_LO`].
-pub const WALL_HI: f32 = 506.0;
 
-/// A block made of axis-aligned boxes in its body frame, with explicit mass properties.
+/// A block made of axis-aligned boxes in its body frame, with explicit mass properties, and the
+/// walls it meets.
 #[derive(Clone, Debug)]
 pub struct BlockSpec {
     /// Boxes as `(x0, y0, x1, y1)` in the body frame.
@@ -36,6 +33,9 @@ pub struct BlockSpec {
     pub inertia: f32,
     /// Friction coefficient of the block (and the agent: rapier averages the two).
     pub friction: f32,
+    /// Inner faces `[lo, hi]` of the four walls, on both axes. Only the block meets them: the
+    /// kinematic agent passes through, as in pymunk.
+    pub walls: [f32; 2],
 }
 
 /// The simulated world.
@@ -85,7 +85,8 @@ impl PushSim {
         let mut colliders = ColliderSet::new();
         let walls = bodies.insert(RigidBodyBuilder::fixed());
         let t = 50.0; // wall thickness, so that nothing tunnels through
-        let (lo, hi, mid, half) = (WALL_LO, WALL_HI, 0.5 * (WALL_LO + WALL_HI), 0.5 * (WALL_HI - WALL_LO) + t);
+        let [lo, hi] = spec.walls;
+        let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo) + t);
         for (cx, cy, hx, hy) in [
             (lo - t / 2.0, mid, t / 2.0, half),
             (hi + t / 2.0, mid, t / 2.0, half),

@@ -14,8 +14,10 @@
 //!    simulated);
 //! 3. *push* for the chosen number of steps, then plan again.
 //!
-//! If no primitive improves the cost, one of the ten best is picked at random (seeded), which
-//! breaks the rare local minimum; if no approach is clear at all (the agent starts pressed into
+//! If no primitive improves the cost once its approach is charged, but one does on its own, that
+//! one is taken (a detour: on frictionless Push-T the only improving pushes near the goal are
+//! often on the far side); if none improves at all, one of the ten best is picked at random
+//! (seeded), which breaks the rare local minimum; if no approach is clear at all (the agent starts pressed into
 //! the block), the agent first backs off along the nearest normal of the block's inflated hull.
 
 use crate::geom::{
@@ -83,6 +85,8 @@ pub struct PlannerStats {
     pub plans: usize,
     /// Plans where no primitive improved the cost (a random one was taken).
     pub stuck: usize,
+    /// Plans where only a push behind a long approach improved the cost (it was taken).
+    pub detours: usize,
     /// Plans with no feasible primitive at all.
     pub infeasible: usize,
     /// Simulated control steps.
@@ -188,8 +192,8 @@ impl PushPlanner {
         let base = objective.cost(&pose);
         let outline = &self.geometry.outline;
         let n = outline.len();
-        // (total cost, waypoints, push)
-        let mut candidates: Vec<(f64, Vec<Pt>, Push)> = Vec::new();
+        // (total cost, push-only cost, waypoints, push)
+        let mut candidates: Vec<(f64, f64, Vec<Pt>, Push)> = Vec::new();
         for i in 0..n {
             let a = outline[i];
             let b = outline[(i + 1) % n];
@@ -248,7 +252,7 @@ impl PushPlanner {
                         }
                         let (cost, steps) = best.expect("at least one push step");
                         let push = Push { pre: pre_world, dir, speed, steps };
-                        candidates.push((cost + approach_cost, waypoints.clone(), push));
+                        candidates.push((cost + approach_cost, cost, waypoints.clone(), push));
                     }
                 }
             }
@@ -258,13 +262,18 @@ impl PushPlanner {
             return None;
         }
         candidates.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let best_push = (0..candidates.len()).min_by(|&i, &j| candidates[i].1.total_cmp(&candidates[j].1));
         let pick = if candidates[0].0 < base - 0.05 {
             0
+        } else if let Some(i) = best_push.filter(|&i| candidates[i].1 < base - 0.05) {
+            // Only a long approach improves the pose: worth it, since nothing near does.
+            self.stats.detours += 1;
+            i
         } else {
             self.stats.stuck += 1;
             self.rng.int_range(0, candidates.len().min(10) as i64) as usize
         };
-        let (_, waypoints, push) = candidates.swap_remove(pick);
+        let (_, _, waypoints, push) = candidates.swap_remove(pick);
         Some((waypoints, push))
     }
 

@@ -37,6 +37,7 @@ fn spec() -> BlockSpec {
         mass: 1.0,
         inertia: (2.0 * h) * (2.0 * h) * 2.0 / 12.0,
         friction: 1.0,
+        walls: [5.0, 506.0],
     }
 }
 

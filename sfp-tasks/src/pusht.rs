@@ -1,8 +1,9 @@
 //! `pusht`: diffusion_policy's Push-T on rapier2d.
 //!
 //! A kinematic disc agent (radius 15) pushes a T block — bar `(−60, 0)–(60, 30)`, stem
-//! `(−15, 30)–(15, 120)` in its body frame, mass 1, friction 1, centre of gravity at the mean of
-//! the two boxes' centres `(0, 45)` — inside walls at 5 and 506 of a 512 × 512 workspace, to the
+//! `(−15, 30)–(15, 120)` in its body frame, mass 1, friction 0, centre of gravity at the mean of
+//! the two boxes' centres `(0, 45)` — inside walls of a 512 × 512 workspace (pusht_env's segments
+//! from 5 to 506 have radius 2: inner faces at 7 and 504), to the
 //! goal pose `(256, 256, π/4)`. Zero space damping: the block stops the moment nothing pushes
 //! it. Physics runs at 100 Hz, 10 steps per action.
 //!
@@ -16,11 +17,18 @@
 //!   T), computed exactly by convex clipping of the rectangle pairs.
 //! - **Done**: coverage > 0.95 (success) or 300 steps. **Score**: the best reward so far.
 //! - **Reset** (as pusht_env): agent `(x, y)` uniform integers in `[50, 450)`, block `(x, y)`
-//!   uniform integers in `[100, 400)`, block angle `randn·2π − π`; then one physics step so
-//!   that an initial overlap is resolved before the first observation.
+//!   uniform integers in `[100, 400)`, block angle `randn·2π − π`, placed as diffusion_policy's
+//!   Push-T evaluation places it (`legacy_test: True` in its `pusht_lowdim` task): the body origin
+//!   goes to `(x, y)` at angle 0, then the block turns about its centre of gravity, so the centre
+//!   of gravity ends at `(x, y + 45)`; then one physics step so that an initial overlap is
+//!   resolved before the first observation.
 //!
-//! Mass properties: the COM rule above is that of two boxes of equal mass, so the moment of
-//! inertia is that of two uniform boxes of mass 0.5 each about `(0, 45)`: 1 912.5.
+//! Contact and mass properties are the source environment's, not the T's physical ones
+//! (`../shared/PUSHT.md`, corrected): **friction 0** (pusht_env sets `friction` on its bodies,
+//! which pymunk ignores; its shapes keep pymunk's default 0, so contacts push only along the
+//! normal) and **moment of inertia 3 000** (pusht_env adds `moment_for_poly(1, bar)` twice, each
+//! 1 500 about the vertices' origin; the true inertia of the T about `(0, 45)` would be
+//! 1 912.5). The published Push-T results come from that environment, so ours copies it.
 
 use crate::episode::{EpisodeState, Outcome, Progress, TaskModel};
 use crate::geom::{t_coverage, wrap_angle, Pose, Pt, T_OUTLINE};
@@ -54,9 +62,12 @@ pub fn t_block() -> BlockSpec {
         boxes: vec![[-60.0, 0.0, 60.0, 30.0], [-15.0, 30.0, 15.0, 120.0]],
         com: [0.0, 45.0],
         mass: 1.0,
-        // Two boxes of mass 0.5: bar 0.5·(120² + 30²)/12 + 0.5·30², stem 0.5·(30² + 90²)/12 + 0.5·30².
-        inertia: 1912.5,
-        friction: 1.0,
+        // pusht_env's value: 2 × moment_for_poly(1, bar) = 2 × (120²/12 + 30²/3) (module docs).
+        inertia: 3000.0,
+        // pusht_env's effective friction (module docs).
+        friction: 0.0,
+        // pusht_env's wall segments at 5 and 506 are 2 px thick on each side.
+        walls: [7.0, 504.0],
     }
 }
 
@@ -123,6 +134,15 @@ impl PushT {
     }
 }
 
+/// The pose pusht_env's legacy reset gives a block sent to `(x, y)` and then to angle `theta`:
+/// pymunk turns a body about its centre of gravity, so the centre of gravity stays where the
+/// origin's move put it and the origin swings around it.
+pub fn legacy_reset_pose(x: f64, y: f64, theta: f64) -> Pose {
+    let com = KEYPOINTS[8];
+    let turned = Pose::new(0.0, 0.0, theta).apply(com);
+    Pose::new(x + com[0] - turned[0], y + com[1] - turned[1], theta)
+}
+
 /// Push-T's reward for a coverage.
 pub fn reward_of(coverage: f64) -> f64 {
     (coverage / SUCCESS_COVERAGE).clamp(0.0, 1.0)
@@ -162,7 +182,7 @@ impl TaskModel for PushT {
         let bx = rng.int_range(100, 400) as f64;
         let by = rng.int_range(100, 400) as f64;
         let theta = wrap_angle(rng.normal() * 2.0 * std::f64::consts::PI - std::f64::consts::PI);
-        self.set_state(agent, Pose::new(bx, by, theta));
+        self.set_state(agent, legacy_reset_pose(bx, by, theta));
     }
 
     fn advance(&mut self, target: Pt) -> Outcome {

@@ -116,6 +116,51 @@ fn pushes_translate_and_rotate_as_expected_and_the_block_stops() {
     assert!(task.block_pose().theta > 0.05, "{:?}", task.block_pose());
 }
 
+/// Push-T's contacts are frictionless (`../shared/PUSHT.md`): an oblique push on the bar's flat
+/// lower face moves the block along the face's normal only, however far the agent slides along
+/// it; with friction the agent would drag the block sideways.
+#[test]
+fn pusht_contacts_push_only_along_the_normal() {
+    let start = Pose::new(256.0, 300.0, 0.0);
+    let mut task = PushT::from_state([256.0, 282.0], start);
+    // Up and to the right at 45°: the agent slides 30 px along the face while it pushes.
+    for k in 1..=6 {
+        task.step(&[256.0 + 5.0 * k as f32, 282.0 + 5.0 * k as f32]).unwrap();
+    }
+    let p = task.block_pose();
+    assert!(p.y - start.y > 5.0, "pushed {p:?}");
+    assert!(task.agent()[0] - 256.0 > 20.0, "agent slid {:?}", task.agent());
+    // The contact moved right of the centre of gravity, so the block turns a little; its centre
+    // of gravity must not follow the agent sideways.
+    let com = p.apply([0.0, 45.0]);
+    assert!((com[0] - 256.0).abs() < 3.0, "dragged sideways: {com:?} {p:?}");
+}
+
+/// pusht_env's evaluation resets the block legacy-style: origin first, then a turn about the
+/// centre of gravity, which therefore ends 45 px above the drawn position whatever the angle.
+#[test]
+fn pusht_reset_turns_the_block_about_its_centre_of_gravity() {
+    for theta in [0.0, 1.0, -2.5, std::f64::consts::PI] {
+        let pose = sfp_tasks::pusht::legacy_reset_pose(120.0, 300.0, theta);
+        let com = pose.apply([0.0, 45.0]);
+        assert!((com[0] - 120.0).abs() < 1e-9 && (com[1] - 345.0).abs() < 1e-9, "{theta}: {com:?}");
+        assert_eq!(pose.theta, theta);
+    }
+}
+
+/// The block meets pusht_env's walls at their inner faces (segments at 5 with radius 2, so 7):
+/// a block placed 2 px into the left wall is pushed out to 7, where a face at 5 would leave it.
+#[test]
+fn pusht_block_meets_the_wall_faces() {
+    let mut task = PushT::from_state([400.0, 400.0], Pose::new(65.0, 250.0, 0.0));
+    for _ in 0..5 {
+        task.step(&[400.0, 400.0]).unwrap();
+    }
+    let pose = task.block_pose();
+    let left = sfp_tasks::geom::T_OUTLINE.iter().map(|&p| pose.apply(p)[0]).fold(f64::INFINITY, f64::min);
+    assert!((6.5..8.0).contains(&left), "leftmost corner at {left}");
+}
+
 #[test]
 fn task_errors() {
     let mut task = Reach::new();
