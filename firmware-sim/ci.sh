@@ -51,6 +51,10 @@ runs=(
     # Diffusion Policy (the DDIM sampler, sfp_train.dp), f32 and int8x16.
     "dp-ddim-f32|dp/ddim_w8|||ddim_io.safetensors"
     "dp-ddim-int8x16|dp/ddim_w8|--quantize int8 --calib $fixtures/dp/ddim_w8/calib.safetensors||ddim_io.safetensors"
+    # Streaming Diffusion Policy (SDP): 25 evaluations and DDPM posterior steps per call, with
+    # the golden file's noise injected.
+    "sdp-streaming-f32|sdp/streaming_w8|||streaming_io.safetensors"
+    "sdp-streaming-int8x16|sdp/streaming_w8|--quantize int8 --calib $fixtures/sdp/streaming_w8/calib.safetensors||streaming_io.safetensors"
 )
 
 (cd "$root" && cargo build --release --quiet -p sfp-export)

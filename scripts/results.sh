@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Reproduces the README's results table from the bundled policies: on each task, the scripted
-# expert, the SFP policy (f32 and int8x16 on the host, int8x16 on the emulated Cortex-M4) and
-# the chunked flow-matching baseline (the paper's FMP: horizon 16, execute 8, 10 Euler steps;
-# f32 and int8x16 on the host, int8x16 on the MCU), all on the same episodes (seeds 1000, ...).
+# expert, the SFP policy, the chunked flow-matching baseline (the paper's FMP: horizon 16,
+# execute 8, 10 Euler steps), Diffusion Policy (DP: execute 8, 10 DDIM steps) and Streaming
+# Diffusion Policy (SDP: execute 8, two chunks, 50 DDPM evaluations per call) — each f32 and
+# int8x16 on the host and int8x16 on the emulated Cortex-M4 — all on the same episodes (seeds
+# 1000, ...).
 # Every run merges its record into docs/results/results.json; the table is rendered to
 # docs/results/results.md. Run scripts/setup.sh once first.
 #
@@ -10,7 +12,7 @@
 #
 # Environment: SFP_RESULTS_JOBS (QEMU instances at once; default: the number of cores),
 # SFP_RESULTS_JSON (default docs/results/results.json), SFP_RESULTS_POLICIES (which of
-# "expert sfp chunked" to run; default all three), SFP_RESULTS_MCU=0 (host rows only, e.g. to
+# "expert sfp chunked dp sdp" to run; default all five), SFP_RESULTS_MCU=0 (host rows only, e.g. to
 # retake host latencies on an idle machine; the MCU rows in the JSON are kept).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -40,7 +42,7 @@ bundle_of() {
 
 for task in "${tasks[@]}"; do
     run=(run --task "$task" -n "$episodes" --seed 1000 --json "$json")
-    for kind in ${SFP_RESULTS_POLICIES:-expert sfp chunked}; do
+    for kind in ${SFP_RESULTS_POLICIES:-expert sfp chunked dp sdp}; do
         if [ "$kind" = expert ]; then
             timed "$eval_" "${run[@]}" --policy expert
             continue

@@ -57,6 +57,14 @@ pub enum ConfigError {
     },
     /// `time_embed_scale` is NaN or infinite.
     TimeScale,
+    /// The streaming sampler's `window / execute` chunks do not divide the 100 DDPM steps, so
+    /// its schedule would not repeat from call to call.
+    StreamingChunks {
+        /// Window size.
+        window: u32,
+        /// Actions executed per call.
+        execute: u32,
+    },
 }
 
 /// Which caller-supplied buffer has the wrong length.
@@ -275,6 +283,10 @@ impl fmt::Display for ConfigError {
                 write!(f, "diffusion_step_embed_dim {dim} must be even and at least 4")
             }
             ConfigError::TimeScale => f.write_str("time_embed_scale is not finite"),
+            ConfigError::StreamingChunks { window, execute } => write!(
+                f,
+                "the streaming sampler's window / execute = {window} / {execute} chunks must divide 100 DDPM steps"
+            ),
         }
     }
 }

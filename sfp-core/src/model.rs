@@ -282,6 +282,9 @@ impl<'a> Model<'a> {
                     SamplerKind::Shifted => tau(i, w as u32, window),
                     SamplerKind::Chunked { euler_steps, .. } => i as f32 / euler_steps as f32,
                     SamplerKind::Ddim { steps, .. } => SamplerKind::ddim_timestep(steps, i) as f32,
+                    SamplerKind::Streaming { execute, chunks } => {
+                        SamplerKind::streaming_step(execute, chunks, w as u32, i) as f32
+                    }
                 };
                 (t - expected).abs() <= 1e-6
             })

@@ -33,6 +33,18 @@ pub enum SamplerKind {
         /// Network evaluations (DDIM steps) per chunk (1 ..= 100).
         steps: u32,
     },
+    /// Streaming Diffusion Policy (the seed's SDP baseline, `sfp_train.sdp`): a persistent
+    /// window whose `h = W / execute` chunks sit at rising DDPM steps; every `execute` control
+    /// steps, `100 / h` evaluations with the per-position step vector, each followed by a DDPM
+    /// posterior step of every position, leave the first chunk clean; it is executed, the
+    /// window shifts by one chunk and pure noise refills the end.
+    Streaming {
+        /// Actions executed per call (1 ..= W).
+        execute: u32,
+        /// `h = W / execute` (stored so that the sampler knows its schedule without the
+        /// config; it must divide 100).
+        chunks: u32,
+    },
 }
 
 /// Largest `euler_steps` of a chunked sampler.
@@ -67,16 +79,62 @@ impl SamplerKind {
                 }
                 Ok(())
             }
+            SamplerKind::Streaming { execute, chunks } => {
+                if execute == 0 || execute > window {
+                    let (field, value, max) = ("execute", execute, window);
+                    return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
+                }
+                if chunks != window / execute || DDPM_STEPS % chunks != 0 {
+                    return Err(crate::ConfigError::StreamingChunks { window, execute }.into());
+                }
+                Ok(())
+            }
         }
     }
 
-    /// `(execute, evaluations per plan)` of a sampler that plans whole chunks (chunked, DDIM);
-    /// `None` for the shifted sampler.
+    /// A streaming sampler executing `execute` of `window` actions per call (`chunks` derived).
+    pub fn streaming(window: u32, execute: u32) -> Self {
+        SamplerKind::Streaming { execute, chunks: window / execute.max(1) }
+    }
+
+    /// The streaming sampler's DDPM step of window position `w` at evaluation `index` of a
+    /// call: `100·(c + 1)/h − 1 − index` for its chunk `c = min(w / execute, h − 1)`
+    /// (`sfp_train.sdp.start_levels`). Saturates at 0; a valid call never goes below.
+    pub fn streaming_step(execute: u32, chunks: u32, w: u32, index: u32) -> u32 {
+        let h = chunks.max(1);
+        let chunk = (w / execute.max(1)).min(h - 1);
+        (DDPM_STEPS * (chunk + 1) / h).saturating_sub(1 + index)
+    }
+
+    /// Noise values step `k` of an episode draws, for a window of `window` rows of `row`
+    /// values: the whole window when the shifted sampler warms up or a chunk sampler replans,
+    /// one row for every later shifted step, `(1 + 100/h)` windows at each streaming call (its
+    /// start or refill block, then one block per evaluation for the posterior steps), none
+    /// between calls. The device checks its injected queue against this, and golden files
+    /// carry their noise in this order.
+    pub fn noise_values(&self, window: u32, row: u32, k: u32) -> usize {
+        let (window_len, row) = (window as usize * row as usize, row as usize);
+        match *self {
+            SamplerKind::Shifted if k == 0 => window_len,
+            SamplerKind::Shifted => row,
+            SamplerKind::Streaming { execute, chunks } if k % execute.max(1) == 0 => {
+                (1 + (DDPM_STEPS / chunks.max(1)) as usize) * window_len
+            }
+            SamplerKind::Chunked { execute, .. } | SamplerKind::Ddim { execute, .. } if k % execute.max(1) == 0 => {
+                window_len
+            }
+            _ => 0,
+        }
+    }
+
+    /// `(execute, evaluations per plan)` of a sampler that plans whole chunks (chunked, DDIM,
+    /// streaming: `100 / h` per call); `None` for the shifted sampler.
     pub fn chunking(&self) -> Option<(u32, u32)> {
         match *self {
             SamplerKind::Shifted => None,
             SamplerKind::Chunked { execute, euler_steps } => Some((execute, euler_steps)),
             SamplerKind::Ddim { execute, steps } => Some((execute, steps)),
+            SamplerKind::Streaming { execute, chunks } => Some((execute, DDPM_STEPS / chunks.max(1))),
         }
     }
 
@@ -86,31 +144,34 @@ impl SamplerKind {
         (steps.saturating_sub(1 + index)) * (DDPM_STEPS / steps.max(1))
     }
 
-    /// How many distinct time vectors reach the network (`W`, or `euler_steps`).
+    /// How many distinct time vectors reach the network (`W`, or the evaluations per plan).
     pub fn time_vectors(&self, window: u32) -> u32 {
-        match *self {
-            SamplerKind::Shifted => window,
-            SamplerKind::Chunked { euler_steps, .. } => euler_steps,
-            SamplerKind::Ddim { steps, .. } => steps,
-        }
+        self.chunking().map_or(window, |(_, per_plan)| per_plan)
     }
 
-    /// Writes time vector `index`: `τ^index`, `[index / euler_steps; W]`, or DDIM step
-    /// `index`'s diffusion step `[k; W]`.
+    /// Writes time vector `index`: `τ^index`, `[index / euler_steps; W]`, DDIM step `index`'s
+    /// diffusion step `[k; W]`, or the streaming call's per-position steps at evaluation `index`.
     pub fn time_vector(&self, index: u32, out: &mut [f32]) {
         match *self {
             SamplerKind::Shifted => tau_vector(index, out),
             SamplerKind::Chunked { euler_steps, .. } => out.fill(index as f32 / euler_steps as f32),
             SamplerKind::Ddim { steps, .. } => out.fill(Self::ddim_timestep(steps, index) as f32),
+            SamplerKind::Streaming { execute, chunks } => {
+                for (w, t) in (0u32..).zip(out.iter_mut()) {
+                    *t = Self::streaming_step(execute, chunks, w, index) as f32;
+                }
+            }
         }
     }
 
-    /// `(code, execute, euler_steps)` as stored in a blob header.
+    /// `(code, execute, third field)` as stored in a blob header: the third is the chunked
+    /// sampler's Euler steps, DP's DDIM steps or the streaming sampler's chunks.
     pub fn to_code(self) -> (u8, u32, u32) {
         match self {
             SamplerKind::Shifted => (0, 0, 0),
             SamplerKind::Chunked { execute, euler_steps } => (1, execute, euler_steps),
             SamplerKind::Ddim { execute, steps } => (2, execute, steps),
+            SamplerKind::Streaming { execute, chunks } => (3, execute, chunks),
         }
     }
 
@@ -123,6 +184,7 @@ impl SamplerKind {
             0 => Ok(SamplerKind::Shifted),
             1 => Ok(SamplerKind::Chunked { execute, euler_steps }),
             2 => Ok(SamplerKind::Ddim { execute, steps: euler_steps }),
+            3 => Ok(SamplerKind::Streaming { execute, chunks: euler_steps }),
             _ => Err(Error::UnsupportedSampler { code }),
         }
     }
@@ -296,6 +358,9 @@ impl<'m, 'w> Policy<'m, 'w> {
             SamplerKind::Chunked { execute, euler_steps: steps } | SamplerKind::Ddim { execute, steps } => {
                 self.chunk_step(observation, noise, observer, execute, steps)
             }
+            SamplerKind::Streaming { execute, chunks } => {
+                self.streaming_step(observation, noise, observer, execute, chunks)
+            }
         };
         let row = row.inspect_err(|e| {
             if *e == Error::NonFiniteOutput {
@@ -415,6 +480,98 @@ impl<'m, 'w> Policy<'m, 'w> {
         Ok(0)
     }
 
+    /// Streaming Diffusion Policy (`sfp_train.sdp`): every `execute` steps a call — start or
+    /// shift-and-refill the window, then `100 / chunks` evaluations, each followed by the DDPM
+    /// posterior step of every position at its own level (`ddpm_step`, drawing one noise row per
+    /// position); returns the window row to execute now. The call's first noise block is drawn
+    /// and checked before any state changes; should a later draw fail, the window is half
+    /// stepped, so the next step starts the episode's window afresh.
+    fn streaming_step(
+        &mut self,
+        observation: &[f32],
+        noise: &mut impl NoiseSource,
+        observer: &mut impl Observer,
+        execute: u32,
+        chunks: u32,
+    ) -> Result<usize, Error> {
+        let replan = self.steps == 0 || self.chunk_position >= execute;
+        if !replan {
+            self.record_observation(observation, false);
+            self.chunk_position += 1;
+            return Ok(self.chunk_position as usize - 1);
+        }
+        let cfg = *self.model.config();
+        let (d, w_len) = (cfg.action_dim as usize, cfg.window as usize);
+        let alphas = alphas_cumprod();
+        let level = |w: usize, i: u32| SamplerKind::streaming_step(execute, chunks, w as u32, i);
+        if self.steps == 0 {
+            // Zeros noised to each position's starting level: √(1 − ᾱ_L)·n.
+            noise.fill(self.window.storage_mut())?;
+            check_noise(self.window.values())?;
+            for w in 0..w_len {
+                let scale = libm::sqrtf(1.0 - alphas[level(w, 0) as usize]);
+                for a in self.window.row_mut(w) {
+                    *a *= scale;
+                }
+            }
+        } else {
+            // Pure noise refills positions (h − 1)·execute … W − 1 after the kept chunks move
+            // up by one chunk (a tail beyond h·execute is dropped with the executed chunk).
+            noise.fill(self.velocity)?;
+            check_noise(self.velocity)?;
+            let (execute, keep) = (execute as usize, (chunks as usize - 1) * execute as usize);
+            for r in 0..keep {
+                for j in 0..d {
+                    let v = self.window.view().row(execute + r)[j];
+                    self.window.row_mut(r)[j] = v;
+                }
+            }
+            for r in keep..w_len {
+                self.window.row_mut(r).copy_from_slice(&self.velocity[r * d..(r + 1) * d]);
+            }
+        }
+        self.record_observation(observation, self.steps == 0);
+        self.history.copy_ordered(self.global_cond);
+        let result = self.streaming_call(noise, observer, execute, chunks, &alphas);
+        if result.is_err() {
+            self.steps = 0;
+        }
+        result?;
+        self.chunk_position = 1;
+        Ok(0)
+    }
+
+    /// The evaluations of one streaming call over the prepared window.
+    fn streaming_call(
+        &mut self,
+        noise: &mut impl NoiseSource,
+        observer: &mut impl Observer,
+        execute: u32,
+        chunks: u32,
+        alphas: &[f32; DDPM_STEPS as usize],
+    ) -> Result<(), Error> {
+        let cfg = *self.model.config();
+        let (d, w_len) = (cfg.action_dim as usize, cfg.window as usize);
+        let sampler = self.model.sampler();
+        for i in 0..DDPM_STEPS / chunks {
+            sampler.time_vector(i, self.timestep);
+            self.evaluate(i, observer)?;
+            for w in 0..w_len {
+                let k = SamplerKind::streaming_step(execute, chunks, w as u32, i);
+                let step = DdpmStep::new(alphas, k);
+                for j in 0..d {
+                    let mut z = [0.0f32];
+                    noise.fill(&mut z)?;
+                    check_noise(&z)?;
+                    let eps = self.velocity[w * d + j];
+                    let a = &mut self.window.row_mut(w)[j];
+                    *a = step.apply(*a, eps, z[0]);
+                }
+            }
+        }
+        self.check_window()
+    }
+
     /// The last line of defence: every value the window holds is finite.
     fn check_window(&self) -> Result<(), Error> {
         if all_finite(self.window.values()) {
@@ -472,6 +629,46 @@ pub fn alphas_cumprod() -> [f32; DDPM_STEPS as usize] {
         previous = next;
     }
     table
+}
+
+/// diffusers' `DDPMScheduler.step` from step `k` to `k − 1` (ε-prediction, x̂₀ clipped to ±1,
+/// `fixed_small` variance, noise only above step 0), with the arithmetic of
+/// `sfp_train.sdp.ddpm_step` op for op.
+struct DdpmStep {
+    k: u32,
+    sqrt_beta: f32,
+    sqrt_alpha: f32,
+    x0_coef: f32,
+    x_coef: f32,
+    sigma: f32,
+}
+
+impl DdpmStep {
+    fn new(alphas: &[f32; DDPM_STEPS as usize], k: u32) -> Self {
+        let ab_t = alphas[k as usize];
+        let ab_prev = if k > 0 { alphas[k as usize - 1] } else { 1.0 };
+        let (beta_t, beta_prev) = (1.0 - ab_t, 1.0 - ab_prev);
+        let cur_alpha = ab_t / ab_prev;
+        let cur_beta = 1.0 - cur_alpha;
+        Self {
+            k,
+            sqrt_beta: libm::sqrtf(beta_t),
+            sqrt_alpha: libm::sqrtf(ab_t),
+            x0_coef: libm::sqrtf(ab_prev) * cur_beta / beta_t,
+            x_coef: libm::sqrtf(cur_alpha) * beta_prev / beta_t,
+            sigma: libm::sqrtf((beta_prev / beta_t * cur_beta).max(1e-20)),
+        }
+    }
+
+    fn apply(&self, x: f32, eps: f32, z: f32) -> f32 {
+        let x0 = ((x - self.sqrt_beta * eps) / self.sqrt_alpha).clamp(-1.0, 1.0);
+        let mean = self.x0_coef * x0 + self.x_coef * x;
+        if self.k > 0 {
+            mean + self.sigma * z
+        } else {
+            mean
+        }
+    }
 }
 
 fn all_finite(values: &[f32]) -> bool {

@@ -121,6 +121,8 @@ enum SamplerArg {
     Chunked,
     /// Diffusion Policy's DDIM sampler (--execute; --euler-steps is its DDIM steps per plan).
     Ddim,
+    /// Streaming Diffusion Policy (--execute; W / execute chunks must divide 100).
+    Streaming,
 }
 
 #[derive(Subcommand)]
@@ -328,6 +330,7 @@ fn run(cli: Cli) -> Result<()> {
                 SamplerArg::Shifted => SamplerKind::Shifted,
                 SamplerArg::Chunked => SamplerKind::Chunked { execute, euler_steps },
                 SamplerArg::Ddim => SamplerKind::Ddim { execute, steps: euler_steps },
+                SamplerArg::Streaming => SamplerKind::streaming(window, execute),
             };
             let config = if tiny { tiny_config(task, window)? } else { small_config(task, window)? };
             let blob = random_task_blob(task, &config, sampler, seed)?;

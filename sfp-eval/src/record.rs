@@ -171,11 +171,21 @@ pub fn table_row(r: &Record) -> String {
     )
 }
 
-/// A markdown table of `records`, in the order given, ending in a newline.
+/// A markdown table of `records`, grouped by task (tasks in the order they first appear,
+/// rows within a task in the order given), ending in a newline. Grouping keeps a task's rows
+/// together when a later run adds a policy to a file that already holds other tasks.
 pub fn render_table(records: &[Record]) -> String {
+    let mut tasks: Vec<&str> = Vec::new();
+    for r in records {
+        if !tasks.contains(&r.task.as_str()) {
+            tasks.push(&r.task);
+        }
+    }
+    let mut ordered: Vec<&Record> = records.iter().collect();
+    ordered.sort_by_key(|r| tasks.iter().position(|t| *t == r.task));
     let mut out = table_header();
     out.push('\n');
-    for r in records {
+    for r in ordered {
         out.push_str(&table_row(r));
         out.push('\n');
     }
@@ -231,5 +241,21 @@ mod tests {
         assert!(row.contains("0.500 [0.237, 0.763]"), "{row}");
         assert_eq!(grouped(999.0), "999");
         assert_eq!(grouped(1000.0), "1 000");
+    }
+
+    #[test]
+    fn table_keeps_a_tasks_rows_together() {
+        let row = |task: &str, policy: &str| Record { task: task.into(), policy: policy.into(), ..sample() };
+        let records = [row("reach", "a"), row("pusht", "a"), row("reach", "b"), row("pusht", "b")];
+        let table = render_table(&records);
+        let order: Vec<(&str, &str)> = table
+            .lines()
+            .skip(2)
+            .map(|l| {
+                let f: Vec<&str> = l.split(" | ").collect();
+                (f[0].trim_start_matches("| "), f[1])
+            })
+            .collect();
+        assert_eq!(order, [("reach", "a"), ("reach", "b"), ("pusht", "a"), ("pusht", "b")]);
     }
 }

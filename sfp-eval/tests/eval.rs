@@ -19,6 +19,8 @@ const WINDOW: u32 = 8;
 const CHUNKED: SamplerKind = SamplerKind::Chunked { execute: 3, euler_steps: 6 };
 /// Diffusion Policy's sampler: 6 DDIM steps per plan, 3 actions executed.
 const DDIM: SamplerKind = SamplerKind::Ddim { execute: 3, steps: 6 };
+/// Streaming Diffusion Policy's sampler: 4 actions per call, 2 chunks, 50 evaluations per call.
+const STREAMING: SamplerKind = SamplerKind::Streaming { execute: 4, chunks: 2 };
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("sfp-eval-test-{}-{name}", std::process::id()));
@@ -59,7 +61,7 @@ fn expected_evals_per_action(e: &Evaluation, sampler: SamplerKind) -> f64 {
 
 #[test]
 fn host_record_has_every_key_and_counts_evaluations_per_sampler() {
-    for sampler in [SamplerKind::Shifted, CHUNKED, DDIM] {
+    for sampler in [SamplerKind::Shifted, CHUNKED, DDIM, STREAMING] {
         let e = host_eval(&blob(sampler), 4, 11);
         let json = e.record.to_json();
         let mut keys: Vec<&str> = json.as_object().unwrap().keys().map(String::as_str).collect();
@@ -92,6 +94,8 @@ fn host_record_has_every_key_and_counts_evaluations_per_sampler() {
             SamplerKind::Chunked { .. } | SamplerKind::Ddim { .. } => {
                 assert!((2.0..=6.0).contains(&evals), "{evals}")
             }
+            // 50 per call of 4 actions: 12.5, more when the last call is cut short.
+            SamplerKind::Streaming { .. } => assert!((12.5..=50.0).contains(&evals), "{evals}"),
         }
     }
 }
@@ -109,7 +113,7 @@ fn same_seed_same_results_and_other_seeds_differ() {
 #[test]
 fn the_device_loop_runs_the_same_episodes_as_the_host() {
     let dir = temp_dir("in-process");
-    for sampler in [SamplerKind::Shifted, CHUNKED, DDIM] {
+    for sampler in [SamplerKind::Shifted, CHUNKED, DDIM, STREAMING] {
         let b = blob(sampler);
         let path = dir.join("reach.sfp");
         std::fs::write(&path, b.as_bytes()).unwrap();
@@ -145,7 +149,7 @@ fn the_expert_solves_reach() {
 
 #[test]
 fn window_rows_start_at_the_executed_action() {
-    for sampler in [SamplerKind::Shifted, CHUNKED, DDIM] {
+    for sampler in [SamplerKind::Shifted, CHUNKED, DDIM, STREAMING] {
         let b = blob(sampler);
         let model = Model::from_blob(b.as_bytes()).unwrap();
         let mut arena = vec![0.0f32; model.arena_len()];
@@ -163,9 +167,9 @@ fn window_rows_start_at_the_executed_action() {
                 assert_eq!(rows[0], a.to_vec());
                 let expected_rows = match sampler {
                     SamplerKind::Shifted => WINDOW as usize,
-                    SamplerKind::Chunked { execute, .. } | SamplerKind::Ddim { execute, .. } => {
-                        WINDOW as usize - step % execute as usize
-                    }
+                    SamplerKind::Chunked { execute, .. }
+                    | SamplerKind::Ddim { execute, .. }
+                    | SamplerKind::Streaming { execute, .. } => WINDOW as usize - step % execute as usize,
                 };
                 assert_eq!(rows.len(), expected_rows);
                 if task.done() {
@@ -186,7 +190,7 @@ fn assert_png(path: &Path) {
 #[test]
 fn pictures_are_written() {
     let dir = temp_dir("pictures");
-    for sampler in [SamplerKind::Shifted, CHUNKED, DDIM] {
+    for sampler in [SamplerKind::Shifted, CHUNKED, DDIM, STREAMING] {
         let b = blob(sampler);
         let model = Model::from_blob(b.as_bytes()).unwrap();
         let out = dir.join(format!("window-{}.png", sampler.to_code().0));

@@ -146,10 +146,13 @@ pub enum SamplerName {
     /// Diffusion Policy with DDIM sampling (`sfp_train.dp`); needs `execute` and `ddim_steps`,
     /// and `time_embed_scale` 1 (the network embeds the raw diffusion step).
     Ddim,
+    /// Streaming Diffusion Policy (`sfp_train.sdp`); needs `execute` (`window / execute`
+    /// must divide 100) and `time_embed_scale` 1.
+    Streaming,
 }
 
 /// SPEC §5 `config.json`, plus the optional sampler fields training writes (`sampler`, and
-/// for the chunked baseline `execute` and `euler_steps`, for DP `execute` and `ddim_steps`). The one Rust type of the file:
+/// for the chunked baseline `execute` and `euler_steps`, for DP `execute` and `ddim_steps`, for SDP `execute`). The one Rust type of the file:
 /// [`ConfigFile::parse`] names the field at fault in every error, and
 /// [`ConfigFile::model_config`] and [`ConfigFile::sampler`] check it against the runtime's
 /// rules. Unknown fields are ignored, as the Python reader ignores them.
@@ -233,8 +236,8 @@ impl ConfigFile {
     }
 
     /// The sampler: `shifted` unless `sampler` says `chunked` (which needs `execute` and
-    /// `euler_steps`) or `ddim` (`execute` and `ddim_steps`); a sampler field that does not
-    /// apply is refused rather than ignored.
+    /// `euler_steps`), `ddim` (`execute` and `ddim_steps`) or `streaming` (`execute`); a
+    /// sampler field that does not apply is refused rather than ignored.
     pub fn sampler(&self) -> Result<SamplerKind> {
         let name = self.sampler.unwrap_or(SamplerName::Shifted);
         let fields = [("execute", self.execute), ("euler_steps", self.euler_steps), ("ddim_steps", self.ddim_steps)];
@@ -242,6 +245,7 @@ impl ConfigFile {
             SamplerName::Shifted => &[],
             SamplerName::Chunked => &["execute", "euler_steps"],
             SamplerName::Ddim => &["execute", "ddim_steps"],
+            SamplerName::Streaming => &["execute"],
         };
         for (field, value) in fields {
             if value.is_some() && !wanted.contains(&field) {
@@ -257,18 +261,27 @@ impl ConfigFile {
             },
             SamplerName::Ddim => {
                 let (execute, steps) = (need("execute", self.execute)?, need("ddim_steps", self.ddim_steps)?);
-                if self.time_embed_scale != 1.0 {
-                    let problem = format!(
-                        "must be 1 for the ddim sampler (the raw diffusion step), got {}",
-                        self.time_embed_scale
-                    );
-                    return Err(field_error("time_embed_scale", problem));
-                }
+                self.raw_diffusion_steps("ddim")?;
                 SamplerKind::Ddim { execute, steps }
+            }
+            SamplerName::Streaming => {
+                let execute = need("execute", self.execute)?;
+                self.raw_diffusion_steps("streaming")?;
+                SamplerKind::streaming(self.window, execute)
             }
         };
         sampler.validate(self.window)?;
         Ok(sampler)
+    }
+
+    /// DP and SDP networks embed the raw diffusion step: `time_embed_scale` must be 1.
+    fn raw_diffusion_steps(&self, sampler: &str) -> Result<()> {
+        if self.time_embed_scale == 1.0 {
+            return Ok(());
+        }
+        let problem =
+            format!("must be 1 for the {sampler} sampler (the raw diffusion step), got {}", self.time_embed_scale);
+        Err(field_error("time_embed_scale", problem))
     }
 
     /// The file describing `config` driven by `sampler` (for tools that write bundles).
@@ -279,6 +292,7 @@ impl ConfigFile {
                 (SamplerName::Chunked, Some(execute), Some(euler_steps), None)
             }
             SamplerKind::Ddim { execute, steps } => (SamplerName::Ddim, Some(execute), None, Some(steps)),
+            SamplerKind::Streaming { execute, .. } => (SamplerName::Streaming, Some(execute), None, None),
         };
         Self {
             format: CONFIG_FORMAT.into(),

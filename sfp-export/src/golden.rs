@@ -111,10 +111,8 @@ impl GoldenFile {
             if t == 0 {
                 return Err(ExportError::IoFile("roll.obs has no steps".into()));
             }
-            let noise_rows = match sampler.chunking() {
-                None => w + t - 1,
-                Some((execute, _)) => t.div_ceil(execute as usize) * w,
-            };
+            let values: usize = (0..t as u32).map(|k| sampler.noise_values(w as u32, d as u32, k)).sum();
+            let noise_rows = values / d.max(1);
             let roll = RollInputs {
                 steps: t,
                 obs: r.get("roll.obs", &[Some(t), Some(o)])?,

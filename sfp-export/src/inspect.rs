@@ -144,6 +144,11 @@ impl fmt::Display for BlobSummary {
                 f,
                 "sampler           ddim (Diffusion Policy: {steps} DDIM steps per chunk, {execute} actions executed per chunk)"
             )?,
+            sfp_core::SamplerKind::Streaming { execute, chunks } => writeln!(
+                f,
+                "sampler           streaming (Streaming Diffusion Policy: {} evaluations per call over {chunks} chunks, {execute} actions executed per call)",
+                sfp_core::DDPM_STEPS / chunks.max(1)
+            )?,
         }
         writeln!(f, "down_dims         {:?}", c.down_dims())?;
         writeln!(f, "kernel_size       {}", c.kernel_size)?;

@@ -120,12 +120,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect { blob, tensors } => {
             let bytes = AlignedBytes::read(&blob)?;
             let summary = BlobSummary::new(bytes.as_bytes())?;
-            println!("{summary}");
+            let mut text = format!("{summary}\n");
             if tensors {
                 for (path, shape, dtype) in &summary.tensors {
-                    println!("  {path} {shape} {dtype:?}");
+                    text.push_str(&format!("  {path} {shape} {dtype:?}\n"));
                 }
             }
+            print_report(&text)?;
         }
         Command::Eval { blob, io, output } => {
             let bytes = AlignedBytes::read(&blob)?;
@@ -147,6 +148,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Writes a report to stdout; a reader that stopped early (`| head`) is not an error.
+fn print_report(text: &str) -> std::io::Result<()> {
+    use std::io::Write;
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other,
+    }
 }
 
 fn main() -> ExitCode {

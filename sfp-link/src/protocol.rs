@@ -113,19 +113,13 @@ impl BlobInfo {
     }
 }
 
-/// Noise values step `k` of an episode draws: the whole window (`W·D`) when it samples a
-/// fresh window (the shifted sampler's warm-up, each replan of the chunked and DDIM ones), one row (`D`)
-/// for every later shifted step, none between replans. The device checks its injected queue
-/// against this before a step, and the host streams a golden file's noise by it, so both
-/// ends agree on the schedule by construction.
+/// Noise values step `k` of an episode draws ([`SamplerKind::noise_values`]: the whole window
+/// when the shifted sampler warms up or a chunk sampler replans, one row for every later
+/// shifted step, `1 + 100/h` windows at each streaming call, none between). The device checks
+/// its injected queue against this before a step, and the host streams a golden file's noise
+/// by it, so both ends agree on the schedule by construction.
 pub fn noise_values_for_step(config: &ModelConfig, sampler: SamplerKind, k: u32) -> usize {
-    let (window, row) = (config.window_len(), config.action_dim as usize);
-    match sampler.chunking() {
-        None if k == 0 => window,
-        None => row,
-        Some((execute, _)) if k % execute.max(1) == 0 => window,
-        Some(_) => 0,
-    }
+    sampler.noise_values(config.window, config.action_dim, k)
 }
 
 /// The device's resource use so far.

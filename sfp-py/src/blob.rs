@@ -134,6 +134,10 @@ impl Blob {
                 d.set_item("execute", execute)?;
                 d.set_item("ddim_steps", steps)?;
             }
+            SamplerKind::Streaming { execute, .. } => {
+                d.set_item("sampler", "streaming")?;
+                d.set_item("execute", execute)?;
+            }
         }
         d.set_item("macs", model.macs())?;
         d.set_item("arena_words", model.arena_len())?;

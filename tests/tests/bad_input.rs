@@ -366,14 +366,28 @@ fn runtime_buffers_of_the_wrong_size() {
 
 #[test]
 fn config_with_sampler_fields_that_do_not_fit() {
-    let cases: [(serde_json::Value, &str); 7] = [
+    let cases: [(serde_json::Value, &str); 11] = [
         (serde_json::json!({"sampler": "chunked", "euler_steps": 4}), "config.json: field `execute` is missing"),
         (
             serde_json::json!({"sampler": "shifted", "execute": 4}),
             "field `execute` does not apply to the shifted sampler",
         ),
         (serde_json::json!({"euler_steps": 4}), "field `euler_steps` does not apply to the shifted sampler"),
-        (serde_json::json!({"sampler": "streaming"}), "field `sampler` is invalid: unknown variant `streaming`"),
+        (serde_json::json!({"sampler": "sdp"}), "field `sampler` is invalid: unknown variant `sdp`"),
+        (serde_json::json!({"sampler": "streaming"}), "field `execute` is missing"),
+        (
+            serde_json::json!({"sampler": "streaming", "execute": 8, "ddim_steps": 4}),
+            "field `ddim_steps` does not apply to the streaming sampler",
+        ),
+        (
+            serde_json::json!({"sampler": "streaming", "execute": 8}),
+            "field `time_embed_scale` must be 1 for the streaming sampler",
+        ),
+        // W = 8 in 8 chunks of 1: the schedule would not repeat from call to call.
+        (
+            serde_json::json!({"sampler": "streaming", "execute": 1, "time_embed_scale": 1.0}),
+            "window / execute = 8 / 1 chunks must divide 100 DDPM steps",
+        ),
         (
             serde_json::json!({"sampler": "ddim", "execute": 2, "euler_steps": 3}),
             "field `euler_steps` does not apply to the ddim sampler",
@@ -393,4 +407,9 @@ fn config_with_sampler_fields_that_do_not_fit() {
         c.extend(serde_json::json!({"sampler": "chunked", "execute": 2, "euler_steps": 3}).as_object().unwrap().clone())
     });
     assert_eq!(ok.unwrap().sampler, sfp_core::SamplerKind::Chunked { execute: 2, euler_steps: 3 });
+    let ok = config_with(|c| {
+        let fields = serde_json::json!({"sampler": "streaming", "execute": 4, "time_embed_scale": 1.0});
+        c.extend(fields.as_object().unwrap().clone())
+    });
+    assert_eq!(ok.unwrap().sampler, sfp_core::SamplerKind::Streaming { execute: 4, chunks: 2 });
 }

@@ -5,6 +5,13 @@
 use sfp_export::golden::{eval_network, eval_rollout};
 use sfp_tests::{fixture_dirs, max_abs, max_abs_diff, Fixture};
 
+/// The largest action error of a rollout, as a fraction of each dimension's action range.
+fn worst_error_of_range(model: &sfp_core::Model<'_>, ours: &[f32], reference: &[f32]) -> f32 {
+    let d = model.config().action_dim as usize;
+    let range = |i: usize| model.normalizer().action_range(i % d);
+    ours.iter().zip(reference).enumerate().map(|(i, (a, r))| (a - r).abs() / range(i)).fold(0.0f32, f32::max)
+}
+
 #[test]
 fn there_are_fixtures_of_several_shapes() {
     assert!(fixture_dirs().len() >= 3, "expected at least three fixtures in tests/fixtures");
@@ -82,12 +89,7 @@ fn chunked_rollout_matches_pytorch() {
     let qmodel = sfp_core::Model::from_blob(qblob.as_bytes()).unwrap();
     assert_eq!(qmodel.sampler(), model.sampler());
     let q = eval_rollout(&qmodel, roll).unwrap();
-    let worst = q
-        .iter()
-        .zip(reference)
-        .enumerate()
-        .map(|(i, (a, r))| (a - r).abs() / model.normalizer().action_range(i % d))
-        .fold(0.0f32, f32::max);
+    let worst = worst_error_of_range(&model, &q, reference);
     println!("chunked int8x16: max action error {:.3} % of range", 100.0 * worst);
     assert!(worst < 0.05, "chunked int8x16 action error {worst} of range");
     // Evaluations: 4 per plan, a plan every 5 steps.
@@ -141,15 +143,44 @@ fn ddim_rollout_matches_pytorch() {
     let qmodel = sfp_core::Model::from_blob(qblob.as_bytes()).unwrap();
     assert_eq!(qmodel.sampler(), model.sampler());
     let q = eval_rollout(&qmodel, roll).unwrap();
-    let worst = q
-        .iter()
-        .zip(reference)
-        .enumerate()
-        .map(|(i, (a, r))| (a - r).abs() / model.normalizer().action_range(i % d))
-        .fold(0.0f32, f32::max);
+    let worst = worst_error_of_range(&model, &q, reference);
     println!("ddim int8x16: max action error {:.3} % of range", 100.0 * worst);
     assert!(worst < 0.05, "ddim int8x16 action error {worst} of range");
     let mut arena = vec![0.0; model.arena_len()];
     let policy = sfp_core::Policy::new(&model, &mut arena).unwrap();
     assert_eq!(policy.evaluations_next_step(), 4);
+}
+
+/// Streaming Diffusion Policy (`sfp_train.sdp`) on the runtime: the streaming sampler against
+/// PyTorch's rollout of the `sdp/streaming_w8` bundle (execute 2 of W = 8: four chunks, 25
+/// evaluations per call, DDPM posterior steps with injected noise), f32 and int8x16.
+#[test]
+fn streaming_rollout_matches_pytorch() {
+    let dir = sfp_tests::fixtures_dir().join("sdp/streaming_w8");
+    let bundle = sfp_export::Bundle::load(&dir).unwrap();
+    assert_eq!(bundle.sampler, sfp_core::SamplerKind::Streaming { execute: 2, chunks: 4 });
+    let blob = sfp_export::AlignedBytes::new(&sfp_export::convert_f32(&bundle).unwrap());
+    let model = sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
+    let io = std::fs::read(dir.join("streaming_io.safetensors")).unwrap();
+    let golden = sfp_export::GoldenFile::parse_for(&io, model.config(), model.sampler()).unwrap();
+    let roll = golden.roll.as_ref().unwrap();
+    let reference = golden.roll_action.as_ref().unwrap();
+    let ours = eval_rollout(&model, roll).unwrap();
+    let worst = worst_error_of_range(&model, &ours, reference);
+    println!("streaming f32: max action error {worst:.2e} of range");
+    assert!(worst <= 1e-3, "streaming f32 action error {worst} of range");
+    let calib_model = bundle.f32_blob().unwrap();
+    let calib_model = calib_model.model().unwrap();
+    let calib = sfp_export::quantize::Calibration::from_file(&calib_model, &dir.join("calib.safetensors")).unwrap();
+    let qblob = sfp_export::quantize::quantize_bundle(&bundle, &calib, sfp_core::blob::Precision::Int8x16).unwrap();
+    let qblob = sfp_export::AlignedBytes::new(&qblob);
+    let qmodel = sfp_core::Model::from_blob(qblob.as_bytes()).unwrap();
+    assert_eq!(qmodel.sampler(), model.sampler());
+    let q = eval_rollout(&qmodel, roll).unwrap();
+    let worst = worst_error_of_range(&model, &q, reference);
+    println!("streaming int8x16: max action error {:.3} % of range", 100.0 * worst);
+    assert!(worst < 0.05, "streaming int8x16 action error {worst} of range");
+    let mut arena = vec![0.0; model.arena_len()];
+    let policy = sfp_core::Policy::new(&model, &mut arena).unwrap();
+    assert_eq!(policy.evaluations_next_step(), 25);
 }

@@ -252,6 +252,24 @@ fn sampler_fields_that_do_not_apply_are_refused() {
     assert_eq!(load(&with_steps), Err(Error::UnusedSamplerField { field: "euler_steps" }));
 }
 
+/// A streaming header whose stored chunks disagree with `W / execute`, or whose chunks do not
+/// divide the 100 DDPM steps, is refused (the small fixture has W = 8).
+#[test]
+fn streaming_sampler_fields_that_do_not_fit_the_window_are_refused() {
+    let blob = small_blob();
+    let streaming = |execute, chunks| {
+        rewrite(&blob, |h, _| {
+            (h.sampler, h.execute, h.euler_steps) = (3, execute, chunks);
+        })
+    };
+    let refused = Err(Error::Config(sfp_core::ConfigError::StreamingChunks { window: 8, execute: 4 }));
+    assert_eq!(load(&streaming(4, 3)), refused, "chunks not W / execute");
+    let refused = Err(Error::Config(sfp_core::ConfigError::StreamingChunks { window: 8, execute: 1 }));
+    assert_eq!(load(&streaming(1, 8)), refused, "8 chunks do not divide 100");
+    let unknown = rewrite(&blob, |h, _| h.sampler = 4);
+    assert_eq!(load(&unknown), Err(Error::UnsupportedSampler { code: 4 }));
+}
+
 // --- Class 5: noise seeds -------------------------------------------------------------------
 
 #[test]

@@ -145,10 +145,13 @@ def chunked_rollout(policy: SfpPolicy, obs_seq: torch.Tensor, noise: torch.Tenso
 
 @torch.no_grad()
 def recorded_path_inputs(policy: SfpPolicy, observations: list[torch.Tensor], seed: int, execute: int,
-                         rollout: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]) -> dict[str, torch.Tensor]:
+                         rollout: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+                         rows: Callable[[int], int] | None = None) -> dict[str, torch.Tensor]:
     """Every network input seen while `rollout(obs, noise)` runs each raw observation sequence
-    with seeded chunk-layout noise, as SPEC §6 `net.*` tensors (for calibration)."""
+    with seeded noise, as SPEC §6 `net.*` tensors (for calibration); `rows(T)` is the noise a
+    `T`-step rollout takes (default: the chunk layout's)."""
     c = policy.config
+    rows = rows or (lambda steps: noise_rows(steps, c.window, execute))
     seen: dict[str, list[torch.Tensor]] = {"net.sample": [], "net.timestep": [], "net.global_cond": []}
 
     def record(_module, args):
@@ -159,7 +162,7 @@ def recorded_path_inputs(policy: SfpPolicy, observations: list[torch.Tensor], se
     try:
         gen = torch.Generator().manual_seed(seed)
         for obs in observations:
-            rollout(obs, torch.randn(noise_rows(obs.shape[0], c.window, execute), c.action_dim, generator=gen))
+            rollout(obs, torch.randn(rows(obs.shape[0]), c.action_dim, generator=gen))
     finally:
         handle.remove()
     return {k: torch.cat(v).to(torch.float32).contiguous() for k, v in seen.items()}
@@ -203,8 +206,8 @@ def sampler_fields(bundle_dir: str | Path) -> tuple[str, int, int]:
     """`(sampler, execute, euler_steps)` from a bundle's config.json; SPEC §5 bundles are "shifted"."""
     cfg = json.loads((Path(bundle_dir) / CONFIG_FILE).read_text())
     sampler = cfg.get("sampler", "shifted")
-    if sampler not in ("shifted", "chunked", "ddim"):
-        raise ValueError(f"config field 'sampler' must be \"shifted\", \"chunked\" or \"ddim\", got {sampler!r}")
+    if sampler not in ("shifted", "chunked", "ddim", "streaming"):
+        raise ValueError(f"config field 'sampler' must be \"shifted\", \"chunked\", \"ddim\" or \"streaming\", got {sampler!r}")
     execute = cfg.get("execute", DEFAULT_EXECUTE)
     # A DP bundle's steps per plan are its DDIM steps (sfp_train.dp).
     euler_steps = cfg.get("ddim_steps", DEFAULT_EULER_STEPS) if sampler == "ddim" else cfg.get(

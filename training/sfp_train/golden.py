@@ -33,6 +33,11 @@ CHUNKED_FIXTURE, CHUNKED_EXECUTE, CHUNKED_EULER_STEPS, CHUNKED_STEPS = "small_w8
 DP_FIXTURE, DP_SEED = "dp/ddim_w8", 1005
 DP_CONFIG = SfpConfig(2, 5, 2, 8, (16, 32), 3, 4, 8, 1.0)
 DP_EXECUTE, DP_DDIM_STEPS, DP_STEPS = 5, 4, 17
+# Streaming Diffusion Policy's golden run (`sfp_train.sdp`): execute 2 of W = 8, so h = 4 chunks
+# at steps 24/49/74/99 and 25 evaluations per call; T = 7 is four calls, the last cut short. A
+# call's noise (26 windows, 416 values) fits the device's injected-noise queue.
+SDP_FIXTURE, SDP_SEED = "sdp/streaming_w8", 1006
+SDP_EXECUTE, SDP_STEPS = 2, 7
 NET_BATCH = 8
 CALIB_BATCH = 32
 EXTRA_STEPS = 8  # T = W + 8, so the ring buffer wraps at least once
@@ -185,6 +190,9 @@ def readme(rows: list[str]) -> str:
         f"`{DP_FIXTURE}/`: a Diffusion Policy bundle (`sfp_train.dp`, sampler \"ddim\", execute {DP_EXECUTE},",
         f"{DP_DDIM_STEPS} DDIM steps, time_embed_scale 1): `ddim_io.safetensors` (T = {DP_STEPS}, the chunked noise",
         "layout), `ddim_schedule.safetensors` (diffusers' `alphas_cumprod`) and DDIM-path `calib.safetensors`.",
+        f"`{SDP_FIXTURE}/`: a Streaming Diffusion Policy bundle (`sfp_train.sdp`, sampler \"streaming\", execute",
+        f"{SDP_EXECUTE} of W = 8, time_embed_scale 1): `streaming_io.safetensors` (T = {SDP_STEPS}, the streaming noise",
+        "layout of `sfp_train.sdp`) and streaming-path `calib.safetensors`.",
         "",
         "| fixture | D | O | H | W | down_dims | k | n_groups | dsed | time_embed_scale | params | f64 dev. velocity / action | what it covers |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -232,6 +240,33 @@ def generate_dp(out: Path) -> Path:
     return target
 
 
+def generate_sdp(out: Path) -> Path:
+    """The SDP fixture: a seeded random network (the SPEC §4 vector encoder, time_embed_scale 1)
+    as a bundle with sampler "streaming", its golden rollout and streaming-path calibration."""
+    import json
+
+    from .sdp import noise_rows, streaming_path_inputs, streaming_rollout
+
+    policy = random_policy(DP_CONFIG, SDP_SEED)
+    target = save_bundle(policy, DP_CONFIG, out / SDP_FIXTURE)
+    config = json.loads((target / "config.json").read_text())
+    config.update({"sampler": "streaming", "execute": SDP_EXECUTE})
+    (target / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    obs = smooth_obs(policy, SDP_STEPS, torch.Generator().manual_seed(SDP_SEED + 2))
+    noise = torch.randn(noise_rows(SDP_STEPS, DP_CONFIG.window, SDP_EXECUTE), DP_CONFIG.action_dim,
+                        generator=torch.Generator().manual_seed(SDP_SEED + 3))
+    action = streaming_rollout(policy, obs, noise, SDP_EXECUTE)
+    meta = {"sampler": "streaming", "execute": str(SDP_EXECUTE), "window": str(DP_CONFIG.window)}
+    io = {"roll.obs": obs, "roll.noise": noise, "roll.action": action}
+    save_file({k: v.to(torch.float32).contiguous() for k, v in io.items()},
+              str(target / "streaming_io.safetensors"), metadata=meta)
+    calib_obs = [smooth_obs(policy, 2 * DP_CONFIG.window, torch.Generator().manual_seed(SDP_SEED + 4 + i))
+                 for i in range(4)]
+    save_file(streaming_path_inputs(policy, calib_obs, SDP_SEED + 8, SDP_EXECUTE), str(target / CALIB_FILE))
+    print(f"{SDP_FIXTURE}: streaming rollout T = {SDP_STEPS}, max|action| {float(action.abs().max()):.3f}")
+    return target
+
+
 def generate(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -258,6 +293,7 @@ def generate(out: Path) -> None:
         print(f"{fx.name}: {n_params} params, max|velocity| {vmax:.3f}, f64 deviation {dv:.2e} / {da:.2e}")
         assert math.isfinite(vmax)
     generate_dp(out)
+    generate_sdp(out)
     (out / "README.md").write_text(readme(rows))
 
 

@@ -1,6 +1,6 @@
 """Desktop training: demos in, a bundle for `sfp-export` out.
 
-    python -m sfp_train.train --demos DEMOS.safetensors --out BUNDLE_DIR [--mode sfp|chunked|dp]
+    python -m sfp_train.train --demos DEMOS.safetensors --out BUNDLE_DIR [--mode sfp|chunked|dp|sdp]
         [--config HPARAMS.json] [--steps N] [--batch B] [--lr LR] [--seed S] [--resume]
     torchrun --nproc_per_node N -m sfp_train.train ...   (data-parallel: sfp_train.distributed)
 
@@ -8,7 +8,8 @@ Mode `sfp` minimises SPEC §2's `L_CFM + L_Window` (`SfpPolicy.compute_loss`); m
 trains the same network with plain flow matching (`sfp_train.chunked.chunked_loss`), the
 paper's "Flow Matching Policy" baseline; mode `dp` trains Diffusion Policy (`sfp_train.dp`:
 DDPM epsilon-prediction with diffusion_policy's scalar time encoder, folded into the SPEC §4
-layout in the bundle, sampler "ddim"). Optimiser as in diffusion_policy: AdamW
+layout in the bundle, sampler "ddim"); mode `sdp` trains Streaming Diffusion Policy
+(`sfp_train.sdp`: DDPM epsilon-prediction at per-position steps, sampler "streaming"). Optimiser as in diffusion_policy: AdamW
 (betas 0.95/0.999, weight decay 1e-6), cosine schedule with linear warm-up, power-schedule
 EMA of the weights (`sfp_train.ema`); the bundle holds the EMA weights.
 
@@ -40,6 +41,7 @@ from .bundle import CONFIG_FILE, save_bundle
 from .calib import sampler_path_inputs
 from .chunked import DEFAULT_EULER_STEPS, DEFAULT_EXECUTE, chunked_loss, chunked_path_inputs
 from .dp import DpPolicy, ddim_path_inputs, dp_loss
+from .sdp import chunks, regime_is_constant, sdp_loss, streaming_path_inputs
 from .config import SfpConfig
 from .dataset import DemoWindows, EpochSampler, fit_normalizer
 from .demos import Demos, load_demos
@@ -53,7 +55,7 @@ CKPT_DIR = "checkpoints"
 CKPT_FILE = "latest.pt"
 LOG_FILE = "log.jsonl"
 SUMMARY_FILE = "train.json"
-MODES = ("sfp", "chunked", "dp")
+MODES = ("sfp", "chunked", "dp", "sdp")
 
 
 @dataclass
@@ -99,6 +101,8 @@ class TrainConfig:
         self.down_dims = tuple(int(d) for d in self.down_dims)
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.mode == "sdp":
+            chunks(self.window, self.execute)  # the streaming schedule must be periodic
         for name in ("steps", "batch", "ckpt_every", "log_every", "calib_episodes", "execute", "euler_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -110,8 +114,8 @@ class TrainConfig:
         return min(500, self.steps // 10) if self.warmup is None else self.warmup
 
     def sfp_config(self, demos: Demos) -> SfpConfig:
-        # DP embeds the raw diffusion step (sfp_train.dp): its bundle's time scale is 1.
-        scale = 1.0 if self.mode == "dp" else self.time_embed_scale
+        # DP and SDP embed raw diffusion steps (sfp_train.dp, .sdp): their time scale is 1.
+        scale = 1.0 if self.mode in ("dp", "sdp") else self.time_embed_scale
         return SfpConfig(demos.action_dim, demos.obs_dim, self.n_obs_steps, self.window, self.down_dims,
                          self.kernel_size, self.n_groups, self.dsed, scale)
 
@@ -205,6 +209,9 @@ class Trainer:
             return terms.total, {"cfm": terms.cfm.item(), "window": terms.window.item()}
         if self.cfg.mode == "dp":
             return dp_loss(self.policy, action, obs, noise, t), {}
+        if self.cfg.mode == "sdp":
+            constant = regime_is_constant(self.cfg.seed, self.step)
+            return sdp_loss(self.policy, action, obs, constant, self.cfg.execute, noise, t), {}
         return chunked_loss(self.policy, action, obs, noise, t), {}
 
     def train_step(self) -> tuple[float, dict[str, float]]:
@@ -303,6 +310,8 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
         config["sampler"] = "shifted"
     elif cfg.mode == "dp":
         config.update({"sampler": "ddim", "execute": cfg.execute, "ddim_steps": cfg.euler_steps})
+    elif cfg.mode == "sdp":
+        config.update({"sampler": "streaming", "execute": cfg.execute})
     else:
         config.update({"sampler": "chunked", "execute": cfg.execute, "euler_steps": cfg.euler_steps})
     config_path.write_text(json.dumps(config, indent=2) + "\n")
@@ -314,6 +323,8 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
             calib = sampler_path_inputs(policy, obs, seed=cfg.seed + 3)
         elif cfg.mode == "dp":
             calib = ddim_path_inputs(policy, obs, cfg.seed + 3, cfg.execute, cfg.euler_steps)
+        elif cfg.mode == "sdp":
+            calib = streaming_path_inputs(policy, obs, cfg.seed + 3, cfg.execute)
         else:
             calib = chunked_path_inputs(policy, obs, cfg.seed + 3, cfg.execute, cfg.euler_steps)
     finally:
@@ -445,8 +456,8 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
     p.add_argument("--ckpt", type=Path, help="checkpoint file (default OUT/checkpoints/latest.pt)")
     d = TrainConfig()
     flags: list[tuple[str, Any, str]] = [
-        ("mode", str, f"sfp (L_CFM + L_Window), chunked (plain flow matching) or dp (Diffusion Policy: DDPM "
-                      f"epsilon-prediction, DDIM sampling); default {d.mode}"),
+        ("mode", str, f"sfp (L_CFM + L_Window), chunked (plain flow matching) dp (Diffusion Policy: DDPM "
+                      f"epsilon-prediction, DDIM sampling) or sdp (Streaming Diffusion Policy); default {d.mode}"),
         ("window", int, f"W (default {d.window})"),
         ("n_obs_steps", int, f"H, observation history (default {d.n_obs_steps})"),
         ("down_dims", _int_list, "U-Net channels, e.g. '32,64,128' (default)"),
@@ -461,7 +472,7 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
         ("warmup", int, "LR warm-up steps (default min(500, steps/10))"),
         ("ema_power", float, f"EMA warm-up power (default {d.ema_power})"),
         ("seed", int, f"(default {d.seed})"),
-        ("execute", int, f"chunked: actions executed per plan (default {d.execute})"),
+        ("execute", int, f"chunked, dp, sdp: actions executed per plan (sdp: per call) (default {d.execute})"),
         ("euler_steps", int, f"chunked: Euler steps per plan; dp: DDIM steps per plan (default {d.euler_steps})"),
         ("calib_episodes", int, f"episodes whose observations drive calib.safetensors (default {d.calib_episodes})"),
         ("calib_steps", int, "control steps per calibration rollout (default 2*W)"),
