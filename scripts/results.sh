@@ -13,7 +13,8 @@
 # Environment: SFP_RESULTS_JOBS (QEMU instances at once; default: the number of cores),
 # SFP_RESULTS_JSON (default docs/results/results.json), SFP_RESULTS_POLICIES (which of
 # "expert sfp chunked dp sdp" to run; default all five), SFP_RESULTS_MCU=0 (host rows only, e.g. to
-# retake host latencies on an idle machine; the MCU rows in the JSON are kept).
+# retake host latencies on an idle machine; the MCU rows in the JSON are kept),
+# SFP_RESULTS_ABLATION=0 (skip scripts/window-ablation.sh, which runs last).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 episodes=${1:-50}
@@ -60,3 +61,7 @@ for task in "${tasks[@]}"; do
     done
 done
 "$eval_" table "$json" -o "${json%.json}.md"
+# The window-size ablation (Push-T SFP at W = 4, 8, 16, 32) belongs to the same table set.
+if [ "${SFP_RESULTS_ABLATION:-1}" != 0 ]; then
+    scripts/window-ablation.sh "$episodes"
+fi

@@ -16,10 +16,18 @@ fn write(target: &str, name: &str, bytes: &[u8]) {
 }
 
 fn main() {
-    let samplers =
-        [("shifted", SamplerKind::Shifted), ("chunked", SamplerKind::Chunked { execute: 2, euler_steps: 3 })];
+    let samplers = [
+        ("shifted", SamplerKind::Shifted),
+        ("chunked", SamplerKind::Chunked { execute: 2, euler_steps: 3 }),
+        ("ddim", SamplerKind::Ddim { execute: 2, steps: 3 }),
+        ("streaming", SamplerKind::Streaming { execute: 2, chunks: 2 }),
+    ];
     for (name, sampler) in samplers {
-        let bundle = sfp_fuzz::tiny_bundle(sampler, 7);
+        let mut bundle = sfp_fuzz::tiny_bundle(sampler, 7);
+        if matches!(sampler, SamplerKind::Ddim { .. } | SamplerKind::Streaming { .. }) {
+            // DP and SDP networks embed the raw diffusion step (config.json requires it).
+            bundle.config.time_embed_scale = 1.0;
+        }
         let f32_blob = sfp_export::convert_f32(&bundle).expect("converts");
         let blob_bytes = bundle.f32_blob().expect("builds");
         let model = blob_bytes.model().expect("builds");

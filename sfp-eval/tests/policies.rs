@@ -50,8 +50,21 @@ fn every_bundled_policy_exports_and_its_int8_blob_follows_the_f32_one() {
         let (f32_model, int8_model) =
             (Model::from_blob(f32_bytes.as_bytes()).unwrap(), Model::from_blob(int8_bytes.as_bytes()).unwrap());
         check_shapes(&f32_model, kind).unwrap();
-        let chunked = matches!(f32_model.sampler(), SamplerKind::Chunked { .. });
-        assert_eq!(chunked, name.ends_with("-chunked"), "{name}: sampler {:?}", f32_model.sampler());
+        // The name's suffix says the method: -chunked (FMP), -dp (DDIM), -sdp (streaming), else SFP.
+        let suffix = name.rsplit('-').next().unwrap_or_default();
+        let expected = match suffix {
+            "chunked" => "chunked",
+            "dp" => "ddim",
+            "sdp" => "streaming",
+            _ => "shifted",
+        };
+        let sampler = match f32_model.sampler() {
+            SamplerKind::Shifted => "shifted",
+            SamplerKind::Chunked { .. } => "chunked",
+            SamplerKind::Ddim { .. } => "ddim",
+            SamplerKind::Streaming { .. } => "streaming",
+        };
+        assert_eq!(sampler, expected, "{name}: sampler {:?}", f32_model.sampler());
         assert_eq!(int8_model.sampler(), f32_model.sampler(), "{name}");
 
         let (lo, hi) = kind.make().action_bounds();
