@@ -1,6 +1,7 @@
-//! The bundled policies (`policies/*`): each loads, fits its task, carries the sampler its
-//! name says, exports to f32 and int8 (calibrated on its own `calib.safetensors`), and the
-//! int8 blob's first action of the first results episode stays close to the f32 one.
+//! The bundled policies (`policies/*`, `policies/window-ablation/*`): each loads, fits its task,
+//! carries the sampler its name says, exports to f32 and int8 (calibrated on its own
+//! `calib.safetensors`), and the int8 blob's first action of the first results episode stays
+//! close to the f32 one.
 
 use std::path::{Path, PathBuf};
 
@@ -11,10 +12,22 @@ use sfp_export::quantize::{quantize_bundle, Calibration};
 use sfp_export::{convert_f32, AlignedBytes, Bundle};
 use sfp_tasks::TaskKind;
 
+/// Every bundle under `policies/`: its directories with a `config.json`, and those one level
+/// down in a group directory (`policies/window-ablation/`: host-only policies that no board's
+/// arena is sized for).
 fn bundled() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../policies");
-    let mut dirs: Vec<PathBuf> =
-        std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
+    let subdirs = |dir: &Path| -> Vec<PathBuf> {
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect()
+    };
+    let mut dirs = Vec::new();
+    for dir in subdirs(&root) {
+        if dir.join("config.json").is_file() {
+            dirs.push(dir);
+        } else {
+            dirs.extend(subdirs(&dir).into_iter().filter(|d| d.join("config.json").is_file()));
+        }
+    }
     dirs.sort();
     dirs
 }
@@ -40,6 +53,7 @@ fn first_action(model: &Model<'_>, kind: TaskKind, seed: u64) -> Vec<f32> {
 fn every_bundled_policy_exports_and_its_int8_blob_follows_the_f32_one() {
     let dirs = bundled();
     assert!(dirs.iter().any(|d| d.ends_with("default")), "{dirs:?}");
+    assert!(dirs.iter().any(|d| d.ends_with("window-ablation/pusht-w32")), "{dirs:?}");
     for dir in dirs {
         let name = dir.file_name().unwrap().to_string_lossy().into_owned();
         let task = std::fs::read_to_string(dir.join("TASK")).unwrap();
