@@ -49,6 +49,10 @@ for task in "${tasks[@]}"; do
             continue
         fi
         bundle="$(bundle_of "$task" "$kind")"
+        if [ ! -f "$bundle/config.json" ]; then
+            echo "results.sh: no $bundle, skipping $task $kind" >&2
+            continue
+        fi
         f32="$out/$task-$kind-f32.sfp"
         int8="$out/$task-$kind-int8.sfp"
         "$export_" convert "$bundle" -o "$f32" >/dev/null
