@@ -47,6 +47,15 @@ pub enum SamplerKind {
     },
 }
 
+/// A chunk sampler executes 1 ..= W actions per plan.
+fn check_execute(execute: u32, window: u32) -> Result<(), Error> {
+    if execute == 0 || execute > window {
+        let (field, value, max) = ("execute", execute, window);
+        return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
+    }
+    Ok(())
+}
+
 /// Largest `euler_steps` of a chunked sampler.
 pub const MAX_EULER_STEPS: u32 = 1024;
 /// DDPM training steps of a DP network (diffusion_policy's `num_train_timesteps`).
@@ -58,10 +67,7 @@ impl SamplerKind {
         match *self {
             SamplerKind::Shifted => Ok(()),
             SamplerKind::Chunked { execute, euler_steps } => {
-                if execute == 0 || execute > window {
-                    let (field, value, max) = ("execute", execute, window);
-                    return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
-                }
+                check_execute(execute, window)?;
                 if euler_steps == 0 || euler_steps > MAX_EULER_STEPS {
                     let (field, value, max) = ("euler_steps", euler_steps, MAX_EULER_STEPS);
                     return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
@@ -69,10 +75,7 @@ impl SamplerKind {
                 Ok(())
             }
             SamplerKind::Ddim { execute, steps } => {
-                if execute == 0 || execute > window {
-                    let (field, value, max) = ("execute", execute, window);
-                    return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
-                }
+                check_execute(execute, window)?;
                 if steps == 0 || steps > DDPM_STEPS {
                     let (field, value, max) = ("ddim_steps", steps, DDPM_STEPS);
                     return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
@@ -80,10 +83,7 @@ impl SamplerKind {
                 Ok(())
             }
             SamplerKind::Streaming { execute, chunks } => {
-                if execute == 0 || execute > window {
-                    let (field, value, max) = ("execute", execute, window);
-                    return Err(crate::ConfigError::OutOfRange { field, value, max }.into());
-                }
+                check_execute(execute, window)?;
                 if chunks != window / execute || DDPM_STEPS % chunks != 0 {
                     return Err(crate::ConfigError::StreamingChunks { window, execute }.into());
                 }

@@ -12,6 +12,39 @@ fn worst_error_of_range(model: &sfp_core::Model<'_>, ours: &[f32], reference: &[
     ours.iter().zip(reference).enumerate().map(|(i, (a, r))| (a - r).abs() / range(i)).fold(0.0f32, f32::max)
 }
 
+/// A sampler fixture's bundle (`dir`) against its PyTorch rollout (`io_file`): the f32 blob
+/// within `1e-3` of the action range, and the int8x16 blob, calibrated on the fixture's
+/// `calib.safetensors`, within 5 %. Returns the f32 model's evaluations for its first step.
+fn check_sampler_fixture(dir: &std::path::Path, io_file: &str, sampler: sfp_core::SamplerKind, label: &str) -> u32 {
+    let bundle = sfp_export::Bundle::load(dir).unwrap();
+    assert_eq!(bundle.sampler, sampler);
+    let blob = sfp_export::AlignedBytes::new(&sfp_export::convert_f32(&bundle).unwrap());
+    let model = sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
+    let io = std::fs::read(dir.join(io_file)).unwrap();
+    let golden = sfp_export::GoldenFile::parse_for(&io, model.config(), model.sampler()).unwrap();
+    let roll = golden.roll.as_ref().unwrap();
+    let reference = golden.roll_action.as_ref().unwrap();
+    let ours = eval_rollout(&model, roll).unwrap();
+    let worst = worst_error_of_range(&model, &ours, reference);
+    println!("{label} f32: max action error {worst:.2e} of range");
+    assert!(worst <= 1e-3, "{label} f32 action error {worst} of range");
+    // Quantised with its sampler-path calibration (a time-table row per evaluation of a plan).
+    let calib_model = bundle.f32_blob().unwrap();
+    let calib_model = calib_model.model().unwrap();
+    let calib = sfp_export::quantize::Calibration::from_file(&calib_model, &dir.join("calib.safetensors")).unwrap();
+    let qblob = sfp_export::quantize::quantize_bundle(&bundle, &calib, sfp_core::blob::Precision::Int8x16).unwrap();
+    let qblob = sfp_export::AlignedBytes::new(&qblob);
+    let qmodel = sfp_core::Model::from_blob(qblob.as_bytes()).unwrap();
+    assert_eq!(qmodel.sampler(), model.sampler());
+    let q = eval_rollout(&qmodel, roll).unwrap();
+    let worst = worst_error_of_range(&model, &q, reference);
+    println!("{label} int8x16: max action error {:.3} % of range", 100.0 * worst);
+    assert!(worst < 0.05, "{label} int8x16 action error {worst} of range");
+    let mut arena = vec![0.0; model.arena_len()];
+    let policy = sfp_core::Policy::new(&model, &mut arena).unwrap();
+    policy.evaluations_next_step()
+}
+
 #[test]
 fn there_are_fixtures_of_several_shapes() {
     assert!(fixture_dirs().len() >= 3, "expected at least three fixtures in tests/fixtures");
@@ -104,8 +137,6 @@ fn chunked_rollout_matches_pytorch() {
 #[test]
 fn ddim_rollout_matches_pytorch() {
     let dir = sfp_tests::fixtures_dir().join("dp/ddim_w8");
-    let bundle = sfp_export::Bundle::load(&dir).unwrap();
-    assert_eq!(bundle.sampler, sfp_core::SamplerKind::Ddim { execute: 5, steps: 4 });
     let schedule = std::fs::read(dir.join("ddim_schedule.safetensors")).unwrap();
     let schedule = safetensors::SafeTensors::deserialize(&schedule).unwrap();
     let alphas: Vec<f32> = schedule
@@ -119,36 +150,8 @@ fn ddim_rollout_matches_pytorch() {
     for (k, (&ours, &a)) in sfp_core::alphas_cumprod().iter().zip(&alphas).enumerate() {
         assert_eq!(ours, a, "alphas_cumprod[{k}]");
     }
-    let blob = sfp_export::AlignedBytes::new(&sfp_export::convert_f32(&bundle).unwrap());
-    let model = sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
-    let io = std::fs::read(dir.join("ddim_io.safetensors")).unwrap();
-    let golden = sfp_export::GoldenFile::parse_for(&io, model.config(), model.sampler()).unwrap();
-    let roll = golden.roll.as_ref().unwrap();
-    let reference = golden.roll_action.as_ref().unwrap();
-    let ours = eval_rollout(&model, roll).unwrap();
-    let d = model.config().action_dim as usize;
-    let mut worst = 0.0f32;
-    for (i, (a, r)) in ours.iter().zip(reference).enumerate() {
-        let rel = (a - r).abs() / model.normalizer().action_range(i % d);
-        worst = worst.max(rel);
-        assert!(rel <= 1e-3, "step {} dim {}: {a} vs {r}", i / d, i % d);
-    }
-    println!("ddim f32: max action error {worst:.2e} of range");
-    // Quantised with its DDIM-path calibration (a time-table row per DDIM step).
-    let calib_model = bundle.f32_blob().unwrap();
-    let calib_model = calib_model.model().unwrap();
-    let calib = sfp_export::quantize::Calibration::from_file(&calib_model, &dir.join("calib.safetensors")).unwrap();
-    let qblob = sfp_export::quantize::quantize_bundle(&bundle, &calib, sfp_core::blob::Precision::Int8x16).unwrap();
-    let qblob = sfp_export::AlignedBytes::new(&qblob);
-    let qmodel = sfp_core::Model::from_blob(qblob.as_bytes()).unwrap();
-    assert_eq!(qmodel.sampler(), model.sampler());
-    let q = eval_rollout(&qmodel, roll).unwrap();
-    let worst = worst_error_of_range(&model, &q, reference);
-    println!("ddim int8x16: max action error {:.3} % of range", 100.0 * worst);
-    assert!(worst < 0.05, "ddim int8x16 action error {worst} of range");
-    let mut arena = vec![0.0; model.arena_len()];
-    let policy = sfp_core::Policy::new(&model, &mut arena).unwrap();
-    assert_eq!(policy.evaluations_next_step(), 4);
+    let sampler = sfp_core::SamplerKind::Ddim { execute: 5, steps: 4 };
+    assert_eq!(check_sampler_fixture(&dir, "ddim_io.safetensors", sampler, "ddim"), 4);
 }
 
 /// Streaming Diffusion Policy (`sfp_train.sdp`) on the runtime: the streaming sampler against
@@ -157,30 +160,6 @@ fn ddim_rollout_matches_pytorch() {
 #[test]
 fn streaming_rollout_matches_pytorch() {
     let dir = sfp_tests::fixtures_dir().join("sdp/streaming_w8");
-    let bundle = sfp_export::Bundle::load(&dir).unwrap();
-    assert_eq!(bundle.sampler, sfp_core::SamplerKind::Streaming { execute: 2, chunks: 4 });
-    let blob = sfp_export::AlignedBytes::new(&sfp_export::convert_f32(&bundle).unwrap());
-    let model = sfp_core::Model::from_blob(blob.as_bytes()).unwrap();
-    let io = std::fs::read(dir.join("streaming_io.safetensors")).unwrap();
-    let golden = sfp_export::GoldenFile::parse_for(&io, model.config(), model.sampler()).unwrap();
-    let roll = golden.roll.as_ref().unwrap();
-    let reference = golden.roll_action.as_ref().unwrap();
-    let ours = eval_rollout(&model, roll).unwrap();
-    let worst = worst_error_of_range(&model, &ours, reference);
-    println!("streaming f32: max action error {worst:.2e} of range");
-    assert!(worst <= 1e-3, "streaming f32 action error {worst} of range");
-    let calib_model = bundle.f32_blob().unwrap();
-    let calib_model = calib_model.model().unwrap();
-    let calib = sfp_export::quantize::Calibration::from_file(&calib_model, &dir.join("calib.safetensors")).unwrap();
-    let qblob = sfp_export::quantize::quantize_bundle(&bundle, &calib, sfp_core::blob::Precision::Int8x16).unwrap();
-    let qblob = sfp_export::AlignedBytes::new(&qblob);
-    let qmodel = sfp_core::Model::from_blob(qblob.as_bytes()).unwrap();
-    assert_eq!(qmodel.sampler(), model.sampler());
-    let q = eval_rollout(&qmodel, roll).unwrap();
-    let worst = worst_error_of_range(&model, &q, reference);
-    println!("streaming int8x16: max action error {:.3} % of range", 100.0 * worst);
-    assert!(worst < 0.05, "streaming int8x16 action error {worst} of range");
-    let mut arena = vec![0.0; model.arena_len()];
-    let policy = sfp_core::Policy::new(&model, &mut arena).unwrap();
-    assert_eq!(policy.evaluations_next_step(), 25);
+    let sampler = sfp_core::SamplerKind::Streaming { execute: 2, chunks: 4 };
+    assert_eq!(check_sampler_fixture(&dir, "streaming_io.safetensors", sampler, "streaming"), 25);
 }

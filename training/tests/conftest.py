@@ -39,3 +39,23 @@ def one_thread() -> Iterator[None]:
 
 def small_config() -> SfpConfig:
     return SfpConfig(2, 3, 2, 8, (8, 16), 3, 4, 8, 20.0)
+
+
+def nudged(policy_class: type, config: SfpConfig, seed: int) -> torch.nn.Module:
+    """A seeded `policy_class(config)` in eval mode with every parameter moved off its init
+    (`+ 0.05·randn`), so biases and norms are non-trivial in scheduler tests."""
+    torch.manual_seed(seed)
+    policy = policy_class(config).eval()
+    with torch.no_grad():
+        for p in policy.model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    return policy
+
+
+def ddpm_scheduler() -> object:
+    """diffusers' DDPM scheduler as diffusion_policy configures it (100 steps, squaredcos_cap_v2,
+    ε-prediction, clipped, fixed_small): the oracle of the DP and SDP maths."""
+    import diffusers
+
+    return diffusers.DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
+                                   prediction_type="epsilon", variance_type="fixed_small")

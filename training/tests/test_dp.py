@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import ddpm_scheduler, nudged
 from sfp_train import SfpConfig, load_bundle
 from sfp_train.demos import save_demos
 from sfp_train.dp import (DEFAULT_DDIM_STEPS, DdimSampler, DpPolicy, alphas_cumprod, chunk_steps, ddim_plan,
@@ -24,17 +25,10 @@ CONFIG = SfpConfig(action_dim=2, obs_dim=4, n_obs_steps=2, window=8, down_dims=(
 
 
 def random_dp(seed: int = 3) -> DpPolicy:
-    torch.manual_seed(seed)
-    policy = DpPolicy(CONFIG).eval()
-    with torch.no_grad():  # a non-trivial normaliser and non-zero biases
-        for p in policy.model.parameters():
-            p.add_(0.05 * torch.randn_like(p))
-    return policy
+    return nudged(DpPolicy, CONFIG, seed)
 
 
-def ddpm() -> object:
-    return diffusers.DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
-                                   prediction_type="epsilon", variance_type="fixed_small")
+ddpm = ddpm_scheduler
 
 
 def ddim() -> object:

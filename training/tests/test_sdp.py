@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import ddpm_scheduler, nudged
 from sfp_train import SfpConfig, SfpPolicy, load_bundle
 from sfp_train.demos import save_demos
 from sfp_train.dp import alphas_cumprod
@@ -26,17 +27,10 @@ CONFIG = SfpConfig(action_dim=2, obs_dim=4, n_obs_steps=2, window=8, down_dims=(
 
 
 def random_policy(seed: int = 5) -> SfpPolicy:
-    torch.manual_seed(seed)
-    policy = SfpPolicy(CONFIG).eval()
-    with torch.no_grad():
-        for p in policy.model.parameters():
-            p.add_(0.05 * torch.randn_like(p))
-    return policy
+    return nudged(SfpPolicy, CONFIG, seed)
 
 
-def ddpm() -> object:
-    return diffusers.DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
-                                   prediction_type="epsilon", variance_type="fixed_small")
+ddpm = ddpm_scheduler
 
 
 def test_levels_rise_chunk_by_chunk_and_the_schedule_is_periodic() -> None:
