@@ -93,6 +93,8 @@ class ChunkedSampler:
         self.history: deque[torch.Tensor] = deque(maxlen=policy.config.n_obs_steps)
         self.chunk: torch.Tensor | None = None  # normalised [W, D]
         self.k = 0
+        #: Noise rows one plan draws (a `[W, D]` block; the streaming sampler draws more).
+        self.block_rows = policy.config.window
 
     def plan(self, block: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """One plan from a noise block `[1, W, D]` (overridden by the DP sampler)."""
@@ -109,7 +111,7 @@ class ChunkedSampler:
 
     @torch.no_grad()
     def step(self, obs: torch.Tensor, draw_noise: Callable[[], torch.Tensor]) -> torch.Tensor:
-        """Take observation `obs [O]`; replan (drawing one `[W, D]` block) every `execute` steps."""
+        """Take observation `obs [O]`; replan (drawing one block of `block_rows`) every `execute` steps."""
         if not self.history:
             self.history.extend([obs] * self.policy.config.n_obs_steps)
         else:
@@ -118,8 +120,8 @@ class ChunkedSampler:
         if offset == 0:
             block = draw_noise()
             c = self.policy.config
-            if block.shape != (c.window, c.action_dim):
-                raise ValueError(f"noise block must be [{c.window}, {c.action_dim}], got {list(block.shape)}")
+            if block.shape != (self.block_rows, c.action_dim):
+                raise ValueError(f"noise block must be [{self.block_rows}, {c.action_dim}], got {list(block.shape)}")
             self.chunk = self.plan(block.unsqueeze(0), self._cond())[0]
         self.k += 1
         assert self.chunk is not None

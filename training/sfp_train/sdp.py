@@ -30,13 +30,10 @@ are unused); block `1 + i` is the posterior noise of evaluation `i`, one row per
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Callable
-
 import torch
 import torch.nn.functional as F
 
-from .chunked import recorded_path_inputs
+from .chunked import ChunkedSampler, recorded_path_inputs
 from .dp import TRAIN_STEPS, alphas_cumprod
 from .policy import SfpPolicy
 
@@ -121,54 +118,33 @@ def ddpm_step(x: torch.Tensor, eps: torch.Tensor, k: torch.Tensor, z: torch.Tens
     return torch.where((k > 0).unsqueeze(-1), mean + sigma * z, mean)
 
 
-class StreamingSampler:
-    """Stateful SDP control loop over one episode (batch of one), raw in, raw out."""
+class StreamingSampler(ChunkedSampler):
+    """The SDP control loop (batch of one, raw in, raw out): `ChunkedSampler`'s loop, whose
+    plan keeps the previous one's buffer instead of starting from fresh noise."""
 
     def __init__(self, policy: SfpPolicy, execute: int = DEFAULT_EXECUTE) -> None:
         c = policy.config
-        self.policy = policy
-        self.execute = execute
+        super().__init__(policy, execute, evaluations_per_call(c.window, execute))
         self.h = chunks(c.window, execute)
-        self.evals = evaluations_per_call(c.window, execute)
+        self.evals = self.euler_steps
         self.levels = start_levels(c.window, execute)
-        self.history: deque[torch.Tensor] = deque(maxlen=c.n_obs_steps)
-        self.buffer: torch.Tensor | None = None  # normalised [W, D]
-        self.k = 0
+        self.block_rows = (1 + self.evals) * c.window
 
-    def _cond(self) -> torch.Tensor:
-        hist = torch.stack(list(self.history)).unsqueeze(0)
-        return self.policy.global_cond(self.policy.normalizer.normalize("obs", hist))
-
-    @torch.no_grad()
-    def step(self, obs: torch.Tensor, draw_noise: Callable[[], torch.Tensor]) -> torch.Tensor:
-        """Take observation `obs [O]`; every `execute` steps run a call (drawing one block)."""
+    def plan(self, block: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """One call from a `[1, (1 + N/h)·W, D]` noise block (layout in the module docstring)."""
         c = self.policy.config
-        if not self.history:
-            self.history.extend([obs] * c.n_obs_steps)
+        block = block[0].view(1 + self.evals, c.window, c.action_dim)
+        if self.chunk is None:
+            ab = alphas_cumprod()[self.levels].unsqueeze(-1)
+            x = (1 - ab).sqrt() * block[0]
         else:
-            self.history.append(obs)
-        offset = self.k % self.execute
-        if offset == 0:
-            rows = (1 + self.evals) * c.window
-            block = draw_noise()
-            if block.shape != (rows, c.action_dim):
-                raise ValueError(f"noise block must be [{rows}, {c.action_dim}], got {list(block.shape)}")
-            block = block.view(1 + self.evals, c.window, c.action_dim)
-            if self.buffer is None:
-                ab = alphas_cumprod()[self.levels].unsqueeze(-1)
-                x = (1 - ab).sqrt() * block[0]
-            else:
-                keep = (self.h - 1) * self.execute
-                x = torch.cat([self.buffer[self.execute:self.execute + keep], block[0][keep:]])
-            cond = self._cond()
-            for i in range(self.evals):
-                k = self.levels - i
-                eps = self.policy.model(x.unsqueeze(0), k.to(x.dtype).unsqueeze(0), cond)[0]
-                x = ddpm_step(x, eps, k, block[1 + i])
-            self.buffer = x
-        self.k += 1
-        assert self.buffer is not None
-        return self.policy.normalizer.unnormalize("action", self.buffer[offset])
+            keep = (self.h - 1) * self.execute
+            x = torch.cat([self.chunk[self.execute:self.execute + keep], block[0][keep:]])
+        for i in range(self.evals):
+            k = self.levels - i
+            eps = self.policy.model(x.unsqueeze(0), k.to(x.dtype).unsqueeze(0), cond)[0]
+            x = ddpm_step(x, eps, k, block[1 + i])
+        return x.unsqueeze(0)
 
 
 @torch.no_grad()
