@@ -25,7 +25,7 @@
 
 use super::{ConvScratch, Kernels, Portable};
 use crate::ops::Conv1dShape;
-use crate::quant::Activation;
+use crate::quant::{self, Activation};
 
 /// Cortex-M DSP kernels (the f32 kernels are [`Portable`]'s).
 #[derive(Clone, Copy, Debug, Default)]
@@ -95,6 +95,29 @@ fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
         }
     }
     total
+}
+
+/// `conv1d_dequant` for one whole tile (outputs `p0 … p0 + 3` of every one of `channels`
+/// output channels) of rows of `taps` weights that are one `i32` run: the `smlad` loop's four
+/// accumulators go to the output stage in registers. Not inlined, for the same reason as
+/// [`tile_row`].
+#[inline(never)]
+fn dequantize_tile(
+    weight: &[i8],
+    cols: &[i16],
+    (taps, channels): (usize, usize),
+    (dequant, bias): (&[f32], &[f32]),
+    (out, out_len, p0): (&mut [f32], usize, usize),
+) {
+    let groups = taps / GROUP;
+    let rows = weight.chunks_exact(taps.max(1)).zip(dequant).zip(bias).take(channels);
+    for (o, ((w, &d), &b)) in rows.enumerate() {
+        let acc = group_loop(w, cols, groups);
+        let at = o * out_len + p0;
+        if let Some(Ok(dst)) = out.get_mut(at..at + TILE).map(<&mut [f32; TILE]>::try_from) {
+            *dst = acc.map(|a| quant::dequantize(a.into(), d, b));
+        }
+    }
 }
 
 /// The `smlad` loop over the first `n` whole groups (at most [`RUN_GROUPS`]) of `w` (`4n`
@@ -492,6 +515,178 @@ pub(super) fn gather(s: &Conv1dShape, weight: &[i8], o: usize, (j0, taps): (usiz
     }
 }
 
+/// Most input channels [`pair_loop`] takes: `2 · 255 · 128 · 32767 < 2^31`, so its `i32`
+/// accumulators are exact.
+const MAX_PAIR_CHANNELS: usize = 255;
+
+/// The UNet's upsampling, `ConvTranspose1d` with kernel 4 and stride 2, without gathering
+/// weights. Each output phase (`p mod 2`) takes taps `j0` and `j0 + 2` of every `[cin, cout,
+/// 4]` weight row, which are bytes `(j0, j0 + 2)` of the row's one word: `sxtb16` (`ror #8`
+/// for `j0 = 1`) unpacks exactly that pair, so the weights are read where they lie. The
+/// columns hold, per input channel and tile position `m`, the input pair that meets those taps
+/// (`x[base + m]`, `x[base + m − 1]`) as one word, so each channel of a tile is one weight
+/// load, one unpack, one `ldm` and four `smlad`. `false` (nothing emitted) where the shape
+/// does not qualify.
+fn upsample_k4s2<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    cols: &mut [i16],
+    emit: &mut impl FnMut(usize, usize, i64),
+) -> bool {
+    let fits = s.kernel == 4 && s.stride == 2 && (1..=MAX_PAIR_CHANNELS).contains(&s.cin) && s.cout > 0;
+    let out_len = s.transpose_out_len(len);
+    let per_tile = s.cin * 2 * TILE;
+    let tiles = out_len.div_ceil(2).div_ceil(TILE);
+    if !fits || x.len() < s.cin * len || weight.len() < s.cin * s.cout * 4 || cols.len() < per_tile * tiles {
+        return false;
+    }
+    let row_stride = s.cout * 4;
+    for r in 0..2.min(out_len) {
+        let j0 = (r + s.padding) % 2;
+        // Output m of the phase (p = r + 2m) reads tap t (j = j0 + 2t) at input base + m − t.
+        let base = (r + s.padding - j0) / 2;
+        let outputs = (out_len - r).div_ceil(2);
+        let cols = &mut cols[..per_tile * outputs.div_ceil(TILE)];
+        for (tile, chunk) in cols.chunks_exact_mut(per_tile).enumerate() {
+            pair_columns(x, len, (base, outputs, tile), chunk);
+        }
+        for o in 0..s.cout {
+            let w = &weight[4 * o..];
+            for (tile, chunk) in cols.chunks_exact(per_tile).enumerate() {
+                let acc = pair_loop(w, row_stride, chunk, s.cin, j0 == 1);
+                for (q, &a) in acc.iter().enumerate() {
+                    let m = tile * TILE + q;
+                    if m < outputs {
+                        emit(o, r + 2 * m, a.into());
+                    }
+                }
+            }
+        }
+    }
+    true
+}
+
+/// [`upsample_k4s2`]'s columns for one tile of one phase: for every input channel `i` and
+/// tile position `q` (output `m = 4·tile + q`), the halfwords `x[i, base + m]`, `x[i, base + m
+/// − 1]` at `cols[8i + 2q]`, `cols[8i + 2q + 1]`; zero outside the input or past `outputs`.
+#[inline(never)]
+fn pair_columns<A: Activation>(x: &[A], len: usize, (base, outputs, tile): (usize, usize, usize), cols: &mut [i16]) {
+    let m0 = tile * TILE;
+    // Input l, or zero where l is outside the row (l = base + m − t may be −1).
+    let at = |row: &[A], m: usize, t: usize| -> i16 {
+        match (m < outputs, (base + m).checked_sub(t)) {
+            (true, Some(l)) => row.get(l).map_or(0, |v| v.widen() as i16),
+            _ => 0,
+        }
+    };
+    for (row, c) in x.chunks_exact(len.max(1)).zip(cols.chunks_exact_mut(2 * TILE)) {
+        for q in 0..TILE {
+            c[2 * q] = at(row, m0 + q, 0);
+            c[2 * q + 1] = at(row, m0 + q, 1);
+        }
+    }
+}
+
+/// `Σ_i (w_i[j0]·cols[8i + 2q] + w_i[j0 + 2]·cols[8i + 2q + 1])` for the tile's four positions
+/// `q`, where `w_i` is the word at `w[i · stride]` and `j0` is 1 if `odd`; `cin ≤`
+/// [`MAX_PAIR_CHANNELS`], so exact in `i32`. Zeros if a slice is shorter than that needs.
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+#[inline(never)]
+fn pair_loop(w: &[i8], stride: usize, cols: &[i16], cin: usize, odd: bool) -> [i32; TILE] {
+    let [mut a0, mut a1, mut a2, mut a3] = [0i32; TILE];
+    if cin == 0 || cin > MAX_PAIR_CHANNELS || cols.len() < cin * 2 * TILE || w.len() < (cin - 1) * stride + 4 {
+        return [0; TILE];
+    }
+    // One input channel: its weight word (r12; r0 steps by the row stride in lr), the pair of
+    // this phase unpacked in place, the tile's four column words in one `ldm` (r2-r5), four
+    // smlad into r8-r11.
+    macro_rules! channel {
+        ($unpack:literal) => {
+            concat!(
+                "ldr r12, [r0]\n",
+                "add r0, r0, lr\n",
+                $unpack,
+                "\n",
+                "ldm r1!, {{r2, r3, r4, r5}}\n",
+                "smlad r8, r12, r2, r8\n",
+                "smlad r9, r12, r3, r9\n",
+                "smlad r10, r12, r4, r10\n",
+                "smlad r11, r12, r5, r11\n",
+            )
+        };
+    }
+    // Two channels per iteration, then the odd one; the counter in r6 as in `group_loop`.
+    macro_rules! run {
+        ($unpack:literal) => {
+            // SAFETY: reads the word at `w[i·stride]` for each `i < cin` (the last ends at
+            // `(cin − 1)·stride + 4 ≤ w.len()`, checked above; `ldr` may be unaligned, which
+            // ARMv7-M and ARMv8-M allow) and `8·cin` halfwords of `cols` (checked above; 4-byte
+            // aligned, as `ldm` needs: the workspace is carved from f32 words and every tile
+            // starts on a multiple of 8 halfwords). Registers: every one written is an operand,
+            // except r6 (LLVM's base pointer, which cannot be one), pushed first and popped
+            // last with `cin`, so the stack and r6 are left as found.
+            unsafe {
+                core::arch::asm!(
+                    "push {{r6, r12}}",
+                    "lsrs r6, r12, #1",
+                    "beq 2f",
+                    "1:",
+                    channel!($unpack),
+                    channel!($unpack),
+                    "subs r6, r6, #1",
+                    "bne 1b",
+                    "2:",
+                    "ldr r6, [sp, #4]",
+                    "tst r6, #1",
+                    "beq 3f",
+                    channel!($unpack),
+                    "3:",
+                    "pop {{r6, r12}}",
+                    inout("r0") w.as_ptr() => _,
+                    inout("r1") cols.as_ptr() => _,
+                    out("r2") _,
+                    out("r3") _,
+                    out("r4") _,
+                    out("r5") _,
+                    inout("r8") a0,
+                    inout("r9") a1,
+                    inout("r10") a2,
+                    inout("r11") a3,
+                    inout("r12") cin => _,
+                    in("lr") stride,
+                )
+            }
+        };
+    }
+    if odd {
+        run!("sxtb16 r12, r12, ror #8");
+    } else {
+        run!("sxtb16 r12, r12");
+    }
+    [a0, a1, a2, a3]
+}
+
+/// The portable twin of [`pair_loop`]: the same pairing, in Rust.
+#[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+#[inline(never)]
+fn pair_loop(w: &[i8], stride: usize, cols: &[i16], cin: usize, odd: bool) -> [i32; TILE] {
+    let mut acc = [0i32; TILE];
+    if cin == 0 || cin > MAX_PAIR_CHANNELS || cols.len() < cin * 2 * TILE || w.len() < (cin - 1) * stride + 4 {
+        return acc;
+    }
+    let j0 = usize::from(odd);
+    for (i, c) in cols.chunks_exact(2 * TILE).take(cin).enumerate() {
+        // sxtb16 (ror #8 if odd): bytes j0 and j0 + 2 of the word.
+        let (lo, hi) = (w[i * stride + j0] as i32, w[i * stride + j0 + 2] as i32);
+        for (a, pair) in acc.iter_mut().zip(c.chunks_exact(2)) {
+            *a = a.wrapping_add(lo * pair[0] as i32 + hi * pair[1] as i32);
+        }
+    }
+    acc
+}
+
 impl Kernels for CortexMDsp {
     fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
         Portable::conv1d(s, x, len, weight, bias, out, cols);
@@ -538,6 +733,42 @@ impl Kernels for CortexMDsp {
         }
     }
 
+    /// As `conv1d_acc`, with whole tiles of single-run rows (every convolution of the default
+    /// policy but the first) through [`dequantize_tile`].
+    fn conv1d_dequant<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        (dequant, bias): (&[f32], &[f32]),
+        out: &mut [f32],
+        cols: &mut [i16],
+    ) {
+        let out_len = s.conv_out_len(len);
+        let taps = s.cin * s.kernel;
+        let one_run = taps % GROUP == 0 && taps / GROUP <= RUN_GROUPS;
+        let cols = &mut cols[..taps * TILE];
+        for p0 in (0..out_len).step_by(TILE) {
+            if !im2col_k3(s, x, len, p0, cols) {
+                im2col(s, x, len, out_len, p0, cols);
+            }
+            let tile = TILE.min(out_len - p0);
+            if one_run && tile == TILE {
+                dequantize_tile(weight, cols, (taps, s.cout), (dequant, bias), (out, out_len, p0));
+                continue;
+            }
+            for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
+                let total = tile_row(w, cols, taps);
+                let (Some(&d), Some(&b)) = (dequant.get(o), bias.get(o)) else { return };
+                for (q, &acc) in total.iter().enumerate().take(tile) {
+                    if let Some(v) = out.get_mut(o * out_len + p0 + q) {
+                        *v = quant::dequantize(acc, d, b);
+                    }
+                }
+            }
+        }
+    }
+
     /// Per phase of the output (`p mod stride`), a stride-1 correlation over the taps that
     /// reach it, as the portable kernel does: its inputs unrolled for every tile of the phase
     /// once, each output channel's weights for those taps gathered once.
@@ -549,6 +780,9 @@ impl Kernels for CortexMDsp {
         (cols, gathered): (&mut [i16], &mut [i8]),
         mut emit: impl FnMut(usize, usize, i64),
     ) {
+        if upsample_k4s2(s, x, len, weight, cols, &mut emit) {
+            return;
+        }
         let out_len = s.transpose_out_len(len);
         for r in 0..s.stride.min(out_len) {
             let j0 = (r + s.padding) % s.stride;
@@ -654,6 +888,17 @@ mod tests {
         })
     }
 
+    /// The shapes `upsample_k4s2` takes (kernel 4, stride 2), any padding that leaves an
+    /// output.
+    fn upsample_case<A: Activation + 'static>() -> impl Strategy<Value = (Conv1dShape, usize, Vec<A>, Vec<i8>)> {
+        (1usize..80, 1usize..9, 0usize..3, 1usize..20)
+            .prop_filter("an output", |&(_, _, padding, len)| 2 * (len - 1) + 4 > 2 * padding)
+            .prop_flat_map(|(cin, cout, padding, len)| {
+                let s = Conv1dShape { cin, cout, kernel: 4, stride: 2, padding };
+                (Just(s), Just(len), activations::<A>(cin * len), weights(cin * cout * 4))
+            })
+    }
+
     /// Every output exactly once, with the reference's accumulator.
     fn check<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], transpose: bool) {
         let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
@@ -678,6 +923,21 @@ mod tests {
         assert!(seen.iter().all(|&n| n == 1), "{s:?} len {len}: every output exactly once");
     }
 
+    /// The fused output stage writes what the reference's accumulators give through
+    /// `quant::dequantize`, bit for bit, and nothing else.
+    fn check_dequant<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], scales: &[(f32, f32)]) {
+        let out_len = s.conv_out_len(len);
+        let (dequant, bias): (Vec<f32>, Vec<f32>) = scales.iter().copied().unzip();
+        let mut want = vec![f32::NAN; s.cout * out_len];
+        Reference::conv1d_dequant(s, x, len, w, (&dequant, &bias), &mut want, &mut []);
+        let mut cols = vec![7i16; scratch(s, len, false).columns];
+        let mut got = vec![f32::NAN; s.cout * out_len];
+        CortexMDsp::conv1d_dequant(s, x, len, w, (&dequant, &bias), &mut got, &mut cols);
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want), "{s:?} len {len}");
+        assert!(want.iter().all(|v| v.is_finite()), "{s:?} len {len}: every output written");
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(1000))]
 
@@ -698,6 +958,26 @@ mod tests {
         }
 
         #[test]
+        fn dequantized_conv_is_bit_identical_to_the_reference(
+            ((s, len, x, w), scales) in case::<i16>(false).prop_flat_map(|c| {
+                let cout = c.0.cout;
+                (Just(c), prop::collection::vec((-1e-3f32..1e-3, -2f32..2.0), cout))
+            })
+        ) {
+            check_dequant(&s, len, &x, &w, &scales);
+        }
+
+        #[test]
+        fn dequantized_unet_conv_is_bit_identical_to_the_reference(
+            ((s, len, x, w), scales) in unet_case().prop_flat_map(|c| {
+                let cout = c.0.cout;
+                (Just(c), prop::collection::vec((-1e-3f32..1e-3, -2f32..2.0), cout))
+            })
+        ) {
+            check_dequant(&s, len, &x, &w, &scales);
+        }
+
+        #[test]
         fn conv_i16_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(false)) {
             check(&s, len, &x, &w, false);
         }
@@ -705,6 +985,16 @@ mod tests {
         #[test]
         fn conv_i8_is_bit_exact_to_the_reference((s, len, x, w) in case::<i8>(false)) {
             check(&s, len, &x, &w, false);
+        }
+
+        #[test]
+        fn upsampling_is_bit_exact_to_the_reference((s, len, x, w) in upsample_case::<i16>()) {
+            check(&s, len, &x, &w, true);
+        }
+
+        #[test]
+        fn upsampling_i8_is_bit_exact_to_the_reference((s, len, x, w) in upsample_case::<i8>()) {
+            check(&s, len, &x, &w, true);
         }
 
         #[test]
@@ -725,6 +1015,18 @@ mod tests {
                 prop_assert_eq!(got.into_iter().map(Option::unwrap).collect::<Vec<_>>(), want);
             }
         }
+    }
+
+    #[test]
+    fn upsampling_at_the_extremes_stays_exact() {
+        // The most channels one i32 run of `pair_loop` takes, at the largest products.
+        let s = Conv1dShape { cin: MAX_PAIR_CHANNELS, cout: 2, kernel: 4, stride: 2, padding: 1 };
+        let len = 6;
+        check(&s, len, &vec![i16::MAX; s.cin * len], &vec![-128i8; s.cout * s.cin * 4], true);
+        check(&s, len, &vec![-i16::MAX; s.cin * len], &vec![-128i8; s.cout * s.cin * 4], true);
+        // One more takes the general path.
+        let s = Conv1dShape { cin: MAX_PAIR_CHANNELS + 1, ..s };
+        check(&s, len, &vec![i16::MAX; s.cin * len], &vec![-128i8; s.cout * s.cin * 4], true);
     }
 
     #[test]

@@ -39,7 +39,7 @@ pub use reference::Reference;
 pub use x86_avx2::{avx2_available, X86Avx2};
 
 use crate::ops::{self, Conv1dShape};
-use crate::quant::Activation;
+use crate::quant::{self, Activation};
 
 /// The primitive kernels of one instruction set. Layouts are PyTorch's: activations
 /// `[channels, length]`, conv weights `[cout, cin, k]`, transposed conv weights
@@ -84,6 +84,27 @@ pub trait Kernels {
         cols: &mut [i16],
         emit: impl FnMut(usize, usize, i64),
     );
+
+    /// Integer `Conv1d` with its f32 output stage fused: `out[o, p] = quant::dequantize(acc,
+    /// dequant[o], bias[o])` for the accumulator `acc` of [`Kernels::conv1d_acc`] (`out` is
+    /// `[cout, out_len]`). Backends that compute tiles of positions override it, so the output
+    /// stage runs on accumulators still in registers.
+    fn conv1d_dequant<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        (dequant, bias): (&[f32], &[f32]),
+        out: &mut [f32],
+        cols: &mut [i16],
+    ) {
+        let out_len = s.conv_out_len(len);
+        Self::conv1d_acc(s, x, len, weight, cols, |o, p, acc| {
+            if let (Some(v), Some(&d), Some(&b)) = (out.get_mut(o * out_len + p), dequant.get(o), bias.get(o)) {
+                *v = quant::dequantize(acc, d, b);
+            }
+        });
+    }
 
     /// Integer `ConvTranspose1d` accumulators, as `quant::conv_transpose1d_acc`; scratch is
     /// `(columns, gathered weights)`.

@@ -7,7 +7,8 @@
 //! Cases cycle through: the UNet's own convolutions (k 3, stride 1, padding 1, channels in
 //! fours), any convolution, deep convolutions (more taps than one `i32` run holds), transposed
 //! convolutions and Linear rows, each with `i16` and `i8` activations; a quarter of the values
-//! are at the extremes of their range, where an accumulator without runs would overflow.
+//! are at the extremes of their range, where an accumulator without runs would overflow. Every
+//! convolution case also runs the fused f32 output stage (`conv1d_dequant`) on random scales.
 
 use core::fmt;
 
@@ -52,6 +53,23 @@ pub enum SelfCheckError {
         /// The backend's.
         found: i64,
     },
+    /// An output of the fused f32 output stage (`Kernels::conv1d_dequant`, run on every
+    /// convolution case) differs in any bit from the reference's accumulator through
+    /// `quant::dequantize`.
+    OutputStage {
+        /// The case number.
+        case: u32,
+        /// The case's shape.
+        shape: Conv1dShape,
+        /// Its input length.
+        len: usize,
+        /// Output channel and position.
+        at: (usize, usize),
+        /// What the reference's accumulator gives, as f32 bits.
+        expected: u32,
+        /// The backend's, as f32 bits.
+        found: u32,
+    },
     /// An output was emitted other than exactly once (`times`).
     Emitted {
         /// The case number.
@@ -78,6 +96,12 @@ impl fmt::Display for SelfCheckError {
             SelfCheckError::Mismatch { case, kernel, shape, len, at, expected, found } => write!(
                 f,
                 "case {case} ({kernel:?}, {shape:?}, len {len}): output {at:?} is {found}, the reference gives {expected}"
+            ),
+            SelfCheckError::OutputStage { case, shape, len, at, expected, found } => write!(
+                f,
+                "case {case} (conv1d_dequant, {shape:?}, len {len}): output {at:?} is {:e}, the reference gives {:e}",
+                f32::from_bits(*found),
+                f32::from_bits(*expected)
             ),
             SelfCheckError::Emitted { case, kernel, at, times } => {
                 write!(f, "case {case} ({kernel:?}): output {at:?} emitted {times} times")
@@ -140,6 +164,12 @@ fn draw_case(rng: &mut GaussianNoise, case: u32) -> (KernelKind, Conv1dShape, us
             let shape =
                 Conv1dShape { cin: between(rng, 100, 160), cout: between(rng, 1, 3), kernel: 5, stride: 1, padding: 2 };
             (KernelKind::Conv, shape, between(rng, 1, 8))
+        }
+        // The UNet's upsampling (kernel 4, stride 2: a kernel of its own on some backends).
+        3 if below(rng, 2) == 0 => {
+            let shape =
+                Conv1dShape { cin: between(rng, 1, 40), cout: between(rng, 1, 12), kernel: 4, stride: 2, padding: 1 };
+            (KernelKind::Transposed, shape, between(rng, 1, 12))
         }
         3 => loop {
             let kernel = between(rng, 1, 5);
@@ -208,6 +238,7 @@ fn run_case<K: Kernels, A: Activation>(
         outputs,
         2 * scratch.columns,
         scratch.gathered_bytes,
+        4 * outputs,
     ];
     let needed = sizes.iter().map(|b| b.div_ceil(8) * 8).sum();
     let available = 8 * memory.len();
@@ -222,6 +253,7 @@ fn run_case<K: Kernels, A: Activation>(
     let seen = carve::<u8>(&mut rest, outputs).ok_or(too_small)?;
     let cols = carve::<i16>(&mut rest, scratch.columns).ok_or(too_small)?;
     let gathered = carve::<i8>(&mut rest, scratch.gathered_bytes).ok_or(too_small)?;
+    let dequantized = carve::<f32>(&mut rest, outputs).ok_or(too_small)?;
     for v in x.iter_mut() {
         *v = A::saturate(value(rng, A::MAX) as i64);
     }
@@ -275,7 +307,48 @@ fn run_case<K: Kernels, A: Activation>(
     if let Some(at) = seen.iter().position(|&n| n != 1) {
         return Err(SelfCheckError::Emitted { case, kernel, at: (at / out_len, at % out_len), times: seen[at] });
     }
+    if kernel == KernelKind::Conv {
+        check_dequant::<K, A>(rng, case, (s, len), (x, w), (expected, dequantized), cols)?;
+        return Ok(2 * outputs as u64);
+    }
     Ok(outputs as u64)
+}
+
+/// Most output channels of a convolution case.
+const MAX_CONV_COUT: usize = 12;
+
+/// `K::conv1d_dequant` against the reference's accumulators (in `accs`) through
+/// `quant::dequantize`, with random per-channel scales and biases; `out` is scratch.
+fn check_dequant<K: Kernels, A: Activation>(
+    rng: &mut GaussianNoise,
+    case: u32,
+    (s, len): (&Conv1dShape, usize),
+    (x, w): (&[A], &[i8]),
+    (accs, out): (&[i64], &mut [f32]),
+    cols: &mut [i16],
+) -> Result<(), SelfCheckError> {
+    let (mut dequant, mut bias) = ([0f32; MAX_CONV_COUT], [0f32; MAX_CONV_COUT]);
+    let cout = s.cout;
+    if cout > MAX_CONV_COUT {
+        return Err(SelfCheckError::Memory { case, needed: 8 * cout });
+    }
+    for (d, b) in dequant.iter_mut().zip(bias.iter_mut()).take(cout) {
+        *d = between(rng, 1, 4000) as f32 * 3.1e-7;
+        *b = value(rng, 2000) as f32 * 1e-3;
+    }
+    out.fill(f32::NAN);
+    K::conv1d_dequant(s, x, len, w, (&dequant[..cout], &bias[..cout]), out, cols);
+    let out_len = s.conv_out_len(len);
+    for (at, (&acc, &found)) in accs.iter().zip(out.iter()).enumerate() {
+        let o = at / out_len.max(1);
+        let expected = crate::quant::dequantize(acc, dequant[o], bias[o]);
+        if expected.to_bits() != found.to_bits() {
+            let at = (o, at % out_len.max(1));
+            let (expected, found) = (expected.to_bits(), found.to_bits());
+            return Err(SelfCheckError::OutputStage { case, shape: *s, len, at, expected, found });
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -303,10 +376,11 @@ mod tests {
         }
     }
 
-    /// A backend that is off by one somewhere: the check must say so.
-    struct OffByOne;
+    /// A backend that is off by one somewhere: in an accumulator, or (`OUTPUT_STAGE`) in the
+    /// last bit of a fused output stage's f32. The check must say so.
+    struct OffByOne<const OUTPUT_STAGE: bool>;
 
-    impl Kernels for OffByOne {
+    impl<const OUTPUT_STAGE: bool> Kernels for OffByOne<OUTPUT_STAGE> {
         fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, w: &[f32], b: &[f32], out: &mut [f32], cols: &mut [f32]) {
             Reference::conv1d(s, x, len, w, b, out, cols);
         }
@@ -332,7 +406,22 @@ mod tests {
             cols: &mut [i16],
             mut emit: impl FnMut(usize, usize, i64),
         ) {
-            Reference::conv1d_acc(s, x, len, weight, cols, |o, p, a| emit(o, p, if o + p == 1 { a + 1 } else { a }));
+            let off = !OUTPUT_STAGE;
+            Reference::conv1d_acc(s, x, len, weight, cols, |o, p, a| emit(o, p, a + i64::from(off && o + p == 1)));
+        }
+        fn conv1d_dequant<A: Activation>(
+            s: &Conv1dShape,
+            x: &[A],
+            len: usize,
+            weight: &[i8],
+            scales: (&[f32], &[f32]),
+            out: &mut [f32],
+            cols: &mut [i16],
+        ) {
+            Reference::conv1d_dequant(s, x, len, weight, scales, out, cols);
+            if let (true, Some(v)) = (OUTPUT_STAGE, out.last_mut()) {
+                *v = f32::from_bits(v.to_bits() ^ 1);
+            }
         }
         fn conv_transpose1d_acc<A: Activation>(
             s: &Conv1dShape,
@@ -351,9 +440,11 @@ mod tests {
 
     #[test]
     fn a_wrong_backend_is_caught_and_named() {
-        let err = check_integer_kernels::<OffByOne>(1, 50, &mut memory()).unwrap_err();
+        let err = check_integer_kernels::<OffByOne<false>>(1, 50, &mut memory()).unwrap_err();
         assert!(matches!(err, SelfCheckError::Mismatch { kernel: KernelKind::Conv, .. }), "{err}");
         assert!(err.to_string().contains("the reference gives"), "{err}");
+        let err = check_integer_kernels::<OffByOne<true>>(1, 50, &mut memory()).unwrap_err();
+        assert!(matches!(err, SelfCheckError::OutputStage { .. }), "{err}");
     }
 
     #[test]

@@ -137,10 +137,7 @@ fn conv_f32<K: Kernels, A: Activation>(
     out: &mut [f32],
     cols: &mut [i16],
 ) {
-    let out_len = s.conv_out_len(len);
-    K::conv1d_acc(s, x, len, conv.weight, cols, |o, p, acc| {
-        out[o * out_len + p] = acc_to_f32(acc) * conv.dequant[o] + conv.bias[o];
-    });
+    K::conv1d_dequant(s, x, len, conv.weight, (conv.dequant, conv.bias), out, cols);
 }
 
 /// `sat(requantize(acc + bias[o]))` with channel `o`'s multiplier and shift.

@@ -82,6 +82,14 @@ pub fn acc_to_f32(acc: i64) -> f32 {
     high as f32 * 16_777_216.0 + low as f32
 }
 
+/// The f32 output stage of a convolution that feeds a GroupNorm: `acc · dequant + bias`
+/// (the channel's weight scale times the input scale, and its bias). Every backend's
+/// [`crate::backend::Kernels::conv1d_dequant`] computes exactly this.
+#[inline(always)]
+pub fn dequantize(acc: i64, dequant: f32, bias: f32) -> f32 {
+    acc_to_f32(acc) * dequant + bias
+}
+
 /// Mish sampled on `[LOW, HIGH]` at `1/64` steps, linearly interpolated; built at export.
 /// Above `HIGH` Mish is the identity to f32 precision, below `LOW` it is within `2e-6` of the
 /// first entry. Interpolation error is below `2e-5` (measured in the tests).
