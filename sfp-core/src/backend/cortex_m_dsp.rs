@@ -71,9 +71,9 @@ fn column_index(t: usize, q: usize, taps: usize) -> usize {
 #[inline(never)]
 fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
     let groups = taps / GROUP;
-    if taps % GROUP == 0 && groups <= RUN_GROUPS {
-        // Every convolution of the default policy but the first: one run, no tail.
-        return group_loop(w, cols, groups).map(i64::from);
+    if taps <= MAX_RUN_TAPS {
+        // Every convolution of the default policy: one run.
+        return one_run_row(w, cols, taps).map(i64::from);
     }
     let mut total = [0i64; TILE];
     let mut g = 0;
@@ -97,8 +97,31 @@ fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
     total
 }
 
+/// Most taps of a row that one `i32` run holds exactly, tail included: `511 · 128 · 32767 <
+/// 2^31`.
+const MAX_RUN_TAPS: usize = GROUP * RUN_GROUPS + GROUP - 1;
+
+/// [`tile_row`] of a row of at most [`MAX_RUN_TAPS`] taps, in `i32`: the `smlad` loop over
+/// the whole groups, then the tail taps (`taps mod 4`, the first convolution's and the 1×1
+/// residual convolutions' of narrow inputs) multiplied in. Zeros where a slice is shorter.
+#[inline(always)]
+fn one_run_row(w: &[i8], cols: &[i16], taps: usize) -> [i32; TILE] {
+    let groups = taps / GROUP;
+    let mut acc = group_loop(w, cols, groups);
+    let (rem, at) = (taps % GROUP, groups * GROUP_VALUES);
+    if let (true, Some(tail), Some(wt)) = (rem > 0, cols.get(at..at + TILE * rem), w.get(groups * GROUP..taps)) {
+        for (r, &wv) in wt.iter().enumerate() {
+            for (q, a) in acc.iter_mut().enumerate() {
+                // Exact: the run's bound (MAX_RUN_TAPS) leaves room for the tail.
+                *a = a.wrapping_add(wv as i32 * tail[q * rem + r] as i32);
+            }
+        }
+    }
+    acc
+}
+
 /// `conv1d_dequant` for one whole tile (outputs `p0 … p0 + 3` of every one of `channels`
-/// output channels) of rows of `taps` weights that are one `i32` run: the `smlad` loop's four
+/// output channels) of rows of `taps ≤ MAX_RUN_TAPS` weights: the `smlad` loop's four
 /// accumulators go to the output stage in registers. Not inlined, for the same reason as
 /// [`tile_row`].
 #[inline(never)]
@@ -109,10 +132,9 @@ fn dequantize_tile(
     (dequant, bias): (&[f32], &[f32]),
     (out, out_len, p0): (&mut [f32], usize, usize),
 ) {
-    let groups = taps / GROUP;
     let rows = weight.chunks_exact(taps.max(1)).zip(dequant).zip(bias).take(channels);
     for (o, ((w, &d), &b)) in rows.enumerate() {
-        let acc = group_loop(w, cols, groups);
+        let acc = one_run_row(w, cols, taps);
         let at = o * out_len + p0;
         if let Some(Ok(dst)) = out.get_mut(at..at + TILE).map(<&mut [f32; TILE]>::try_from) {
             *dst = acc.map(|a| quant::dequantize(a.into(), d, b));
@@ -734,7 +756,7 @@ impl Kernels for CortexMDsp {
     }
 
     /// As `conv1d_acc`, with whole tiles of single-run rows (every convolution of the default
-    /// policy but the first) through [`dequantize_tile`].
+    /// policy) through [`dequantize_tile`].
     fn conv1d_dequant<A: Activation>(
         s: &Conv1dShape,
         x: &[A],
@@ -746,7 +768,7 @@ impl Kernels for CortexMDsp {
     ) {
         let out_len = s.conv_out_len(len);
         let taps = s.cin * s.kernel;
-        let one_run = taps % GROUP == 0 && taps / GROUP <= RUN_GROUPS;
+        let one_run = taps <= MAX_RUN_TAPS;
         let cols = &mut cols[..taps * TILE];
         for p0 in (0..out_len).step_by(TILE) {
             if !im2col_k3(s, x, len, p0, cols) {

@@ -119,8 +119,29 @@ impl<'a> MishTable<'a> {
     }
 
     /// Interpolated Mish.
+    ///
+    /// One range check instead of two compares in the common case: where the table position
+    /// `t` is in `[1, LEN − 2]` after truncation, `LOW < u < HIGH` holds and the index needs no
+    /// clamp (`t ≥ 1` means `u + 16 > 0`, and `t < LEN − 1` means `u < HIGH`, both by
+    /// monotonic rounding), so the interpolation below is the one [`Self::eval_checked`] does.
+    /// Every other `u` (the ends, `t < 1`, NaN) takes that careful path; the result is the same
+    /// for every `u` (tested on every f32 near the table and at the specials).
     #[inline(always)]
     pub fn eval(&self, u: f32) -> f32 {
+        let t = (u - Self::LOW) * Self::PER_UNIT;
+        // Saturating and NaN-to-zero, as every float-to-int `as` in Rust.
+        let i = t as u32 as usize;
+        if i.wrapping_sub(1) < Self::LEN - 2 {
+            let frac = t - i as f32;
+            let (a, b) = (self.values[i], self.values[i + 1]);
+            return a + frac * (b - a);
+        }
+        self.eval_checked(u)
+    }
+
+    /// Interpolated Mish, every case checked in turn: the definition [`Self::eval`] follows.
+    #[inline(always)]
+    pub fn eval_checked(&self, u: f32) -> f32 {
         if u >= Self::HIGH {
             return u;
         }
@@ -198,6 +219,39 @@ mod tests {
         assert_eq!(acc_to_f32(-1), -1.0);
         assert_eq!(acc_to_f32((1 << 47) - 1), ((1i64 << 47) - 1) as f32);
         assert_eq!(acc_to_f32(-(1 << 47) + 1), (-(1i64 << 47) + 1) as f32);
+    }
+
+    /// `eval`'s one-check fast path gives `eval_checked`'s result bit for bit: on every f32
+    /// from −32 to 32 that is a multiple of 2^-12 and all floats around both ends of the table
+    /// and the fast path's edges, the specials and a sweep of bit patterns.
+    #[test]
+    fn mish_table_fast_path_equals_the_checked_definition() {
+        let mut values = [0.0f32; MishTable::LEN];
+        for (j, v) in values.iter_mut().enumerate() {
+            *v = MishTable::entry(j);
+        }
+        let table = MishTable::new(&values);
+        let same = |u: f32| {
+            let (a, b) = (table.eval(u), table.eval_checked(u));
+            assert!(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()), "{u:e}: {a:e} vs {b:e}");
+        };
+        for k in -(32 << 12)..=(32 << 12) {
+            same(k as f32 / 4096.0);
+        }
+        // ±4096 ulps around the ends of the table and the fast path's edges (t = 1, t = LEN − 1).
+        let edges = [MishTable::LOW, MishTable::HIGH, MishTable::LOW + 1.0 / MishTable::PER_UNIT, 0.0];
+        for edge in edges {
+            for d in -4096i32..=4096 {
+                same(f32::from_bits((edge.to_bits() as i32 + d) as u32));
+                same(-f32::from_bits((edge.to_bits() as i32 + d) as u32));
+            }
+        }
+        for bits in (0u32..=u32::MAX).step_by(65_537) {
+            same(f32::from_bits(bits));
+        }
+        for u in [f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MAX, f32::MIN, 0.0, -0.0] {
+            same(u);
+        }
     }
 
     #[test]
