@@ -231,6 +231,11 @@ impl Kernels for CortexMHelium {
         CortexMDsp::linear(input, weight, bias, out);
     }
 
+    /// GroupNorm's passes with `vldmia`/`vstmia` (bit-identical to the reference).
+    fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
+        super::cortex_m_fpu::group_norm_in_place(x, channels, groups, gamma, beta);
+    }
+
     fn conv1d_acc<A: Activation>(
         s: &Conv1dShape,
         x: &[A],

@@ -23,6 +23,8 @@
 #[allow(unsafe_code)]
 mod cortex_m_dsp;
 #[allow(unsafe_code)]
+mod cortex_m_fpu;
+#[allow(unsafe_code)]
 mod cortex_m_helium;
 mod portable;
 mod reference;

@@ -140,7 +140,9 @@ impl<'a> MishTable<'a> {
     }
 
     /// Interpolated Mish, every case checked in turn: the definition [`Self::eval`] follows.
-    #[inline(always)]
+    /// Out of line: [`Self::eval`] takes it only at the ends of the table.
+    #[inline(never)]
+    #[cold]
     pub fn eval_checked(&self, u: f32) -> f32 {
         if u >= Self::HIGH {
             return u;
