@@ -5,7 +5,7 @@
 use core::marker::PhantomData;
 
 use super::kernels::{acc_to_f32, MishTable};
-use super::{quantize, requantize, Activation};
+use super::{quantize, requantize, requantize_activation, Activation};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
 use crate::float::{norm_weights, resample_path, Norm};
@@ -350,10 +350,10 @@ impl<A: Activation> Format for Quant<A> {
     fn concat(layer: &Layer, requant: &&[i32], x: &mut [A], skip: &[A]) {
         let (head, tail) = x.split_at_mut(layer.input_len());
         for v in head.iter_mut() {
-            *v = A::saturate(requantize(v.widen() as i64, requant[0], requant[1]));
+            *v = requantize_activation(*v, requant[0], requant[1]);
         }
         for (t, s) in tail.iter_mut().zip(skip) {
-            *t = A::saturate(requantize(s.widen() as i64, requant[2], requant[3]));
+            *t = requantize_activation(*s, requant[2], requant[3]);
         }
     }
 

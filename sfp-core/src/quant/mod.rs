@@ -53,7 +53,8 @@ impl Activation for i16 {
     }
     #[inline(always)]
     fn saturate(v: i64) -> Self {
-        v.clamp(-(Self::MAX as i64), Self::MAX as i64) as i16
+        // The type's own range first (one `ssat` on a Cortex-M), then the symmetric floor.
+        (v.clamp(i16::MIN as i64, i16::MAX as i64) as i16).max(-i16::MAX)
     }
 }
 
@@ -65,7 +66,7 @@ impl Activation for i8 {
     }
     #[inline(always)]
     fn saturate(v: i64) -> Self {
-        v.clamp(-(Self::MAX as i64), Self::MAX as i64) as i8
+        (v.clamp(i8::MIN as i64, i8::MAX as i64) as i8).max(-i8::MAX)
     }
 }
 
@@ -80,6 +81,27 @@ pub const MAX_SHIFT: i32 = 62;
 #[inline(always)]
 pub fn requantize(acc: i64, multiplier: i32, shift: i32) -> i64 {
     (acc * multiplier as i64 + (1i64 << (shift - 1))) >> shift
+}
+
+/// `A::saturate(requantize(v, multiplier, shift))` for one activation, in 32-bit arithmetic
+/// where that is exact (a Cortex-M spends about four times as long on the 64-bit form): an
+/// activation and a multiplier are at most 2^15 in magnitude, so `|v · m| ≤ 2^30`, and with
+/// `shift ≤ 30` the rounding term keeps the sum inside `i32`. Other parameters take the
+/// 64-bit definition. Equal to it for every activation (tested exhaustively).
+#[inline(always)]
+pub fn requantize_activation<A: Activation>(v: A, multiplier: i32, shift: i32) -> A {
+    if (1..=30).contains(&shift) && (0..=MAX_MULTIPLIER).contains(&multiplier) {
+        A::saturate(((v.widen() * multiplier + (1 << (shift - 1))) >> shift) as i64)
+    } else {
+        requantize_activation_wide(v, multiplier, shift)
+    }
+}
+
+/// [`requantize_activation`]'s other parameters: the 64-bit definition, out of line.
+#[cold]
+#[inline(never)]
+fn requantize_activation_wide<A: Activation>(v: A, multiplier: i32, shift: i32) -> A {
+    A::saturate(requantize(v.widen() as i64, multiplier, shift))
 }
 
 /// The fixed-point `(multiplier, shift)` closest to `real` with a 15-bit mantissa; `None` when
@@ -137,6 +159,24 @@ mod tests {
         assert_eq!(fixed_point(f64::NAN), None);
         assert_eq!(fixed_point(1e6), None);
         assert_eq!(fixed_point(0.0), Some((0, 1)));
+    }
+
+    /// Every i16 and i8 activation, every shift, multipliers across the range.
+    #[test]
+    fn requantize_activation_equals_the_64_bit_definition() {
+        let multipliers = [0, 1, 2, 3, 255, 4097, 16_383, 16_384, 23_170, 32_767, MAX_MULTIPLIER];
+        for shift in 1..=MAX_SHIFT {
+            for &m in &multipliers {
+                for v in i16::MIN..=i16::MAX {
+                    let want = i16::saturate(requantize(v as i64, m, shift));
+                    assert_eq!(requantize_activation(v, m, shift), want, "{v} * {m} >> {shift}");
+                }
+                for v in i8::MIN..=i8::MAX {
+                    let want = i8::saturate(requantize(v as i64, m, shift));
+                    assert_eq!(requantize_activation(v, m, shift), want, "{v} * {m} >> {shift}");
+                }
+            }
+        }
     }
 
     #[test]
