@@ -278,7 +278,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             };
             eprintln!("{}", evaluation.summary);
-            println!("{}\n{}", table_header(), table_row(&evaluation.record));
+            sfp_export::outln!("{}\n{}", table_header(), table_row(&evaluation.record));
             if let Some(path) = json {
                 merge_into_file(&path, &evaluation.record)?;
             }
@@ -289,7 +289,7 @@ fn run(cli: Cli) -> Result<()> {
                 records.extend(read_records(file)?);
             }
             let table = render_table(&records);
-            print!("{table}");
+            sfp_export::stdout::print(&table)?;
             if let Some(path) = output {
                 std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
             }
@@ -299,7 +299,7 @@ fn run(cli: Cli) -> Result<()> {
             let model = Model::from_blob(bytes.as_bytes())?;
             check_shapes(&model, task)?;
             let info = window_picture(task, &model, seed, steps.as_deref(), windows, size, &output)?;
-            println!(
+            sfp_export::outln!(
                 "{}: windows at steps {:?} of a {}-step episode ({}), {} rows each, written to {}",
                 task.make().name(),
                 info.drawn_steps,
@@ -316,7 +316,7 @@ fn run(cli: Cli) -> Result<()> {
                 check_shapes(model, task)?;
             }
             let info = strip_picture(task, model.as_ref(), seed, frames, panel, &output)?;
-            println!(
+            sfp_export::outln!(
                 "{}: snapshots at steps {:?} of a {}-step episode ({}), written to {}",
                 task.make().name(),
                 info.frame_steps,
@@ -335,7 +335,7 @@ fn run(cli: Cli) -> Result<()> {
             let config = if tiny { tiny_config(task, window)? } else { small_config(task, window)? };
             let blob = random_task_blob(task, &config, sampler, seed)?;
             std::fs::write(&output, &blob).with_context(|| format!("cannot write {}", output.display()))?;
-            println!(
+            sfp_export::outln!(
                 "wrote a random-initialised {:?} blob for {} ({} bytes) to {}",
                 sampler,
                 task.make().name(),

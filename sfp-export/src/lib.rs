@@ -9,6 +9,7 @@ pub mod golden;
 pub mod inspect;
 pub mod quantize;
 pub mod report;
+pub mod stdout;
 pub mod synthetic;
 mod tensors;
 pub mod writer;

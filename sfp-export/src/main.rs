@@ -102,20 +102,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Convert { bundle, output, quantize, calib, activations } => {
             let converted = convert_bundle(&bundle, precision(quantize, activations), calib.as_deref())?;
             if let CalibrationSource::Sampler { episodes, steps } = converted.calibration {
-                println!(
+                sfp_export::outln!(
                     "no --calib given: calibrated on the float sampler's own path \
                      ({episodes} episodes × {steps} steps, observations inside the normaliser's range)"
                 );
             }
             if converted.calibration != CalibrationSource::None {
-                println!("calibration: {} network evaluations observed", converted.evaluations);
+                sfp_export::outln!("calibration: {} network evaluations observed", converted.evaluations);
             }
             for site in &converted.degenerate_sites {
                 eprintln!("warning: activation at {site:?} is constantly zero; using the fallback scale (range ±1)");
             }
             let blob = converted.blob;
             write_file(&output, &blob)?;
-            println!("wrote {} ({} bytes)", output.display(), blob.len());
+            sfp_export::outln!("wrote {} ({} bytes)", output.display(), blob.len());
         }
         Command::Inspect { blob, tensors } => {
             let bytes = AlignedBytes::read(&blob)?;
@@ -126,7 +126,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     text.push_str(&format!("  {path} {shape} {dtype:?}\n"));
                 }
             }
-            print_report(&text)?;
+            sfp_export::stdout::print(&text)?;
         }
         Command::Eval { blob, io, output } => {
             let bytes = AlignedBytes::read(&blob)?;
@@ -144,19 +144,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             }
             write_file(&output, &outputs.to_safetensors(model.config())?)?;
-            println!("wrote {}", output.display());
+            sfp_export::outln!("wrote {}", output.display());
         }
     }
     Ok(())
-}
-
-/// Writes a report to stdout; a reader that stopped early (`| head`) is not an error.
-fn print_report(text: &str) -> std::io::Result<()> {
-    use std::io::Write;
-    match std::io::stdout().lock().write_all(text.as_bytes()) {
-        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
-        other => other,
-    }
 }
 
 fn main() -> ExitCode {

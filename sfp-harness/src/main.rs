@@ -128,13 +128,13 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
         Command::LinkCheck { blob, device } => {
             let (device, timeout) = device.device()?;
             for line in sfp_harness::link_check::link_check_run(&device, &blob, timeout)? {
-                println!("ok  {line}");
+                sfp_export::outln!("ok  {line}");
             }
-            println!("link-check: all checks passed");
+            sfp_export::outln!("link-check: all checks passed");
             return Ok(true);
         }
         Command::KernelCheck { firmware, qemu } => {
-            println!("{}", sfp_harness::kernel_check::run_kernel_check(&qemu, &firmware)?);
+            sfp_export::outln!("{}", sfp_harness::kernel_check::run_kernel_check(&qemu, &firmware)?);
             return Ok(true);
         }
         Command::CheckBuild { firmware, sized_for } => {
@@ -151,7 +151,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
     if let Some(path) = report {
         sfp_export::write_file(&path, format!("{json}\n").as_bytes())?;
     }
-    println!("{json}");
+    sfp_export::outln!("{json}");
     if !run.vs_host.passes {
         eprintln!(
             "error: the device's actions differ from the host's: max abs diff {:e}, max rel diff {:e}",

@@ -85,6 +85,24 @@ struct TooFewSuccesses {
     tries: usize,
 }
 
+/// `println!` for `run`: a reader that stopped early (`| head`) ends the output instead of
+/// panicking, as `println!` does on a closed pipe (the same rule as `sfp_export::stdout`, which
+/// this crate does not depend on).
+macro_rules! outln {
+    ($($arg:tt)*) => {
+        print_stdout(&format!("{}\n", format_args!($($arg)*)))?
+    };
+}
+
+fn print_stdout(text: &str) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other,
+    }
+}
+
 /// Exit status 0 ok, 1 a failed check, 2 bad input or an error, with the cause chain.
 fn main() -> ExitCode {
     match run(Cli::parse()) {
@@ -125,7 +143,7 @@ fn run(cli: Cli) -> Result<()> {
             demos.extra.insert("first_seed".into(), seed.to_string());
             demos.extra.insert("dropped_seeds".into(), format!("{dropped:?}"));
             demos.write(format, &output)?;
-            println!(
+            outln!(
                 "{}: wrote {} episodes, {} steps to {} in {:.1} s; dropped {} failed episode(s) {:?}",
                 proto.name(),
                 kept.len(),
@@ -146,13 +164,13 @@ fn run(cli: Cli) -> Result<()> {
                 .collect();
             if verbose {
                 for r in &results {
-                    println!("seed {:>6}: success {:<5} score {:.3} steps {}", r.seed, r.success, r.score, r.steps);
+                    outln!("seed {:>6}: success {:<5} score {:.3} steps {}", r.seed, r.success, r.score, r.steps);
                 }
             }
             let summary = summarise(task.make().name(), results);
             let steps: usize = summary.per_episode.iter().map(|e| e.steps).sum();
-            println!("{summary}");
-            println!(
+            outln!("{summary}");
+            outln!(
                 "{} episodes, {steps} steps in {:.1} s (seeds {seed}..{})",
                 episodes,
                 start.elapsed().as_secs_f64(),

@@ -315,3 +315,24 @@ fn experts_emit_in_bounds_actions_of_the_right_width() {
         task.step(&a).unwrap();
     }
 }
+
+/// A reader that stops early (`sfp-tasks … | head -1`) ends the output: exit 0, no panic.
+#[test]
+fn the_cli_stops_quietly_when_its_reader_does() {
+    use std::io::Read;
+    use std::process::{Command, Stdio};
+    // About 140 KB of lines, more than a pipe holds, so the writes meet the closed pipe.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sfp-tasks"))
+        .args(["expert-eval", "--task", "reach", "--episodes", "3000", "--verbose", "--jobs", "1"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start sfp-tasks");
+    let mut first = [0u8; 32];
+    child.stdout.take().expect("stdout").read_exact(&mut first).expect("first bytes");
+    let status = child.wait().expect("wait");
+    let mut stderr = String::new();
+    child.stderr.take().expect("stderr").read_to_string(&mut stderr).expect("stderr");
+    assert!(status.success(), "{status}: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
