@@ -1,9 +1,10 @@
 //! GroupNorm for Cortex-M cores with a single-precision FPU (M4F, M7, M33, M55): the same
 //! operations in the same order as `ops::group_norm_in_place`, so bit-identical results, with
 //! the values moved by `vldmia`/`vstmia` (eight or four floats per instruction) instead of one
-//! `vldr`/`vstr` each, and the square root by `vsqrt.f32` (correctly rounded, as is libm's
-//! software `sqrtf`, which is what the reference calls on a target without a hardware square
-//! root in libm). No fused multiply-add: that would round differently.
+//! `vldr`/`vstr` each, and the square root by `vsqrt.f32` instead of libm's `sqrtf`, which the
+//! reference calls and which is software on Arm: both are correctly rounded, so they agree on
+//! every non-NaN input (GroupNorm's is a variance plus a positive epsilon). No fused
+//! multiply-add: that would round differently.
 //!
 //! Each pass has a portable twin (plain Rust, the same sums in the same order) that the host
 //! tests compare with `ops::group_norm_in_place` bit for bit; the firmware golden runs check
