@@ -298,29 +298,47 @@ fn dot2_groups(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
     if n == 0 || w0.len() < n * GROUP || w1.len() < n * GROUP || x.len() < n * GROUP {
         return (0, 0);
     }
-    // SAFETY: reads exactly `4n` bytes of each of `w0` and `w1` and `4n` halfwords of `x`,
-    // checked in bounds above; `x` is 4-byte aligned (the workspace is carved from f32 words),
-    // as `ldrd` needs; no stack or memory is written.
+    // One group of both rows: the shared column pair, then each row's word.
+    macro_rules! group {
+        () => {
+            concat!(
+                "ldrd {c0}, {c1}, [{xp}], #8\n",
+                "ldr {w}, [{wp0}], #4\n",
+                "sxtb16 {wb}, {w}, ror #8\n",
+                "sxtb16 {w}, {w}\n",
+                "smlad {a0}, {w}, {c0}, {a0}\n",
+                "smlad {a0}, {wb}, {c1}, {a0}\n",
+                "ldr {w}, [{wp1}], #4\n",
+                "sxtb16 {wb}, {w}, ror #8\n",
+                "sxtb16 {w}, {w}\n",
+                "smlad {a1}, {w}, {c0}, {a1}\n",
+                "smlad {a1}, {wb}, {c1}, {a1}\n",
+            )
+        };
+    }
+    // SAFETY: reads exactly `4n` bytes of each of `w0` and `w1` and `4n` halfwords of `x`
+    // (`n / 2` double groups, then one group if `n` is odd), checked in bounds above; `x` is
+    // 4-byte aligned (the workspace is carved from f32 words), as `ldrd` needs; no stack or
+    // memory is written.
     unsafe {
         core::arch::asm!(
+            "lsrs {k}, {n}, #1",
+            "beq 3f",
             "2:",
-            "ldrd {c0}, {c1}, [{xp}], #8",
-            "ldr {w}, [{wp0}], #4",
-            "sxtb16 {wb}, {w}, ror #8",
-            "sxtb16 {w}, {w}",
-            "smlad {a0}, {w}, {c0}, {a0}",
-            "smlad {a0}, {wb}, {c1}, {a0}",
-            "ldr {w}, [{wp1}], #4",
-            "sxtb16 {wb}, {w}, ror #8",
-            "sxtb16 {w}, {w}",
-            "smlad {a1}, {w}, {c0}, {a1}",
-            "smlad {a1}, {wb}, {c1}, {a1}",
-            "subs {n}, {n}, #1",
+            group!(),
+            group!(),
+            "subs {k}, {k}, #1",
             "bne 2b",
+            "3:",
+            "tst {n}, #1",
+            "beq 4f",
+            group!(),
+            "4:",
             wp0 = inout(reg) w0.as_ptr() => _,
             wp1 = inout(reg) w1.as_ptr() => _,
             xp = inout(reg) x.as_ptr() => _,
-            n = inout(reg) n => _,
+            n = in(reg) n,
+            k = out(reg) _,
             w = out(reg) _,
             wb = out(reg) _,
             c0 = out(reg) _,

@@ -319,18 +319,24 @@ impl<A: Activation> Format for Quant<A> {
         if let Some(site) = layer.film_site() {
             observer.observe_quantized(site, h, 1.0 / inv_film);
         }
-        match (&blk.residual, layer.residual()) {
-            (Some(r), Some(s)) => conv_f32::<K, A>(&s, r, x, len, e2, ws.cols),
-            _ => {
-                for (e, v) in e2.iter_mut().zip(x) {
-                    *e = v.widen() as f32 * in_scale;
-                }
+        let residual_conv = match (&blk.residual, layer.residual()) {
+            (Some(r), Some(s)) => {
+                conv_f32::<K, A>(&s, r, x, len, e2, ws.cols);
+                true
             }
-        }
+            _ => false,
+        };
         conv_f32::<K, A>(&layer.conv2(), &blk.conv2, h, len, e1, ws.cols);
         K::group_norm_in_place(e1, cout, groups, blk.norm2.gamma, blk.norm2.beta);
-        for ((q, &v), &r) in out.iter_mut().zip(e1.iter()).zip(e2.iter()) {
-            *q = quantize(g.mish.eval(v) + r, inv_out);
+        if residual_conv {
+            for ((q, &v), &r) in out.iter_mut().zip(e1.iter()).zip(e2.iter()) {
+                *q = quantize(g.mish.eval(v) + r, inv_out);
+            }
+        } else {
+            // The identity residual, dequantised in the same pass (the same operations).
+            for ((q, &v), r) in out.iter_mut().zip(e1.iter()).zip(x) {
+                *q = quantize(g.mish.eval(v) + r.widen() as f32 * in_scale, inv_out);
+            }
         }
     }
 
