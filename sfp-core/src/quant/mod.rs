@@ -78,9 +78,14 @@ pub const MAX_SHIFT: i32 = 62;
 
 /// `(acc · multiplier + 2^(shift-1)) >> shift`: multiply by `multiplier · 2^-shift`, rounding
 /// half up. Parameters are validated when the blob is loaded.
+///
+/// Computed as `((acc · multiplier >> (shift − 1)) + 1) >> 1`, the same integer (write the
+/// product as `q · 2^(shift−1) + r` with `0 ≤ r < 2^(shift−1)`: both are `⌊(q + 1) / 2⌋`;
+/// tested against the sum form), without building the 64-bit rounding constant, which a
+/// Cortex-M pays for with a variable 64-bit shift.
 #[inline(always)]
 pub fn requantize(acc: i64, multiplier: i32, shift: i32) -> i64 {
-    (acc * multiplier as i64 + (1i64 << (shift - 1))) >> shift
+    (((acc * multiplier as i64) >> (shift - 1)) + 1) >> 1
 }
 
 /// `A::saturate(requantize(v, multiplier, shift))` for one activation, in 32-bit arithmetic
@@ -174,6 +179,33 @@ mod tests {
                 for v in i8::MIN..=i8::MAX {
                     let want = i8::saturate(requantize(v as i64, m, shift));
                     assert_eq!(requantize_activation(v, m, shift), want, "{v} * {m} >> {shift}");
+                }
+            }
+        }
+    }
+
+    /// The shifted form equals the definition's sum form on accumulators at and around every
+    /// power of two up to the config maxima's 2^47, every shift, multipliers across the range.
+    #[test]
+    fn requantize_equals_its_definition() {
+        let definition = |acc: i64, m: i32, s: i32| (acc * m as i64 + (1i64 << (s - 1))) >> s;
+        let mut accs = std::vec![0i64, 1, -1, (1 << 47) - 1, -(1 << 47) + 1];
+        for b in 0..47 {
+            for d in [-2i64, -1, 0, 1, 2] {
+                accs.extend([(1i64 << b) + d, -(1i64 << b) + d, (3i64 << b) / 2 + d, -(3i64 << b) / 2 + d]);
+            }
+        }
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..2000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            accs.push((x as i64) >> 17);
+        }
+        for shift in 1..=MAX_SHIFT {
+            for m in [0, 1, 3, 255, 4097, 16_383, 16_384, 23_170, 32_767, MAX_MULTIPLIER] {
+                for &acc in &accs {
+                    assert_eq!(requantize(acc, m, shift), definition(acc, m, shift), "{acc} * {m} >> {shift}");
                 }
             }
         }
