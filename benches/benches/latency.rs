@@ -15,7 +15,10 @@ fn latency(c: &mut Criterion) {
         let cfg = config(down_dims, kernel_size);
         let size = label(&cfg);
         let blob = if group_name == GROUP { blob(&cfg) } else { int8_blob(&cfg) };
-        let model = Model::from_blob(blob.as_bytes()).expect("blob loads");
+        let loaded = Model::from_blob(blob.as_bytes()).expect("blob loads");
+        // As a host application runs it: repacked once for the host's kernels (bit-identical).
+        let mut words = vec![0.0f32; loaded.packed_words()];
+        let model = loaded.packed(&mut words).expect("the model packs");
         let mut arena = vec![0.0f32; model.arena_len()];
         let mut policy = Policy::new(&model, &mut arena).expect("arena is large enough");
         let mut noise = GaussianNoise::new(7);

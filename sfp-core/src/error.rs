@@ -250,6 +250,14 @@ pub enum Error {
     /// not happen for blobs `sfp-export` writes). The step is refused and the policy restarts
     /// its window: the next step warms up again.
     NonFiniteOutput,
+    /// An f32 model was evaluated on a backend that reads its weights in another order (a
+    /// packed model on the plain kernels, or the reverse).
+    WeightLayout {
+        /// The model's layout.
+        model: crate::backend::WeightLayout,
+        /// The layout the backend reads.
+        kernels: crate::backend::WeightLayout,
+    },
 }
 
 impl From<ConfigError> for Error {
@@ -358,6 +366,9 @@ impl fmt::Display for Error {
             }
             Error::NonFiniteOutput => {
                 f.write_str("the network produced a non-finite velocity or action; the policy restarts its window")
+            }
+            Error::WeightLayout { model, kernels } => {
+                write!(f, "the model's weights are in {model:?} order but the kernels read {kernels:?}")
             }
         }
     }

@@ -10,7 +10,9 @@
 //! evaluation takes the tensors again from the data section, where the writer's layout puts
 //! each at a place its shape determines ([`Sequential`]).
 
-use crate::backend::{DefaultKernels, Kernels};
+use crate::backend::layout::pack_blocked8;
+use crate::backend::{DefaultKernels, Kernels, PackedKernels, WeightLayout};
+use crate::blob::DType;
 use crate::blob::{Blob, Precision};
 use crate::exec::{bind_all, Format, NoObserver, Observer, ScratchPlan, Time};
 #[cfg(feature = "f32")]
@@ -20,7 +22,7 @@ use crate::program::Program;
 use crate::quant::Quant;
 use crate::sampler::ArenaPlan;
 use crate::schedule::tau;
-use crate::tensor::{LoadChecks, Sequential, TensorSource};
+use crate::tensor::{Element, LoadChecks, Sequential, TensorPath, TensorSource};
 use crate::window::RingView;
 use crate::{Error, ModelConfig, SamplerKind};
 
@@ -59,6 +61,24 @@ pub struct Model<'a> {
     data: &'a [u8],
     /// Where in it the network's tensors start (after the normaliser's).
     network: usize,
+    /// The order of its f32 convolution and Linear weights: PyTorch's, unless repacked.
+    layout: WeightLayout,
+}
+
+/// Runs `$body` with `$K` the backend that reads `$layout`.
+macro_rules! with_kernels {
+    ($layout:expr, $K:ident => $body:expr) => {
+        match $layout {
+            WeightLayout::Torch => {
+                type $K = DefaultKernels;
+                $body
+            }
+            WeightLayout::Blocked8 => {
+                type $K = PackedKernels;
+                $body
+            }
+        }
+    };
 }
 
 impl<'a> Model<'a> {
@@ -107,6 +127,7 @@ impl<'a> Model<'a> {
             normalizer,
             data: blob.data(),
             network: data.position(),
+            layout: WeightLayout::Torch,
         };
         let needed = model.arena_len() as u32;
         let stated = blob.header().arena_words;
@@ -139,6 +160,49 @@ impl<'a> Model<'a> {
     /// The numeric format.
     pub fn precision(&self) -> Precision {
         self.precision
+    }
+
+    /// The order of the f32 convolution and Linear weights ([`Model::packed`]).
+    pub fn weight_layout(&self) -> WeightLayout {
+        self.layout
+    }
+
+    /// f32 words of memory [`Model::packed`] copies the tensors into.
+    pub fn packed_words(&self) -> usize {
+        self.data.len().div_ceil(4)
+    }
+
+    /// A copy of this model in `words` ([`Model::packed_words`] long) with its f32 convolution
+    /// and Linear weights reordered for [`PackedKernels`], the fastest host backend: on x86-64
+    /// [`WeightLayout::Blocked8`], read by the AVX2 kernels without transposes. The copy
+    /// borrows `words` only (the blob may go) and evaluates bit-identically to this model; a
+    /// quantised model, or one on a target whose kernels read PyTorch's order, is copied as is.
+    /// Packing is for hosts (the copy needs RAM the size of the weights); a microcontroller
+    /// runs the blob from flash.
+    ///
+    /// ```
+    /// # fn demo(blob: &[u8]) -> Result<(), sfp_core::Error> {
+    /// let model = sfp_core::Model::from_blob(blob)?;
+    /// let mut words = vec![0.0f32; model.packed_words()];
+    /// let fast = model.packed(&mut words)?;
+    /// # let _ = fast; Ok(()) }
+    /// ```
+    pub fn packed<'b>(&self, words: &'b mut [f32]) -> Result<Model<'b>, Error> {
+        let needed = self.packed_words();
+        let available = words.len();
+        let words = words
+            .get_mut(..needed)
+            .ok_or(Error::ArenaTooSmall { needed: needed as u32, available: available as u32 })?;
+        bytemuck::cast_slice_mut::<f32, u8>(words)[..self.data.len()].copy_from_slice(self.data);
+        let layout = if self.precision == Precision::F32 { PackedKernels::WEIGHT_LAYOUT } else { WeightLayout::Torch };
+        if layout == WeightLayout::Blocked8 {
+            let rows = self.sampler.time_vectors(self.config().window);
+            let packer = &mut Packer { source: self.network_tensors(), data: self.data, out: &mut *words };
+            with_format!(self.precision, F => bind_all::<F>(&self.program, rows, packer))?;
+        }
+        let data = &bytemuck::cast_slice::<f32, u8>(words)[..self.data.len()];
+        let normalizer = Normalizer::build(self.config(), &mut Sequential::new(data, 0))?;
+        Ok(Model { program: self.program.clone(), normalizer, data, layout, ..*self })
     }
 
     /// The network's tensors, from the first one after the normaliser's.
@@ -199,7 +263,7 @@ impl<'a> Model<'a> {
         velocity: &mut [f32],
     ) -> Result<(), Error> {
         let time = Time { vector: timestep, index: schedule_index };
-        self.evaluate_with::<DefaultKernels>(sample, time, global_cond, scratch, velocity, &mut NoObserver)
+        with_kernels!(self.layout, K => self.evaluate_with::<K>(sample, time, global_cond, scratch, velocity, &mut NoObserver))
     }
 
     /// [`Model::evaluate`] with an observer of the quantisation sites (f32 values for f32
@@ -216,11 +280,12 @@ impl<'a> Model<'a> {
         observer: &mut impl Observer,
     ) -> Result<(), Error> {
         let time = Time { vector: timestep, index: schedule_index };
-        self.evaluate_with::<DefaultKernels>(sample, time, global_cond, scratch, velocity, observer)
+        with_kernels!(self.layout, K => self.evaluate_with::<K>(sample, time, global_cond, scratch, velocity, observer))
     }
 
     /// One evaluation with the kernels of backend `K` (every backend gives the same result;
-    /// tests run the whole network on each).
+    /// tests run the whole network on each). An f32 model runs only on a backend that reads
+    /// its weight layout ([`Error::WeightLayout`] otherwise).
     pub fn evaluate_with<K: Kernels>(
         &self,
         sample: RingView<'_>,
@@ -230,6 +295,9 @@ impl<'a> Model<'a> {
         velocity: &mut [f32],
         observer: &mut impl Observer,
     ) -> Result<(), Error> {
+        if self.precision == Precision::F32 && K::WEIGHT_LAYOUT != self.layout {
+            return Err(Error::WeightLayout { model: self.layout, kernels: K::WEIGHT_LAYOUT });
+        }
         let rows = self.sampler.time_vectors(self.config().window);
         let source = &mut self.network_tensors();
         with_format!(self.precision, F => {
@@ -261,7 +329,7 @@ impl<'a> Model<'a> {
         let (needed, available) = (plan.workspace_words as u32, scratch.len() as u32);
         let words = scratch.get_mut(..plan.workspace_words).ok_or(Error::ArenaTooSmall { needed, available })?;
         let mut ws = Float::workspace(&self.program, words);
-        Float::time_feature::<DefaultKernels>(&w, self.config().time_embed_scale, timestep, &mut ws);
+        with_kernels!(self.layout, K => Float::time_feature::<K>(&w, self.config().time_embed_scale, timestep, &mut ws));
         let feature = &Float::conditioning(&ws)[..out.len()];
         for (o, &v) in out.iter_mut().zip(feature) {
             *o = crate::ops::mish(v);
@@ -290,5 +358,32 @@ impl<'a> Model<'a> {
             })
         };
         (0..self.sampler.time_vectors(window)).find(|&i| matches(i)).ok_or(Error::UnscheduledTime)
+    }
+}
+
+/// Passes a model's tensors through from `source` (over `data`) and writes its f32
+/// convolution and Linear weights into `out`, a copy of `data`, in [`WeightLayout::Blocked8`]
+/// at their own offsets.
+struct Packer<'a, 'o> {
+    source: Sequential<'a>,
+    data: &'a [u8],
+    out: &'o mut [f32],
+}
+
+impl<'a> TensorSource<'a> for Packer<'a, '_> {
+    fn take<T: Element>(&mut self, path: TensorPath, shape: crate::tensor::Shape) -> Result<&'a [T], Error> {
+        let values = self.source.take::<T>(path, shape)?;
+        // Convolutions are [cout, cin, k], Linears [out, in]; transposed ones keep their order.
+        let (rows, n) = match *shape.dims() {
+            [cout, cin, k] if !matches!(path, TensorPath::Upsample(..)) => (cout as usize, (cin * k) as usize),
+            [out, inputs] => (out as usize, inputs as usize),
+            _ => return Ok(values),
+        };
+        if T::DTYPE == DType::F32 {
+            let at = (values.as_ptr() as usize - self.data.as_ptr() as usize) / 4;
+            let out = self.out.get_mut(at..at + values.len()).ok_or(Error::TensorBounds { path })?;
+            pack_blocked8(bytemuck::cast_slice(values), rows, n, out);
+        }
+        Ok(values)
     }
 }

@@ -265,7 +265,12 @@ fn run(cli: Cli) -> Result<()> {
                     let model = Model::from_blob(blob.as_bytes())?;
                     check_shapes(&model, task)?;
                     match target {
-                        Target::Host => eval_host(task.make().as_mut(), &model, episodes, seed, &label)?,
+                        Target::Host => {
+                            // The host's fastest kernels read weights repacked once (bit-identical).
+                            let mut words = vec![0.0; model.packed_words()];
+                            let model = model.packed(&mut words)?;
+                            eval_host(task.make().as_mut(), &model, episodes, seed, &label)?
+                        }
                         Target::Mcu => {
                             let setup = McuSetup {
                                 device: device.device()?,

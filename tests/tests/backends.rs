@@ -64,6 +64,87 @@ fn every_backend_computes_what_the_reference_computes() {
             for (name, got) in backends {
                 assert!(reference == got, "{} {}: the {name} backend differs", dir.display(), precision.name());
             }
+            // The same model repacked for the host's fastest kernels (Blocked8 weights on
+            // x86-64): bit-identical too, through `evaluate`'s own choice of backend and
+            // through the packed backend named.
+            let mut words = vec![0.0; model.packed_words()];
+            let packed = model.packed(&mut words).unwrap();
+            let got = velocities::<sfp_core::backend::PackedKernels>(&packed, net);
+            assert!(reference == got, "{} {}: the packed model differs", dir.display(), precision.name());
+            assert!(
+                reference == evaluated(&packed, net),
+                "{} {}: packed `evaluate` differs",
+                dir.display(),
+                precision.name()
+            );
         }
     }
+}
+
+/// `velocities` through [`Model::evaluate`] (the model picks its backend).
+fn evaluated(model: &Model<'_>, net: &sfp_export::golden::NetInputs) -> Vec<f32> {
+    let cfg = model.config();
+    let (wd, w, hc) = (cfg.window_len(), cfg.window as usize, cfg.global_cond_dim() as usize);
+    let mut scratch = vec![0.0; model.scratch_len()];
+    let mut out = Vec::new();
+    let mut velocity = vec![0.0; wd];
+    for i in 0..net.batch {
+        let t = &net.timestep[i * w..(i + 1) * w];
+        let Ok(index) = model.schedule_index(t) else { continue };
+        let sample = RingView::contiguous(&net.sample[i * wd..(i + 1) * wd], cfg.action_dim as usize);
+        let gc = &net.global_cond[i * hc..(i + 1) * hc];
+        model.evaluate(sample, t, Some(index), gc, &mut scratch, &mut velocity).unwrap();
+        out.extend_from_slice(&velocity);
+    }
+    out
+}
+
+/// A packed f32 model refuses the plain kernels by name, and a plain one the packed kernels
+/// (on a target whose packed kernels read another layout).
+#[test]
+fn a_model_runs_only_on_kernels_of_its_weight_layout() {
+    use sfp_core::backend::{PackedKernels, WeightLayout};
+    let dir = &fixture_dirs()[0];
+    let bundle = Bundle::load(dir).unwrap();
+    let blob = AlignedBytes::new(&sfp_export::convert_f32(&bundle).unwrap());
+    let model = Model::from_blob(blob.as_bytes()).unwrap();
+    let mut words = vec![0.0; model.packed_words()];
+    let packed = model.packed(&mut words).unwrap();
+    assert_eq!(model.weight_layout(), WeightLayout::Torch);
+    assert_eq!(packed.weight_layout(), PackedKernels::WEIGHT_LAYOUT);
+    let cfg = model.config();
+    let mut scratch = vec![0.0; model.scratch_len()];
+    let mut velocity = vec![0.0; cfg.window_len()];
+    let sample_values = vec![0.1; cfg.window_len()];
+    let d = cfg.action_dim as usize;
+    let t = vec![0.5; cfg.window as usize];
+    let gc = vec![0.0; cfg.global_cond_dim() as usize];
+    let time = Time { vector: &t, index: None };
+    let run = |m: &Model<'_>, plain: bool, scratch: &mut [f32], velocity: &mut [f32]| {
+        if plain {
+            m.evaluate_with::<Reference>(
+                RingView::contiguous(&sample_values, d),
+                time,
+                &gc,
+                scratch,
+                velocity,
+                &mut NoObserver,
+            )
+        } else {
+            let sample = RingView::contiguous(&sample_values, d);
+            m.evaluate_with::<PackedKernels>(sample, time, &gc, scratch, velocity, &mut NoObserver)
+        }
+    };
+    run(&model, true, &mut scratch, &mut velocity).unwrap();
+    if PackedKernels::WEIGHT_LAYOUT != WeightLayout::Torch {
+        let err = run(&packed, true, &mut scratch, &mut velocity).unwrap_err();
+        assert_eq!(err, sfp_core::Error::WeightLayout { model: WeightLayout::Blocked8, kernels: WeightLayout::Torch });
+        assert!(err.to_string().contains("Blocked8"));
+        let err = run(&model, false, &mut scratch, &mut velocity).unwrap_err();
+        assert_eq!(err, sfp_core::Error::WeightLayout { model: WeightLayout::Torch, kernels: WeightLayout::Blocked8 });
+    }
+    run(&packed, false, &mut scratch, &mut velocity).unwrap();
+    // Too little memory for the copy is an error, not a panic.
+    let mut short = vec![0.0; model.packed_words() - 1];
+    assert!(matches!(model.packed(&mut short), Err(sfp_core::Error::ArenaTooSmall { .. })));
 }

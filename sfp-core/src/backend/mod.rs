@@ -13,6 +13,7 @@
 //! | [`CortexMDsp`] | as `Portable` | dual 16-bit MACs (`smlad`) on the Arm DSP extension; its portable twin elsewhere |
 //! | [`CortexMHelium`] | as `Portable` | eight 16-bit MACs per `vmladava` (Helium/MVE, `--cfg sfp_helium`) for convolutions, else as `CortexMDsp` |
 //! | `X86Avx2` (x86-64) | AVX2 conv, Linear, GroupNorm sums, Mish, 8 channels per vector; `Portable` without AVX2 | as `Portable` |
+//! | `X86Avx2Packed` (x86-64) | as `X86Avx2`, reading [`WeightLayout::Blocked8`] conv and Linear weights (no transposes) | as `X86Avx2` |
 //!
 //! [`DefaultKernels`] is the backend [`crate::Model::evaluate`] uses: chosen here, for the
 //! target being compiled, and nowhere else.
@@ -26,6 +27,7 @@ mod cortex_m_dsp;
 mod cortex_m_fpu;
 #[allow(unsafe_code)]
 mod cortex_m_helium;
+pub mod layout;
 mod portable;
 mod reference;
 pub mod self_check;
@@ -35,18 +37,24 @@ mod x86_avx2;
 
 pub use cortex_m_dsp::CortexMDsp;
 pub use cortex_m_helium::CortexMHelium;
+pub use layout::WeightLayout;
 pub use portable::Portable;
 pub use reference::Reference;
 #[cfg(target_arch = "x86_64")]
-pub use x86_avx2::{avx2_available, X86Avx2};
+pub use x86_avx2::{avx2_available, X86Avx2, X86Avx2Packed};
 
 use crate::ops::{self, Conv1dShape};
 use crate::quant::{self, Activation};
 
 /// The primitive kernels of one instruction set. Layouts are PyTorch's: activations
 /// `[channels, length]`, conv weights `[cout, cin, k]`, transposed conv weights
-/// `[cin, cout, k]`, Linear weights `[out, in]`.
+/// `[cin, cout, k]`, Linear weights `[out, in]`; the f32 convolution and Linear weights in
+/// [`Kernels::WEIGHT_LAYOUT`]'s order.
 pub trait Kernels {
+    /// The order this backend reads f32 convolution and Linear weights in: PyTorch's unless it
+    /// runs on a model repacked for it ([`crate::Model::packed`]).
+    const WEIGHT_LAYOUT: WeightLayout = WeightLayout::Torch;
+
     /// `Conv1d` with bias (f32), as `ops::conv1d`; `cols` is column scratch of
     /// [`ConvScratch::f32_words`] words.
     fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]);
@@ -147,6 +155,17 @@ pub type DefaultKernels = X86Avx2;
     all(target_arch = "x86_64", not(sfp_portable_kernels))
 )))]
 pub type DefaultKernels = Portable;
+
+/// The backend a model repacked by [`crate::Model::packed`] runs on, whose
+/// [`Kernels::WEIGHT_LAYOUT`] is the layout it is packed in: on x86-64 the AVX2 kernels over
+/// [`WeightLayout::Blocked8`] weights; elsewhere [`DefaultKernels`] (a packed model is then a
+/// plain copy).
+#[cfg(all(target_arch = "x86_64", not(sfp_portable_kernels)))]
+pub type PackedKernels = X86Avx2Packed;
+/// The backend a model repacked by [`crate::Model::packed`] runs on: [`DefaultKernels`] on
+/// this target (a packed model is a plain copy).
+#[cfg(not(all(target_arch = "x86_64", not(sfp_portable_kernels))))]
+pub type PackedKernels = DefaultKernels;
 
 /// Kernel scratch one convolution needs, in the units of the buffers that hold it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

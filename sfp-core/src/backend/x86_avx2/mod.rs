@@ -28,9 +28,12 @@
 
 mod integer;
 mod mish;
+mod packed;
 
 use core::arch::x86_64::*;
 use core::sync::atomic::{AtomicU8, Ordering};
+
+pub use packed::X86Avx2Packed;
 
 use super::{Kernels, Portable};
 use crate::ops::{self, Conv1dShape};
@@ -77,7 +80,7 @@ impl Kernels for X86Avx2 {
     fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
         if avx2_available() {
             // SAFETY: the CPU has AVX2 (checked above).
-            unsafe { conv1d(s, x, len, weight, bias, out, cols) }
+            unsafe { conv1d::<false>(s, x, len, weight, bias, out, cols) }
         } else {
             Portable::conv1d(s, x, len, weight, bias, out, cols)
         }
@@ -98,7 +101,7 @@ impl Kernels for X86Avx2 {
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
         if avx2_available() {
             // SAFETY: the CPU has AVX2 (checked above).
-            unsafe { linear(input, weight, bias, out) }
+            unsafe { linear::<false>(input, weight, bias, out) }
         } else {
             Portable::linear(input, weight, bias, out)
         }
@@ -233,10 +236,52 @@ unsafe fn load_transposed(v: &[f32], stride: usize, at: usize) -> [__m256; 8] {
     transpose8(rows)
 }
 
-/// `Conv1d` as `ops::conv1d` (bit-identical for finite values; zero sums may differ in sign),
-/// through position-major columns `cols[p·cin·k + i·k + j] = x[i, p·stride + j − padding]`.
+/// Taps `m .. m + 8` of the 8 weight rows of the block at `block` (`n` taps per row), one
+/// vector per tap (lane `i`: row `i`): plain loads from a [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) block,
+/// loads and a transpose from PyTorch's rows.
+#[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn conv1d(
+unsafe fn load_taps<const PACKED: bool>(w: &[f32], n: usize, block: usize, m: usize) -> [__m256; 8] {
+    if !PACKED {
+        // SAFETY: the caller's rows hold taps `m .. m + 8` (as `load_transposed` requires).
+        return unsafe { load_transposed(w, n, block + m) };
+    }
+    let taps = &w[block + m * LANES..block + (m + LANES) * LANES];
+    let at = |j: usize| taps[j * LANES..].as_ptr();
+    // SAFETY: `taps` holds 8 vectors of 8 floats.
+    unsafe {
+        [
+            _mm256_loadu_ps(at(0)),
+            _mm256_loadu_ps(at(1)),
+            _mm256_loadu_ps(at(2)),
+            _mm256_loadu_ps(at(3)),
+            _mm256_loadu_ps(at(4)),
+            _mm256_loadu_ps(at(5)),
+            _mm256_loadu_ps(at(6)),
+            _mm256_loadu_ps(at(7)),
+        ]
+    }
+}
+
+/// Tap `m` of the 8 weight rows of the block starting at `w[0]` (`n` taps per row).
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn tap<const PACKED: bool>(w: &[f32], n: usize, m: usize) -> __m256 {
+    if PACKED {
+        let v = &w[m * LANES..(m + 1) * LANES];
+        // SAFETY: `v` holds 8 floats.
+        unsafe { _mm256_loadu_ps(v.as_ptr()) }
+    } else {
+        // SAFETY: the rows hold tap `m`.
+        unsafe { column(w, n, m) }
+    }
+}
+
+/// `Conv1d` as `ops::conv1d` (bit-identical for finite values; zero sums may differ in sign),
+/// through position-major columns `cols[p·cin·k + i·k + j] = x[i, p·stride + j − padding]`;
+/// `weight` in [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) when `PACKED`, else PyTorch's order.
+#[target_feature(enable = "avx2")]
+unsafe fn conv1d<const PACKED: bool>(
     s: &Conv1dShape,
     x: &[f32],
     len: usize,
@@ -247,16 +292,7 @@ unsafe fn conv1d(
 ) {
     let out_len = s.conv_out_len(len);
     let ck = s.cin * s.kernel;
-    let cols = &mut cols[..out_len * ck];
-    // The kernel sizes of the SPEC network get copies of known length (no `memcpy` calls).
-    let (input, positions) = ((x, len), (0, out_len));
-    match s.kernel {
-        1 => im2col::<1, f32, f32>(s, input, positions, cols, |v| v),
-        3 => im2col::<3, f32, f32>(s, input, positions, cols, |v| v),
-        5 => im2col::<5, f32, f32>(s, input, positions, cols, |v| v),
-        _ => im2col::<0, f32, f32>(s, input, positions, cols, |v| v),
-    }
-    let cols = &*cols;
+    let cols = f32_columns(s, x, len, cols);
     let full = s.cout - s.cout % LANES;
     let mut o = 0;
     while o < full {
@@ -264,7 +300,7 @@ unsafe fn conv1d(
         // (the additions' latency, not their number, bounds short position runs).
         let blocks = if full - o >= 2 * LANES && out_len < 8 { 2 } else { 1 };
         let rows = blocks * LANES;
-        let tile = Tile { w: &weight[o * ck..(o + rows) * ck], bias: &bias[o..o + rows], cols, ck };
+        let tile = Tile::<PACKED> { w: &weight[o * ck..(o + rows) * ck], bias: &bias[o..o + rows], cols, ck };
         let out_o = &mut out[o * out_len..(o + rows) * out_len];
         let mut p = 0;
         while p < out_len {
@@ -291,6 +327,22 @@ unsafe fn conv1d(
             out[o * out_len + p] = acc;
         }
     }
+}
+
+/// The f32 columns of every output position of a convolution (see [`conv1d`]).
+#[inline(always)]
+fn f32_columns<'c>(s: &Conv1dShape, x: &[f32], len: usize, cols: &'c mut [f32]) -> &'c [f32] {
+    let out_len = s.conv_out_len(len);
+    let cols = &mut cols[..out_len * s.cin * s.kernel];
+    // The kernel sizes of the SPEC network get copies of known length (no `memcpy` calls).
+    let (input, positions) = ((x, len), (0, out_len));
+    match s.kernel {
+        1 => im2col::<1, f32, f32>(s, input, positions, cols, |v| v),
+        3 => im2col::<3, f32, f32>(s, input, positions, cols, |v| v),
+        5 => im2col::<5, f32, f32>(s, input, positions, cols, |v| v),
+        _ => im2col::<0, f32, f32>(s, input, positions, cols, |v| v),
+    }
+    cols
 }
 
 /// Position-major columns of positions `p0 ..`: entry `[q, i·k + j]` is `f` of input
@@ -327,16 +379,16 @@ pub(super) fn im2col<const K: usize, T: Copy, U: Copy + Default>(
     }
 }
 
-/// `R` blocks of 8 output channels of a convolution: their weight rows, biases and the
-/// columns.
-struct Tile<'a> {
+/// `R` blocks of 8 output channels of a convolution: their weight rows (each block in
+/// [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) when `PACKED`, else PyTorch's rows), biases and the columns.
+struct Tile<'a, const PACKED: bool> {
     w: &'a [f32],
     bias: &'a [f32],
     cols: &'a [f32],
     ck: usize,
 }
 
-impl Tile<'_> {
+impl<const PACKED: bool> Tile<'_, PACKED> {
     /// Outputs `p0 .. p0 + P` of the `8·R` channels into `out` (`[8·R, out_len]`); returns `P`.
     #[inline]
     #[target_feature(enable = "avx2")]
@@ -359,7 +411,7 @@ impl Tile<'_> {
             unsafe {
                 let mut w_t = [[_mm256_setzero_ps(); LANES]; R];
                 for (r, w_r) in w_t.iter_mut().enumerate() {
-                    *w_r = load_transposed(self.w, ck, r * LANES * ck + m);
+                    *w_r = load_taps::<PACKED>(self.w, ck, r * LANES * ck, m);
                 }
                 for j in 0..LANES {
                     for q in 0..P {
@@ -374,7 +426,7 @@ impl Tile<'_> {
         }
         while m < ck {
             for (r, acc_r) in acc.iter_mut().enumerate() {
-                let w_m = column(&self.w[r * LANES * ck..], ck, m);
+                let w_m = tap::<PACKED>(&self.w[r * LANES * ck..], ck, m);
                 for (q, a) in acc_r.iter_mut().enumerate() {
                     let c = _mm256_broadcast_ss(&self.cols[(p0 + q) * ck + m]);
                     *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, c));
@@ -399,16 +451,16 @@ impl Tile<'_> {
 /// `Linear` as `ops::linear`: each output is its bias plus the sum of its products, added in
 /// input order; 8 rows at a time.
 #[target_feature(enable = "avx2")]
-unsafe fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+unsafe fn linear<const PACKED: bool>(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
     let n = input.len();
     let full = if n == 0 { 0 } else { out.len() - out.len() % LANES };
     let mut o = 0;
     while o < full {
         // Up to 4 blocks of 8 rows: 4 independent sums in flight.
         o += match (full - o) / LANES {
-            4.. => linear_rows::<4>(input, weight, bias, out, o),
-            2..=3 => linear_rows::<2>(input, weight, bias, out, o),
-            _ => linear_rows::<1>(input, weight, bias, out, o),
+            4.. => linear_rows::<4, PACKED>(input, weight, bias, out, o),
+            2..=3 => linear_rows::<2, PACKED>(input, weight, bias, out, o),
+            _ => linear_rows::<1, PACKED>(input, weight, bias, out, o),
         };
     }
     ops::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
@@ -417,7 +469,13 @@ unsafe fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
 /// Rows `o .. o + 8·R` of [`linear`]; returns `8·R`.
 #[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn linear_rows<const R: usize>(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32], o: usize) -> usize {
+unsafe fn linear_rows<const R: usize, const PACKED: bool>(
+    input: &[f32],
+    weight: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+    o: usize,
+) -> usize {
     let n = input.len();
     let w = &weight[o * n..(o + R * LANES) * n];
     let block = |r: usize| &w[r * LANES * n..(r + 1) * LANES * n];
@@ -427,7 +485,7 @@ unsafe fn linear_rows<const R: usize>(input: &[f32], weight: &[f32], bias: &[f32
     while i + LANES <= n {
         let mut w_t = [[_mm256_setzero_ps(); LANES]; R];
         for (r, w_r) in w_t.iter_mut().enumerate() {
-            *w_r = load_transposed(w, n, r * LANES * n + i);
+            *w_r = load_taps::<PACKED>(w, n, r * LANES * n, i);
         }
         for j in 0..LANES {
             let x = _mm256_set1_ps(input[i + j]);
@@ -441,7 +499,7 @@ unsafe fn linear_rows<const R: usize>(input: &[f32], weight: &[f32], bias: &[f32
     while i < n {
         let x = _mm256_set1_ps(input[i]);
         for (r, s) in sum.iter_mut().enumerate() {
-            let product = _mm256_mul_ps(column(block(r), n, i), x);
+            let product = _mm256_mul_ps(tap::<PACKED>(block(r), n, i), x);
             *s = if i == 0 { product } else { _mm256_add_ps(*s, product) };
         }
         i += 1;
@@ -550,6 +608,43 @@ mod tests {
             let mut cols = vec![7.0; ops::conv1d_scratch_len(&s, len)];
             X86Avx2::conv1d(&s, &x, len, &w, &b, &mut got, &mut cols);
             prop_assert!(got == want, "{s:?} len {len}");
+        }
+
+        /// The packed kernels (AVX2, and the scalar fallback a CPU without it takes) over
+        /// Blocked8 weights: equal to the reference over PyTorch's.
+        #[test]
+        fn packed_conv1d_equals_reference((s, len, [x, w, b]) in conv_shape(false, 40, 20).prop_flat_map(|(s, len)| {
+            let parts = [s.cin * len, s.cout * s.cin * s.kernel, s.cout];
+            (Just(s), Just(len), parts.map(values))
+        })) {
+            let out_len = s.conv_out_len(len);
+            let mut want = vec![0.0; s.cout * out_len];
+            ops::conv1d(&s, &x, len, &w, &b, &mut want);
+            let mut packed = vec![f32::NAN; w.len()];
+            crate::backend::layout::pack_blocked8(&w, s.cout, s.cin * s.kernel, &mut packed);
+            let mut cols = vec![7.0; ops::conv1d_scratch_len(&s, len)];
+            let mut got = vec![7.0; s.cout * out_len];
+            X86Avx2Packed::conv1d(&s, &x, len, &packed, &b, &mut got, &mut cols);
+            prop_assert!(got == want, "{s:?} len {len}");
+            let mut got = vec![7.0; s.cout * out_len];
+            packed::conv1d_blocked(&s, &x, len, &packed, &b, &mut got, &mut cols);
+            prop_assert!(got == want, "fallback: {s:?} len {len}");
+        }
+
+        #[test]
+        fn packed_linear_equals_reference((rows, x, w, b) in (1usize..40, 1usize..70).prop_flat_map(|(rows, n)| {
+            (Just(rows), values(n), values(rows * n), values(rows))
+        })) {
+            let mut want = vec![0.0; rows];
+            ops::linear(&x, &w, &b, &mut want);
+            let mut packed = vec![f32::NAN; w.len()];
+            crate::backend::layout::pack_blocked8(&w, rows, x.len(), &mut packed);
+            let mut got = vec![7.0; rows];
+            X86Avx2Packed::linear(&x, &packed, &b, &mut got);
+            prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
+            let mut got = vec![7.0; rows];
+            packed::linear_blocked(&x, &packed, &b, &mut got);
+            prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()), "fallback");
         }
 
         #[test]

@@ -1,0 +1,79 @@
+//! Weight layouts the f32 kernels read, and the packing between them.
+//!
+//! A blob stores every weight in PyTorch's order ([`WeightLayout::Torch`]), which every
+//! backend reads. A host model can be repacked once ([`crate::Model::packed`]) into the order
+//! a SIMD backend streams: for the f32 convolutions and Linears, whose `[rows, n]` weight
+//! (`rows` output channels, `n = cin·k` or `in` values each) is read 8 rows at a time,
+//! [`WeightLayout::Blocked8`] stores each full block of 8 rows column by column, so one
+//! vector load gives one tap of 8 channels and no transpose is needed.
+
+/// The element order of the f32 convolution (`[cout, cin, k]`) and Linear (`[out, in]`)
+/// weights. Transposed convolutions and every non-f32 tensor stay in PyTorch's order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum WeightLayout {
+    /// PyTorch's row-major order: what a blob holds and what every backend reads.
+    Torch,
+    /// Rows in blocks of 8: element `(r, m)` of a full block (rows `8b .. 8b + 8`) at
+    /// `8b·n + m·8 + r % 8`; the last `rows % 8` rows row-major after the blocks, as in
+    /// [`WeightLayout::Torch`]. A block occupies the same range as its rows did, so only the
+    /// order inside a block changes.
+    Blocked8,
+}
+
+/// Rows per block of [`WeightLayout::Blocked8`].
+pub const BLOCK_ROWS: usize = 8;
+
+/// Index of element `(r, m)` of a `[rows, n]` matrix stored [`WeightLayout::Blocked8`].
+#[inline]
+pub fn blocked8_index(rows: usize, n: usize, r: usize, m: usize) -> usize {
+    if r < rows - rows % BLOCK_ROWS {
+        (r - r % BLOCK_ROWS) * n + m * BLOCK_ROWS + r % BLOCK_ROWS
+    } else {
+        r * n + m
+    }
+}
+
+/// Writes the `[rows, n]` row-major matrix `torch` into `out` in [`WeightLayout::Blocked8`]
+/// (both `rows · n` long; extra elements of either are left alone).
+pub fn pack_blocked8(torch: &[f32], rows: usize, n: usize, out: &mut [f32]) {
+    for r in 0..rows {
+        for m in 0..n {
+            if let (Some(&v), Some(o)) = (torch.get(r * n + m), out.get_mut(blocked8_index(rows, n, r, m))) {
+                *o = v;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    #[test]
+    fn blocked8_is_a_permutation_within_each_block() {
+        for (rows, n) in [(1, 1), (8, 3), (13, 5), (16, 1), (27, 9), (64, 96)] {
+            let torch: Vec<f32> = (0..rows * n).map(|i| i as f32).collect();
+            let mut packed = vec![f32::NAN; rows * n];
+            pack_blocked8(&torch, rows, n, &mut packed);
+            let mut seen = packed.clone();
+            seen.sort_by(f32::total_cmp);
+            assert_eq!(seen, torch, "{rows}×{n}: every element exactly once");
+            for r in 0..rows {
+                for m in 0..n {
+                    let i = blocked8_index(rows, n, r, m);
+                    assert_eq!(packed[i], torch[r * n + m]);
+                    // Row r stays inside its block's range (or its own row for the rest).
+                    let block = r - r % BLOCK_ROWS;
+                    if r < rows - rows % BLOCK_ROWS {
+                        assert!((block * n..(block + BLOCK_ROWS) * n).contains(&i));
+                    } else {
+                        assert!((r * n..(r + 1) * n).contains(&i));
+                    }
+                }
+            }
+        }
+    }
+}
