@@ -44,7 +44,7 @@ pub use reference::Reference;
 pub use x86_avx2::{avx2_available, X86Avx2, X86Avx2Packed};
 
 use crate::ops::{self, Conv1dShape};
-use crate::quant::{self, Activation};
+use crate::quant::{self, Activation, MishTable};
 
 /// The primitive kernels of one instruction set. Layouts are PyTorch's: activations
 /// `[channels, length]`, conv weights `[cout, cin, k]`, transposed conv weights
@@ -126,6 +126,51 @@ pub trait Kernels {
         scratch: (&mut [i16], &mut [i8]),
         emit: impl FnMut(usize, usize, i64),
     );
+
+    /// The FiLM stage of a quantised residual block: `out[i] = quantize(scale[c] · mish(e[i]) +
+    /// bias[c], inv_scale)` with `c = i / len` (`e` is `[channels, len]`).
+    fn mish_film_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        len: usize,
+        (scale, bias): (&[f32], &[f32]),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        for (((q_row, e_row), &s), &b) in out.chunks_exact_mut(len).zip(e.chunks_exact(len)).zip(scale).zip(bias) {
+            for (q, &v) in q_row.iter_mut().zip(e_row) {
+                *q = quant::quantize(s * mish.eval(v) + b, inv_scale);
+            }
+        }
+    }
+
+    /// The output stage of a quantised residual block with a 1×1 residual convolution:
+    /// `out[i] = quantize(mish(e[i]) + residual[i], inv_scale)`.
+    fn mish_residual_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        residual: &[f32],
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        for ((q, &v), &r) in out.iter_mut().zip(e).zip(residual) {
+            *q = quant::quantize(mish.eval(v) + r, inv_scale);
+        }
+    }
+
+    /// The output stage of a quantised residual block with the identity residual, dequantised
+    /// in the same pass: `out[i] = quantize(mish(e[i]) + x[i] · in_scale, inv_scale)`.
+    fn mish_identity_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        (x, in_scale): (&[A], f32),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        for ((q, &v), r) in out.iter_mut().zip(e).zip(x) {
+            *q = quant::quantize(mish.eval(v) + r.widen() as f32 * in_scale, inv_scale);
+        }
+    }
 
     /// An integer Linear without bias: `emit(o, Σ_i w[o, i]·x[i])` exactly for every row `o` of
     /// `weight` (`[rows, x.len()]`), as `quant::dot_acc` per row. `scratch` holds at least

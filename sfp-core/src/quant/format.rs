@@ -310,12 +310,7 @@ impl<A: Activation> Format for Quant<A> {
         K::linear_acc(blk.film.weight, ws.cond_q, ws.cols, |o, acc| {
             film[o] = acc_to_f32(acc) * blk.film.dequant[o] * cond_scale + blk.film.bias[o];
         });
-        let (scale, bias) = film.split_at(cout);
-        for (((q_row, e_row), &s), &b) in h.chunks_exact_mut(len).zip(e1.chunks_exact(len)).zip(scale).zip(bias) {
-            for (q, &v) in q_row.iter_mut().zip(e_row) {
-                *q = quantize(s * g.mish.eval(v) + b, inv_film);
-            }
-        }
+        K::mish_film_quantize(&g.mish, e1, len, film.split_at(cout), inv_film, h);
         if let Some(site) = layer.film_site() {
             observer.observe_quantized(site, h, 1.0 / inv_film);
         }
@@ -329,14 +324,10 @@ impl<A: Activation> Format for Quant<A> {
         conv_f32::<K, A>(&layer.conv2(), &blk.conv2, h, len, e1, ws.cols);
         K::group_norm_in_place(e1, cout, groups, blk.norm2.gamma, blk.norm2.beta);
         if residual_conv {
-            for ((q, &v), &r) in out.iter_mut().zip(e1.iter()).zip(e2.iter()) {
-                *q = quantize(g.mish.eval(v) + r, inv_out);
-            }
+            K::mish_residual_quantize(&g.mish, e1, e2, inv_out, out);
         } else {
             // The identity residual, dequantised in the same pass (the same operations).
-            for ((q, &v), r) in out.iter_mut().zip(e1.iter()).zip(x) {
-                *q = quantize(g.mish.eval(v) + r.widen() as f32 * in_scale, inv_out);
-            }
+            K::mish_identity_quantize(&g.mish, e1, (x, in_scale), inv_out, out);
         }
     }
 

@@ -113,6 +113,11 @@ impl<'a> MishTable<'a> {
         Self { values }
     }
 
+    /// The sampled values (what vector kernels gather from).
+    pub fn values(&self) -> &'a [f32; MishTable::LEN] {
+        self.values
+    }
+
     /// The table's entry `j`: `mish(LOW + j / PER_UNIT)`, as the exporter writes it.
     pub fn entry(j: usize) -> f32 {
         crate::ops::mish(Self::LOW + j as f32 / Self::PER_UNIT)

@@ -145,7 +145,7 @@ pub fn fixed_point(real: f64) -> Option<(i32, i32)> {
 pub fn quantize<A: Activation>(v: f32, inv_scale: f32) -> A {
     let x = v * inv_scale;
     let half = 0.5 - 0.25 * f32::EPSILON;
-    A::saturate((x + libm::copysignf(half, x)) as i32 as i64)
+    A::saturate((x + half.copysign(x)) as i32 as i64)
 }
 
 #[cfg(test)]

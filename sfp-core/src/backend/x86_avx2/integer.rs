@@ -44,10 +44,22 @@ pub(super) unsafe fn conv1d_acc<A: Activation>(
             5 => super::im2col::<5, A, i16>(s, (x, len), (p0, width), cols, widen),
             _ => super::im2col::<0, A, i16>(s, (x, len), (p0, width), cols, widen),
         }
-        for (o, w_o) in weight.chunks_exact(ck).enumerate().take(s.cout) {
-            let sums = tile_dot(w_o, cols, ck);
+        // Two channels at a time share every column load.
+        let weight = &weight[..s.cout * ck];
+        let mut pairs = weight.chunks_exact(2 * ck);
+        for (pair, w) in pairs.by_ref().enumerate() {
+            let (w0, w1) = w.split_at(ck);
+            let sums = tile_dot2([w0, w1], cols, ck);
+            for (c, sums_c) in sums.iter().enumerate() {
+                for (q, &acc) in sums_c.iter().enumerate().take(width) {
+                    emit(2 * pair + c, p0 + q, acc);
+                }
+            }
+        }
+        if !pairs.remainder().is_empty() {
+            let sums = tile_dot(pairs.remainder(), cols, ck);
             for (q, &acc) in sums.iter().enumerate().take(width) {
-                emit(o, p0 + q, acc);
+                emit(s.cout - 1, p0 + q, acc);
             }
         }
         p0 += TILE;
@@ -77,8 +89,8 @@ unsafe fn tile_dot(w: &[i8], cols: &[i16], ck: usize) -> [i64; TILE] {
             }
             t += STEP;
         }
-        for (sum, a) in total.iter_mut().zip(&acc) {
-            *sum += horizontal_sum(*a);
+        for (sum, a) in total.iter_mut().zip(sums4(acc)) {
+            *sum += a;
         }
     }
     for t in vector_taps..ck {
@@ -87,6 +99,71 @@ unsafe fn tile_dot(w: &[i8], cols: &[i16], ck: usize) -> [i64; TILE] {
         }
     }
     total
+}
+
+/// [`tile_dot`] of two channels' weights `w` over the same columns: each column vector is
+/// loaded once for both.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn tile_dot2(w: [&[i8]; 2], cols: &[i16], ck: usize) -> [[i64; TILE]; 2] {
+    assert!(w[0].len() >= ck && w[1].len() >= ck && cols.len() >= TILE * ck);
+    let mut total = [[0i64; TILE]; 2];
+    let vector_taps = ck - ck % STEP;
+    let mut t = 0;
+    while t < vector_taps {
+        let end = (t + SAFE_STEPS * STEP).min(vector_taps);
+        let mut acc = [[_mm256_setzero_si256(); TILE]; 2];
+        while t < end {
+            // SAFETY: taps `t .. t + 16 ≤ ck` of both weight rows and of each position's
+            // columns, inside the asserted lengths.
+            unsafe {
+                let w0 = _mm256_cvtepi8_epi16(_mm_loadu_si128(w[0].as_ptr().add(t).cast()));
+                let w1 = _mm256_cvtepi8_epi16(_mm_loadu_si128(w[1].as_ptr().add(t).cast()));
+                let [acc0, acc1] = &mut acc;
+                for (q, (a0, a1)) in acc0.iter_mut().zip(acc1.iter_mut()).enumerate() {
+                    let c = _mm256_loadu_si256(cols.as_ptr().add(q * ck + t).cast());
+                    *a0 = _mm256_add_epi32(*a0, _mm256_madd_epi16(w0, c));
+                    *a1 = _mm256_add_epi32(*a1, _mm256_madd_epi16(w1, c));
+                }
+            }
+            t += STEP;
+        }
+        for (total_c, acc_c) in total.iter_mut().zip(acc) {
+            for (sum, a) in total_c.iter_mut().zip(sums4(acc_c)) {
+                *sum += a;
+            }
+        }
+    }
+    for t in vector_taps..ck {
+        for (total_c, w_c) in total.iter_mut().zip(w) {
+            for (q, sum) in total_c.iter_mut().enumerate() {
+                *sum += w_c[t] as i64 * cols[q * ck + t] as i64;
+            }
+        }
+    }
+    total
+}
+
+/// The lane sums of 4 vectors of 8 `i32`, in `i64` (the lanes widened before any addition,
+/// so no sum can overflow), with vector adds and shuffles.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn sums4(v: [__m256i; 4]) -> [i64; 4] {
+    // Each vector's 8 i32 lanes as 4 i64 pair sums.
+    let v = v.map(|v| {
+        let lo = _mm256_cvtepi32_epi64(_mm256_castsi256_si128(v));
+        let hi = _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(v));
+        _mm256_add_epi64(lo, hi)
+    });
+    // [v0₀+v0₁, v1₀+v1₁ | v0₂+v0₃, v1₂+v1₃] and the same of v2, v3.
+    let s01 = _mm256_add_epi64(_mm256_unpacklo_epi64(v[0], v[1]), _mm256_unpackhi_epi64(v[0], v[1]));
+    let s23 = _mm256_add_epi64(_mm256_unpacklo_epi64(v[2], v[3]), _mm256_unpackhi_epi64(v[2], v[3]));
+    let sums =
+        _mm256_add_epi64(_mm256_permute2x128_si256::<0x20>(s01, s23), _mm256_permute2x128_si256::<0x31>(s01, s23));
+    let mut out = [0i64; 4];
+    // SAFETY: `out` holds 4 i64.
+    unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), sums) };
+    out
 }
 
 /// The 8 lanes' sum, in `i64` (each lane is below 2³¹ in magnitude).

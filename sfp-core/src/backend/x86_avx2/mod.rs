@@ -26,6 +26,7 @@
 //! The integer kernels run along their reductions with `vpmaddwd` ([`integer`]); the f32
 //! transposed convolution is [`Portable`]'s, as is everything on a CPU without AVX2 (detected once with `cpuid`; `core` has no `is_x86_feature_detected!`).
 
+mod elementwise;
 mod integer;
 mod mish;
 mod packed;
@@ -37,7 +38,7 @@ pub use packed::X86Avx2Packed;
 
 use super::{Kernels, Portable};
 use crate::ops::{self, Conv1dShape};
-use crate::quant::Activation;
+use crate::quant::{Activation, MishTable};
 
 /// AVX2 kernels where the CPU has AVX2, [`Portable`] elsewhere; bit-identical / bit-exact to
 /// [`super::Reference`] either way.
@@ -154,6 +155,52 @@ impl Kernels for X86Avx2 {
             unsafe { integer::conv_transpose1d_acc(s, x, len, weight, scratch, emit) }
         } else {
             Portable::conv_transpose1d_acc(s, x, len, weight, scratch, emit)
+        }
+    }
+
+    fn mish_film_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        len: usize,
+        film: (&[f32], &[f32]),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        if avx2_available() {
+            // SAFETY: the CPU has AVX2 (checked above).
+            unsafe { elementwise::mish_film_quantize(mish, e, len, film, inv_scale, out) }
+        } else {
+            Portable::mish_film_quantize(mish, e, len, film, inv_scale, out)
+        }
+    }
+
+    fn mish_residual_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        residual: &[f32],
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        if avx2_available() {
+            // SAFETY: the CPU has AVX2 (checked above).
+            unsafe { elementwise::mish_residual_quantize(mish, e, residual, inv_scale, out) }
+        } else {
+            Portable::mish_residual_quantize(mish, e, residual, inv_scale, out)
+        }
+    }
+
+    fn mish_identity_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        x: (&[A], f32),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        if avx2_available() {
+            // SAFETY: the CPU has AVX2 (checked above).
+            unsafe { elementwise::mish_identity_quantize(mish, e, x, inv_scale, out) }
+        } else {
+            Portable::mish_identity_quantize(mish, e, x, inv_scale, out)
         }
     }
 

@@ -9,7 +9,7 @@ use super::{avx2_available, conv1d, f32_columns, linear, X86Avx2};
 use crate::backend::layout::{blocked8_index, WeightLayout};
 use crate::backend::Kernels;
 use crate::ops::Conv1dShape;
-use crate::quant::Activation;
+use crate::quant::{Activation, MishTable};
 
 /// [`X86Avx2`] reading [`WeightLayout::Blocked8`] f32 convolution and Linear weights; on a
 /// CPU without AVX2, scalar loops over the same layout in the references' order.
@@ -90,6 +90,37 @@ impl Kernels for X86Avx2Packed {
         emit: impl FnMut(usize, usize, i64),
     ) {
         X86Avx2::conv_transpose1d_acc(s, x, len, weight, scratch, emit)
+    }
+
+    fn mish_film_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        len: usize,
+        film: (&[f32], &[f32]),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        X86Avx2::mish_film_quantize(mish, e, len, film, inv_scale, out)
+    }
+
+    fn mish_residual_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        residual: &[f32],
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        X86Avx2::mish_residual_quantize(mish, e, residual, inv_scale, out)
+    }
+
+    fn mish_identity_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        x: (&[A], f32),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        X86Avx2::mish_identity_quantize(mish, e, x, inv_scale, out)
     }
 
     fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
