@@ -452,6 +452,25 @@ impl<const PACKED: bool> Tile<'_, PACKED> {
             *acc_r = [b; P];
         }
         let mut m = 0;
+        if PACKED {
+            // One tap at a time: a vector load per block, a broadcast per position (the
+            // weights need no transpose, so nothing is gained by holding 8 taps).
+            let w = self.w.as_ptr();
+            while m < ck {
+                // SAFETY: block `r < R` holds taps `< ck` at `r·8·ck + m·8 ..`, 8 floats
+                // each; positions `q < P` at tap `m < ck`: inside the asserted lengths.
+                unsafe {
+                    for (r, acc_r) in acc.iter_mut().enumerate() {
+                        let w_m = _mm256_loadu_ps(w.add(r * LANES * ck + m * LANES));
+                        for (q, a) in acc_r.iter_mut().enumerate() {
+                            let c = _mm256_broadcast_ss(&*cols.add(q * ck + m));
+                            *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, c));
+                        }
+                    }
+                }
+                m += 1;
+            }
+        }
         while m + LANES <= ck {
             // SAFETY: rows `< 8·R` at taps `m .. m + 8 ≤ ck`, positions `q < P` at tap
             // `m + j < ck`: inside the asserted lengths.
