@@ -10,7 +10,7 @@
 //! evaluation takes the tensors again from the data section, where the writer's layout puts
 //! each at a place its shape determines ([`Sequential`]).
 
-use crate::backend::layout::pack_blocked8;
+use crate::backend::layout::{pack_blocked8, pack_transposed_blocked8};
 use crate::backend::{DefaultKernels, Kernels, PackedKernels, WeightLayout};
 use crate::blob::DType;
 use crate::blob::{Blob, Precision};
@@ -172,8 +172,8 @@ impl<'a> Model<'a> {
         self.data.len().div_ceil(4)
     }
 
-    /// A copy of this model in `words` ([`Model::packed_words`] long) with its f32 convolution
-    /// and Linear weights reordered for [`PackedKernels`], the fastest host backend: on x86-64
+    /// A copy of this model in `words` ([`Model::packed_words`] long) with its f32 convolution,
+    /// transposed convolution and Linear weights reordered for [`PackedKernels`], the fastest host backend: on x86-64
     /// [`WeightLayout::Blocked8`], read by the AVX2 kernels without transposes. The copy
     /// borrows `words` only (the blob may go) and evaluates bit-identically to this model; a
     /// quantised model, or one on a target whose kernels read PyTorch's order, is copied as is.
@@ -362,8 +362,8 @@ impl<'a> Model<'a> {
 }
 
 /// Passes a model's tensors through from `source` (over `data`) and writes its f32
-/// convolution and Linear weights into `out`, a copy of `data`, in [`WeightLayout::Blocked8`]
-/// at their own offsets.
+/// convolution, transposed convolution and Linear weights into `out`, a copy of `data`, in
+/// [`WeightLayout::Blocked8`] at their own offsets.
 struct Packer<'a, 'o> {
     source: Sequential<'a>,
     data: &'a [u8],
@@ -373,16 +373,20 @@ struct Packer<'a, 'o> {
 impl<'a> TensorSource<'a> for Packer<'a, '_> {
     fn take<T: Element>(&mut self, path: TensorPath, shape: crate::tensor::Shape) -> Result<&'a [T], Error> {
         let values = self.source.take::<T>(path, shape)?;
-        // Convolutions are [cout, cin, k], Linears [out, in]; transposed ones keep their order.
-        let (rows, n) = match *shape.dims() {
-            [cout, cin, k] if !matches!(path, TensorPath::Upsample(..)) => (cout as usize, (cin * k) as usize),
-            [out, inputs] => (out as usize, inputs as usize),
-            _ => return Ok(values),
-        };
-        if T::DTYPE == DType::F32 {
-            let at = (values.as_ptr() as usize - self.data.as_ptr() as usize) / 4;
-            let out = self.out.get_mut(at..at + values.len()).ok_or(Error::TensorBounds { path })?;
-            pack_blocked8(bytemuck::cast_slice(values), rows, n, out);
+        if T::DTYPE != DType::F32 || !matches!(shape.dims().len(), 2 | 3) {
+            return Ok(values);
+        }
+        let at = (values.as_ptr() as usize - self.data.as_ptr() as usize) / 4;
+        let out = self.out.get_mut(at..at + values.len()).ok_or(Error::TensorBounds { path })?;
+        let torch = bytemuck::cast_slice(values);
+        // Convolutions are [cout, cin, k], transposed ones [cin, cout, k], Linears [out, in].
+        match *shape.dims() {
+            [cin, cout, k] if matches!(path, TensorPath::Upsample(..)) => {
+                pack_transposed_blocked8(torch, (cin as usize, cout as usize, k as usize), out)
+            }
+            [cout, cin, k] => pack_blocked8(torch, cout as usize, (cin * k) as usize, out),
+            [rows, n] => pack_blocked8(torch, rows as usize, n as usize, out),
+            _ => {}
         }
         Ok(values)
     }

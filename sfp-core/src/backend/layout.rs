@@ -7,8 +7,9 @@
 //! [`WeightLayout::Blocked8`] stores each full block of 8 rows column by column, so one
 //! vector load gives one tap of 8 channels and no transpose is needed.
 
-/// The element order of the f32 convolution (`[cout, cin, k]`) and Linear (`[out, in]`)
-/// weights. Transposed convolutions and every non-f32 tensor stay in PyTorch's order.
+/// The element order of the f32 convolution (`[cout, cin, k]`), transposed convolution
+/// (`[cin, cout, k]`) and Linear (`[out, in]`) weights. Every non-f32 tensor stays in
+/// PyTorch's order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum WeightLayout {
@@ -17,7 +18,8 @@ pub enum WeightLayout {
     /// Rows in blocks of 8: element `(r, m)` of a full block (rows `8b .. 8b + 8`) at
     /// `8b·n + m·8 + r % 8`; the last `rows % 8` rows row-major after the blocks, as in
     /// [`WeightLayout::Torch`]. A block occupies the same range as its rows did, so only the
-    /// order inside a block changes.
+    /// order inside a block changes. A transposed convolution's `[cin, cout, k]` weight is
+    /// stored as the blocked form of its `[cout, cin·k]` transpose ([`pack_transposed_blocked8`]).
     Blocked8,
 }
 
@@ -41,6 +43,21 @@ pub fn pack_blocked8(torch: &[f32], rows: usize, n: usize, out: &mut [f32]) {
         for m in 0..n {
             if let (Some(&v), Some(o)) = (torch.get(r * n + m), out.get_mut(blocked8_index(rows, n, r, m))) {
                 *o = v;
+            }
+        }
+    }
+}
+
+/// Writes a transposed convolution's `[cin, cout, k]` weight `torch` into `out` as the
+/// [`WeightLayout::Blocked8`] form of the `[cout, cin·k]` matrix `(o, i·k + j) ↦ w[i, o, j]`.
+pub fn pack_transposed_blocked8(torch: &[f32], (cin, cout, k): (usize, usize, usize), out: &mut [f32]) {
+    for i in 0..cin {
+        for o in 0..cout {
+            for j in 0..k {
+                let at = blocked8_index(cout, cin * k, o, i * k + j);
+                if let (Some(&v), Some(o)) = (torch.get((i * cout + o) * k + j), out.get_mut(at)) {
+                    *o = v;
+                }
             }
         }
     }

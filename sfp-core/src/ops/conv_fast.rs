@@ -28,7 +28,7 @@
 use super::Conv1dShape;
 
 /// Output positions per tile (the SIMD width the tile is written for).
-const COLS: usize = 4;
+pub(crate) const COLS: usize = 4;
 
 /// Output channels per tile. On 32-bit Arm (no f32 SIMD) 4 × [`COLS`] = 16 accumulators fit
 /// the register file next to the loaded values; elsewhere 8 rows (8 SIMD accumulators) keep
@@ -158,13 +158,13 @@ fn store<const R: usize>(
 }
 
 /// Taps per phase at most, `⌈kernel / stride⌉`: the zero margin before each padded row.
-fn margin(s: &Conv1dShape) -> usize {
+pub(crate) fn margin(s: &Conv1dShape) -> usize {
     s.kernel.div_ceil(s.stride)
 }
 
 /// One padded input row: `margin` zeros, the `len` inputs, then zeros far enough for the
 /// last tile of every phase.
-fn padded_row_len(s: &Conv1dShape, len: usize) -> usize {
+pub(crate) fn padded_row_len(s: &Conv1dShape, len: usize) -> usize {
     len + 2 * margin(s) + COLS
 }
 

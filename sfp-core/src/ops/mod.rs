@@ -5,7 +5,7 @@
 
 mod activation;
 mod conv;
-mod conv_fast;
+pub(crate) mod conv_fast;
 mod embed;
 mod linear;
 mod norm;

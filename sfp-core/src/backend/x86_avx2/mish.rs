@@ -17,8 +17,10 @@ use crate::ops;
 /// The vector Mish is exact for `|x| ≤` this (see the module docs).
 pub(super) const MISH_DOMAIN: f32 = 16.0;
 
-/// Vectors per chunk: enough chains to fill the pipes, few enough to stay in registers.
-const N: usize = 3;
+/// Vectors per chunk: 8 independent chains. Fewer (3, which stay in registers) leave the
+/// core waiting on each chain's latency; with 8 the spills cost less than the wait
+/// (`mish_in_place` 6.4 → 5.2 ns per value on Zen 3, measured on 512-value rows).
+const N: usize = 8;
 
 /// N vectors of 8 f32 lanes.
 #[derive(Clone, Copy)]

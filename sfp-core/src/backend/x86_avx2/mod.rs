@@ -697,6 +697,24 @@ mod tests {
             prop_assert!(got == want, "fallback: {s:?} len {len}");
         }
 
+        /// Transposed convolutions over their packed transpose (AVX2 tiles of 16 and 8
+        /// channels, the remainder channels scalar): equal to the reference.
+        #[test]
+        fn packed_conv_transpose1d_equals_reference((s, len, [x, w, b]) in conv_shape(true, 40, 20).prop_flat_map(|(s, len)| {
+            let parts = [s.cin * len, s.cin * s.cout * s.kernel, s.cout];
+            (Just(s), Just(len), parts.map(values))
+        })) {
+            let out_len = s.transpose_out_len(len);
+            let mut want = vec![0.0; s.cout * out_len];
+            ops::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
+            let mut packed = vec![f32::NAN; w.len()];
+            crate::backend::layout::pack_transposed_blocked8(&w, (s.cin, s.cout, s.kernel), &mut packed);
+            let mut scratch = vec![7.0; ops::conv_transpose1d_scratch_len(&s, len)];
+            let mut got = vec![7.0; s.cout * out_len];
+            X86Avx2Packed::conv_transpose1d(&s, &x, len, &packed, &b, &mut got, &mut scratch);
+            prop_assert!(got == want, "{s:?} len {len}");
+        }
+
         #[test]
         fn packed_linear_equals_reference((rows, x, w, b) in (1usize..40, 1usize..70).prop_flat_map(|(rows, n)| {
             (Just(rows), values(n), values(rows * n), values(rows))

@@ -5,9 +5,12 @@
 //! Every result is bit-identical to [`X86Avx2`]'s and the references': only where the
 //! weights are read from changes, never the order of the arithmetic.
 
-use super::{avx2_available, conv1d, f32_columns, linear, X86Avx2};
+use core::arch::x86_64::*;
+
+use super::{avx2_available, conv1d, f32_columns, linear, X86Avx2, LANES};
 use crate::backend::layout::{blocked8_index, WeightLayout};
 use crate::backend::Kernels;
+use crate::ops::conv_fast::{margin, padded_row_len, COLS};
 use crate::ops::Conv1dShape;
 use crate::quant::{Activation, MishTable};
 
@@ -37,8 +40,7 @@ impl Kernels for X86Avx2Packed {
         out: &mut [f32],
         cols: &mut [f32],
     ) {
-        // Transposed convolutions keep PyTorch's order in a packed model.
-        X86Avx2::conv_transpose1d(s, x, len, weight, bias, out, cols)
+        conv_transpose1d_blocked(s, x, len, weight, bias, out, cols)
     }
 
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
@@ -158,4 +160,150 @@ pub(super) fn linear_blocked(input: &[f32], weight: &[f32], bias: &[f32], out: &
     for (o, (v, &b)) in out.iter_mut().zip(bias).enumerate() {
         *v = b + input.iter().enumerate().map(|(i, x)| weight[blocked8_index(rows, n, o, i)] * x).sum::<f32>();
     }
+}
+
+/// One phase's tile geometry in [`conv_transpose1d_blocked`]: outputs `q0 + q·stride` for
+/// `q < width` take taps `t < taps` (weight `phase + t·stride`) of input `m0 + q − t`.
+#[derive(Clone, Copy)]
+struct PhaseTile {
+    taps: usize,
+    phase: usize,
+    /// Padded-row index of the window's first input (`margin + m0 + 1 − taps`).
+    lo: usize,
+    q0: usize,
+    width: usize,
+}
+
+/// `ConvTranspose1d` over [`WeightLayout::Blocked8`] weights (the blocked `[cout, cin·k]`
+/// transpose), in the order `ops::conv_transpose1d_fast` adds (bias, then per input channel
+/// the taps in increasing input position), through its zero-padded input rows in `scratch`.
+/// 16 or 8 output channels per AVX2 tile, the other channels (and every channel without
+/// AVX2) one at a time.
+pub(super) fn conv_transpose1d_blocked(
+    s: &Conv1dShape,
+    x: &[f32],
+    len: usize,
+    weight: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+    scratch: &mut [f32],
+) {
+    let out_len = s.transpose_out_len(len);
+    let (k, stride, pad) = (s.kernel, s.stride, s.padding);
+    let (a, row_len) = (margin(s), padded_row_len(s, len));
+    let xp = &mut scratch[..s.cin * row_len];
+    for (dst, x_i) in xp.chunks_exact_mut(row_len).zip(x.chunks_exact(len)) {
+        dst[..a].fill(0.0);
+        dst[a..a + len].copy_from_slice(x_i);
+        dst[a + len..].fill(0.0);
+    }
+    let xp = &*xp;
+    let full = if avx2_available() { s.cout - s.cout % LANES } else { 0 };
+    for phase in 0..stride {
+        let taps = k.saturating_sub(phase).div_ceil(stride);
+        let m_lo = pad.saturating_sub(phase).div_ceil(stride);
+        let m_hi = (out_len + pad).saturating_sub(phase).div_ceil(stride);
+        let mut m0 = m_lo;
+        while m0 < m_hi {
+            let tile = PhaseTile {
+                taps,
+                phase,
+                lo: (a + m0 + 1).saturating_sub(taps),
+                q0: m0 * stride + phase - pad,
+                width: COLS.min(m_hi - m0),
+            };
+            let mut o = 0;
+            while o < full {
+                // SAFETY: the CPU has AVX2 (`full` is 0 otherwise).
+                o += unsafe {
+                    if full - o >= 2 * LANES {
+                        transpose_tile::<2>(s, tile, (xp, row_len), weight, bias, o, (out, out_len))
+                    } else {
+                        transpose_tile::<1>(s, tile, (xp, row_len), weight, bias, o, (out, out_len))
+                    }
+                };
+            }
+            for (o, &b) in bias.iter().enumerate().take(s.cout).skip(full) {
+                transpose_channel(s, tile, (xp, row_len), weight, b, o, (out, out_len));
+            }
+            m0 += COLS;
+        }
+    }
+}
+
+/// Output channel `o` of one [`PhaseTile`], scalar.
+fn transpose_channel(
+    s: &Conv1dShape,
+    tile: PhaseTile,
+    (xp, row_len): (&[f32], usize),
+    weight: &[f32],
+    bias: f32,
+    o: usize,
+    (out, out_len): (&mut [f32], usize),
+) {
+    let (ck, k) = (s.cin * s.kernel, s.kernel);
+    let mut acc = [bias; COLS];
+    if tile.taps > 0 {
+        for (i, xp_i) in xp.chunks_exact(row_len).enumerate() {
+            let window = &xp_i[tile.lo..tile.lo + tile.taps - 1 + COLS];
+            for u in 0..tile.taps {
+                let j = tile.phase + (tile.taps - 1 - u) * s.stride;
+                let w = weight[blocked8_index(s.cout, ck, o, i * k + j)];
+                for (a, &c) in acc.iter_mut().zip(&window[u..u + COLS]) {
+                    *a += w * c;
+                }
+            }
+        }
+    }
+    for (q, &v) in acc[..tile.width].iter().enumerate() {
+        out[o * out_len + tile.q0 + q * s.stride] = v;
+    }
+}
+
+/// Output channels `o .. o + 8·R` (whole Blocked8 blocks) of one [`PhaseTile`]; returns `8·R`.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn transpose_tile<const R: usize>(
+    s: &Conv1dShape,
+    tile: PhaseTile,
+    (xp, row_len): (&[f32], usize),
+    weight: &[f32],
+    bias: &[f32],
+    o: usize,
+    (out, out_len): (&mut [f32], usize),
+) -> usize {
+    let (ck, k) = (s.cin * s.kernel, s.kernel);
+    let (w, b) = (&weight[o * ck..(o + R * LANES) * ck], &bias[o..o + R * LANES]);
+    let mut acc = [[_mm256_setzero_ps(); COLS]; R];
+    for (r, acc_r) in acc.iter_mut().enumerate() {
+        // SAFETY: `b` holds 8·R floats.
+        *acc_r = [unsafe { _mm256_loadu_ps(b[r * LANES..].as_ptr()) }; COLS];
+    }
+    if tile.taps > 0 {
+        for (i, xp_i) in xp.chunks_exact(row_len).enumerate() {
+            let window = &xp_i[tile.lo..tile.lo + tile.taps - 1 + COLS];
+            for u in 0..tile.taps {
+                let j = tile.phase + (tile.taps - 1 - u) * s.stride;
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    let at = r * LANES * ck + (i * k + j) * LANES;
+                    // SAFETY: block `r`'s tap `i·k + j < ck` is 8 floats inside `w`.
+                    let w_m = unsafe { _mm256_loadu_ps(w[at..at + LANES].as_ptr()) };
+                    for (a, c) in acc_r.iter_mut().zip(&window[u..u + COLS]) {
+                        *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, _mm256_set1_ps(*c)));
+                    }
+                }
+            }
+        }
+    }
+    for (r, acc_r) in acc.iter().enumerate() {
+        for (q, a) in acc_r.iter().enumerate().take(tile.width) {
+            let mut lanes = [0.0f32; LANES];
+            // SAFETY: `lanes` holds 8 floats.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
+            for (l, v) in lanes.iter().enumerate() {
+                out[(o + r * LANES + l) * out_len + tile.q0 + q * s.stride] = *v;
+            }
+        }
+    }
+    R * LANES
 }
