@@ -205,7 +205,14 @@ unsafe fn mish_chunk<const M: usize>(chunk: &mut [f32]) {
         inside &= _mm256_movemask_ps(ok) as u32;
     }
     if inside != 0xff {
-        ops::mish_in_place(chunk);
+        // Vector by vector: only a vector with a lane outside takes the scalar path.
+        for v in chunk.chunks_exact_mut(8) {
+            if M > 1 {
+                mish_chunk::<1>(v);
+            } else {
+                ops::mish_in_place(v);
+            }
+        }
         return;
     }
     let y = mul(x, tanhf_positive(log1pf_positive(expf(x))));
