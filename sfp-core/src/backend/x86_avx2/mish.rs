@@ -8,7 +8,9 @@
 //!
 //! One Mish is a dependency chain of about 150 operations, five of them divisions, so a
 //! single vector leaves the core mostly waiting. [`F<N>`] holds N vectors and every operation
-//! below is issued for all N before the next, so N independent chains interleave.
+//! below is issued for all N before the next, so N independent chains interleave; a block of
+//! vectors goes through one function at a time (`expf`, then `log1pf`, then `tanhf`), whose
+//! shorter chains the core overlaps from one step of the loop to the next.
 
 use core::arch::x86_64::*;
 
@@ -17,10 +19,13 @@ use crate::ops;
 /// The vector Mish is exact for `|x| ≤` this (see the module docs).
 pub(super) const MISH_DOMAIN: f32 = 16.0;
 
-/// Vectors per chunk: 8 independent chains. Fewer (3, which stay in registers) leave the
-/// core waiting on each chain's latency; with 8 the spills cost less than the wait
-/// (`mish_in_place` 6.4 → 5.2 ns per value on Zen 3, measured on 512-value rows).
+/// Vectors per block: the unit of the domain check, and of each stage's loop.
 const N: usize = 8;
+
+/// Vectors per step of a stage: 4 chains in lockstep (in registers), the loop's independent
+/// steps overlapped by the core. Measured on Zen 3, 512-value rows: the whole Mish of 3
+/// vectors in lockstep 6.4 ns per value, of 8 5.2, staged (8 × 4) 4.2.
+const S: usize = 4;
 
 /// N vectors of 8 f32 lanes.
 #[derive(Clone, Copy)]
@@ -175,50 +180,82 @@ unsafe fn unit_with_sign_of<const N: usize>(x: F<N>) -> I<N> {
     ior(I::splat(1), as_i(lt(x, F::zero())))
 }
 
-/// `ops::mish` of every element: 8·N at a time where all lie in [`MISH_DOMAIN`], then 8 at a
-/// time, then the scalar path.
+/// `ops::mish` of every element: blocks of `8·N` where all lie in [`MISH_DOMAIN`], else
+/// vector by vector, then the scalar path for the last `len % 8`.
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn mish_in_place(values: &mut [f32]) {
-    let mut wide = values.chunks_exact_mut(8 * N);
-    for chunk in &mut wide {
-        mish_chunk::<N>(chunk);
+    let mut blocks = values.chunks_exact_mut(8 * N);
+    for block in &mut blocks {
+        mish_block(block);
     }
-    let mut narrow = wide.into_remainder().chunks_exact_mut(8);
-    for chunk in &mut narrow {
-        mish_chunk::<1>(chunk);
+    let mut narrow = blocks.into_remainder().chunks_exact_mut(8);
+    for v in &mut narrow {
+        mish_vector(v);
     }
     ops::mish_in_place(narrow.into_remainder());
 }
 
-/// Mish of `8·M` values in place.
+/// Whether all 8 values of `v` lie in [`MISH_DOMAIN`] (false for NaN).
 #[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn mish_chunk<const M: usize>(chunk: &mut [f32]) {
-    assert_eq!(chunk.len(), 8 * M);
-    let mut x = F::<M>::zero();
-    let mut inside = 0xffu32;
+unsafe fn inside(v: __m256) -> bool {
     let (lo, hi) = (_mm256_set1_ps(-MISH_DOMAIN), _mm256_set1_ps(MISH_DOMAIN));
-    for (v, src) in x.0.iter_mut().zip(chunk.chunks_exact(8)) {
+    let ok = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(v, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(v, hi));
+    _mm256_movemask_ps(ok) == 0xff
+}
+
+/// Mish of 8 values in place: the vector path when all are inside the domain.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn mish_vector(v: &mut [f32]) {
+    let v = &mut v[..8];
+    // SAFETY: `v` holds 8 floats.
+    let x = unsafe { _mm256_loadu_ps(v.as_ptr()) };
+    if !inside(x) {
+        ops::mish_in_place(v);
+        return;
+    }
+    let x = F::<1>([x]);
+    let y = mul(x, tanhf_positive(log1pf_positive(expf(x))));
+    // SAFETY: `v` holds 8 floats.
+    unsafe { _mm256_storeu_ps(v.as_mut_ptr(), y.0[0]) };
+}
+
+/// Mish of `8·N` values in place, one function at a time over all N vectors: each stage's
+/// vectors are independent chains of a few dozen operations, which the core overlaps.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn mish_block(block: &mut [f32]) {
+    assert_eq!(block.len(), 8 * N);
+    let mut x = [_mm256_setzero_ps(); N];
+    let mut all_inside = true;
+    for (v, src) in x.iter_mut().zip(block.chunks_exact(8)) {
         // SAFETY: `src` holds 8 floats.
         *v = unsafe { _mm256_loadu_ps(src.as_ptr()) };
-        let ok = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(*v, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(*v, hi));
-        inside &= _mm256_movemask_ps(ok) as u32;
+        all_inside &= inside(*v);
     }
-    if inside != 0xff {
-        // Vector by vector: only a vector with a lane outside takes the scalar path.
-        for v in chunk.chunks_exact_mut(8) {
-            if M > 1 {
-                mish_chunk::<1>(v);
-            } else {
-                ops::mish_in_place(v);
-            }
+    if !all_inside {
+        for v in block.chunks_exact_mut(8) {
+            mish_vector(v);
         }
         return;
     }
-    let y = mul(x, tanhf_positive(log1pf_positive(expf(x))));
-    for (v, dst) in y.0.iter().zip(chunk.chunks_exact_mut(8)) {
+    let mut t = x;
+    for v in t.chunks_exact_mut(S) {
+        let r = expf(F::<S>(core::array::from_fn(|i| v[i])));
+        v.copy_from_slice(&r.0);
+    }
+    for v in t.chunks_exact_mut(S) {
+        let r = log1pf_positive(F::<S>(core::array::from_fn(|i| v[i])));
+        v.copy_from_slice(&r.0);
+    }
+    for v in t.chunks_exact_mut(S) {
+        let r = tanhf_positive(F::<S>(core::array::from_fn(|i| v[i])));
+        v.copy_from_slice(&r.0);
+    }
+    for ((x, t), dst) in x.iter().zip(&t).zip(block.chunks_exact_mut(8)) {
         // SAFETY: `dst` holds 8 floats.
-        unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), *v) };
+        unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), _mm256_mul_ps(*x, *t)) };
     }
 }
 
