@@ -1,14 +1,14 @@
 //! `sfp.Policy`: `sfp_core::Policy` owned by a Python object.
 //!
-//! `sfp_core::Policy` borrows its model, which borrows the blob's bytes, and its arena: a
-//! Python object must own all four. They are heap allocations made here, never moved or
+//! `sfp_core::Policy` borrows its model, which borrows the tensors it was repacked into
+//! (`Model::packed`: the host's fastest kernels, bit-identical), and its arena: a Python
+//! object must own all four. They are heap allocations made here, never moved or
 //! touched otherwise while the policy lives, and freed in `Drop` after the policy. That is
 //! the only `unsafe` of the package.
 #![allow(unsafe_code)]
 
 use pyo3::prelude::*;
 use sfp_core::{GaussianNoise, Model};
-use sfp_export::AlignedBytes;
 
 use crate::blob::Blob;
 use crate::errors::core_error;
@@ -23,7 +23,8 @@ pub struct Policy {
     action: Vec<f32>,
     model: *mut Model<'static>,
     arena: *mut [f32],
-    bytes: *mut AlignedBytes,
+    /// The blob's tensors, repacked for the host's kernels.
+    words: *mut [f32],
 }
 
 impl Policy {
@@ -43,19 +44,20 @@ impl Policy {
     #[new]
     #[pyo3(signature = (blob, seed = 0))]
     fn new(blob: &Blob, seed: u64) -> PyResult<Self> {
-        let bytes = Box::into_raw(Box::new(blob.bytes.clone()));
-        // SAFETY: `bytes` was just allocated and lives until `Drop` frees it (or below, on error).
-        let model = match Model::from_blob(unsafe { (*bytes).as_bytes() }) {
+        let loaded = Model::from_blob(blob.bytes.as_bytes()).map_err(core_error)?;
+        let words = Box::into_raw(vec![0.0f32; loaded.packed_words()].into_boxed_slice());
+        // SAFETY: `words` was just allocated and lives until `Drop` frees it (or below, on error).
+        let model = match loaded.packed(unsafe { &mut *words }) {
             Ok(model) => Box::into_raw(Box::new(model)),
             Err(e) => {
-                // SAFETY: nothing borrows `bytes` any more.
-                drop(unsafe { Box::from_raw(bytes) });
+                // SAFETY: nothing borrows `words` any more.
+                drop(unsafe { Box::from_raw(words) });
                 return Err(core_error(e));
             }
         };
         // SAFETY: `model` was just allocated; read-only from now on.
-        let words = unsafe { (*model).arena_len() };
-        let arena = Box::into_raw(vec![0.0f32; words].into_boxed_slice());
+        let arena_words = unsafe { (*model).arena_len() };
+        let arena = Box::into_raw(vec![0.0f32; arena_words].into_boxed_slice());
         // SAFETY: `model` and `arena` stay where they are until `Drop`, which drops the policy
         // first; nothing else touches `arena`.
         let policy = sfp_core::Policy::new(unsafe { &*model }, unsafe { &mut *arena });
@@ -66,7 +68,7 @@ impl Policy {
             action: vec![0.0; action_dim],
             model,
             arena,
-            bytes,
+            words,
         };
         // On error `this` drops here and frees the three allocations.
         this.policy = Some(policy.map_err(core_error)?);
@@ -121,7 +123,7 @@ impl Drop for Policy {
         unsafe {
             drop(Box::from_raw(self.model));
             drop(Box::from_raw(self.arena));
-            drop(Box::from_raw(self.bytes));
+            drop(Box::from_raw(self.words));
         }
     }
 }
