@@ -167,9 +167,7 @@ impl Float {
         ws: &mut Workspace<'_>,
     ) {
         let dsed = ws.hidden.len() / 4;
-        for (&t, e) in timestep.iter().zip(ws.embedding.chunks_exact_mut(dsed)) {
-            ops::sinusoidal_embedding(t * time_embed_scale, e);
-        }
+        ops::sinusoidal_embeddings(timestep.iter().map(|&t| t * time_embed_scale), dsed, ws.embedding);
         K::linear(ws.embedding, w.hidden.weight, w.hidden.bias, ws.hidden);
         K::mish_in_place(ws.hidden);
         K::linear(ws.hidden, w.out.weight, w.out.bias, &mut ws.cond[..dsed]);

@@ -13,6 +13,6 @@ mod norm;
 pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d, Conv1dShape};
 pub use conv_fast::{conv1d_fast, conv1d_scratch_len, conv_transpose1d_fast, conv_transpose1d_scratch_len};
-pub use embed::sinusoidal_embedding;
+pub use embed::{sinusoidal_embedding, sinusoidal_embeddings};
 pub use linear::linear;
 pub use norm::{group_norm_in_place, GROUP_NORM_EPS};
