@@ -18,6 +18,10 @@ const TILE: usize = 4;
 /// Taps per `vpmaddwd`.
 const STEP: usize = 16;
 
+/// Bytes of gathered transposed-convolution weights on the stack (host only): several output
+/// channels' worth when one channel's taps fit.
+const GATHER_BYTES: usize = 4096;
+
 /// `vpmaddwd` steps an `i32` lane can take before it could overflow: each adds at most two
 /// products of `|w| ≤ 128` and `|x| ≤ 32768`.
 const SAFE_STEPS: usize = (i32::MAX as usize) / (2 * 128 * 32768);
@@ -216,21 +220,66 @@ pub(super) unsafe fn conv_transpose1d_acc<A: Activation>(
                 }
             }
         }
-        let gathered = &mut gathered[..width];
-        for o in 0..s.cout {
-            for (i, g_i) in gathered.chunks_exact_mut(taps).enumerate() {
-                let w_io = &weight[(i * s.cout + o) * s.kernel..][..s.kernel];
-                for (t, g) in g_i.iter_mut().enumerate() {
-                    *g = w_io[j0 + t * s.stride];
+        // The weights of several output channels are gathered before any is read: a vector
+        // load right after the byte stores that wrote it would wait for them (no store
+        // forwarding), so one channel at a time ran at a fraction of the speed.
+        let mut block = [0i8; GATHER_BYTES];
+        let (block, per_round) =
+            if width <= GATHER_BYTES { (&mut block[..], GATHER_BYTES / width) } else { (&mut gathered[..width], 1) };
+        let mut o0 = 0;
+        while o0 < s.cout {
+            let round = per_round.min(s.cout - o0);
+            let phase = PhaseTaps { j0, taps, stride: s.stride, kernel: s.kernel };
+            match taps {
+                1 => gather::<1>(s, phase, weight, o0, round, block),
+                2 => gather::<2>(s, phase, weight, o0, round, block),
+                _ => gather::<0>(s, phase, weight, o0, round, block),
+            }
+            for (c, g_o) in block.chunks_exact(width).take(round).enumerate() {
+                for (tile, chunk) in cols.chunks_exact(TILE * width).enumerate() {
+                    let sums = tile_dot(g_o, chunk, width);
+                    for (q, &acc) in sums.iter().enumerate() {
+                        let m = tile * TILE + q;
+                        if m < outputs {
+                            emit(o0 + c, r + m * s.stride, acc);
+                        }
+                    }
                 }
             }
-            for (tile, chunk) in cols.chunks_exact(TILE * width).enumerate() {
-                let sums = tile_dot(gathered, chunk, width);
-                for (q, &acc) in sums.iter().enumerate() {
-                    let m = tile * TILE + q;
-                    if m < outputs {
-                        emit(o, r + m * s.stride, acc);
-                    }
+            o0 += round;
+        }
+    }
+}
+
+/// The taps of one phase of a transposed convolution: weights `j0 + t·stride`, `t < taps`.
+#[derive(Clone, Copy)]
+struct PhaseTaps {
+    j0: usize,
+    taps: usize,
+    stride: usize,
+    kernel: usize,
+}
+
+/// `block[c·width + i·taps + t] = weight[i, o0 + c, j0 + t·stride]` for the `round` output
+/// channels from `o0` (`width = cin·taps`); `T` is `taps` where known at compile time (0: not).
+/// Input channel by input channel, the block's channels in order: the weights are
+/// `[cin, cout, k]`, so this reads them front to back.
+#[inline(always)]
+fn gather<const T: usize>(s: &Conv1dShape, p: PhaseTaps, weight: &[i8], o0: usize, round: usize, block: &mut [i8]) {
+    let taps = if T > 0 { T } else { p.taps };
+    let width = s.cin * taps;
+    let (k, last) = (p.kernel, p.j0 + (taps - 1) * p.stride);
+    assert!(last < k && o0 + round <= s.cout && weight.len() >= s.cin * s.cout * k && block.len() >= round * width);
+    for i in 0..s.cin {
+        // SAFETY: channel `o0 + c < cout` of input `i < cin` has its `k` weights at
+        // `(i·cout + o0 + c)·k`, and tap `j0 + t·stride ≤ last < k`; `c·width + i·taps + t <
+        // round·width`: all inside the asserted lengths.
+        unsafe {
+            let src = weight.as_ptr().add((i * s.cout + o0) * k);
+            let dst = block.as_mut_ptr().add(i * taps);
+            for c in 0..round {
+                for t in 0..taps {
+                    *dst.add(c * width + t) = *src.add(c * k + p.j0 + t * p.stride);
                 }
             }
         }
