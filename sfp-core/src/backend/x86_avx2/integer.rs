@@ -170,16 +170,6 @@ unsafe fn sums4(v: [__m256i; 4]) -> [i64; 4] {
     out
 }
 
-/// The 8 lanes' sum, in `i64` (each lane is below 2³¹ in magnitude).
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn horizontal_sum(v: __m256i) -> i64 {
-    let mut lanes = [0i32; 8];
-    // SAFETY: `lanes` holds 8 i32.
-    unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast(), v) };
-    lanes.iter().map(|&l| l as i64).sum()
-}
-
 /// `quant::conv_transpose1d_acc` exactly. Outputs of one phase (`p ≡ r mod stride`) use the
 /// same taps, so each phase is a stride-1 correlation: its inputs are unrolled into
 /// position-major columns once, each output channel's weights for those taps gathered once
@@ -290,27 +280,75 @@ fn gather<const T: usize>(s: &Conv1dShape, p: PhaseTaps, weight: &[i8], o0: usiz
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn linear_acc(weight: &[i8], x: &[i16], mut emit: impl FnMut(usize, i64)) {
     let n = x.len();
-    let vector = n - n % STEP;
-    for (o, row) in weight.chunks_exact(n.max(1)).enumerate() {
-        let mut total = 0i64;
-        let mut t = 0;
-        while t < vector {
-            let end = (t + SAFE_STEPS * STEP).min(vector);
-            let mut acc = _mm256_setzero_si256();
-            while t < end {
-                // SAFETY: elements `t .. t + 16 ≤ n` of `row` and `x`.
-                unsafe {
-                    let w16 = _mm256_cvtepi8_epi16(_mm_loadu_si128(row.as_ptr().add(t).cast()));
-                    let v = _mm256_loadu_si256(x.as_ptr().add(t).cast());
-                    acc = _mm256_add_epi32(acc, _mm256_madd_epi16(w16, v));
-                }
-                t += STEP;
-            }
-            total += horizontal_sum(acc);
-        }
-        for (&w, &v) in row[vector..].iter().zip(&x[vector..]) {
-            total += w as i64 * v as i64;
-        }
-        emit(o, total);
+    if n == 0 {
+        // No inputs: the weight has no rows to tell apart (as `weight.chunks_exact` gives none).
+        return;
     }
+    let rows = weight.len() / n;
+    let mut o = 0;
+    // Four rows at a time: their lane sums reduced together.
+    while o + 4 <= rows {
+        let sums = rows4(&weight[o * n..(o + 4) * n], x);
+        for (r, &sum) in sums.iter().enumerate() {
+            emit(o + r, sum);
+        }
+        o += 4;
+    }
+    while o < rows {
+        let row = &weight[o * n..(o + 1) * n];
+        emit(o, row.iter().zip(x).map(|(&w, &v)| w as i64 * v as i64).sum());
+        o += 1;
+    }
+}
+
+/// `Σ_i w[r, i] · x[i]` exactly for the 4 rows of `w` (`[4, x.len()]`): 16 taps per
+/// `vpmaddwd`, then 8, then one at a time.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn rows4(w: &[i8], x: &[i16]) -> [i64; 4] {
+    let n = x.len();
+    assert!(w.len() >= 4 * n);
+    let mut total = [0i64; 4];
+    let vector = n - n % STEP;
+    let mut t = 0;
+    while t < vector {
+        let end = (t + SAFE_STEPS * STEP).min(vector);
+        let mut acc = [_mm256_setzero_si256(); 4];
+        while t < end {
+            // SAFETY: elements `t .. t + 16 ≤ n` of `x` and of each row.
+            unsafe {
+                let v = _mm256_loadu_si256(x.as_ptr().add(t).cast());
+                for (r, a) in acc.iter_mut().enumerate() {
+                    let w16 = _mm256_cvtepi8_epi16(_mm_loadu_si128(w.as_ptr().add(r * n + t).cast()));
+                    *a = _mm256_add_epi32(*a, _mm256_madd_epi16(w16, v));
+                }
+            }
+            t += STEP;
+        }
+        for (sum, a) in total.iter_mut().zip(sums4(acc)) {
+            *sum += a;
+        }
+    }
+    if t + STEP / 2 <= n {
+        // SAFETY: elements `t .. t + 8 ≤ n` of `x` and of each row.
+        unsafe {
+            let v = _mm_loadu_si128(x.as_ptr().add(t).cast());
+            // Four i32 lanes of products, the upper four zero.
+            let half = |r: usize| {
+                let w16 = _mm_cvtepi8_epi16(_mm_loadl_epi64(w.as_ptr().add(r * n + t).cast()));
+                _mm256_zextsi128_si256(_mm_madd_epi16(w16, v))
+            };
+            let acc = [0, 1, 2, 3].map(half);
+            for (sum, a) in total.iter_mut().zip(sums4(acc)) {
+                *sum += a;
+            }
+        }
+        t += STEP / 2;
+    }
+    for (r, sum) in total.iter_mut().enumerate() {
+        for i in t..n {
+            *sum += w[r * n + i] as i64 * x[i] as i64;
+        }
+    }
+    total
 }
