@@ -345,7 +345,9 @@ unsafe fn conv1d<const PACKED: bool>(
     while o < full {
         // Two blocks of 8 channels where there are: twice the independent sums in flight
         // (the additions' latency, not their number, bounds short position runs).
-        let blocks = if full - o >= 2 * LANES && out_len < 8 { 2 } else { 1 };
+        // Packed weights need no transposed taps in registers, so two blocks fit beside four
+        // positions' sums at every length; PyTorch-ordered ones only on short rows.
+        let blocks = if full - o >= 2 * LANES && (PACKED || out_len < 8) { 2 } else { 1 };
         let rows = blocks * LANES;
         let tile = Tile::<PACKED> { w: &weight[o * ck..(o + rows) * ck], bias: &bias[o..o + rows], cols, ck };
         let out_o = &mut out[o * out_len..(o + rows) * out_len];
