@@ -53,7 +53,7 @@ pub(super) unsafe fn conv1d_acc<A: Activation>(
         let mut pairs = weight.chunks_exact(2 * ck);
         for (pair, w) in pairs.by_ref().enumerate() {
             let (w0, w1) = w.split_at(ck);
-            let sums = tile_dot2([w0, w1], cols, ck);
+            let sums = tile_dot([w0, w1], cols, ck);
             for (c, sums_c) in sums.iter().enumerate() {
                 for (q, &acc) in sums_c.iter().enumerate().take(width) {
                     emit(2 * pair + c, p0 + q, acc);
@@ -61,7 +61,7 @@ pub(super) unsafe fn conv1d_acc<A: Activation>(
             }
         }
         if !pairs.remainder().is_empty() {
-            let sums = tile_dot(pairs.remainder(), cols, ck);
+            let [sums] = tile_dot([pairs.remainder()], cols, ck);
             for (q, &acc) in sums.iter().enumerate().take(width) {
                 emit(s.cout - 1, p0 + q, acc);
             }
@@ -70,64 +70,28 @@ pub(super) unsafe fn conv1d_acc<A: Activation>(
     }
 }
 
-/// `Σ_t w[t] · cols[q·ck + t]` for the 4 positions `q`, exactly.
+/// `Σ_t w[c][t] · cols[q·ck + t]` for the `C` weight rows `c` and the 4 positions `q`,
+/// exactly; each column vector is loaded once for all `C` rows.
 #[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn tile_dot(w: &[i8], cols: &[i16], ck: usize) -> [i64; TILE] {
-    assert!(w.len() >= ck && cols.len() >= TILE * ck);
-    let mut total = [0i64; TILE];
+unsafe fn tile_dot<const C: usize>(w: [&[i8]; C], cols: &[i16], ck: usize) -> [[i64; TILE]; C] {
+    assert!(w.iter().all(|w| w.len() >= ck) && cols.len() >= TILE * ck);
+    let mut total = [[0i64; TILE]; C];
     let vector_taps = ck - ck % STEP;
     let mut t = 0;
     while t < vector_taps {
         let end = (t + SAFE_STEPS * STEP).min(vector_taps);
-        let mut acc = [_mm256_setzero_si256(); TILE];
+        let mut acc = [[_mm256_setzero_si256(); TILE]; C];
         while t < end {
-            // SAFETY: taps `t .. t + 16 ≤ ck` of `w` and of each position's columns, inside
-            // the asserted lengths.
-            unsafe {
-                let w16 = _mm256_cvtepi8_epi16(_mm_loadu_si128(w.as_ptr().add(t).cast()));
-                for (q, a) in acc.iter_mut().enumerate() {
-                    let c = _mm256_loadu_si256(cols.as_ptr().add(q * ck + t).cast());
-                    *a = _mm256_add_epi32(*a, _mm256_madd_epi16(w16, c));
-                }
-            }
-            t += STEP;
-        }
-        for (sum, a) in total.iter_mut().zip(sums4(acc)) {
-            *sum += a;
-        }
-    }
-    for t in vector_taps..ck {
-        for (q, sum) in total.iter_mut().enumerate() {
-            *sum += w[t] as i64 * cols[q * ck + t] as i64;
-        }
-    }
-    total
-}
-
-/// [`tile_dot`] of two channels' weights `w` over the same columns: each column vector is
-/// loaded once for both.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn tile_dot2(w: [&[i8]; 2], cols: &[i16], ck: usize) -> [[i64; TILE]; 2] {
-    assert!(w[0].len() >= ck && w[1].len() >= ck && cols.len() >= TILE * ck);
-    let mut total = [[0i64; TILE]; 2];
-    let vector_taps = ck - ck % STEP;
-    let mut t = 0;
-    while t < vector_taps {
-        let end = (t + SAFE_STEPS * STEP).min(vector_taps);
-        let mut acc = [[_mm256_setzero_si256(); TILE]; 2];
-        while t < end {
-            // SAFETY: taps `t .. t + 16 ≤ ck` of both weight rows and of each position's
+            // SAFETY: taps `t .. t + 16 ≤ ck` of every weight row and of each position's
             // columns, inside the asserted lengths.
             unsafe {
-                let w0 = _mm256_cvtepi8_epi16(_mm_loadu_si128(w[0].as_ptr().add(t).cast()));
-                let w1 = _mm256_cvtepi8_epi16(_mm_loadu_si128(w[1].as_ptr().add(t).cast()));
-                let [acc0, acc1] = &mut acc;
-                for (q, (a0, a1)) in acc0.iter_mut().zip(acc1.iter_mut()).enumerate() {
+                let w16 = w.map(|w| _mm256_cvtepi8_epi16(_mm_loadu_si128(w.as_ptr().add(t).cast())));
+                for q in 0..TILE {
                     let c = _mm256_loadu_si256(cols.as_ptr().add(q * ck + t).cast());
-                    *a0 = _mm256_add_epi32(*a0, _mm256_madd_epi16(w0, c));
-                    *a1 = _mm256_add_epi32(*a1, _mm256_madd_epi16(w1, c));
+                    for (acc_c, w_c) in acc.iter_mut().zip(&w16) {
+                        acc_c[q] = _mm256_add_epi32(acc_c[q], _mm256_madd_epi16(*w_c, c));
+                    }
                 }
             }
             t += STEP;
@@ -227,7 +191,7 @@ pub(super) unsafe fn conv_transpose1d_acc<A: Activation>(
             }
             for (c, g_o) in block.chunks_exact(width).take(round).enumerate() {
                 for (tile, chunk) in cols.chunks_exact(TILE * width).enumerate() {
-                    let sums = tile_dot(g_o, chunk, width);
+                    let [sums] = tile_dot([g_o], chunk, width);
                     for (q, &acc) in sums.iter().enumerate() {
                         let m = tile * TILE + q;
                         if m < outputs {
