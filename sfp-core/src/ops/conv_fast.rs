@@ -168,6 +168,20 @@ pub(crate) fn padded_row_len(s: &Conv1dShape, len: usize) -> usize {
     len + 2 * margin(s) + COLS
 }
 
+/// The input's rows, each [`padded_row_len`] long: [`margin`] zeros, the `len` inputs, zeros;
+/// written into `scratch` (at least [`conv_transpose1d_scratch_len`] words).
+#[inline]
+pub(crate) fn padded_rows<'s>(s: &Conv1dShape, x: &[f32], len: usize, scratch: &'s mut [f32]) -> &'s [f32] {
+    let (a, row_len) = (margin(s), padded_row_len(s, len));
+    let xp = &mut scratch[..s.cin * row_len];
+    for (dst, x_i) in xp.chunks_exact_mut(row_len).zip(x.chunks_exact(len)) {
+        dst[..a].fill(0.0);
+        dst[a..a + len].copy_from_slice(x_i);
+        dst[a + len..].fill(0.0);
+    }
+    xp
+}
+
 /// `ConvTranspose1d` exactly as [`conv_transpose1d`](super::conv_transpose1d) computes it
 /// (same arguments), through a zero-padded copy of the input in `scratch`, which needs at
 /// least [`conv_transpose1d_scratch_len`] words; its contents on entry do not matter and on
@@ -188,13 +202,7 @@ pub fn conv_transpose1d_fast(
     debug_assert_eq!(bias.len(), s.cout);
     debug_assert_eq!(out.len(), s.cout * out_len);
     let (a, row_len) = (margin(s), padded_row_len(s, len));
-    let xp = &mut scratch[..s.cin * row_len];
-    for (dst, x_i) in xp.chunks_exact_mut(row_len).zip(x.chunks_exact(len)) {
-        dst[..a].fill(0.0);
-        dst[a..a + len].copy_from_slice(x_i);
-        dst[a + len..].fill(0.0);
-    }
-    let xp = &*xp;
+    let xp = padded_rows(s, x, len, scratch);
 
     // Output q = m·stride + φ − padding gets x[i, l]·weight[i, o, j] for l = m − t and
     // j = t·stride + φ, t = 0 … taps − 1; the reference adds them in increasing l, i.e.

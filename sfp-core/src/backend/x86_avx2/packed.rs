@@ -10,7 +10,7 @@ use core::arch::x86_64::*;
 use super::{avx2_available, conv1d, f32_columns, linear, X86Avx2, LANES};
 use crate::backend::layout::{blocked8_index, WeightLayout};
 use crate::backend::Kernels;
-use crate::ops::conv_fast::{margin, padded_row_len, COLS};
+use crate::ops::conv_fast::{margin, padded_row_len, padded_rows, COLS};
 use crate::ops::Conv1dShape;
 use crate::quant::{Activation, MishTable};
 
@@ -191,13 +191,7 @@ pub(super) fn conv_transpose1d_blocked(
     let out_len = s.transpose_out_len(len);
     let (k, stride, pad) = (s.kernel, s.stride, s.padding);
     let (a, row_len) = (margin(s), padded_row_len(s, len));
-    let xp = &mut scratch[..s.cin * row_len];
-    for (dst, x_i) in xp.chunks_exact_mut(row_len).zip(x.chunks_exact(len)) {
-        dst[..a].fill(0.0);
-        dst[a..a + len].copy_from_slice(x_i);
-        dst[a + len..].fill(0.0);
-    }
-    let xp = &*xp;
+    let xp = padded_rows(s, x, len, scratch);
     let full = if avx2_available() { s.cout - s.cout % LANES } else { 0 };
     for phase in 0..stride {
         let taps = k.saturating_sub(phase).div_ceil(stride);
