@@ -13,6 +13,24 @@ use sfp_tests::fixture_dirs;
 
 /// `net.velocity` of every schedule-vector item of `net`, evaluated with backend `K`.
 fn velocities<K: Kernels>(model: &Model<'_>, net: &sfp_export::golden::NetInputs) -> Vec<f32> {
+    velocities_by(model, net, |sample, time, gc, scratch, velocity| {
+        model.evaluate_with::<K>(sample, time, gc, scratch, velocity, &mut NoObserver)
+    })
+}
+
+/// `velocities` through [`Model::evaluate`] (the model picks its backend).
+fn evaluated(model: &Model<'_>, net: &sfp_export::golden::NetInputs) -> Vec<f32> {
+    velocities_by(model, net, |sample, time, gc, scratch, velocity| {
+        model.evaluate(sample, time.vector, time.index, gc, scratch, velocity)
+    })
+}
+
+/// `net.velocity` of every schedule-vector item of `net`, each evaluation by `evaluate`.
+fn velocities_by(
+    model: &Model<'_>,
+    net: &sfp_export::golden::NetInputs,
+    evaluate: impl Fn(RingView<'_>, Time<'_>, &[f32], &mut [f32], &mut [f32]) -> Result<(), sfp_core::Error>,
+) -> Vec<f32> {
     let cfg = model.config();
     let (wd, w, hc) = (cfg.window_len(), cfg.window as usize, cfg.global_cond_dim() as usize);
     let mut scratch = vec![0.0; model.scratch_len()];
@@ -24,7 +42,7 @@ fn velocities<K: Kernels>(model: &Model<'_>, net: &sfp_export::golden::NetInputs
         let sample = RingView::contiguous(&net.sample[i * wd..(i + 1) * wd], cfg.action_dim as usize);
         let gc = &net.global_cond[i * hc..(i + 1) * hc];
         let time = Time { vector: t, index: Some(index) };
-        model.evaluate_with::<K>(sample, time, gc, &mut scratch, &mut velocity, &mut NoObserver).unwrap();
+        evaluate(sample, time, gc, &mut scratch, &mut velocity).unwrap();
         out.extend_from_slice(&velocity);
     }
     out
@@ -79,24 +97,6 @@ fn every_backend_computes_what_the_reference_computes() {
             );
         }
     }
-}
-
-/// `velocities` through [`Model::evaluate`] (the model picks its backend).
-fn evaluated(model: &Model<'_>, net: &sfp_export::golden::NetInputs) -> Vec<f32> {
-    let cfg = model.config();
-    let (wd, w, hc) = (cfg.window_len(), cfg.window as usize, cfg.global_cond_dim() as usize);
-    let mut scratch = vec![0.0; model.scratch_len()];
-    let mut out = Vec::new();
-    let mut velocity = vec![0.0; wd];
-    for i in 0..net.batch {
-        let t = &net.timestep[i * w..(i + 1) * w];
-        let Ok(index) = model.schedule_index(t) else { continue };
-        let sample = RingView::contiguous(&net.sample[i * wd..(i + 1) * wd], cfg.action_dim as usize);
-        let gc = &net.global_cond[i * hc..(i + 1) * hc];
-        model.evaluate(sample, t, Some(index), gc, &mut scratch, &mut velocity).unwrap();
-        out.extend_from_slice(&velocity);
-    }
-    out
 }
 
 /// A packed f32 model refuses the plain kernels by name, and a plain one the packed kernels
