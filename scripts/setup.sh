@@ -5,10 +5,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-apt_packages=(gcc-arm-none-eabi qemu-system-arm)
-# Debian's Rust (with the standard library's source) builds `core` for thumbv7em when rustup
-# has no thumbv7em target; a rustup set-up with the target installed does not need it.
-if ! (command -v rustup >/dev/null && rustup target list --installed 2>/dev/null | grep -qx thumbv7em-none-eabihf); then
+# The Cortex-M toolchain and QEMU; the aarch64 cross linker, its C library and qemu-user for
+# scripts/test-aarch64.sh (the NEON kernels under emulation).
+apt_packages=(gcc-arm-none-eabi qemu-system-arm qemu-user gcc-aarch64-linux-gnu libc6-dev-arm64-cross)
+# Debian's Rust (with the standard library's source) builds `core` for thumbv7em, and `std`
+# for aarch64, when rustup has not those targets; a rustup set-up with both installed does not
+# need it.
+has_target() { command -v rustup >/dev/null && rustup target list --installed 2>/dev/null | grep -qx "$1"; }
+if ! has_target thumbv7em-none-eabihf || ! has_target aarch64-unknown-linux-gnu; then
     apt_packages+=(rustc-web rust-web-src cargo-web)
 fi
 missing=()

@@ -13,6 +13,8 @@ step "Rust tests (unit, golden, bad input, doc)"
 cargo test --workspace --release
 step "the golden and backend tests through the portable kernels (the fallback of a CPU without AVX2)"
 RUSTFLAGS="--cfg sfp_portable_kernels" cargo test --release -q -p sfp-core -p sfp-tests --target-dir target/portable
+step "aarch64: the NEON kernels and the whole-network backend test, cross-built and run under qemu-aarch64"
+scripts/test-aarch64.sh -q
 step "PyTorch reference tests (pytest), with the export round trip (through the sfp package) and the dataset formats through the Rust CLIs"
 scripts/build-python-package.sh
 cargo build --release -p sfp-export -p sfp-tasks -p sfp-eval

@@ -295,8 +295,8 @@ impl<'a> Model<'a> {
         velocity: &mut [f32],
         observer: &mut impl Observer,
     ) -> Result<(), Error> {
-        // Only x86-64 has kernels, and so models, in another order than PyTorch's.
-        #[cfg(target_arch = "x86_64")]
+        // Only x86-64 and aarch64 have kernels, and so models, in another order than PyTorch's.
+        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
         if self.precision == Precision::F32 && K::WEIGHT_LAYOUT != self.layout {
             return Err(Error::WeightLayout { model: self.layout, kernels: K::WEIGHT_LAYOUT });
         }

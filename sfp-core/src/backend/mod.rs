@@ -14,6 +14,7 @@
 //! | [`CortexMHelium`] | as `Portable` | eight 16-bit MACs per `vmladava` (Helium/MVE, `--cfg sfp_helium`) for convolutions, else as `CortexMDsp` |
 //! | `X86Avx2` (x86-64) | AVX2 conv, Linear, GroupNorm sums, Mish, 8 channels per vector; `Portable` without AVX2 | as `Portable` |
 //! | `X86Avx2Packed` (x86-64) | as `X86Avx2`, reading [`WeightLayout::Blocked8`] conv and Linear weights (no transposes) | as `X86Avx2` |
+//! | `Aarch64Neon` (aarch64) | NEON conv, transposed conv and Linear over [`WeightLayout::Blocked8`] weights, 8 channels per two vectors | as `Portable` |
 //!
 //! [`DefaultKernels`] is the backend [`crate::Model::evaluate`] uses: chosen here, for the
 //! target being compiled, and nowhere else.
@@ -21,6 +22,16 @@
 //! Scratch: every backend must run in the column space [`conv_scratch`] reserves (the largest
 //! need of any backend), so a blob's working-memory figure holds on every target.
 
+#[cfg(target_arch = "aarch64")]
+#[allow(unsafe_code)]
+// The NEON intrinsics are safe to call from Rust 1.87 on (NEON is in aarch64's base ISA);
+// the blocks around them keep 1.85, the minimum supported version, building.
+#[allow(unused_unsafe)]
+mod aarch64_neon;
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
+mod blocked;
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
+mod columns;
 #[allow(unsafe_code)]
 mod cortex_m_dsp;
 #[allow(unsafe_code)]
@@ -35,6 +46,8 @@ pub mod self_check;
 #[allow(unsafe_code)]
 mod x86_avx2;
 
+#[cfg(target_arch = "aarch64")]
+pub use aarch64_neon::Aarch64Neon;
 pub use cortex_m_dsp::CortexMDsp;
 pub use cortex_m_helium::CortexMHelium;
 pub use layout::WeightLayout;
@@ -203,13 +216,17 @@ pub type DefaultKernels = Portable;
 
 /// The backend a model repacked by [`crate::Model::packed`] runs on, whose
 /// [`Kernels::WEIGHT_LAYOUT`] is the layout it is packed in: on x86-64 the AVX2 kernels over
-/// [`WeightLayout::Blocked8`] weights; elsewhere [`DefaultKernels`] (a packed model is then a
-/// plain copy).
+/// [`WeightLayout::Blocked8`] weights; on aarch64 the NEON ones; elsewhere [`DefaultKernels`]
+/// (a packed model is then a plain copy).
 #[cfg(all(target_arch = "x86_64", not(sfp_portable_kernels)))]
 pub type PackedKernels = X86Avx2Packed;
+/// The backend a model repacked by [`crate::Model::packed`] runs on: the NEON kernels over
+/// [`WeightLayout::Blocked8`] weights.
+#[cfg(all(target_arch = "aarch64", not(sfp_portable_kernels)))]
+pub type PackedKernels = Aarch64Neon;
 /// The backend a model repacked by [`crate::Model::packed`] runs on: [`DefaultKernels`] on
 /// this target (a packed model is a plain copy).
-#[cfg(not(all(target_arch = "x86_64", not(sfp_portable_kernels))))]
+#[cfg(not(all(any(target_arch = "x86_64", target_arch = "aarch64"), not(sfp_portable_kernels))))]
 pub type PackedKernels = DefaultKernels;
 
 /// Kernel scratch one convolution needs, in the units of the buffers that hold it.

@@ -36,6 +36,7 @@ use core::sync::atomic::{AtomicU8, Ordering};
 
 pub use packed::X86Avx2Packed;
 
+use super::columns::{f32_columns, im2col};
 use super::{Kernels, Portable};
 use crate::ops::{self, Conv1dShape};
 use crate::quant::{Activation, MishTable};
@@ -378,56 +379,6 @@ unsafe fn conv1d<const PACKED: bool>(
     }
 }
 
-/// The f32 columns of every output position of a convolution (see [`conv1d`]).
-#[inline(always)]
-fn f32_columns<'c>(s: &Conv1dShape, x: &[f32], len: usize, cols: &'c mut [f32]) -> &'c [f32] {
-    let out_len = s.conv_out_len(len);
-    let cols = &mut cols[..out_len * s.cin * s.kernel];
-    // The kernel sizes of the SPEC network get copies of known length (no `memcpy` calls).
-    let (input, positions) = ((x, len), (0, out_len));
-    match s.kernel {
-        1 => im2col::<1, f32, f32>(s, input, positions, cols, |v| v),
-        3 => im2col::<3, f32, f32>(s, input, positions, cols, |v| v),
-        5 => im2col::<5, f32, f32>(s, input, positions, cols, |v| v),
-        _ => im2col::<0, f32, f32>(s, input, positions, cols, |v| v),
-    }
-    cols
-}
-
-/// Position-major columns of positions `p0 ..`: entry `[q, i·k + j]` is `f` of input
-/// `x[i, (p0 + q)·stride + j − padding]`, zero outside the input and for `q ≥ width`. `K` is
-/// the kernel size, or 0 for "known at run time only" (the f32 and the integer convolutions
-/// share it).
-#[inline(always)]
-pub(super) fn im2col<const K: usize, T: Copy, U: Copy + Default>(
-    s: &Conv1dShape,
-    (x, len): (&[T], usize),
-    (p0, width): (usize, usize),
-    cols: &mut [U],
-    f: impl Fn(T) -> U,
-) {
-    let (k, pad) = (if K > 0 { K } else { s.kernel }, s.padding);
-    for (q, col) in cols.chunks_exact_mut(s.cin * k).enumerate() {
-        // Position p0 + q reads x[i, start − pad .. start − pad + k].
-        let start = (p0 + q) * s.stride;
-        if q < width && start >= pad && start - pad + k <= len {
-            let lo = start - pad;
-            for (col_i, x_i) in col.chunks_exact_mut(k).zip(x.chunks_exact(len)) {
-                for (c, v) in col_i.iter_mut().zip(&x_i[lo..lo + k]) {
-                    *c = f(*v);
-                }
-            }
-            continue;
-        }
-        for (col_i, x_i) in col.chunks_exact_mut(k).zip(x.chunks_exact(len)) {
-            for (j, c) in col_i.iter_mut().enumerate() {
-                let pos = start + j;
-                *c = if q < width && pos >= pad && pos - pad < len { f(x_i[pos - pad]) } else { U::default() };
-            }
-        }
-    }
-}
-
 /// `R` blocks of 8 output channels of a convolution: their weight rows (each block in
 /// [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) when `PACKED`, else PyTorch's rows), biases and the columns.
 struct Tile<'a, const PACKED: bool> {
@@ -678,8 +629,8 @@ mod tests {
             prop_assert!(got == want, "{s:?} len {len}");
         }
 
-        /// The packed kernels (AVX2, and the scalar fallback a CPU without it takes) over
-        /// Blocked8 weights: equal to the reference over PyTorch's.
+        /// The packed kernels (AVX2 where the CPU has it; `blocked`'s tests cover the scalar
+        /// fallback) over Blocked8 weights: equal to the reference over PyTorch's.
         #[test]
         fn packed_conv1d_equals_reference((s, len, [x, w, b]) in conv_shape(false, 40, 20).prop_flat_map(|(s, len)| {
             let parts = [s.cin * len, s.cout * s.cin * s.kernel, s.cout];
@@ -694,9 +645,6 @@ mod tests {
             let mut got = vec![7.0; s.cout * out_len];
             X86Avx2Packed::conv1d(&s, &x, len, &packed, &b, &mut got, &mut cols);
             prop_assert!(got == want, "{s:?} len {len}");
-            let mut got = vec![7.0; s.cout * out_len];
-            packed::conv1d_blocked(&s, &x, len, &packed, &b, &mut got, &mut cols);
-            prop_assert!(got == want, "fallback: {s:?} len {len}");
         }
 
         /// Transposed convolutions over their packed transpose (AVX2 tiles of 16 and 8
@@ -728,9 +676,6 @@ mod tests {
             let mut got = vec![7.0; rows];
             X86Avx2Packed::linear(&x, &packed, &b, &mut got);
             prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
-            let mut got = vec![7.0; rows];
-            packed::linear_blocked(&x, &packed, &b, &mut got);
-            prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()), "fallback");
         }
 
         #[test]

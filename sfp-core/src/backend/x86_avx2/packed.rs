@@ -7,10 +7,11 @@
 
 use core::arch::x86_64::*;
 
-use super::{avx2_available, conv1d, f32_columns, linear, X86Avx2, LANES};
-use crate::backend::layout::{blocked8_index, WeightLayout};
+use super::{avx2_available, conv1d, linear, X86Avx2, LANES};
+use crate::backend::blocked::{self, PhaseTile, TransposeTiles};
+use crate::backend::layout::WeightLayout;
 use crate::backend::Kernels;
-use crate::ops::conv_fast::{margin, padded_row_len, padded_rows, COLS};
+use crate::ops::conv_fast::COLS;
 use crate::ops::Conv1dShape;
 use crate::quant::{Activation, MishTable};
 
@@ -27,7 +28,7 @@ impl Kernels for X86Avx2Packed {
             // SAFETY: the CPU has AVX2 (checked above).
             unsafe { conv1d::<true>(s, x, len, weight, bias, out, cols) }
         } else {
-            conv1d_blocked(s, x, len, weight, bias, out, cols)
+            blocked::conv1d_blocked(s, x, len, weight, bias, out, cols)
         }
     }
 
@@ -40,7 +41,7 @@ impl Kernels for X86Avx2Packed {
         out: &mut [f32],
         cols: &mut [f32],
     ) {
-        conv_transpose1d_blocked(s, x, len, weight, bias, out, cols)
+        blocked::conv_transpose1d_blocked::<Avx2Tiles>(s, x, len, weight, bias, out, cols)
     }
 
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
@@ -48,7 +49,7 @@ impl Kernels for X86Avx2Packed {
             // SAFETY: the CPU has AVX2 (checked above).
             unsafe { linear::<true>(input, weight, bias, out) }
         } else {
-            linear_blocked(input, weight, bias, out)
+            blocked::linear_blocked(input, weight, bias, out)
         }
     }
 
@@ -130,127 +131,36 @@ impl Kernels for X86Avx2Packed {
     }
 }
 
-/// `ops::conv1d` over [`WeightLayout::Blocked8`] weights: each output its bias plus its
-/// products in the reference's order.
-pub(super) fn conv1d_blocked(
-    s: &Conv1dShape,
-    x: &[f32],
-    len: usize,
-    weight: &[f32],
-    bias: &[f32],
-    out: &mut [f32],
-    cols: &mut [f32],
-) {
-    let (out_len, ck) = (s.conv_out_len(len), s.cin * s.kernel);
-    let cols = f32_columns(s, x, len, cols);
-    for (o, (row, &b)) in out.chunks_exact_mut(out_len).zip(bias).enumerate().take(s.cout) {
-        for (v, col) in row.iter_mut().zip(cols.chunks_exact(ck)) {
-            let mut acc = b;
-            for (m, c) in col.iter().enumerate() {
-                acc += weight[blocked8_index(s.cout, ck, o, m)] * c;
-            }
-            *v = acc;
+/// The AVX2 tiles of [`blocked::conv_transpose1d_blocked`]: 16 or 8 output channels at a time
+/// where the CPU has AVX2, none (every channel scalar) where it does not.
+struct Avx2Tiles;
+
+impl TransposeTiles for Avx2Tiles {
+    fn vector_channels(cout: usize) -> usize {
+        if avx2_available() {
+            cout - cout % LANES
+        } else {
+            0
         }
     }
-}
 
-/// `ops::linear` over [`WeightLayout::Blocked8`] weights.
-pub(super) fn linear_blocked(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
-    let (rows, n) = (out.len(), input.len());
-    for (o, (v, &b)) in out.iter_mut().zip(bias).enumerate() {
-        *v = b + input.iter().enumerate().map(|(i, x)| weight[blocked8_index(rows, n, o, i)] * x).sum::<f32>();
-    }
-}
-
-/// One phase's tile geometry in [`conv_transpose1d_blocked`]: outputs `q0 + q·stride` for
-/// `q < width` take taps `t < taps` (weight `phase + t·stride`) of input `m0 + q − t`.
-#[derive(Clone, Copy)]
-struct PhaseTile {
-    taps: usize,
-    phase: usize,
-    /// Padded-row index of the window's first input (`margin + m0 + 1 − taps`).
-    lo: usize,
-    q0: usize,
-    width: usize,
-}
-
-/// `ConvTranspose1d` over [`WeightLayout::Blocked8`] weights (the blocked `[cout, cin·k]`
-/// transpose), in the order `ops::conv_transpose1d_fast` adds (bias, then per input channel
-/// the taps in increasing input position), through its zero-padded input rows in `scratch`.
-/// 16 or 8 output channels per AVX2 tile, the other channels (and every channel without
-/// AVX2) one at a time.
-pub(super) fn conv_transpose1d_blocked(
-    s: &Conv1dShape,
-    x: &[f32],
-    len: usize,
-    weight: &[f32],
-    bias: &[f32],
-    out: &mut [f32],
-    scratch: &mut [f32],
-) {
-    let out_len = s.transpose_out_len(len);
-    let (k, stride, pad) = (s.kernel, s.stride, s.padding);
-    let (a, row_len) = (margin(s), padded_row_len(s, len));
-    let xp = padded_rows(s, x, len, scratch);
-    let full = if avx2_available() { s.cout - s.cout % LANES } else { 0 };
-    for phase in 0..stride {
-        let taps = k.saturating_sub(phase).div_ceil(stride);
-        let m_lo = pad.saturating_sub(phase).div_ceil(stride);
-        let m_hi = (out_len + pad).saturating_sub(phase).div_ceil(stride);
-        let mut m0 = m_lo;
-        while m0 < m_hi {
-            let tile = PhaseTile {
-                taps,
-                phase,
-                lo: (a + m0 + 1).saturating_sub(taps),
-                q0: m0 * stride + phase - pad,
-                width: COLS.min(m_hi - m0),
-            };
-            let mut o = 0;
-            while o < full {
-                // SAFETY: the CPU has AVX2 (`full` is 0 otherwise).
-                o += unsafe {
-                    if full - o >= 2 * LANES {
-                        transpose_tile::<2>(s, tile, (xp, row_len), weight, bias, o, (out, out_len))
-                    } else {
-                        transpose_tile::<1>(s, tile, (xp, row_len), weight, bias, o, (out, out_len))
-                    }
-                };
-            }
-            for (o, &b) in bias.iter().enumerate().take(s.cout).skip(full) {
-                transpose_channel(s, tile, (xp, row_len), weight, b, o, (out, out_len));
-            }
-            m0 += COLS;
-        }
-    }
-}
-
-/// Output channel `o` of one [`PhaseTile`], scalar.
-fn transpose_channel(
-    s: &Conv1dShape,
-    tile: PhaseTile,
-    (xp, row_len): (&[f32], usize),
-    weight: &[f32],
-    bias: f32,
-    o: usize,
-    (out, out_len): (&mut [f32], usize),
-) {
-    let (ck, k) = (s.cin * s.kernel, s.kernel);
-    let mut acc = [bias; COLS];
-    if tile.taps > 0 {
-        for (i, xp_i) in xp.chunks_exact(row_len).enumerate() {
-            let window = &xp_i[tile.lo..tile.lo + tile.taps - 1 + COLS];
-            for u in 0..tile.taps {
-                let j = tile.phase + (tile.taps - 1 - u) * s.stride;
-                let w = weight[blocked8_index(s.cout, ck, o, i * k + j)];
-                for (a, &c) in acc.iter_mut().zip(&window[u..u + COLS]) {
-                    *a += w * c;
-                }
+    fn tile(
+        s: &Conv1dShape,
+        tile: PhaseTile,
+        xp: (&[f32], usize),
+        params: (&[f32], &[f32]),
+        o: usize,
+        remaining: usize,
+        out: (&mut [f32], usize),
+    ) -> usize {
+        // SAFETY: the CPU has AVX2 (`vector_channels` is 0 otherwise, and no tile is asked for).
+        unsafe {
+            if remaining >= 2 * LANES {
+                transpose_tile::<2>(s, tile, xp, params, o, out)
+            } else {
+                transpose_tile::<1>(s, tile, xp, params, o, out)
             }
         }
-    }
-    for (q, &v) in acc[..tile.width].iter().enumerate() {
-        out[o * out_len + tile.q0 + q * s.stride] = v;
     }
 }
 
@@ -261,8 +171,7 @@ unsafe fn transpose_tile<const R: usize>(
     s: &Conv1dShape,
     tile: PhaseTile,
     (xp, row_len): (&[f32], usize),
-    weight: &[f32],
-    bias: &[f32],
+    (weight, bias): (&[f32], &[f32]),
     o: usize,
     (out, out_len): (&mut [f32], usize),
 ) -> usize {

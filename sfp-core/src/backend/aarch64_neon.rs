@@ -1,0 +1,410 @@
+//! [`Aarch64Neon`]: f32 convolution, transposed convolution and Linear kernels for aarch64
+//! (Cortex-A boards: Raspberry Pi 4/5, Jetson, i.MX 8) over a model repacked once at load
+//! ([`crate::Model::packed`]) into [`WeightLayout::Blocked8`]: one 8-channel tap is two
+//! 128-bit loads, multiplied by a broadcast input value and added to the accumulators of up
+//! to eight positions. NEON is part of the aarch64 base ISA, so there is no run-time check.
+//!
+//! **Bit-identical** to the scalar references, as the x86-64 kernels are: every output starts
+//! from its bias and adds its products one at a time in the reference's order, multiply and
+//! add rounded separately (`fmul` + `fadd`, never `fmla`, which rounds once); the vectors run
+//! across output channels, never along a sum. GroupNorm, Mish and the integer kernels are
+//! [`Portable`]'s (LLVM vectorises the integer tiles for NEON itself).
+//!
+//! Tested here under `qemu-aarch64` (`scripts/test-aarch64.sh`): the property tests below and
+//! the whole-network backend test on every fixture. Not timed on aarch64 hardware.
+
+use core::arch::aarch64::*;
+
+use super::blocked::{self, PhaseTile, TransposeTiles};
+use super::columns::f32_columns;
+use super::layout::{WeightLayout, BLOCK_ROWS};
+use super::{Kernels, Portable};
+use crate::ops::conv_fast::COLS;
+use crate::ops::{self, Conv1dShape};
+use crate::quant::Activation;
+
+/// NEON f32 kernels over [`WeightLayout::Blocked8`] weights; everything else [`Portable`]'s.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Aarch64Neon;
+
+/// f32 lanes of a NEON vector; a Blocked8 block of 8 channels is two vectors.
+const LANES: usize = 4;
+/// Vectors per Blocked8 block.
+const HALVES: usize = BLOCK_ROWS / LANES;
+
+impl Kernels for Aarch64Neon {
+    const WEIGHT_LAYOUT: WeightLayout = WeightLayout::Blocked8;
+
+    fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
+        // SAFETY: NEON is in every aarch64 core's base ISA.
+        unsafe { conv1d(s, x, len, weight, bias, out, cols) }
+    }
+
+    fn conv_transpose1d(
+        s: &Conv1dShape,
+        x: &[f32],
+        len: usize,
+        weight: &[f32],
+        bias: &[f32],
+        out: &mut [f32],
+        cols: &mut [f32],
+    ) {
+        blocked::conv_transpose1d_blocked::<NeonTiles>(s, x, len, weight, bias, out, cols)
+    }
+
+    fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+        if input.is_empty() {
+            return ops::linear(input, weight, bias, out);
+        }
+        // SAFETY: NEON is in every aarch64 core's base ISA.
+        unsafe { linear(input, weight, bias, out) }
+    }
+
+    fn conv1d_acc<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        cols: &mut [i16],
+        emit: impl FnMut(usize, usize, i64),
+    ) {
+        Portable::conv1d_acc(s, x, len, weight, cols, emit)
+    }
+
+    fn conv_transpose1d_acc<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        scratch: (&mut [i16], &mut [i8]),
+        emit: impl FnMut(usize, usize, i64),
+    ) {
+        Portable::conv_transpose1d_acc(s, x, len, weight, scratch, emit)
+    }
+
+    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
+        Portable::linear_acc(weight, x, scratch, emit)
+    }
+}
+
+/// `acc + w · c` on each lane, rounded twice (the reference's `acc += w * c`).
+#[inline(always)]
+fn mul_add(acc: float32x4_t, w: float32x4_t, c: float32x4_t) -> float32x4_t {
+    // SAFETY: NEON arithmetic on registers only.
+    unsafe { vaddq_f32(acc, vmulq_f32(w, c)) }
+}
+
+/// The 8 floats of one Blocked8 tap at `p`, as two vectors.
+///
+/// # Safety
+/// `p` points at 8 readable floats.
+#[inline(always)]
+unsafe fn load8(p: *const f32) -> [float32x4_t; HALVES] {
+    // SAFETY: the caller's contract.
+    unsafe { [vld1q_f32(p), vld1q_f32(p.add(LANES))] }
+}
+
+/// Writes the 8 lanes of `v` to `out[(o + lane)·out_len + at]` (one output position of 8
+/// channels).
+#[inline(always)]
+fn store8(v: &[float32x4_t; HALVES], out: &mut [f32], o: usize, out_len: usize, at: usize) {
+    let mut lanes = [0.0f32; BLOCK_ROWS];
+    // SAFETY: `lanes` holds 8 floats.
+    unsafe {
+        vst1q_f32(lanes.as_mut_ptr(), v[0]);
+        vst1q_f32(lanes.as_mut_ptr().add(LANES), v[1]);
+    }
+    for (i, l) in lanes.iter().enumerate() {
+        out[(o + i) * out_len + at] = *l;
+    }
+}
+
+/// `Conv1d` as `ops::conv1d` (bit-identical for finite values; zero sums may differ in sign)
+/// through position-major columns, Blocked8 weights: tiles of 2 blocks × 4 positions or
+/// 1 block × 8, one tap at a time.
+#[target_feature(enable = "neon")]
+unsafe fn conv1d(
+    s: &Conv1dShape,
+    x: &[f32],
+    len: usize,
+    weight: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+    cols: &mut [f32],
+) {
+    let out_len = s.conv_out_len(len);
+    let ck = s.cin * s.kernel;
+    let cols = f32_columns(s, x, len, cols);
+    let full = s.cout - s.cout % BLOCK_ROWS;
+    let mut o = 0;
+    while o < full {
+        let blocks = if full - o >= 2 * BLOCK_ROWS { 2 } else { 1 };
+        let rows = blocks * BLOCK_ROWS;
+        let tile = Tile { w: &weight[o * ck..(o + rows) * ck], bias: &bias[o..o + rows], cols, ck };
+        let out_o = &mut out[o * out_len..(o + rows) * out_len];
+        let mut p = 0;
+        while p < out_len {
+            p += match (blocks, out_len - p) {
+                (2, 4..) => tile.run::<2, 4>(p, out_o, out_len),
+                (2, 2..) => tile.run::<2, 2>(p, out_o, out_len),
+                (2, _) => tile.run::<2, 1>(p, out_o, out_len),
+                (_, 8..) => tile.run::<1, 8>(p, out_o, out_len),
+                (_, 4..) => tile.run::<1, 4>(p, out_o, out_len),
+                (_, 2..) => tile.run::<1, 2>(p, out_o, out_len),
+                _ => tile.run::<1, 1>(p, out_o, out_len),
+            };
+        }
+        o += rows;
+    }
+    // The last cout mod 8 channels (row-major after the blocks), one output at a time.
+    for o in full..s.cout {
+        let w_o = &weight[o * ck..(o + 1) * ck];
+        for (p, col) in cols.chunks_exact(ck).enumerate() {
+            let mut acc = bias[o];
+            for (w, c) in w_o.iter().zip(col) {
+                acc += w * c;
+            }
+            out[o * out_len + p] = acc;
+        }
+    }
+}
+
+/// `R` Blocked8 blocks of output channels of a convolution: their weights, biases and the
+/// columns.
+struct Tile<'a> {
+    w: &'a [f32],
+    bias: &'a [f32],
+    cols: &'a [f32],
+    ck: usize,
+}
+
+impl Tile<'_> {
+    /// Outputs `p0 .. p0 + P` of the `8·R` channels into `out` (`[8·R, out_len]`); returns `P`.
+    #[inline(always)]
+    fn run<const R: usize, const P: usize>(&self, p0: usize, out: &mut [f32], out_len: usize) -> usize {
+        let ck = self.ck;
+        // The bounds every pointer below stays inside.
+        assert!(
+            self.w.len() >= R * BLOCK_ROWS * ck
+                && self.cols.len() >= (p0 + P) * ck
+                && self.bias.len() >= R * BLOCK_ROWS
+        );
+        let (w, cols) = (self.w.as_ptr(), self.cols[p0 * ck..].as_ptr());
+        let mut acc = [[[zero(); HALVES]; P]; R];
+        for (r, acc_r) in acc.iter_mut().enumerate() {
+            // SAFETY: `bias` holds 8·R floats (asserted).
+            let b = unsafe { load8(self.bias.as_ptr().add(r * BLOCK_ROWS)) };
+            *acc_r = [b; P];
+        }
+        for m in 0..ck {
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                // SAFETY: block `r < R`'s tap `m < ck` is 8 floats at `r·8·ck + m·8` inside
+                // `w`; position `q < P`'s tap `m` is inside `cols` (asserted lengths).
+                unsafe {
+                    let w_m = load8(w.add(r * BLOCK_ROWS * ck + m * BLOCK_ROWS));
+                    for (q, a) in acc_r.iter_mut().enumerate() {
+                        let c = vld1q_dup_f32(cols.add(q * ck + m));
+                        a[0] = mul_add(a[0], w_m[0], c);
+                        a[1] = mul_add(a[1], w_m[1], c);
+                    }
+                }
+            }
+        }
+        for (r, acc_r) in acc.iter().enumerate() {
+            for (q, a) in acc_r.iter().enumerate() {
+                store8(a, out, r * BLOCK_ROWS, out_len, p0 + q);
+            }
+        }
+        P
+    }
+}
+
+/// A zero vector.
+#[inline(always)]
+fn zero() -> float32x4_t {
+    // SAFETY: a register constant.
+    unsafe { vdupq_n_f32(0.0) }
+}
+
+/// `Linear` as `ops::linear`: each output is its bias plus the sum of its products, added in
+/// input order (the sum starting from the first product, as `Iterator::sum` does); up to 4
+/// Blocked8 blocks of rows at a time, the last `rows mod 8` rows by the reference.
+#[target_feature(enable = "neon")]
+unsafe fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+    let n = input.len();
+    let full = out.len() - out.len() % BLOCK_ROWS;
+    let mut o = 0;
+    while o < full {
+        o += match (full - o) / BLOCK_ROWS {
+            4.. => linear_rows::<4>(input, weight, bias, out, o),
+            2..=3 => linear_rows::<2>(input, weight, bias, out, o),
+            _ => linear_rows::<1>(input, weight, bias, out, o),
+        };
+    }
+    ops::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
+}
+
+/// Rows `o .. o + 8·R` of [`linear`]; returns `8·R`.
+#[inline(always)]
+fn linear_rows<const R: usize>(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32], o: usize) -> usize {
+    let n = input.len();
+    let w = &weight[o * n..(o + R * BLOCK_ROWS) * n];
+    let mut sum = [[zero(); HALVES]; R];
+    for (i, &x) in input.iter().enumerate() {
+        // SAFETY: block `r < R`'s tap `i < n` is 8 floats at `r·8·n + i·8` inside `w`
+        // (sliced above to `8·R·n`).
+        unsafe {
+            let x = vdupq_n_f32(x);
+            for (r, s) in sum.iter_mut().enumerate() {
+                let w_i = load8(w[r * BLOCK_ROWS * n + i * BLOCK_ROWS..][..BLOCK_ROWS].as_ptr());
+                for (h, s_h) in s.iter_mut().enumerate() {
+                    let product = vmulq_f32(w_i[h], x);
+                    *s_h = if i == 0 { product } else { vaddq_f32(*s_h, product) };
+                }
+            }
+        }
+    }
+    for (r, s) in sum.iter().enumerate() {
+        let at = o + r * BLOCK_ROWS;
+        // SAFETY: `bias[at..]` and `out[at..]` hold 8 floats (sliced).
+        unsafe {
+            let b = load8(bias[at..at + BLOCK_ROWS].as_ptr());
+            let dst = out[at..at + BLOCK_ROWS].as_mut_ptr();
+            vst1q_f32(dst, vaddq_f32(b[0], s[0]));
+            vst1q_f32(dst.add(LANES), vaddq_f32(b[1], s[1]));
+        }
+    }
+    R * BLOCK_ROWS
+}
+
+/// The NEON tiles of [`blocked::conv_transpose1d_blocked`]: 16 or 8 output channels at a time.
+struct NeonTiles;
+
+impl TransposeTiles for NeonTiles {
+    fn vector_channels(cout: usize) -> usize {
+        cout - cout % BLOCK_ROWS
+    }
+
+    fn tile(
+        s: &Conv1dShape,
+        tile: PhaseTile,
+        xp: (&[f32], usize),
+        params: (&[f32], &[f32]),
+        o: usize,
+        remaining: usize,
+        out: (&mut [f32], usize),
+    ) -> usize {
+        if remaining >= 2 * BLOCK_ROWS {
+            transpose_tile::<2>(s, tile, xp, params, o, out)
+        } else {
+            transpose_tile::<1>(s, tile, xp, params, o, out)
+        }
+    }
+}
+
+/// Output channels `o .. o + 8·R` (whole Blocked8 blocks) of one [`PhaseTile`], in the order
+/// of the scalar `transpose_channel`; returns `8·R`.
+#[inline(always)]
+fn transpose_tile<const R: usize>(
+    s: &Conv1dShape,
+    tile: PhaseTile,
+    (xp, row_len): (&[f32], usize),
+    (weight, bias): (&[f32], &[f32]),
+    o: usize,
+    (out, out_len): (&mut [f32], usize),
+) -> usize {
+    let (ck, k) = (s.cin * s.kernel, s.kernel);
+    let (w, b) = (&weight[o * ck..(o + R * BLOCK_ROWS) * ck], &bias[o..o + R * BLOCK_ROWS]);
+    let mut acc = [[[zero(); HALVES]; COLS]; R];
+    for (r, acc_r) in acc.iter_mut().enumerate() {
+        // SAFETY: `b` holds 8·R floats.
+        *acc_r = [unsafe { load8(b[r * BLOCK_ROWS..][..BLOCK_ROWS].as_ptr()) }; COLS];
+    }
+    if tile.taps > 0 {
+        for (i, xp_i) in xp.chunks_exact(row_len).enumerate() {
+            let window = &xp_i[tile.lo..tile.lo + tile.taps - 1 + COLS];
+            for u in 0..tile.taps {
+                let j = tile.phase + (tile.taps - 1 - u) * s.stride;
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    let at = r * BLOCK_ROWS * ck + (i * k + j) * BLOCK_ROWS;
+                    // SAFETY: block `r`'s tap `i·k + j < ck` is 8 floats inside `w` (sliced).
+                    let w_m = unsafe { load8(w[at..at + BLOCK_ROWS].as_ptr()) };
+                    for (a, c) in acc_r.iter_mut().zip(&window[u..u + COLS]) {
+                        // SAFETY: a register broadcast.
+                        let c = unsafe { vdupq_n_f32(*c) };
+                        a[0] = mul_add(a[0], w_m[0], c);
+                        a[1] = mul_add(a[1], w_m[1], c);
+                    }
+                }
+            }
+        }
+    }
+    for (r, acc_r) in acc.iter().enumerate() {
+        for (q, a) in acc_r.iter().enumerate().take(tile.width) {
+            store8(a, out, o + r * BLOCK_ROWS, out_len, tile.q0 + q * s.stride);
+        }
+    }
+    R * BLOCK_ROWS
+}
+
+#[cfg(test)]
+mod tests {
+    use proptest::prelude::*;
+    use std::vec;
+
+    use super::*;
+    use crate::backend::layout::{pack_blocked8, pack_transposed_blocked8};
+    use crate::testing::{conv_shape, values};
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        /// Every shape (cout and cin·k remainders of 8, strides, paddings): the NEON kernels
+        /// over Blocked8 weights equal the references over PyTorch's; garbage in the output
+        /// and scratch does not matter.
+        #[test]
+        fn neon_conv1d_equals_reference((s, len, [x, w, b]) in conv_shape(false, 40, 20).prop_flat_map(|(s, len)| {
+            let parts = [s.cin * len, s.cout * s.cin * s.kernel, s.cout];
+            (Just(s), Just(len), parts.map(values))
+        })) {
+            let out_len = s.conv_out_len(len);
+            let mut want = vec![0.0; s.cout * out_len];
+            ops::conv1d(&s, &x, len, &w, &b, &mut want);
+            let mut packed = vec![f32::NAN; w.len()];
+            pack_blocked8(&w, s.cout, s.cin * s.kernel, &mut packed);
+            let mut cols = vec![7.0; ops::conv1d_scratch_len(&s, len)];
+            let mut got = vec![7.0; s.cout * out_len];
+            Aarch64Neon::conv1d(&s, &x, len, &packed, &b, &mut got, &mut cols);
+            prop_assert!(got == want, "{s:?} len {len}");
+        }
+
+        #[test]
+        fn neon_conv_transpose1d_equals_reference((s, len, [x, w, b]) in conv_shape(true, 40, 20).prop_flat_map(|(s, len)| {
+            let parts = [s.cin * len, s.cin * s.cout * s.kernel, s.cout];
+            (Just(s), Just(len), parts.map(values))
+        })) {
+            let out_len = s.transpose_out_len(len);
+            let mut want = vec![0.0; s.cout * out_len];
+            ops::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
+            let mut packed = vec![f32::NAN; w.len()];
+            pack_transposed_blocked8(&w, (s.cin, s.cout, s.kernel), &mut packed);
+            let mut scratch = vec![7.0; ops::conv_transpose1d_scratch_len(&s, len)];
+            let mut got = vec![7.0; s.cout * out_len];
+            Aarch64Neon::conv_transpose1d(&s, &x, len, &packed, &b, &mut got, &mut scratch);
+            prop_assert!(got == want, "{s:?} len {len}");
+        }
+
+        #[test]
+        fn neon_linear_equals_reference((rows, x, w, b) in (1usize..40, 1usize..70).prop_flat_map(|(rows, n)| {
+            (Just(rows), values(n), values(rows * n), values(rows))
+        })) {
+            let mut want = vec![0.0; rows];
+            ops::linear(&x, &w, &b, &mut want);
+            let mut packed = vec![f32::NAN; w.len()];
+            pack_blocked8(&w, rows, x.len(), &mut packed);
+            let mut got = vec![7.0; rows];
+            Aarch64Neon::linear(&x, &packed, &b, &mut got);
+            prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
+        }
+    }
+}
