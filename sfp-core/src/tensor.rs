@@ -301,8 +301,9 @@ impl<'a, S: TensorSource<'a> + ?Sized> TensorSource<'a> for &mut S {
 }
 
 /// Passes tensors through from `S` with the value checks of loading a blob: no f32 tensor may
-/// hold a NaN or an infinity ([`crate::Error::NonFiniteTensor`], naming it), and every
-/// fixed-point requantisation pair must be in range ([`crate::Error::QuantParam`]). Every
+/// hold a NaN or an infinity ([`crate::Error::NonFiniteTensor`], naming it), every
+/// fixed-point requantisation pair must be in range and the Mish table may hold no subnormal
+/// value ([`crate::Error::QuantParam`]). Every
 /// model's tensors pass through it once, when it is loaded; the formats' binders only check
 /// shapes, so binding again at every evaluation costs nothing more.
 pub struct LoadChecks<S>(pub S);
@@ -315,6 +316,11 @@ impl<'a, S: TensorSource<'a>> TensorSource<'a> for LoadChecks<S> {
                 let floats: &[f32] = bytemuck::cast_slice(values);
                 if let Some(index) = floats.iter().position(|v| !v.is_finite()) {
                     return Err(crate::Error::NonFiniteTensor { path, index: index as u32 });
+                }
+                // The exporter's Mish table holds no subnormal value, and the Helium kernels'
+                // bit-exactness relies on it (they flush subnormals: `helium_elementwise`).
+                if path == TensorPath::MishTable && floats.iter().any(|v| *v != 0.0 && !v.is_normal()) {
+                    return Err(crate::Error::QuantParam { path });
                 }
             }
             crate::blob::DType::I32 if path.is_requant() => {

@@ -189,3 +189,37 @@ fn quantisation_parameters_out_of_range_are_a_typed_error() {
     assert!(matches!(err, sfp_core::Error::QuantParam { .. }), "{err}");
     assert!(err.to_string().contains("requant"), "{err}");
 }
+
+/// A Mish table with a subnormal entry (no exporter writes one; the Helium kernels flush
+/// subnormals, so such a table could make the M55 differ from the host) is refused at load.
+#[test]
+fn a_subnormal_mish_table_entry_is_a_typed_error() {
+    let bundle = Bundle::load(&small_dir()).unwrap();
+    let blob_bytes = bundle.f32_blob().unwrap();
+    let model = blob_bytes.model().unwrap();
+    let calib = Calibration::from_sampler(&model, 1, 8, 1).unwrap();
+    let blob = quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap();
+    let parsed = AlignedBytes::new(&blob);
+    let b = sfp_core::blob::Blob::parse(parsed.as_bytes()).unwrap();
+    let header_end = 16 + u32::from_le_bytes(blob[12..16].try_into().unwrap()) as usize;
+    let data_start = header_end.next_multiple_of(16);
+    let mut tensors = b.tensors();
+    let mut table = None;
+    while let Some(entry) = tensors.next_entry() {
+        let e = entry.unwrap();
+        let len = sfp_core::quant::MishTable::LEN as u32;
+        if e.dtype == sfp_core::blob::DType::F32 as u8 && e.rank == 1 && e.dims[0] == len {
+            table = Some(data_start + e.offset as usize);
+            break;
+        }
+    }
+    let at = table.expect("the Mish table") + 4 * 5;
+    let mut bad = blob.clone();
+    bad[at..at + 4].copy_from_slice(&1e-40f32.to_le_bytes());
+    let n = bad.len();
+    let crc = sfp_core::blob::CRC.checksum(&bad[..n - 4]);
+    bad[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    let err = sfp_core::Model::from_blob(AlignedBytes::new(&bad).as_bytes()).map(|_| ()).unwrap_err();
+    assert!(matches!(err, sfp_core::Error::QuantParam { path: sfp_core::tensor::TensorPath::MishTable }), "{err}");
+    assert!(err.to_string().contains("mish_table"), "{err}");
+}

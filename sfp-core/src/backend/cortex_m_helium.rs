@@ -1,6 +1,7 @@
 //! Integer convolution kernels for Cortex-M cores with Helium (MVE, Armv8.1-M: Cortex-M55,
 //! M85): `vmladava.s16`, eight 16-bit multiply-accumulates summed into a scalar per
-//! instruction. Everything else is [`CortexMDsp`]'s.
+//! instruction, and the residual blocks' element-wise passes on MVE floating point. Everything else
+//! is [`CortexMDsp`]'s.
 //!
 //! Layout: the column buffer holds a tile of four output positions in blocks of eight taps,
 //! position-interleaved — `cols[(t / 8)·32 + q·8 + t mod 8]` for tap `t` (`t = i·k + j`) of
@@ -15,16 +16,21 @@
 //! accumulator is exact for [`RUN_BLOCKS`] blocks; longer rows are summed run by run in `i64`.
 //! The result is the scalar reference's, bit for bit.
 //!
+//! The quantised residual block's element-wise passes (table Mish, FiLM or residual,
+//! quantisation) run on MVE's floating point, four values per instruction
+//! (`helium_elementwise`).
+//!
 //! The assembly is compiled for `--cfg sfp_helium` on Arm (what `firmware-sim/build-firmware`
 //! passes for a board whose metadata asks for it; Rust has no `mve` target feature to test).
 //! Elsewhere the same layout and loop run in Rust (the portable twin), which the host tests
 //! check; the firmware's kernel check and golden runs check the assembly in QEMU.
 
 use super::cortex_m_dsp::gather;
+use super::helium_elementwise::{self as elementwise, Term};
 use super::{ConvScratch, CortexMDsp, Kernels};
 use crate::ops::Conv1dShape;
 use crate::quant::fast::phase_taps;
-use crate::quant::Activation;
+use crate::quant::{Activation, MishTable};
 
 /// Cortex-M Helium kernels: [`CortexMDsp`] with MVE convolutions.
 #[derive(Clone, Copy, Debug, Default)]
@@ -316,6 +322,49 @@ impl Kernels for CortexMHelium {
 
     fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
         CortexMDsp::linear_acc(weight, x, scratch, emit);
+    }
+
+    fn mish_film_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        len: usize,
+        (scale, bias): (&[f32], &[f32]),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        if len == elementwise::LANES {
+            // One row per vector (the 128-channel blocks): one pass over every row.
+            let rows = (out.len().min(e.len()) / len).min(scale.len()).min(bias.len());
+            let n = rows * len;
+            let term = Term::FilmRows4(&scale[..rows], &bias[..rows]);
+            return elementwise::pass(mish, &e[..n], term, inv_scale, &mut out[..n]);
+        }
+        if len == 0 {
+            return;
+        }
+        for (((q_row, e_row), &s), &b) in out.chunks_exact_mut(len).zip(e.chunks_exact(len)).zip(scale).zip(bias) {
+            elementwise::pass(mish, e_row, Term::Film(s, b), inv_scale, q_row);
+        }
+    }
+
+    fn mish_residual_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        residual: &[f32],
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        elementwise::pass(mish, e, Term::Residual(residual), inv_scale, out);
+    }
+
+    fn mish_identity_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        (x, in_scale): (&[A], f32),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        elementwise::pass(mish, e, Term::Identity(x, in_scale), inv_scale, out);
     }
 }
 

@@ -11,7 +11,7 @@
 //! | [`Reference`] | `ops::conv1d`, `ops::conv_transpose1d` | `quant::conv1d_acc`, … (i64 sums) |
 //! | [`Portable`] | tiled `ops::conv1d_fast` (LLVM vectorises it) | 4-position tiles with i32 runs |
 //! | [`CortexMDsp`] | as `Portable` | dual 16-bit MACs (`smlad`) on the Arm DSP extension; its portable twin elsewhere |
-//! | [`CortexMHelium`] | as `Portable` | eight 16-bit MACs per `vmladava` (Helium/MVE, `--cfg sfp_helium`) for convolutions, else as `CortexMDsp` |
+//! | [`CortexMHelium`] | as `Portable` | eight 16-bit MACs per `vmladava` (Helium/MVE, `--cfg sfp_helium`) for convolutions, the residual blocks' Mish/FiLM/quantise passes on MVE floating point, else as `CortexMDsp` |
 //! | `X86Avx2` (x86-64) | AVX2 conv, Linear, GroupNorm sums, Mish, 8 channels per vector; `Portable` without AVX2 | as `Portable` |
 //! | `X86Avx2Packed` (x86-64) | as `X86Avx2`, reading [`WeightLayout::Blocked8`] conv and Linear weights (no transposes) | as `X86Avx2` |
 //! | `Aarch64Neon` (aarch64) | NEON conv, transposed conv and Linear over [`WeightLayout::Blocked8`] weights, 8 channels per two vectors | as `Portable` |
@@ -38,6 +38,8 @@ mod cortex_m_dsp;
 mod cortex_m_fpu;
 #[allow(unsafe_code)]
 mod cortex_m_helium;
+#[allow(unsafe_code)]
+mod helium_elementwise;
 pub mod layout;
 mod portable;
 mod reference;

@@ -1,4 +1,5 @@
-//! A backend's integer kernels against [`Reference`] on pseudo-random cases, `no_std` and in
+//! A backend's integer kernels against [`Reference`] on pseudo-random cases (and its
+//! quantised element-wise passes against the trait's definitions, [`check_elementwise_passes`]), `no_std` and in
 //! caller-given memory: what the `kernel-check` firmware runs on the target itself (QEMU in CI),
 //! where the property tests (host only) cannot go, so that the inline assembly of
 //! [`super::CortexMDsp`] is checked output for output on random shapes, not only on the
@@ -81,6 +82,20 @@ pub enum SelfCheckError {
         /// How often it was emitted.
         times: u8,
     },
+    /// An output of a quantised residual block's element-wise pass (`Kernels::
+    /// mish_film_quantize` and its two residual forms) differs from the trait's definition.
+    Elementwise {
+        /// The case number.
+        case: u32,
+        /// The pass.
+        pass: Pass,
+        /// The output's index.
+        index: usize,
+        /// What the definition gives.
+        expected: i32,
+        /// What the backend gives.
+        found: i32,
+    },
     /// The memory given is smaller than the case needs (see [`MEMORY_BYTES`]).
     Memory {
         /// The case number.
@@ -106,6 +121,10 @@ impl fmt::Display for SelfCheckError {
             SelfCheckError::Emitted { case, kernel, at, times } => {
                 write!(f, "case {case} ({kernel:?}): output {at:?} emitted {times} times")
             }
+            SelfCheckError::Elementwise { case, pass, index, expected, found } => write!(
+                f,
+                "case {case} ({pass:?}): output {index} is {found}, the definition gives {expected}"
+            ),
             SelfCheckError::Memory { case, needed } => write!(f, "case {case} needs {needed} bytes of memory"),
         }
     }
@@ -125,6 +144,149 @@ pub fn check_integer_kernels<K: Kernels>(seed: u64, cases: u32, memory: &mut [u6
         };
     }
     Ok(compared)
+}
+
+/// Which element-wise pass of a quantised residual block a case exercises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pass {
+    /// `Kernels::mish_film_quantize`.
+    Film,
+    /// `Kernels::mish_residual_quantize`.
+    Residual,
+    /// `Kernels::mish_identity_quantize`.
+    Identity,
+}
+
+/// Most values of an element-wise case.
+const MAX_PASS_VALUES: usize = 480;
+
+/// Runs `cases` cases of the quantised residual block's element-wise passes on backend `K`,
+/// each against the `Kernels` trait's definitions ([`Portable`](super::Portable) keeps them):
+/// rows of 4, 8, 16 and odd lengths, Mish inputs across the table and at its ends, NaN,
+/// infinities, zeros and subnormals, FiLM coefficients and scales from tiny to huge (where a
+/// vector backend must fall back), `i16` and `i8` outputs; the Mish table is the exporter's.
+/// `memory` holds at least [`MEMORY_BYTES`] bytes. Returns the number of outputs compared.
+pub fn check_elementwise_passes<K: Kernels>(
+    seed: u64,
+    cases: u32,
+    mut memory: &mut [u64],
+) -> Result<u64, SelfCheckError> {
+    use crate::quant::MishTable;
+    let n = MAX_PASS_VALUES;
+    let memory = &mut memory;
+    let (Some(table), Some(e), Some(r), Some(film)) = (
+        carve::<f32>(memory, MishTable::LEN),
+        carve::<f32>(memory, n),
+        carve::<f32>(memory, n),
+        carve::<f32>(memory, n),
+    ) else {
+        return Err(SelfCheckError::Memory { case: 0, needed: MEMORY_BYTES });
+    };
+    let (Some(x16), Some(got16), Some(want16), Some(x8), Some(got8), Some(want8)) = (
+        carve::<i16>(memory, n),
+        carve::<i16>(memory, n),
+        carve::<i16>(memory, n),
+        carve::<i8>(memory, n),
+        carve::<i8>(memory, n),
+        carve::<i8>(memory, n),
+    ) else {
+        return Err(SelfCheckError::Memory { case: 0, needed: MEMORY_BYTES });
+    };
+    for (j, v) in table.iter_mut().enumerate() {
+        *v = MishTable::entry(j);
+    }
+    let Ok(table) = <&[f32; MishTable::LEN]>::try_from(&*table) else {
+        return Err(SelfCheckError::Memory { case: 0, needed: MEMORY_BYTES });
+    };
+    let mish = MishTable::new(table);
+    let mut rng = GaussianNoise::new(seed);
+    let mut compared = 0;
+    for case in 0..cases {
+        let len = [4, 4, 8, 16, between(&mut rng, 1, 20)][below(&mut rng, 5)];
+        let rows = between(&mut rng, 1, n / 20);
+        let count = len * rows;
+        for v in e[..count].iter_mut() {
+            *v = mish_input(&mut rng);
+        }
+        for v in r[..count].iter_mut().chain(film[..2 * rows].iter_mut()) {
+            *v = coefficient(&mut rng);
+        }
+        let (inv, in_scale) = (coefficient(&mut rng).abs(), coefficient(&mut rng).abs());
+        let pass = [Pass::Film, Pass::Residual, Pass::Identity][case as usize % 3];
+        let (film, e, r) = (film[..2 * rows].split_at(rows), &e[..count], &r[..count]);
+        let mismatch = if case % 2 == 0 {
+            for v in x16[..count].iter_mut() {
+                *v = value(&mut rng, i16::MAX as i32) as i16;
+            }
+            let outs = (&mut got16[..count], &mut want16[..count]);
+            run_pass::<K, super::Portable, i16>(&mish, pass, (e, len, film, r, (&x16[..count], in_scale)), inv, outs)
+        } else {
+            for v in x8[..count].iter_mut() {
+                *v = value(&mut rng, i8::MAX as i32) as i8;
+            }
+            let outs = (&mut got8[..count], &mut want8[..count]);
+            run_pass::<K, super::Portable, i8>(&mish, pass, (e, len, film, r, (&x8[..count], in_scale)), inv, outs)
+        };
+        if let Some((index, expected, found)) = mismatch {
+            return Err(SelfCheckError::Elementwise { case, pass, index, expected, found });
+        }
+        compared += count as u64;
+    }
+    Ok(compared)
+}
+
+/// The inputs of one element-wise case: values, row length, FiLM (scales, biases), the
+/// residual convolution's outputs, the identity residual's input and scale.
+type PassInputs<'a, A> = (&'a [f32], usize, (&'a [f32], &'a [f32]), &'a [f32], (&'a [A], f32));
+
+/// Runs `pass` with backend `K` into `got` and with `D` (the definitions) into `want`; the
+/// first output that differs, as `(index, want, got)`.
+fn run_pass<K: Kernels, D: Kernels, A: Activation>(
+    mish: &crate::quant::MishTable<'_>,
+    pass: Pass,
+    (e, len, film, r, x): PassInputs<'_, A>,
+    inv: f32,
+    (got, want): (&mut [A], &mut [A]),
+) -> Option<(usize, i32, i32)> {
+    match pass {
+        Pass::Film => {
+            K::mish_film_quantize(mish, e, len, film, inv, got);
+            D::mish_film_quantize(mish, e, len, film, inv, want);
+        }
+        Pass::Residual => {
+            K::mish_residual_quantize(mish, e, r, inv, got);
+            D::mish_residual_quantize(mish, e, r, inv, want);
+        }
+        Pass::Identity => {
+            K::mish_identity_quantize(mish, e, x, inv, got);
+            D::mish_identity_quantize(mish, e, x, inv, want);
+        }
+    }
+    let first = got.iter().zip(&*want).position(|(g, w)| g.widen() != w.widen())?;
+    Some((first, want[first].widen(), got[first].widen()))
+}
+
+/// A Mish input: mostly across the table, one in four at its ends, a special or a subnormal.
+fn mish_input(rng: &mut GaussianNoise) -> f32 {
+    use crate::quant::MishTable;
+    let step = 1.0 / MishTable::PER_UNIT;
+    match below(rng, 16) {
+        0 => [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0, 1e-40, -1e-40, 1e30][below(rng, 8)],
+        1 => MishTable::LOW + [0.0, step, -1e-6, 1e-6, step - 1e-6][below(rng, 5)],
+        2 => MishTable::HIGH - [0.0, step, 1e-6, -1e-6, step + 1e-6][below(rng, 5)],
+        3 => 20.0 * rng.next_gaussian(),
+        _ => 3.0 * rng.next_gaussian(),
+    }
+}
+
+/// A coefficient or scale: mostly of order one, sometimes 0, tiny, huge or subnormal.
+fn coefficient(rng: &mut GaussianNoise) -> f32 {
+    match below(rng, 12) {
+        0 => 0.0,
+        1 => [1e-30, -1e-25, 1e30, 3e20, 1e-42, 2.0e-19][below(rng, 6)],
+        2 => 300.0 * rng.next_gaussian(),
+        _ => rng.next_gaussian(),
+    }
 }
 
 /// A value in `0..n`.
@@ -448,8 +610,86 @@ mod tests {
     }
 
     #[test]
+    fn every_backend_passes_the_elementwise_cases() {
+        let mut mem = memory();
+        for seed in 0..4 {
+            assert_eq!(check_elementwise_passes::<CortexMDsp>(seed, 300, &mut mem).err(), None);
+            assert_eq!(check_elementwise_passes::<CortexMHelium>(seed, 300, &mut mem).err(), None);
+            #[cfg(target_arch = "x86_64")]
+            assert_eq!(check_elementwise_passes::<crate::backend::X86Avx2>(seed, 300, &mut mem).err(), None);
+        }
+    }
+
+    /// A backend whose FiLM pass is one off in its last output: the check names it.
+    struct FilmOffByOne;
+
+    impl Kernels for FilmOffByOne {
+        fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, w: &[f32], b: &[f32], out: &mut [f32], cols: &mut [f32]) {
+            Reference::conv1d(s, x, len, w, b, out, cols);
+        }
+        fn conv_transpose1d(
+            s: &Conv1dShape,
+            x: &[f32],
+            len: usize,
+            w: &[f32],
+            b: &[f32],
+            out: &mut [f32],
+            cols: &mut [f32],
+        ) {
+            Reference::conv_transpose1d(s, x, len, w, b, out, cols);
+        }
+        fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+            Reference::linear(input, weight, bias, out);
+        }
+        fn conv1d_acc<A: Activation>(
+            s: &Conv1dShape,
+            x: &[A],
+            len: usize,
+            weight: &[i8],
+            cols: &mut [i16],
+            emit: impl FnMut(usize, usize, i64),
+        ) {
+            Reference::conv1d_acc(s, x, len, weight, cols, emit);
+        }
+        fn conv_transpose1d_acc<A: Activation>(
+            s: &Conv1dShape,
+            x: &[A],
+            len: usize,
+            weight: &[i8],
+            scratch: (&mut [i16], &mut [i8]),
+            emit: impl FnMut(usize, usize, i64),
+        ) {
+            Reference::conv_transpose1d_acc(s, x, len, weight, scratch, emit);
+        }
+        fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
+            Reference::linear_acc(weight, x, scratch, emit);
+        }
+        fn mish_film_quantize<A: Activation>(
+            mish: &crate::quant::MishTable<'_>,
+            e: &[f32],
+            len: usize,
+            film: (&[f32], &[f32]),
+            inv_scale: f32,
+            out: &mut [A],
+        ) {
+            Portable::mish_film_quantize(mish, e, len, film, inv_scale, out);
+            if let Some(v) = out.last_mut() {
+                *v = A::saturate(v.widen() as i64 ^ 1);
+            }
+        }
+    }
+
+    #[test]
+    fn a_wrong_elementwise_pass_is_caught_and_named() {
+        let err = check_elementwise_passes::<FilmOffByOne>(3, 30, &mut memory()).unwrap_err();
+        assert!(matches!(err, SelfCheckError::Elementwise { pass: Pass::Film, .. }), "{err}");
+        assert!(err.to_string().contains("the definition gives"), "{err}");
+    }
+
+    #[test]
     fn too_little_memory_is_an_error_not_a_panic() {
         let mut small = vec![0u64; 16];
         assert!(matches!(check_integer_kernels::<Portable>(0, 4, &mut small), Err(SelfCheckError::Memory { .. })));
+        assert!(matches!(check_elementwise_passes::<Portable>(0, 4, &mut small), Err(SelfCheckError::Memory { .. })));
     }
 }

@@ -1,0 +1,383 @@
+//! The quantised residual block's element-wise passes on Helium (MVE with floating point,
+//! Cortex-M55): table Mish, then the FiLM affine or the residual, then quantisation, four
+//! values per instruction — the same f32 operations in the same order as the scalar
+//! definitions (`MishTable::eval`, `quant::quantize`, the `Kernels` defaults), so the same
+//! integers.
+//!
+//! Per vector of four: `t = (u − LOW) · PER_UNIT`, `i = t as u32` (`vcvt`, truncating and
+//! saturating as Rust's `as` does); a vector with any index outside `[1, LEN − 2]` (the
+//! table's ends, NaN) stops the loop, and that vector goes through the scalar `eval`. Then
+//! two gathers (`vldrw.u32 [table, i, uxtw #2]`), the interpolation, the affine, `x = v · inv`,
+//! `x + copysign(0.5 − ε/4, x)`, `vcvt` to `i32` (truncating, saturating, NaN to 0) and a
+//! clamp to `[−MAX, MAX]` — `A::saturate` of the scalar path.
+//!
+//! Subnormals: MVE floating-point instructions flush subnormal inputs and results to zero
+//! (the "standard" FPSCR behaviour, which QEMU models), where the scalar FPU keeps them. That
+//! changes no output integer, given what the wrapper checks: the Mish table has no subnormal
+//! entry (`LoadChecks`), so a table value is 0 or at least 2^−126 and the interpolated Mish is
+//! 0 or far above the subnormal range; a flushed operand or result anywhere later moves the
+//! value being quantised by less than 2^−120 relative to where it sits, which can change its
+//! rounding only where it is below about 2^−96 in magnitude; and with every scale and FiLM
+//! coefficient limited to `[2^−60, 2^60]` in magnitude (or 0, checked per call and per row; a
+//! call outside takes the scalar path), such a value times `inv_scale` is far below 1/2 and
+//! quantises to 0 either way.
+//!
+//! Outside `--cfg sfp_helium` builds for Arm these passes are the scalar definitions.
+
+use crate::quant::{quantize, Activation, MishTable};
+
+/// f32 lanes of an MVE vector.
+pub(super) const LANES: usize = 4;
+
+/// Whether `v` keeps every MVE intermediate out of the range where flushing subnormals could
+/// change an output (see the module docs): 0, or a magnitude in `[2^−60, 2^60]`.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(always)]
+fn tame(v: f32) -> bool {
+    const LO: f32 = 8.673_617e-19; // 2^-60
+    const HI: f32 = 1.152_921_5e18; // 2^60
+    v == 0.0 || (LO..=HI).contains(&v.abs())
+}
+
+/// What a pass adds to the table Mish before quantising.
+#[derive(Clone, Copy)]
+pub(super) enum Term<'a, A> {
+    /// `s · mish + b` (one FiLM row).
+    Film(f32, f32),
+    /// `s[i / 4] · mish + b[i / 4]`: FiLM over rows of four values (one vector each).
+    FilmRows4(&'a [f32], &'a [f32]),
+    /// `mish + r[i]` (the residual convolution's f32 outputs).
+    Residual(&'a [f32]),
+    /// `mish + x[i] · scale` (the identity residual, dequantised).
+    Identity(&'a [A], f32),
+}
+
+impl<A: Activation> Term<'_, A> {
+    /// How many values the term has (any number for FiLM's two coefficients).
+    fn len(&self) -> usize {
+        match self {
+            Term::Film(..) => usize::MAX,
+            Term::FilmRows4(s, b) => LANES * s.len().min(b.len()),
+            Term::Residual(r) => r.len(),
+            Term::Identity(x, _) => x.len(),
+        }
+    }
+
+    /// The scalar definition of output `i` for the Mish value `m`.
+    #[inline(always)]
+    fn scalar(&self, m: f32, i: usize, inv_scale: f32) -> A {
+        match *self {
+            Term::Film(s, b) => quantize(s * m + b, inv_scale),
+            Term::FilmRows4(s, b) => quantize(s[i / LANES] * m + b[i / LANES], inv_scale),
+            Term::Residual(r) => quantize(m + r[i], inv_scale),
+            Term::Identity(x, scale) => quantize(m + x[i].widen() as f32 * scale, inv_scale),
+        }
+    }
+}
+
+/// `out[i] = quantize(term(mish(e[i])), inv_scale)` for every `i` below the shortest of
+/// `out`, `e` and the term's slice (as the `Kernels` defaults zip them).
+pub(super) fn pass<A: Activation>(mish: &MishTable<'_>, e: &[f32], term: Term<'_, A>, inv_scale: f32, out: &mut [A]) {
+    let n = out.len().min(e.len()).min(term.len());
+    #[allow(unused_mut)]
+    let mut i = 0;
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    if vector_ok(&term, inv_scale) {
+        while i + LANES <= n {
+            i += LANES * vectors(mish, &e[i..n], term, i, inv_scale, &mut out[i..n]);
+            if i + LANES <= n {
+                // A lane outside the interpolation fast path: this vector the scalar way.
+                for j in i..i + LANES {
+                    out[j] = term.scalar(mish.eval(e[j]), j, inv_scale);
+                }
+                i += LANES;
+            }
+        }
+    }
+    for j in i..n {
+        out[j] = term.scalar(mish.eval(e[j]), j, inv_scale);
+    }
+}
+
+/// Whether the vector loop may run: tame scales and coefficients (see the module docs).
+#[cfg(all(target_arch = "arm", sfp_helium))]
+fn vector_ok<A: Activation>(term: &Term<'_, A>, inv_scale: f32) -> bool {
+    tame(inv_scale)
+        && match *term {
+            Term::Film(s, b) => tame(s) && tame(b),
+            Term::FilmRows4(s, b) => s.iter().chain(b).all(|&v| tame(v)),
+            Term::Residual(_) => true,
+            Term::Identity(_, scale) => tame(scale),
+        }
+}
+
+/// The MVE loop from value `at` of the pass over whole vectors of `e` (`e`, `out` start at
+/// `at`), until the first vector whose table indices leave `[1, LEN − 2]`; returns how many
+/// vectors it stored.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+fn vectors<A: Activation>(
+    mish: &MishTable<'_>,
+    e: &[f32],
+    term: Term<'_, A>,
+    at: usize,
+    inv_scale: f32,
+    out: &mut [A],
+) -> usize {
+    let n = e.len().min(out.len()) / LANES;
+    if n == 0 {
+        return 0;
+    }
+    let table = mish.values().as_ptr();
+    // Constants of the loop, as f32 bits or integers in core registers.
+    let consts = Consts {
+        low: MishTable::LOW.to_bits(),
+        per_unit: MishTable::PER_UNIT.to_bits(),
+        limit: (MishTable::LEN - 2) as u32,
+        inv: inv_scale.to_bits(),
+        half: (0.5f32 - 0.25 * f32::EPSILON).to_bits(),
+        max: A::MAX as u32,
+        vectors: n as u32,
+    };
+    let wide = core::mem::size_of::<A>() == 2;
+    let out_ptr = out.as_mut_ptr() as *mut u8;
+    // SAFETY (for each call): the loop reads `4n` floats of `e` and, for the residual terms,
+    // `4n` values of their slice from `at` (`pass` stops at the shortest of the three, so
+    // `at + 4n` is inside each), writes `4n` activations of `out`, and gathers table entries `i` and `i + 1` only
+    // for indices it has checked to be in `[1, LEN − 2]` (the table holds `LEN` floats).
+    let stored = unsafe {
+        match term {
+            Term::Film(s, b) => film(e.as_ptr(), out_ptr, table, &consts, (s.to_bits(), b.to_bits()), wide),
+            Term::FilmRows4(s, b) => {
+                let row = at / LANES;
+                film_rows4(e.as_ptr(), out_ptr, table, &consts, (s[row..].as_ptr(), b[row..].as_ptr()), wide)
+            }
+            Term::Residual(r) => residual(e.as_ptr(), out_ptr, table, &consts, r[at..].as_ptr(), wide),
+            Term::Identity(x, scale) => {
+                identity(e.as_ptr(), out_ptr, table, &consts, (x[at..].as_ptr() as *const u8, scale.to_bits()), wide)
+            }
+        }
+    };
+    (stored as usize - out_ptr as usize) / (core::mem::size_of::<A>() * LANES)
+}
+
+/// The loop's constants, read by the assembly from memory at its start (in this order).
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[repr(C)]
+struct Consts {
+    low: u32,
+    per_unit: u32,
+    limit: u32,
+    inv: u32,
+    half: u32,
+    max: u32,
+    vectors: u32,
+}
+
+/// One pass's loop over `c.vectors` vectors: per vector the table Mish, the term's
+/// instructions (`$term`: q2 holds the Mish, r4/r12 the term's operands; the result in q2),
+/// quantisation and the store (`$store`). Registers: r0 the constants, then scratch; r1 `e`,
+/// r2 `out`, r3/r11 the table and the table one entry on; r5, r8–r10 `LOW`, `PER_UNIT`,
+/// `LEN − 2`, `inv`; r6 (saved on the stack: LLVM's base pointer cannot be an operand) 1;
+/// lr the loop count; q4–q7 −MAX, the sign mask, ½ − ε/4, MAX. A vector with an index
+/// outside `[1, LEN − 2]` branches out before storing. Evaluates to the output pointer after
+/// the last vector stored.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+macro_rules! pass_loop {
+    ($c:expr, $e:expr, $out:expr, $table:expr, $t:expr, [$($term:literal),*], $store:literal) => {{
+        let out_end: *mut u8;
+        core::arch::asm!(
+            "push {{r6, r7}}",
+            "ldm r0, {{r5, r8, r9, r10}}",
+            "ldr lr, [r0, #16]",
+            "vdup.32 q6, lr",
+            "ldr lr, [r0, #20]",
+            "vdup.32 q7, lr",
+            "vneg.s32 q4, q7",
+            "vmov.i32 q5, #0x80000000",
+            "movs r6, #1",
+            "add.w r11, r3, #4",
+            "ldr lr, [r0, #24]",
+            "dls lr, lr",
+            "2:",
+            "vldrw.u32 q0, [r1], #16",
+            "vsub.f32 q0, q0, r5",
+            "vmul.f32 q0, q0, r8",
+            "vcvt.u32.f32 q1, q0",
+            // Indices 1 ..= LEN − 2: (i − 1) unsigned below LEN − 2.
+            "vsub.i32 q2, q1, r6",
+            "vcmp.u32 cs, q2, r9",
+            "vmrs r0, p0",
+            "cbnz r0, 3f",
+            "vcvt.f32.u32 q2, q1",
+            "vsub.f32 q0, q0, q2",
+            "vldrw.u32 q2, [r3, q1, uxtw #2]",
+            "vldrw.u32 q3, [r11, q1, uxtw #2]",
+            "vsub.f32 q3, q3, q2",
+            "vmul.f32 q3, q0, q3",
+            "vadd.f32 q2, q2, q3",
+            $($term,)*
+            "vmul.f32 q2, q2, r10",
+            "vand q3, q2, q5",
+            "vorr q3, q3, q6",
+            "vadd.f32 q2, q2, q3",
+            "vcvt.s32.f32 q2, q2",
+            "vmin.s32 q2, q2, q7",
+            "vmax.s32 q2, q2, q4",
+            $store,
+            "le lr, 2b",
+            "3:",
+            "pop {{r6, r7}}",
+            inout("r0") $c as *const Consts => _,
+            inout("r1") $e => _,
+            inout("r2") $out => out_end,
+            in("r3") $table,
+            inout("r4") $t.0 => _,
+            out("r5") _,
+            out("r8") _,
+            out("r9") _,
+            out("r10") _,
+            out("r11") _,
+            inout("r12") $t.1 => _,
+            out("lr") _,
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+            out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+            out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+            out("d12") _, out("d13") _, out("d14") _, out("d15") _,
+        );
+        out_end
+    }};
+}
+
+/// The FiLM pass over `c.vectors` vectors of one row: `s · mish + b`.
+///
+/// # Safety
+/// `e` holds `4·vectors` floats, `out` room for `4·vectors` activations (`wide`: i16, else
+/// i8), `table` `MishTable::LEN` floats.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+unsafe fn film(e: *const f32, out: *mut u8, table: *const f32, c: &Consts, (s, b): (u32, u32), wide: bool) -> *mut u8 {
+    let term = (s, b);
+    // SAFETY: the caller's contract; the block writes only its operands and clobbers, and
+    // leaves the stack and r6/r7 as it found them.
+    unsafe {
+        if wide {
+            pass_loop!(c, e, out, table, term, ["vmul.f32 q2, q2, r4", "vadd.f32 q2, q2, r12"], "vstrh.32 q2, [r2], #8")
+        } else {
+            pass_loop!(c, e, out, table, term, ["vmul.f32 q2, q2, r4", "vadd.f32 q2, q2, r12"], "vstrb.32 q2, [r2], #4")
+        }
+    }
+}
+
+/// The FiLM pass over `c.vectors` rows of four values, one vector each: `s[k] · mish + b[k]`
+/// for vector `k`.
+///
+/// # Safety
+/// As [`film`], and `s`, `b` hold `vectors` floats each.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+unsafe fn film_rows4(
+    e: *const f32,
+    out: *mut u8,
+    table: *const f32,
+    c: &Consts,
+    (s, b): (*const f32, *const f32),
+    wide: bool,
+) -> *mut u8 {
+    let term = (s, b);
+    // SAFETY: as in `film`.
+    unsafe {
+        if wide {
+            pass_loop!(
+                c,
+                e,
+                out,
+                table,
+                term,
+                ["ldr r0, [r4], #4", "vmul.f32 q2, q2, r0", "ldr r0, [r12], #4", "vadd.f32 q2, q2, r0"],
+                "vstrh.32 q2, [r2], #8"
+            )
+        } else {
+            pass_loop!(
+                c,
+                e,
+                out,
+                table,
+                term,
+                ["ldr r0, [r4], #4", "vmul.f32 q2, q2, r0", "ldr r0, [r12], #4", "vadd.f32 q2, q2, r0"],
+                "vstrb.32 q2, [r2], #4"
+            )
+        }
+    }
+}
+
+/// The residual-convolution pass over `c.vectors` vectors: `mish + r`.
+///
+/// # Safety
+/// As [`film`], and `r` holds `4·vectors` floats.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+unsafe fn residual(e: *const f32, out: *mut u8, table: *const f32, c: &Consts, r: *const f32, wide: bool) -> *mut u8 {
+    let term = (r, 0u32);
+    // SAFETY: as in `film`.
+    unsafe {
+        if wide {
+            pass_loop!(
+                c,
+                e,
+                out,
+                table,
+                term,
+                ["vldrw.u32 q3, [r4], #16", "vadd.f32 q2, q2, q3"],
+                "vstrh.32 q2, [r2], #8"
+            )
+        } else {
+            pass_loop!(
+                c,
+                e,
+                out,
+                table,
+                term,
+                ["vldrw.u32 q3, [r4], #16", "vadd.f32 q2, q2, q3"],
+                "vstrb.32 q2, [r2], #4"
+            )
+        }
+    }
+}
+
+/// The identity pass over `c.vectors` vectors: `mish + x · scale`, `x` the block's input
+/// activations (`wide`: i16, else i8).
+///
+/// # Safety
+/// As [`film`], and `x` holds `4·vectors` activations.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+unsafe fn identity(
+    e: *const f32,
+    out: *mut u8,
+    table: *const f32,
+    c: &Consts,
+    (x, scale): (*const u8, u32),
+    wide: bool,
+) -> *mut u8 {
+    let term = (x, scale);
+    // SAFETY: as in `film`.
+    unsafe {
+        if wide {
+            pass_loop!(
+                c,
+                e,
+                out,
+                table,
+                term,
+                ["vldrh.s32 q3, [r4], #8", "vcvt.f32.s32 q3, q3", "vmul.f32 q3, q3, r12", "vadd.f32 q2, q2, q3"],
+                "vstrh.32 q2, [r2], #8"
+            )
+        } else {
+            pass_loop!(
+                c,
+                e,
+                out,
+                table,
+                term,
+                ["vldrb.s32 q3, [r4], #4", "vcvt.f32.s32 q3, q3", "vmul.f32 q3, q3, r12", "vadd.f32 q2, q2, q3"],
+                "vstrb.32 q2, [r2], #4"
+            )
+        }
+    }
+}
