@@ -1,7 +1,7 @@
 //! Integer convolution kernels for Cortex-M cores with Helium (MVE, Armv8.1-M: Cortex-M55,
 //! M85): `vmladava.s16`, eight 16-bit multiply-accumulates summed into a scalar per
-//! instruction, and the residual blocks' element-wise passes on MVE floating point. Everything else
-//! is [`CortexMDsp`]'s.
+//! instruction, for the convolutions and the FiLM projections (Linear); the residual blocks'
+//! element-wise passes on MVE floating point. Everything else is [`CortexMDsp`]'s.
 //!
 //! Layout: the column buffer holds a tile of four output positions in blocks of eight taps,
 //! position-interleaved — `cols[(t / 8)·32 + q·8 + t mod 8]` for tap `t` (`t = i·k + j`) of
@@ -104,6 +104,66 @@ fn block_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
         );
     }
     [a0, a1, a2, a3]
+}
+
+/// `(Σ w0[i]·x[i], Σ w1[i]·x[i])` over the first `n` blocks of eight (at most [`RUN_BLOCKS`]);
+/// zeros if a slice is shorter. Per block one load of `x`, one of each row and two
+/// `vmladava`.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(always)]
+fn row_pair(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
+    let (mut a0, mut a1) = (0i32, 0i32);
+    if n == 0 || w0.len() < n * BLOCK || w1.len() < n * BLOCK || x.len() < n * BLOCK {
+        return (0, 0);
+    }
+    // SAFETY: the loop reads exactly `8n` bytes of each row and `8n` halfwords of `x`, all
+    // checked in bounds above; `x` is halfword aligned (an `&[i16]`), as `vldrh` needs, and
+    // `vldrb` has none. The rows' pointers are in r1 and r3 (the widening `vldrb.s16` takes a
+    // low register), the sums in r0 and r2 (even, as `vmladava` requires). It writes only its
+    // operands, `lr` (the loop counter) and q0–q2. No stack, no memory written.
+    unsafe {
+        core::arch::asm!(
+            "dls lr, {n}",
+            "2:",
+            "vldrh.u16 q0, [{x}], #16",
+            "vldrb.s16 q1, [r1], #8",
+            "vldrb.s16 q2, [r3], #8",
+            "vmladava.s16 r0, q1, q0",
+            "vmladava.s16 r2, q2, q0",
+            "le lr, 2b",
+            x = inout(reg) x.as_ptr() => _,
+            n = in(reg) n,
+            inout("r1") w0.as_ptr() => _,
+            inout("r3") w1.as_ptr() => _,
+            inout("r0") a0,
+            inout("r2") a1,
+            out("lr") _,
+            out("d0") _,
+            out("d1") _,
+            out("d2") _,
+            out("d3") _,
+            out("d4") _,
+            out("d5") _,
+            options(nostack, readonly),
+        );
+    }
+    (a0, a1)
+}
+
+/// The portable twin of [`row_pair`]'s MVE loop.
+#[cfg(not(all(target_arch = "arm", sfp_helium)))]
+#[inline(always)]
+fn row_pair(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
+    if w0.len() < n * BLOCK || w1.len() < n * BLOCK || x.len() < n * BLOCK {
+        return (0, 0);
+    }
+    let dot = |w: &[i8]| -> i32 {
+        w[..n * BLOCK].chunks_exact(BLOCK).zip(x.chunks_exact(BLOCK)).fold(0i32, |acc, (wb, xb)| {
+            // vmladava: the eight products summed, added with wrap-around.
+            acc.wrapping_add(wb.iter().zip(xb).map(|(&wv, &xv)| wv as i32 * xv as i32).sum::<i32>())
+        })
+    };
+    (dot(w0), dot(w1))
 }
 
 /// The portable twin of the MVE loop: the same layout and block sums, in Rust.
@@ -320,8 +380,25 @@ impl Kernels for CortexMHelium {
         }
     }
 
-    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
-        CortexMDsp::linear_acc(weight, x, scratch, emit);
+    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], mut emit: impl FnMut(usize, i64)) {
+        let n = x.len();
+        let blocks = n / BLOCK;
+        if n % BLOCK != 0 || !(1..=RUN_BLOCKS).contains(&blocks) {
+            // Rows that are not whole blocks, or longer than one run: the DSP kernel.
+            return CortexMDsp::linear_acc(weight, x, scratch, emit);
+        }
+        // Every FiLM projection of the default policy: two rows per pass over `x`, one run.
+        let mut pairs = weight.chunks_exact(2 * n);
+        let mut o = 0;
+        for pair in pairs.by_ref() {
+            let (a, b) = row_pair(&pair[..n], &pair[n..], x, blocks);
+            emit(o, a as i64);
+            emit(o + 1, b as i64);
+            o += 2;
+        }
+        if let Some(w) = pairs.remainder().get(..n) {
+            emit(o, row_pair(w, w, x, blocks).0 as i64);
+        }
     }
 
     fn mish_film_quantize<A: Activation>(
