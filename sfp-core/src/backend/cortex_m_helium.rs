@@ -203,6 +203,110 @@ fn tile_row(w: &[i8], cols: &[i16], blocks: usize) -> [i64; TILE] {
     total
 }
 
+/// A two-tap phase of a transposed convolution (the UNet's k 4, stride 2 upsampling) for
+/// output channel `o`, read where the weights lie: block `b` of the phase's taps is input
+/// channels `4b … 4b + 3`, taps `(j0, j0 + stride)` each, at byte offsets
+/// `4b·P + o·k + j0 + [0, s, P, P + s, 2P, 2P + s, 3P, 3P + s]` of the `[cin, cout, k]`
+/// weight (`P = cout·k`, `s` the stride), which one MVE byte gather (`vldrb.s16 q, [r, q]`)
+/// loads; no gathered copy. `None` where the shape does not qualify (the caller gathers).
+struct PairPhase<'w> {
+    weight: &'w [i8],
+    /// Byte offset of block 0 for this channel and phase: `o·k + j0`.
+    first: usize,
+    /// `4P`: from one block to the next.
+    step: usize,
+    /// The lane offsets of one block.
+    offsets: [u16; BLOCK],
+    blocks: usize,
+}
+
+impl<'w> PairPhase<'w> {
+    fn new(s: &Conv1dShape, weight: &'w [i8], o: usize, (j0, taps): (usize, usize)) -> Option<Self> {
+        let per_input = s.cout * s.kernel;
+        let blocks = s.cin * taps / BLOCK;
+        let last = 3 * per_input + s.stride;
+        let fits = taps == 2
+            && s.cin % 4 == 0
+            && (1..=RUN_BLOCKS).contains(&blocks)
+            && last <= u16::MAX as usize
+            && o < s.cout
+            && j0 + s.stride < s.kernel
+            && weight.len() >= s.cin * per_input;
+        if !fits {
+            return None;
+        }
+        let mut offsets = [0u16; BLOCK];
+        for (l, v) in offsets.iter_mut().enumerate() {
+            *v = ((l / 2) * per_input + (l % 2) * s.stride) as u16;
+        }
+        Some(Self { weight, first: o * s.kernel + j0, step: 4 * per_input, offsets, blocks })
+    }
+}
+
+/// [`tile_row`] of a [`PairPhase`]: the four positions' sums over its blocks, in one `i32`
+/// run. Per block one gather of the weights, four column loads and four `vmladava`.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(never)]
+fn pair_phase_row(ph: &PairPhase<'_>, cols: &[i16]) -> [i64; TILE] {
+    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+    if cols.len() < ph.blocks * BLOCK_VALUES {
+        return [0; TILE];
+    }
+    // SAFETY: the gathers read bytes `first + b·step + offsets[l]` for `b < blocks`, all
+    // below `cin·cout·k ≤ weight.len()` (`PairPhase::new` checks the shape: the largest is
+    // `(cin − 1)·P + (cout − 1)·k + j0 + stride`); the column loads read `32·blocks`
+    // halfwords of `cols`, checked above, halfword aligned as `vldrh` needs. It writes only
+    // its operands, `lr` and q0–q4. No stack, no memory written.
+    unsafe {
+        core::arch::asm!(
+            "vldrh.u16 q4, [{offsets}]",
+            "dls lr, {n}",
+            "2:",
+            "vldrb.s16 q0, [{w}, q4]",
+            "add {w}, {step}",
+            "vldrh.u16 q1, [{c}], #16",
+            "vldrh.u16 q2, [{c}], #16",
+            "vldrh.u16 q3, [{c}], #16",
+            "vmladava.s16 r0, q0, q1",
+            "vldrh.u16 q1, [{c}], #16",
+            "vmladava.s16 r2, q0, q2",
+            "vmladava.s16 r4, q0, q3",
+            "vmladava.s16 r8, q0, q1",
+            "le lr, 2b",
+            offsets = in(reg) ph.offsets.as_ptr(),
+            w = inout(reg) ph.weight.as_ptr().add(ph.first) => _,
+            step = in(reg) ph.step,
+            c = inout(reg) cols.as_ptr() => _,
+            n = in(reg) ph.blocks,
+            inout("r0") a0,
+            inout("r2") a1,
+            inout("r4") a2,
+            inout("r8") a3,
+            out("lr") _,
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+            out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+            out("d8") _, out("d9") _,
+            options(nostack, readonly),
+        );
+    }
+    [a0, a1, a2, a3].map(i64::from)
+}
+
+/// The portable twin of [`pair_phase_row`]: the same offsets and block sums, in Rust.
+#[cfg(not(all(target_arch = "arm", sfp_helium)))]
+fn pair_phase_row(ph: &PairPhase<'_>, cols: &[i16]) -> [i64; TILE] {
+    let mut acc = [0i32; TILE];
+    for (b, cb) in cols.chunks_exact(BLOCK_VALUES).take(ph.blocks).enumerate() {
+        let at = ph.first + b * ph.step;
+        for (a, c) in acc.iter_mut().zip(cb.chunks_exact(BLOCK)) {
+            let dot: i32 =
+                ph.offsets.iter().zip(c).map(|(&off, &cv)| ph.weight[at + off as usize] as i32 * cv as i32).sum();
+            *a = a.wrapping_add(dot);
+        }
+    }
+    acc.map(i64::from)
+}
+
 /// Unrolls the input for output positions `p0 … p0 + 3` into `cols` (zero for taps in the
 /// padding or past the output).
 #[inline(never)]
@@ -366,9 +470,16 @@ impl Kernels for CortexMHelium {
             }
             let gathered = &mut gathered[..width];
             for o in 0..s.cout {
-                gather(s, weight, o, (j0, taps), gathered);
+                // The upsampling reads its weights in place; other shapes gather them first.
+                let in_place = PairPhase::new(s, weight, o, (j0, taps));
+                if in_place.is_none() {
+                    gather(s, weight, o, (j0, taps), gathered);
+                }
                 for (tile, chunk) in cols.chunks_exact(width * TILE).enumerate() {
-                    let total = tile_row(gathered, chunk, width / BLOCK);
+                    let total = match &in_place {
+                        Some(ph) => pair_phase_row(ph, chunk),
+                        None => tile_row(gathered, chunk, width / BLOCK),
+                    };
                     for (q, &acc) in total.iter().enumerate() {
                         let m = tile * TILE + q;
                         if m < outputs {
