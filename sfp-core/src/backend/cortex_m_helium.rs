@@ -325,6 +325,25 @@ fn im2col<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p
     }
 }
 
+/// [`im2col`] for a 1×1 convolution (`k 1, stride 1, padding 0`: the residual convolutions
+/// and the output layer) on a tile inside the input: each channel's four values copied to their
+/// slots, no bounds arithmetic per value. `false` (nothing written) where the shape or tile
+/// does not qualify.
+#[inline(never)]
+fn im2col_k1<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, cols: &mut [i16]) -> bool {
+    let fits = s.kernel == 1 && s.stride == 1 && s.padding == 0;
+    if !fits || p0 + TILE > len || x.len() < s.cin * len || cols.len() < s.cin.div_ceil(BLOCK) * BLOCK_VALUES {
+        return false;
+    }
+    for (c, row) in x.chunks_exact(len).take(s.cin).enumerate() {
+        let base = column_index(c, 0);
+        for q in 0..TILE {
+            cols[base + q * BLOCK] = row[p0 + q].widen() as i16;
+        }
+    }
+    true
+}
+
 /// [`im2col`] for the UNet's own convolutions (`k 3, stride 1, padding 1`) on a tile inside
 /// the output: each channel's six input values (`p0 − 1 … p0 + 4`) are loaded once and
 /// stored to their twelve slots. `false` (nothing written) where the shape or tile does not
@@ -422,7 +441,7 @@ impl Kernels for CortexMHelium {
         let blocks = taps / BLOCK;
         let cols = &mut cols[..taps * TILE];
         for p0 in (0..out_len).step_by(TILE) {
-            if !im2col_k3(s, x, len, p0, cols) {
+            if !im2col_k1(s, x, len, p0, cols) && !im2col_k3(s, x, len, p0, cols) {
                 im2col(s, x, len, out_len, p0, cols);
             }
             let tile = TILE.min(out_len - p0);
