@@ -300,10 +300,13 @@ impl<'a, S: TensorSource<'a> + ?Sized> TensorSource<'a> for &mut S {
     }
 }
 
+/// The smallest magnitude a non-zero Mish table entry may have: 2^-60.
+pub const MISH_TABLE_FLOOR: f32 = 8.673_617e-19;
+
 /// Passes tensors through from `S` with the value checks of loading a blob: no f32 tensor may
 /// hold a NaN or an infinity ([`crate::Error::NonFiniteTensor`], naming it), every
-/// fixed-point requantisation pair must be in range and the Mish table may hold no subnormal
-/// value ([`crate::Error::QuantParam`]). Every
+/// fixed-point requantisation pair must be in range and every non-zero Mish table entry at
+/// least [`MISH_TABLE_FLOOR`] in magnitude ([`crate::Error::QuantParam`]). Every
 /// model's tensors pass through it once, when it is loaded; the formats' binders only check
 /// shapes, so binding again at every evaluation costs nothing more.
 pub struct LoadChecks<S>(pub S);
@@ -317,9 +320,10 @@ impl<'a, S: TensorSource<'a>> TensorSource<'a> for LoadChecks<S> {
                 if let Some(index) = floats.iter().position(|v| !v.is_finite()) {
                     return Err(crate::Error::NonFiniteTensor { path, index: index as u32 });
                 }
-                // The exporter's Mish table holds no subnormal value, and the Helium kernels'
-                // bit-exactness relies on it (they flush subnormals: `helium_elementwise`).
-                if path == TensorPath::MishTable && floats.iter().any(|v| *v != 0.0 && !v.is_normal()) {
+                // Mish on the table's range is 0 only at 0 and above 10^-6 in magnitude
+                // elsewhere; the Helium kernels' bit-exactness relies on no entry lying
+                // between 0 and 2^-60 (they flush subnormals: `helium_elementwise`).
+                if path == TensorPath::MishTable && floats.iter().any(|v| *v != 0.0 && v.abs() < MISH_TABLE_FLOOR) {
                     return Err(crate::Error::QuantParam { path });
                 }
             }

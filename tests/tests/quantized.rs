@@ -190,10 +190,11 @@ fn quantisation_parameters_out_of_range_are_a_typed_error() {
     assert!(err.to_string().contains("requant"), "{err}");
 }
 
-/// A Mish table with a subnormal entry (no exporter writes one; the Helium kernels flush
-/// subnormals, so such a table could make the M55 differ from the host) is refused at load.
+/// A Mish table with a non-zero entry below 2^-60 in magnitude, subnormal or not (Mish on the
+/// table's range is never that small but at 0; the Helium kernels flush subnormals, and their
+/// bit-exactness relies on it), is refused at load.
 #[test]
-fn a_subnormal_mish_table_entry_is_a_typed_error() {
+fn a_tiny_mish_table_entry_is_a_typed_error() {
     let bundle = Bundle::load(&small_dir()).unwrap();
     let blob_bytes = bundle.f32_blob().unwrap();
     let model = blob_bytes.model().unwrap();
@@ -214,12 +215,24 @@ fn a_subnormal_mish_table_entry_is_a_typed_error() {
         }
     }
     let at = table.expect("the Mish table") + 4 * 5;
-    let mut bad = blob.clone();
-    bad[at..at + 4].copy_from_slice(&1e-40f32.to_le_bytes());
-    let n = bad.len();
-    let crc = sfp_core::blob::CRC.checksum(&bad[..n - 4]);
-    bad[n - 4..].copy_from_slice(&crc.to_le_bytes());
-    let err = sfp_core::Model::from_blob(AlignedBytes::new(&bad).as_bytes()).map(|_| ()).unwrap_err();
-    assert!(matches!(err, sfp_core::Error::QuantParam { path: sfp_core::tensor::TensorPath::MishTable }), "{err}");
-    assert!(err.to_string().contains("mish_table"), "{err}");
+    for tiny in [1e-40f32, -1e-30, 0.5 * sfp_core::tensor::MISH_TABLE_FLOOR] {
+        let mut bad = blob.clone();
+        bad[at..at + 4].copy_from_slice(&tiny.to_le_bytes());
+        let n = bad.len();
+        let crc = sfp_core::blob::CRC.checksum(&bad[..n - 4]);
+        bad[n - 4..].copy_from_slice(&crc.to_le_bytes());
+        let err = sfp_core::Model::from_blob(AlignedBytes::new(&bad).as_bytes()).map(|_| ()).unwrap_err();
+        let table = sfp_core::tensor::TensorPath::MishTable;
+        assert!(matches!(err, sfp_core::Error::QuantParam { path } if path == table), "{tiny}: {err}");
+        assert!(err.to_string().contains("mish_table"), "{err}");
+    }
+    // Zero and the floor itself load.
+    for fine in [0.0f32, sfp_core::tensor::MISH_TABLE_FLOOR] {
+        let mut good = blob.clone();
+        good[at..at + 4].copy_from_slice(&fine.to_le_bytes());
+        let n = good.len();
+        let crc = sfp_core::blob::CRC.checksum(&good[..n - 4]);
+        good[n - 4..].copy_from_slice(&crc.to_le_bytes());
+        sfp_core::Model::from_blob(AlignedBytes::new(&good).as_bytes()).unwrap();
+    }
 }

@@ -13,14 +13,17 @@
 //!
 //! Subnormals: MVE floating-point instructions flush subnormal inputs and results to zero
 //! (the "standard" FPSCR behaviour, which QEMU models), where the scalar FPU keeps them. That
-//! changes no output integer, given what the wrapper checks: the Mish table has no subnormal
-//! entry (`LoadChecks`), so a table value is 0 or at least 2^−126 and the interpolated Mish is
-//! 0 or far above the subnormal range; a flushed operand or result anywhere later moves the
-//! value being quantised by less than 2^−120 relative to where it sits, which can change its
-//! rounding only where it is below about 2^−96 in magnitude; and with every scale and FiLM
-//! coefficient limited to `[2^−60, 2^60]` in magnitude (or 0, checked per call and per row; a
-//! call outside takes the scalar path), such a value times `inv_scale` is far below 1/2 and
-//! quantises to 0 either way.
+//! changes no output integer, given what is checked: every non-zero Mish table entry is at
+//! least 2^−60 in magnitude (`tensor::LoadChecks`; the exporter's are above 10^−6), and every
+//! scale and FiLM coefficient the vector path sees is 0 or in `[2^−60, 2^60]` in magnitude
+//! (checked per call, and per row; otherwise the scalar path runs). Then `t`, `frac`, the
+//! table entries, their difference and its product with `frac`, the interpolated Mish (0 or
+//! above 2^−106: a multiple of 2^−83 · 2^−23), `x·scale` and `inv_scale` are never subnormal.
+//! What can be: a residual input `r`, a product `s·m`, or a sum that cancels. A flushed value
+//! `δ < 2^−126` changes the f32 sum it feeds only where that sum is below `2^−126 · 2^24 =
+//! 2^−102` in magnitude (elsewhere δ is below half its ulp), and such a sum times
+//! `inv_scale ≤ 2^60` is below 2^−42: it quantises to 0 with or without the flush (FTZ keeps
+//! the sign, so `copysign` agrees too). A flushed `x = v·inv_scale` is below ½ already.
 //!
 //! Outside `--cfg sfp_helium` builds for Arm these passes are the scalar definitions.
 
