@@ -30,7 +30,7 @@ use super::helium_elementwise::{self as elementwise, Term};
 use super::{ConvScratch, CortexMDsp, Kernels};
 use crate::ops::Conv1dShape;
 use crate::quant::fast::phase_taps;
-use crate::quant::{Activation, MishTable};
+use crate::quant::{self, Activation, MishTable};
 
 /// Cortex-M Helium kernels: [`CortexMDsp`] with MVE convolutions.
 #[derive(Clone, Copy, Debug, Default)]
@@ -357,15 +357,43 @@ fn im2col_k3<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, col
     // The padding at either end: read an in-bounds value and mask it away.
     let (left, left_keep) = if p0 > 0 { (p0 - 1, -1i16) } else { (0, 0) };
     let (right, right_keep) = if p0 + TILE < len { (p0 + TILE, -1i16) } else { (0, 0) };
-    for (c, row) in x.chunks_exact(len).take(s.cin).enumerate() {
-        let v: [i16; TILE + 2] = [
-            row[left].widen() as i16 & left_keep,
-            row[p0].widen() as i16,
-            row[p0 + 1].widen() as i16,
-            row[p0 + 2].widen() as i16,
-            row[p0 + 3].widen() as i16,
-            row[right].widen() as i16 & right_keep,
-        ];
+    // A channel's six input values p0 − 1 … p0 + 4 (masked at the ends).
+    let window = |row: &[A]| -> [i16; TILE + 2] {
+        // SAFETY: `row` is one channel's `len` values, and every index is below `len`:
+        // `left ≤ p0 − 1` or 0, `p0 + 3 < len` (the tile is inside the output: `p0 + TILE ≤
+        // len`, checked above), `right = p0 + 4 < len` or 0.
+        unsafe {
+            [
+                row.get_unchecked(left).widen() as i16 & left_keep,
+                row.get_unchecked(p0).widen() as i16,
+                row.get_unchecked(p0 + 1).widen() as i16,
+                row.get_unchecked(p0 + 2).widen() as i16,
+                row.get_unchecked(p0 + 3).widen() as i16,
+                row.get_unchecked(right).widen() as i16 & right_keep,
+            ]
+        }
+    };
+    // Eight channels' 24 taps are three whole blocks, so each of their 96 slots is a constant
+    // offset from the group's first: the loops below unroll to plain stores.
+    const GROUP_CHANNELS: usize = 8;
+    const GROUP_SLOTS: usize = 3 * BLOCK_VALUES;
+    let groups = s.cin / GROUP_CHANNELS;
+    let (grouped, rest) = x[..s.cin * len].split_at(groups * GROUP_CHANNELS * len);
+    for (dst, rows) in cols.chunks_exact_mut(GROUP_SLOTS).zip(grouped.chunks_exact(GROUP_CHANNELS * len)) {
+        let Ok(dst) = <&mut [i16; GROUP_SLOTS]>::try_from(dst) else { return false };
+        for (c, row) in rows.chunks_exact(len).enumerate().take(GROUP_CHANNELS) {
+            let v = window(row);
+            for jj in 0..3 {
+                let base = column_index(3 * c + jj, 0);
+                for q in 0..TILE {
+                    dst[base + q * BLOCK] = v[q + jj];
+                }
+            }
+        }
+    }
+    for (k, row) in rest.chunks_exact(len).enumerate() {
+        let c = groups * GROUP_CHANNELS + k;
+        let v = window(row);
         for jj in 0..3 {
             let base = column_index(3 * c + jj, 0);
             for q in 0..TILE {
@@ -449,6 +477,42 @@ impl Kernels for CortexMHelium {
                 let total = tile_row(w, cols, blocks);
                 for (q, &acc) in total.iter().enumerate().take(tile) {
                     emit(o, p0 + q, acc);
+                }
+            }
+        }
+    }
+
+    /// The output stage fused into the tile loop: each tile's four sums straight to
+    /// `quant::dequantize`, one row's scale and bias at a time (no per-output closure).
+    fn conv1d_dequant<A: Activation>(
+        s: &Conv1dShape,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        (dequant, bias): (&[f32], &[f32]),
+        out: &mut [f32],
+        cols: &mut [i16],
+    ) {
+        let taps = s.cin * s.kernel;
+        if taps % BLOCK != 0 {
+            return CortexMDsp::conv1d_dequant(s, x, len, weight, (dequant, bias), out, cols);
+        }
+        let out_len = s.conv_out_len(len);
+        let blocks = taps / BLOCK;
+        let cols = &mut cols[..taps * TILE];
+        for p0 in (0..out_len).step_by(TILE) {
+            if !im2col_k1(s, x, len, p0, cols) && !im2col_k3(s, x, len, p0, cols) {
+                im2col(s, x, len, out_len, p0, cols);
+            }
+            let tile = TILE.min(out_len - p0);
+            let rows = weight.chunks_exact(taps).zip(dequant).zip(bias).take(s.cout);
+            for (o, ((w, &d), &b)) in rows.enumerate() {
+                let total = tile_row(w, cols, blocks);
+                let at = o * out_len + p0;
+                if let Some(dst) = out.get_mut(at..at + tile) {
+                    for (v, &acc) in dst.iter_mut().zip(&total) {
+                        *v = quant::dequantize(acc, d, b);
+                    }
                 }
             }
         }
