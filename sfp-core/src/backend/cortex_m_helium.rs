@@ -203,6 +203,13 @@ fn tile_row(w: &[i8], cols: &[i16], blocks: usize) -> [i64; TILE] {
     total
 }
 
+/// The four sums as `i32`, if each fits.
+#[inline(always)]
+fn narrow(total: [i64; TILE]) -> Option<[i32; TILE]> {
+    let [a, b, c, d] = total.map(|t| i32::try_from(t).ok());
+    Some([a?, b?, c?, d?])
+}
+
 /// A two-tap phase of a transposed convolution (the UNet's k 4, stride 2 upsampling) for
 /// output channel `o`, read where the weights lie: block `b` of the phase's taps is input
 /// channels `4b … 4b + 3`, taps `(j0, j0 + stride)` each, at byte offsets
@@ -500,6 +507,7 @@ impl Kernels for CortexMHelium {
         let out_len = s.conv_out_len(len);
         let blocks = taps / BLOCK;
         let cols = &mut cols[..taps * TILE];
+        let vector = elementwise::dequant_ok(&dequant[..s.cout.min(dequant.len())], &bias[..s.cout.min(bias.len())]);
         for p0 in (0..out_len).step_by(TILE) {
             if !im2col_k1(s, x, len, p0, cols) && !im2col_k3(s, x, len, p0, cols) {
                 im2col(s, x, len, out_len, p0, cols);
@@ -507,12 +515,27 @@ impl Kernels for CortexMHelium {
             let tile = TILE.min(out_len - p0);
             let rows = weight.chunks_exact(taps).zip(dequant).zip(bias).take(s.cout);
             for (o, ((w, &d), &b)) in rows.enumerate() {
-                let total = tile_row(w, cols, blocks);
                 let at = o * out_len + p0;
-                if let Some(dst) = out.get_mut(at..at + tile) {
-                    for (v, &acc) in dst.iter_mut().zip(&total) {
-                        *v = quant::dequantize(acc, d, b);
+                let Some(dst) = out.get_mut(at..at + tile) else { continue };
+                // A whole tile of sums that fit 32 bits: one MVE vector.
+                if let (true, Ok(dst)) = (vector, <&mut [f32; TILE]>::try_from(&mut *dst)) {
+                    if blocks <= RUN_BLOCKS {
+                        elementwise::dequantize4(block_loop(w, cols, blocks), (d, b), dst);
+                        continue;
                     }
+                    let total = tile_row(w, cols, blocks);
+                    if let Some(acc) = narrow(total) {
+                        elementwise::dequantize4(acc, (d, b), dst);
+                    } else {
+                        for (v, &acc) in dst.iter_mut().zip(&total) {
+                            *v = quant::dequantize(acc, d, b);
+                        }
+                    }
+                    continue;
+                }
+                let total = tile_row(w, cols, blocks);
+                for (v, &acc) in dst.iter_mut().zip(&total) {
+                    *v = quant::dequantize(acc, d, b);
                 }
             }
         }

@@ -42,6 +42,62 @@ fn tame(v: f32) -> bool {
     v == 0.0 || (LO..=HI).contains(&v.abs())
 }
 
+/// Whether a convolution's output stage may run on MVE: every row's `dequant` and `bias`
+/// tame. Then for a sum `acc` that fits 32 bits, `acc as f32 · d + b` has no subnormal
+/// anywhere: the conversion is exact or a normal rounding, `acc · d` is 0 or at least 2^−60
+/// (`|acc| ≥ 1`) and below 2^91, and the sum of two such values is a multiple of
+/// 2^−60 · 2^−23, so 0 or normal. MVE's flushing changes nothing; its `vcvt`, `vmul` and `vadd`
+/// round to nearest as the scalar FPU does, so [`dequantize4`] is `quant::dequantize` bit for
+/// bit.
+#[inline(always)]
+pub(super) fn dequant_ok(dequant: &[f32], bias: &[f32]) -> bool {
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    return dequant.iter().chain(bias).all(|&v| tame(v));
+    #[cfg(not(all(target_arch = "arm", sfp_helium)))]
+    {
+        // The portable twin computes the scalar definition: any coefficient will do.
+        let _ = (dequant, bias);
+        true
+    }
+}
+
+/// `out[q] = acc[q] as f32 · d + b` for a tile of four sums, one vector (two `vmov` in,
+/// `vcvt`, `vmul` and `vadd` by scalars, `vstrw`): `quant::dequantize` of each, for `d`, `b` that
+/// [`dequant_ok`] passed.
+#[inline(always)]
+pub(super) fn dequantize4(acc: [i32; LANES], (d, b): (f32, f32), out: &mut [f32; LANES]) {
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    // SAFETY: one `vstrw.32` of four floats to `out`, a `&mut [f32; 4]` (word aligned, as
+    // the store needs); the block writes q0 (d0, d1) besides, and reads only its operands.
+    unsafe {
+        core::arch::asm!(
+            // The FPU's doubleword moves (lanes 0, 1 are d0; 2, 3 are d1), not MVE's two-lane
+            // `vmov q0[2], q0[0], …`, whose operand order LLVM's assembler and QEMU 7.2 read
+            // the opposite way round.
+            "vmov d0, {a0}, {a1}",
+            "vmov d1, {a2}, {a3}",
+            "vcvt.f32.s32 q0, q0",
+            "vmul.f32 q0, q0, {d}",
+            "vadd.f32 q0, q0, {b}",
+            "vstrw.32 q0, [{out}]",
+            a0 = in(reg) acc[0],
+            a1 = in(reg) acc[1],
+            a2 = in(reg) acc[2],
+            a3 = in(reg) acc[3],
+            d = in(reg) d.to_bits(),
+            b = in(reg) b.to_bits(),
+            out = in(reg) out.as_mut_ptr(),
+            out("d0") _,
+            out("d1") _,
+            options(nostack),
+        );
+    }
+    #[cfg(not(all(target_arch = "arm", sfp_helium)))]
+    for (v, &a) in out.iter_mut().zip(&acc) {
+        *v = crate::quant::dequantize(a as i64, d, b);
+    }
+}
+
 /// What a pass adds to the table Mish before quantising.
 #[derive(Clone, Copy)]
 pub(super) enum Term<'a, A> {

@@ -497,6 +497,13 @@ fn check_dequant<K: Kernels, A: Activation>(
     for (d, b) in dequant.iter_mut().zip(bias.iter_mut()).take(cout) {
         *d = between(rng, 1, 4000) as f32 * 3.1e-7;
         *b = value(rng, 2000) as f32 * 1e-3;
+        // One case in four: rows with the extremes (zero, subnormal, tiny, huge, the ends of
+        // the Helium output stage's tame range), which take the scalar path there.
+        if case % 4 == 3 && below(rng, 3) == 0 {
+            const EDGES: [f32; 4] = [8.673_617e-19, -1.152_921_5e18, 1e-40, -0.0];
+            *d = if below(rng, 2) == 0 { coefficient(rng) } else { EDGES[below(rng, 4)] };
+            *b = if below(rng, 2) == 0 { coefficient(rng) } else { -EDGES[below(rng, 4)] };
+        }
     }
     out.fill(f32::NAN);
     K::conv1d_dequant(s, x, len, w, (&dequant[..cout], &bias[..cout]), out, cols);
