@@ -5,7 +5,7 @@
 use core::marker::PhantomData;
 
 use super::kernels::{acc_to_f32, MishTable};
-use super::{quantize, requantize, requantize_activation, Activation};
+use super::{quantize, requantize_accumulator, requantize_activation, Activation};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
 use crate::float::{norm_weights, resample_path, Norm};
@@ -144,7 +144,7 @@ fn conv_f32<K: Kernels, A: Activation>(
 #[inline(always)]
 fn requantized<A: Activation>(conv: &QConvQ<'_>, o: usize, acc: i64) -> A {
     let (m, s) = (conv.requant[2 * o], conv.requant[2 * o + 1]);
-    A::saturate(requantize(acc + conv.bias[o] as i64, m, s))
+    requantize_accumulator(acc + conv.bias[o] as i64, m, s)
 }
 
 impl<A: Activation> Format for Quant<A> {

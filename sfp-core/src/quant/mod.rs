@@ -43,6 +43,11 @@ pub trait Activation: bytemuck::Pod + Default + core::fmt::Debug {
     fn widen(self) -> i32;
     /// Narrows with saturation to `[-MAX, MAX]`.
     fn saturate(v: i64) -> Self;
+    /// [`Activation::saturate`] of a 32-bit value (fewer instructions on a 32-bit core).
+    #[inline(always)]
+    fn saturate_i32(v: i32) -> Self {
+        Self::saturate(v.clamp(-Self::MAX, Self::MAX) as i64)
+    }
 }
 
 impl Activation for i16 {
@@ -86,6 +91,26 @@ pub const MAX_SHIFT: i32 = 62;
 #[inline(always)]
 pub fn requantize(acc: i64, multiplier: i32, shift: i32) -> i64 {
     (((acc * multiplier as i64) >> (shift - 1)) + 1) >> 1
+}
+
+/// [`requantize`] of a convolution's accumulator (bias added), by one 32 × 32 → 64 multiply
+/// where that is exact: for `acc` in `i32`, `0 ≤ m ≤ 2^15` and `17 ≤ shift ≤ 32`,
+/// `M = m · 2^(32 − shift) ≤ 2^30` fits `i32`, and `(acc · M + 2^31) >> 32 =
+/// ⌊(acc · m + 2^(shift − 1)) / 2^shift⌋`, the definition (numerator and denominator scaled by
+/// `2^(32 − shift)`); the result fits `i32`. No variable 64-bit shift (a dozen instructions on
+/// a Cortex-M4) and a 32-bit saturation. Other arguments take the definition. Equal to
+/// `A::saturate(requantize(acc, m, shift))` everywhere (tested).
+#[inline(always)]
+pub fn requantize_accumulator<A: Activation>(acc: i64, multiplier: i32, shift: i32) -> A {
+    // A range test, not `acc as i32 as i64 == acc`: the compiler would then multiply `acc`
+    // itself, in 64 bits.
+    let in_i32 = (acc as u64).wrapping_add(1 << 31) < 1 << 32;
+    if in_i32 && (17..=32).contains(&shift) && (0..=MAX_MULTIPLIER).contains(&multiplier) {
+        let scaled = multiplier << (32 - shift);
+        let high = ((acc as i32 as i64 * scaled as i64 + (1 << 31)) >> 32) as i32;
+        return A::saturate_i32(high);
+    }
+    A::saturate(requantize(acc, multiplier, shift))
 }
 
 /// `A::saturate(requantize(v, multiplier, shift))` for one activation, in 32-bit arithmetic
@@ -208,6 +233,50 @@ mod tests {
                     assert_eq!(requantize(acc, m, shift), definition(acc, m, shift), "{acc} * {m} >> {shift}");
                 }
             }
+        }
+    }
+
+    /// The high-multiply form equals the definition: every shift, multipliers across the
+    /// range, accumulators at the ends of `i32` and around powers of two, and beyond `i32`.
+    #[test]
+    fn requantize_accumulator_equals_the_definition() {
+        let mut accs =
+            std::vec![0i64, 1, -1, i32::MAX as i64, i32::MIN as i64, i32::MAX as i64 + 1, i32::MIN as i64 - 1];
+        for b in 0..47 {
+            for d in [-1i64, 0, 1] {
+                accs.extend([(1i64 << b) + d, -(1i64 << b) + d, (3i64 << b) / 2 + d, -(3i64 << b) / 2 + d]);
+            }
+        }
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        for _ in 0..4000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            accs.push((x as i64) >> (17 + (x % 16)));
+        }
+        for shift in 1..=MAX_SHIFT {
+            for m in [0, 1, 3, 255, 4097, 16_383, 16_384, 23_170, 32_767, MAX_MULTIPLIER] {
+                for &acc in &accs {
+                    let want = i16::saturate(requantize(acc, m, shift));
+                    assert_eq!(requantize_accumulator::<i16>(acc, m, shift), want, "{acc} * {m} >> {shift}");
+                    let want = i8::saturate(requantize(acc, m, shift));
+                    assert_eq!(requantize_accumulator::<i8>(acc, m, shift), want, "{acc} * {m} >> {shift}");
+                }
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn requantize_accumulator_equals_the_definition_on_any_i32(
+            acc in proptest::num::i32::ANY,
+            m in 0..=MAX_MULTIPLIER,
+            shift in 1..=MAX_SHIFT,
+        ) {
+            let want = i16::saturate(requantize(acc as i64, m, shift));
+            proptest::prop_assert_eq!(requantize_accumulator::<i16>(acc as i64, m, shift), want);
+            let want = i8::saturate(requantize(acc as i64, m, shift));
+            proptest::prop_assert_eq!(requantize_accumulator::<i8>(acc as i64, m, shift), want);
         }
     }
 
