@@ -68,13 +68,13 @@ fn block_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
     // SAFETY: the loop reads exactly `8n` bytes of `w` and `32n` halfwords of `cols`, both
     // checked in bounds above; `cols` is halfword aligned (an `&[i16]`), as `vldrh` needs, and
     // `vldrb` has no alignment requirement. It writes only its operands: the four accumulators
-    // (even registers, as `vmladava` requires), the two pointers, `lr` (the low-overhead
+    // (even registers, as `vmladava` requires), the two pointers (the weights' in r1: the widening `vldrb.s16` takes a low register), `lr` (the low-overhead
     // loop's counter) and q0–q3 (d0–d7). No stack, no memory written.
     unsafe {
         core::arch::asm!(
             "dls lr, {n}",
             "2:",
-            "vldrb.s16 q0, [{w}], #8",
+            "vldrb.s16 q0, [r1], #8",
             "vldrh.u16 q1, [{c}], #16",
             "vldrh.u16 q2, [{c}], #16",
             "vldrh.u16 q3, [{c}], #16",
@@ -84,7 +84,8 @@ fn block_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
             "vmladava.s16 r4, q0, q3",
             "vmladava.s16 r8, q0, q1",
             "le lr, 2b",
-            w = inout(reg) w.as_ptr() => _,
+            // The widening `vldrb.s16` takes a low register.
+            inout("r1") w.as_ptr() => _,
             c = inout(reg) cols.as_ptr() => _,
             n = in(reg) n,
             inout("r0") a0,
@@ -351,34 +352,37 @@ fn im2col_k1<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, col
     true
 }
 
-/// [`im2col`] for the UNet's own convolutions (`k 3, stride 1, padding 1`) on a tile inside
-/// the output: each channel's six input values (`p0 − 1 … p0 + 4`) are loaded once and
-/// stored to their twelve slots. `false` (nothing written) where the shape or tile does not
-/// qualify.
+/// [`im2col`] for the UNet's own convolutions (`k 3, padding 1`, stride `S`: 1 in the
+/// residual blocks, 2 in the downsampling) on a tile inside the output: each channel's
+/// `3S + 3` input values (`p0·S − 1 … (p0 + 3)·S + 1`) are loaded once and stored to their
+/// twelve slots. `false` (nothing written) where the shape or tile does not qualify.
 #[inline(never)]
-fn im2col_k3<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, cols: &mut [i16]) -> bool {
-    let fits = s.kernel == 3 && s.stride == 1 && s.padding == 1;
-    if !fits || p0 + TILE > len || x.len() < s.cin * len || cols.len() < s.cin * 3 * TILE {
+fn im2col_k3<A: Activation, const S: usize>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, cols: &mut [i16]) -> bool {
+    // The window: inputs p0·S − 1 … (p0 + 3)·S + 1.
+    const MAX_WINDOW: usize = 3 * 2 + 3;
+    let width = 3 * S + 3;
+    let fits = s.kernel == 3 && s.stride == S && s.padding == 1 && width <= MAX_WINDOW;
+    // Every window value but the first and last is inside the input.
+    if !fits || (p0 + TILE - 1) * S >= len || x.len() < s.cin * len || cols.len() < s.cin * 3 * TILE {
         return false;
     }
     // The padding at either end: read an in-bounds value and mask it away.
-    let (left, left_keep) = if p0 > 0 { (p0 - 1, -1i16) } else { (0, 0) };
-    let (right, right_keep) = if p0 + TILE < len { (p0 + TILE, -1i16) } else { (0, 0) };
-    // A channel's six input values p0 − 1 … p0 + 4 (masked at the ends).
-    let window = |row: &[A]| -> [i16; TILE + 2] {
+    let (left, left_keep) = if p0 > 0 { (p0 * S - 1, -1i16) } else { (0, 0) };
+    let last = (p0 + TILE - 1) * S + 1;
+    let (right, right_keep) = if last < len { (last, -1i16) } else { (0, 0) };
+    let window = |row: &[A]| -> [i16; MAX_WINDOW] {
+        let mut v = [0i16; MAX_WINDOW];
         // SAFETY: `row` is one channel's `len` values, and every index is below `len`:
-        // `left ≤ p0 − 1` or 0, `p0 + 3 < len` (the tile is inside the output: `p0 + TILE ≤
-        // len`, checked above), `right = p0 + 4 < len` or 0.
+        // `left` is `p0·S − 1` or 0, the inner ones run from `p0·S` to `(p0 + 3)·S < len`
+        // (checked above), `right` is `last < len` or 0.
         unsafe {
-            [
-                row.get_unchecked(left).widen() as i16 & left_keep,
-                row.get_unchecked(p0).widen() as i16,
-                row.get_unchecked(p0 + 1).widen() as i16,
-                row.get_unchecked(p0 + 2).widen() as i16,
-                row.get_unchecked(p0 + 3).widen() as i16,
-                row.get_unchecked(right).widen() as i16 & right_keep,
-            ]
+            v[0] = row.get_unchecked(left).widen() as i16 & left_keep;
+            for (k, slot) in v.iter_mut().enumerate().take(width - 1).skip(1) {
+                *slot = row.get_unchecked(p0 * S + k - 1).widen() as i16;
+            }
+            v[width - 1] = row.get_unchecked(right).widen() as i16 & right_keep;
         }
+        v
     };
     // Eight channels' 24 taps are three whole blocks, so each of their 96 slots is a constant
     // offset from the group's first: the loops below unroll to plain stores.
@@ -393,7 +397,7 @@ fn im2col_k3<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, col
             for jj in 0..3 {
                 let base = column_index(3 * c + jj, 0);
                 for q in 0..TILE {
-                    dst[base + q * BLOCK] = v[q + jj];
+                    dst[base + q * BLOCK] = v[q * S + jj];
                 }
             }
         }
@@ -404,7 +408,7 @@ fn im2col_k3<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, col
         for jj in 0..3 {
             let base = column_index(3 * c + jj, 0);
             for q in 0..TILE {
-                cols[base + q * BLOCK] = v[q + jj];
+                cols[base + q * BLOCK] = v[q * S + jj];
             }
         }
     }
@@ -431,6 +435,175 @@ fn transposed_columns<A: Activation>(
                 cols[slot + q * BLOCK] = at.map_or(0, |l| row[l].widen() as i16);
             }
         }
+    }
+}
+
+/// Whether every phase of the transposed convolution `s` on `len` inputs has whole blocks
+/// of taps (a phase without taps too), as [`transposed_tiles`] needs.
+fn phases_in_blocks(s: &Conv1dShape, len: usize) -> bool {
+    let phases = s.stride.min(s.transpose_out_len(len));
+    (0..phases).all(|r| (s.cin * phase_taps(s, r).1) % BLOCK == 0)
+}
+
+/// The convolutions' tile loop (whole blocks of taps): per tile of four positions and output
+/// channel, `tile(o, p0, 1, sums, n)`, the sums of positions `p0 …` of which the first `n`
+/// are outputs.
+fn conv_tiles<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    cols: &mut [i16],
+    mut tile: impl FnMut(usize, usize, usize, [i64; TILE], usize),
+) {
+    let taps = s.cin * s.kernel;
+    let out_len = s.conv_out_len(len);
+    let blocks = taps / BLOCK;
+    let cols = &mut cols[..taps * TILE];
+    for p0 in (0..out_len).step_by(TILE) {
+        if !im2col_k1(s, x, len, p0, cols)
+            && !im2col_k3::<A, 1>(s, x, len, p0, cols)
+            && !im2col_k3::<A, 2>(s, x, len, p0, cols)
+        {
+            im2col(s, x, len, out_len, p0, cols);
+        }
+        let n = TILE.min(out_len - p0);
+        for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
+            tile(o, p0, 1, tile_row(w, cols, blocks), n);
+        }
+    }
+}
+
+/// The transposed convolutions' loop (every phase in whole blocks: [`phases_in_blocks`]):
+/// per phase `r`, output channel and tile of four of the phase's outputs,
+/// `tile(o, first, stride, sums, n)` for positions `first + q·stride`, the first `n` outputs.
+fn transposed_tiles<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    (cols, gathered): (&mut [i16], &mut [i8]),
+    mut tile: impl FnMut(usize, usize, usize, [i64; TILE], usize),
+) {
+    let out_len = s.transpose_out_len(len);
+    for r in 0..s.stride.min(out_len) {
+        let (j0, taps) = phase_taps(s, r);
+        let outputs = (out_len - r).div_ceil(s.stride);
+        let tiles = outputs.div_ceil(TILE);
+        let width = s.cin * taps;
+        if width == 0 {
+            // A phase without taps: zeros.
+            for o in 0..s.cout {
+                for t in 0..tiles {
+                    tile(o, r + t * TILE * s.stride, s.stride, [0; TILE], TILE.min(outputs - t * TILE));
+                }
+            }
+            continue;
+        }
+        let cols = &mut cols[..width * TILE * tiles];
+        // Phase output m reads input base + m − tt for its tap tt.
+        let base = (r + s.padding - j0) / s.stride;
+        for (t, chunk) in cols.chunks_exact_mut(width * TILE).enumerate() {
+            transposed_columns(x, len, s.cin, (taps, base, outputs, t), chunk);
+        }
+        let gathered = &mut gathered[..width];
+        for o in 0..s.cout {
+            // The upsampling reads its weights in place; other shapes gather them first.
+            let in_place = PairPhase::new(s, weight, o, (j0, taps));
+            if in_place.is_none() {
+                gather(s, weight, o, (j0, taps), gathered);
+            }
+            for (t, chunk) in cols.chunks_exact(width * TILE).enumerate() {
+                let total = match &in_place {
+                    Some(ph) => pair_phase_row(ph, chunk),
+                    None => tile_row(gathered, chunk, width / BLOCK),
+                };
+                tile(o, r + t * TILE * s.stride, s.stride, total, TILE.min(outputs - t * TILE));
+            }
+        }
+    }
+}
+
+/// A resampling layer's requantisation parameters, checked for [`requantize_tile`]: at most
+/// 256 taps per output (so every sum is below `256 · 128 · 32768 = 2^30` in magnitude), every
+/// bias below 2^30 (so `sum + bias` fits `i32`), every shift in `17 ..= 31` and multiplier in
+/// `0 ..= 2^15` (so `m · 2^(31 − shift) ≤ 2^29`).
+struct RequantTiles<'p> {
+    bias: &'p [i32],
+    requant: &'p [i32],
+}
+
+impl<'p> RequantTiles<'p> {
+    fn new(cout: usize, taps: usize, (bias, requant): (&'p [i32], &'p [i32])) -> Option<Self> {
+        let (bias, requant) = (bias.get(..cout)?, requant.get(..2 * cout)?);
+        let params_ok = bias.iter().all(|&b| b.unsigned_abs() < 1 << 30)
+            && requant
+                .chunks_exact(2)
+                .all(|p| (0..=quant::MAX_MULTIPLIER).contains(&p[0]) && (17..=31).contains(&p[1]));
+        (taps <= 256 && params_ok).then_some(RequantTiles { bias, requant })
+    }
+}
+
+/// `row[first + offsets[q]] = A::saturate(requantize(sums[q] + b, m, shift))` for a tile of
+/// four, given `half = m · 2^(31 − shift)` and [`RequantTiles`]' bounds: `vadd` of the bias
+/// (no overflow), `vqrdmulh` by `half` — `(2 · a · half + 2^31) >> 32 = ⌊(a · m +
+/// 2^(shift − 1)) / 2^shift⌋`, the definition, and it saturates only for two `i32::MIN`
+/// operands, which `half ≥ 0` rules out — the clamp to `[−MAX, MAX]`, one scatter store.
+#[inline(always)]
+fn requantize_tile<A: Activation>(
+    sums: [i32; TILE],
+    (b, half): (i32, i32),
+    (row, first, offsets): (&mut [A], usize, &[u32; TILE]),
+) {
+    let last = first + offsets[TILE - 1] as usize;
+    if last >= row.len() {
+        return;
+    }
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    // SAFETY: the scatter store writes `row[first + offsets[q]]`, each at most `last`, checked
+    // inside `row` above (offsets are increasing); `offsets` is a `[u32; 4]` (word aligned, as
+    // `vldrw` needs). The block writes q0, q1 (d0–d3) besides, and reads only its operands.
+    unsafe {
+        let dst = row.as_mut_ptr().add(first);
+        macro_rules! tile_asm {
+            ($store:literal) => {
+                core::arch::asm!(
+                    "vmov d0, {a0}, {a1}",
+                    "vmov d1, {a2}, {a3}",
+                    "vadd.i32 q0, q0, {b}",
+                    "vqrdmulh.s32 q0, q0, {half}",
+                    "vdup.32 q1, {max}",
+                    "vmin.s32 q0, q0, q1",
+                    "vneg.s32 q1, q1",
+                    "vmax.s32 q0, q0, q1",
+                    "vldrw.u32 q1, [{offsets}]",
+                    $store,
+                    a0 = in(reg) sums[0],
+                    a1 = in(reg) sums[1],
+                    a2 = in(reg) sums[2],
+                    a3 = in(reg) sums[3],
+                    b = in(reg) b,
+                    half = in(reg) half,
+                    max = in(reg) A::MAX,
+                    offsets = in(reg) offsets.as_ptr(),
+                    dst = in(reg) dst,
+                    out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                    options(nostack),
+                )
+            };
+        }
+        if core::mem::size_of::<A>() == 2 {
+            tile_asm!("vstrh.32 q0, [{dst}, q1, uxtw #1]");
+        } else {
+            tile_asm!("vstrb.32 q0, [{dst}, q1]");
+        }
+    }
+    #[cfg(not(all(target_arch = "arm", sfp_helium)))]
+    for (&acc, &off) in sums.iter().zip(offsets) {
+        // vadd, then vqrdmulh: `(2 · a · half + 2^31) >> 32`, then the clamp.
+        let a = acc.wrapping_add(b) as i64;
+        let high = ((2 * a * half as i64 + (1 << 31)) >> 32) as i32;
+        row[first + off as usize] = A::saturate_i32(high);
     }
 }
 
@@ -468,25 +641,14 @@ impl Kernels for CortexMHelium {
         cols: &mut [i16],
         mut emit: impl FnMut(usize, usize, i64),
     ) {
-        let taps = s.cin * s.kernel;
-        if taps % BLOCK != 0 {
+        if (s.cin * s.kernel) % BLOCK != 0 {
             return CortexMDsp::conv1d_acc(s, x, len, weight, cols, emit);
         }
-        let out_len = s.conv_out_len(len);
-        let blocks = taps / BLOCK;
-        let cols = &mut cols[..taps * TILE];
-        for p0 in (0..out_len).step_by(TILE) {
-            if !im2col_k1(s, x, len, p0, cols) && !im2col_k3(s, x, len, p0, cols) {
-                im2col(s, x, len, out_len, p0, cols);
+        conv_tiles(s, x, len, weight, cols, |o, p0, _, total, n| {
+            for (q, &acc) in total.iter().enumerate().take(n) {
+                emit(o, p0 + q, acc);
             }
-            let tile = TILE.min(out_len - p0);
-            for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
-                let total = tile_row(w, cols, blocks);
-                for (q, &acc) in total.iter().enumerate().take(tile) {
-                    emit(o, p0 + q, acc);
-                }
-            }
-        }
+        });
     }
 
     /// The output stage fused into the tile loop: each tile's four sums straight to
@@ -509,7 +671,10 @@ impl Kernels for CortexMHelium {
         let cols = &mut cols[..taps * TILE];
         let vector = elementwise::dequant_ok(&dequant[..s.cout.min(dequant.len())], &bias[..s.cout.min(bias.len())]);
         for p0 in (0..out_len).step_by(TILE) {
-            if !im2col_k1(s, x, len, p0, cols) && !im2col_k3(s, x, len, p0, cols) {
+            if !im2col_k1(s, x, len, p0, cols)
+                && !im2col_k3::<A, 1>(s, x, len, p0, cols)
+                && !im2col_k3::<A, 2>(s, x, len, p0, cols)
+            {
                 im2col(s, x, len, out_len, p0, cols);
             }
             let tile = TILE.min(out_len - p0);
@@ -549,51 +714,67 @@ impl Kernels for CortexMHelium {
         (cols, gathered): (&mut [i16], &mut [i8]),
         mut emit: impl FnMut(usize, usize, i64),
     ) {
-        let out_len = s.transpose_out_len(len);
-        let phases = s.stride.min(out_len);
-        // Every phase in whole blocks (a phase without taps emits zeros), else the DSP kernels.
-        if (0..phases).any(|r| (s.cin * phase_taps(s, r).1) % BLOCK != 0) {
+        if !phases_in_blocks(s, len) {
             return CortexMDsp::conv_transpose1d_acc(s, x, len, weight, (cols, gathered), emit);
         }
-        for r in 0..phases {
-            let (j0, taps) = phase_taps(s, r);
-            let outputs = (out_len - r).div_ceil(s.stride);
-            let width = s.cin * taps;
-            if width == 0 {
-                for o in 0..s.cout {
-                    for m in 0..outputs {
-                        emit(o, r + m * s.stride, 0);
-                    }
-                }
-                continue;
+        transposed_tiles(s, x, len, weight, (cols, gathered), |o, first, step, total, n| {
+            for (q, &acc) in total.iter().enumerate().take(n) {
+                emit(o, first + q * step, acc);
             }
-            let tiles = outputs.div_ceil(TILE);
-            let cols = &mut cols[..width * TILE * tiles];
-            // Phase output m reads input base + m − tt for its tap tt.
-            let base = (r + s.padding - j0) / s.stride;
-            for (tile, chunk) in cols.chunks_exact_mut(width * TILE).enumerate() {
-                transposed_columns(x, len, s.cin, (taps, base, outputs, tile), chunk);
+        });
+    }
+
+    /// The tile loops with the requantisation on MVE (`requantize_tile`) where
+    /// [`RequantTiles::new`] allows it, else one output at a time.
+    fn conv_requant<A: Activation>(
+        s: &Conv1dShape,
+        transposed: bool,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        (bias, requant): (&[i32], &[i32]),
+        out: &mut [A],
+        (cols, gathered): (&mut [i16], &mut [i8]),
+    ) {
+        let (in_blocks, taps, out_len) = if transposed {
+            let widest = (0..s.stride).map(|r| phase_taps(s, r).1).max().unwrap_or(0);
+            (phases_in_blocks(s, len), s.cin * widest, s.transpose_out_len(len))
+        } else {
+            (s.cin * s.kernel % BLOCK == 0, s.cin * s.kernel, s.conv_out_len(len))
+        };
+        let Some(rq) = RequantTiles::new(s.cout, taps, (bias, requant)).filter(|_| in_blocks) else {
+            let scratch = (cols, gathered);
+            return super::conv_requant_by_outputs::<Self, A>(
+                s,
+                transposed,
+                (x, len),
+                weight,
+                (bias, requant),
+                out,
+                scratch,
+            );
+        };
+        let step = if transposed { s.stride } else { 1 };
+        let offsets = [0, step, 2 * step, 3 * step].map(|v| v as u32);
+        let tile = |o: usize, first: usize, _: usize, total: [i64; TILE], n: usize| {
+            let Some(row) = out.get_mut(o * out_len..(o + 1) * out_len) else { return };
+            let (b, m, shift) = (rq.bias[o], rq.requant[2 * o], rq.requant[2 * o + 1]);
+            if n == TILE {
+                // Each sum below 2^30 in magnitude (`RequantTiles::new`): exact as `i32`.
+                let sums = total.map(|t| t as i32);
+                requantize_tile(sums, (b, m << (31 - shift)), (row, first, &offsets));
+                return;
             }
-            let gathered = &mut gathered[..width];
-            for o in 0..s.cout {
-                // The upsampling reads its weights in place; other shapes gather them first.
-                let in_place = PairPhase::new(s, weight, o, (j0, taps));
-                if in_place.is_none() {
-                    gather(s, weight, o, (j0, taps), gathered);
-                }
-                for (tile, chunk) in cols.chunks_exact(width * TILE).enumerate() {
-                    let total = match &in_place {
-                        Some(ph) => pair_phase_row(ph, chunk),
-                        None => tile_row(gathered, chunk, width / BLOCK),
-                    };
-                    for (q, &acc) in total.iter().enumerate() {
-                        let m = tile * TILE + q;
-                        if m < outputs {
-                            emit(o, r + m * s.stride, acc);
-                        }
-                    }
+            for (q, &acc) in total.iter().enumerate().take(n) {
+                if let Some(v) = row.get_mut(first + q * step) {
+                    *v = quant::requantize_accumulator(acc + b as i64, m, shift);
                 }
             }
+        };
+        if transposed {
+            transposed_tiles(s, x, len, weight, (cols, gathered), tile);
+        } else {
+            conv_tiles(s, x, len, weight, cols, tile);
         }
     }
 

@@ -142,6 +142,25 @@ pub trait Kernels {
         emit: impl FnMut(usize, usize, i64),
     );
 
+    /// An integer convolution (transposed where `transposed`) with its fixed-point output
+    /// stage fused, the UNet's down- and upsampling: `out[o, p] =
+    /// quant::requantize_accumulator(acc + bias[o], requant[2o], requant[2o + 1])` for the
+    /// accumulators of [`Kernels::conv1d_acc`] or [`Kernels::conv_transpose1d_acc`] (`out` is
+    /// `[cout, out_len]`); scratch as theirs.
+    #[allow(clippy::too_many_arguments)]
+    fn conv_requant<A: Activation>(
+        s: &Conv1dShape,
+        transposed: bool,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        (bias, requant): (&[i32], &[i32]),
+        out: &mut [A],
+        scratch: (&mut [i16], &mut [i8]),
+    ) {
+        conv_requant_by_outputs::<Self, A>(s, transposed, (x, len), weight, (bias, requant), out, scratch);
+    }
+
     /// The FiLM stage of a quantised residual block: `out[i] = quantize(scale[c] · mish(e[i]) +
     /// bias[c], inv_scale)` with `c = i / len` (`e` is `[channels, len]`).
     fn mish_film_quantize<A: Activation>(
@@ -250,6 +269,31 @@ impl ConvScratch {
             columns: self.columns.max(other.columns),
             gathered_bytes: self.gathered_bytes.max(other.gathered_bytes),
         }
+    }
+}
+
+/// [`Kernels::conv_requant`] one output at a time through `K`'s accumulator kernels (its
+/// default, and the fallback of backends that override it).
+pub(crate) fn conv_requant_by_outputs<K: Kernels + ?Sized, A: Activation>(
+    s: &Conv1dShape,
+    transposed: bool,
+    (x, len): (&[A], usize),
+    weight: &[i8],
+    (bias, requant): (&[i32], &[i32]),
+    out: &mut [A],
+    scratch: (&mut [i16], &mut [i8]),
+) {
+    let out_len = if transposed { s.transpose_out_len(len) } else { s.conv_out_len(len) };
+    let emit = |o: usize, p: usize, acc: i64| {
+        let params = (bias.get(o), requant.get(2 * o..2 * o + 2));
+        if let (Some(v), (Some(&b), Some(&[m, shift]))) = (out.get_mut(o * out_len + p), params) {
+            *v = quant::requantize_accumulator(acc + b as i64, m, shift);
+        }
+    };
+    if transposed {
+        K::conv_transpose1d_acc(s, x, len, weight, scratch, emit);
+    } else {
+        K::conv1d_acc(s, x, len, weight, scratch.0, emit);
     }
 }
 

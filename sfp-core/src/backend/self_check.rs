@@ -103,6 +103,25 @@ pub enum SelfCheckError {
         /// Bytes it needs.
         needed: usize,
     },
+    /// An output of the fused requantisation (`Kernels::conv_requant`, run on every
+    /// convolution and transposed convolution case) differs from the reference's accumulator
+    /// through `quant::requantize` and saturation.
+    Requant {
+        /// The case number.
+        case: u32,
+        /// The kernel.
+        kernel: KernelKind,
+        /// The case's shape.
+        shape: Conv1dShape,
+        /// Its input length.
+        len: usize,
+        /// Output channel and position.
+        at: (usize, usize),
+        /// What the reference's accumulator gives.
+        expected: i32,
+        /// The backend's.
+        found: i32,
+    },
 }
 
 impl fmt::Display for SelfCheckError {
@@ -117,6 +136,10 @@ impl fmt::Display for SelfCheckError {
                 "case {case} (conv1d_dequant, {shape:?}, len {len}): output {at:?} is {:e}, the reference gives {:e}",
                 f32::from_bits(*found),
                 f32::from_bits(*expected)
+            ),
+            SelfCheckError::Requant { case, kernel, shape, len, at, expected, found } => write!(
+                f,
+                "case {case} (conv_requant, {kernel:?}, {shape:?}, len {len}): output {at:?} is {found}, the reference gives {expected}"
             ),
             SelfCheckError::Emitted { case, kernel, at, times } => {
                 write!(f, "case {case} ({kernel:?}): output {at:?} emitted {times} times")
@@ -307,7 +330,8 @@ fn draw_case(rng: &mut GaussianNoise, case: u32) -> (KernelKind, Conv1dShape, us
                 cin: 4 * between(rng, 1, 8),
                 cout: between(rng, 1, 12),
                 kernel: 3,
-                stride: 1,
+                // The residual blocks' stride 1 and the downsampling's 2.
+                stride: between(rng, 1, 2),
                 padding: 1,
             };
             (KernelKind::Conv, shape, between(rng, 1, 24))
@@ -401,6 +425,7 @@ fn run_case<K: Kernels, A: Activation>(
         2 * scratch.columns,
         scratch.gathered_bytes,
         4 * outputs,
+        outputs * core::mem::size_of::<A>(),
     ];
     let needed = sizes.iter().map(|b| b.div_ceil(8) * 8).sum();
     let available = 8 * memory.len();
@@ -416,6 +441,7 @@ fn run_case<K: Kernels, A: Activation>(
     let cols = carve::<i16>(&mut rest, scratch.columns).ok_or(too_small)?;
     let gathered = carve::<i8>(&mut rest, scratch.gathered_bytes).ok_or(too_small)?;
     let dequantized = carve::<f32>(&mut rest, outputs).ok_or(too_small)?;
+    let requantized = carve::<A>(&mut rest, outputs).ok_or(too_small)?;
     for v in x.iter_mut() {
         *v = A::saturate(value(rng, A::MAX) as i64);
     }
@@ -469,11 +495,65 @@ fn run_case<K: Kernels, A: Activation>(
     if let Some(at) = seen.iter().position(|&n| n != 1) {
         return Err(SelfCheckError::Emitted { case, kernel, at: (at / out_len, at % out_len), times: seen[at] });
     }
+    if kernel == KernelKind::Linear {
+        return Ok(outputs as u64);
+    }
+    check_requant::<K, A>(rng, (case, kernel), (s, len), (x, w), (expected, requantized), (cols, gathered))?;
     if kernel == KernelKind::Conv {
         check_dequant::<K, A>(rng, case, (s, len), (x, w), (expected, dequantized), cols)?;
-        return Ok(2 * outputs as u64);
+        return Ok(3 * outputs as u64);
     }
-    Ok(outputs as u64)
+    Ok(2 * outputs as u64)
+}
+
+/// `K::conv_requant` against the reference's accumulators (in `accs`) through
+/// `quant::requantize` and saturation, with random biases and fixed-point pairs: mostly of
+/// the kinds the exporter writes, in some rows extremes (biases at ±2^30 and `i32`'s ends,
+/// shifts outside `17 ..= 31`, the largest multiplier) that take other paths on some
+/// backends; `out` is scratch.
+fn check_requant<K: Kernels, A: Activation>(
+    rng: &mut GaussianNoise,
+    (case, kernel): (u32, KernelKind),
+    (s, len): (&Conv1dShape, usize),
+    (x, w): (&[A], &[i8]),
+    (accs, out): (&[i64], &mut [A]),
+    scratch: (&mut [i16], &mut [i8]),
+) -> Result<(), SelfCheckError> {
+    let (mut bias, mut requant) = ([0i32; MAX_CONV_COUT], [0i32; 2 * MAX_CONV_COUT]);
+    let cout = s.cout;
+    if cout > MAX_CONV_COUT {
+        return Err(SelfCheckError::Memory { case, needed: 12 * cout });
+    }
+    for (b, pair) in bias.iter_mut().zip(requant.chunks_exact_mut(2)).take(cout) {
+        *b = value(rng, 1 << 20);
+        pair[0] = between(rng, 0, crate::quant::MAX_MULTIPLIER as usize) as i32;
+        pair[1] = between(rng, 17, 31) as i32;
+        if below(rng, 6) == 0 {
+            const BIASES: [i32; 5] = [(1 << 30) - 1, -(1 << 30) + 1, 1 << 30, i32::MAX, i32::MIN];
+            const SHIFTS: [i32; 6] = [1, 15, 16, 32, 40, crate::quant::MAX_SHIFT];
+            *b = BIASES[below(rng, BIASES.len())];
+            pair[0] = [crate::quant::MAX_MULTIPLIER, pair[0]][below(rng, 2)];
+            pair[1] = [SHIFTS[below(rng, SHIFTS.len())], pair[1]][below(rng, 2)];
+        }
+    }
+    let transposed = kernel == KernelKind::Transposed;
+    let params = (&bias[..cout], &requant[..2 * cout]);
+    // A value an output not written would keep (most likely not the expected one).
+    let stale = A::saturate(value(rng, A::MAX) as i64);
+    out.fill(stale);
+    K::conv_requant(s, transposed, x, len, w, params, out, scratch);
+    let out_len = accs.len() / cout.max(1);
+    for (at, (&acc, &found)) in accs.iter().zip(out.iter()).enumerate() {
+        let o = at / out_len.max(1);
+        let (m, shift) = (requant[2 * o], requant[2 * o + 1]);
+        let expected = A::saturate(crate::quant::requantize(acc + bias[o] as i64, m, shift));
+        let (expected, found) = (expected.widen(), found.widen());
+        if expected != found {
+            let at = (o, at % out_len.max(1));
+            return Err(SelfCheckError::Requant { case, kernel, shape: *s, len, at, expected, found });
+        }
+    }
+    Ok(())
 }
 
 /// Most output channels of a convolution case.

@@ -5,7 +5,7 @@
 use core::marker::PhantomData;
 
 use super::kernels::{acc_to_f32, MishTable};
-use super::{quantize, requantize_accumulator, requantize_activation, Activation};
+use super::{quantize, requantize_activation, Activation};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
 use crate::float::{norm_weights, resample_path, Norm};
@@ -138,13 +138,6 @@ fn conv_f32<K: Kernels, A: Activation>(
     cols: &mut [i16],
 ) {
     K::conv1d_dequant(s, x, len, conv.weight, (conv.dequant, conv.bias), out, cols);
-}
-
-/// `sat(requantize(acc + bias[o]))` with channel `o`'s multiplier and shift.
-#[inline(always)]
-fn requantized<A: Activation>(conv: &QConvQ<'_>, o: usize, acc: i64) -> A {
-    let (m, s) = (conv.requant[2 * o], conv.requant[2 * o + 1]);
-    requantize_accumulator(acc + conv.bias[o] as i64, m, s)
 }
 
 impl<A: Activation> Format for Quant<A> {
@@ -334,13 +327,8 @@ impl<A: Activation> Format for Quant<A> {
     /// Integer (transposed) convolution with fixed-point requantisation, into `out`.
     fn resample<K: Kernels>(layer: &Layer, conv: &QConvQ<'_>, x: &[A], out: &mut [A], ws: &mut Workspace<'_, A>) {
         let (s, len) = (layer.conv(), layer.len_in as usize);
-        let out_len = layer.len_out as usize;
-        let emit = |o: usize, p: usize, acc: i64| out[o * out_len + p] = requantized(conv, o, acc);
-        if layer.transposed() {
-            K::conv_transpose1d_acc(&s, x, len, conv.weight, (&mut *ws.cols, &mut *ws.gathered), emit);
-        } else {
-            K::conv1d_acc(&s, x, len, conv.weight, ws.cols, emit);
-        }
+        let params = (conv.bias, conv.requant);
+        K::conv_requant(&s, layer.transposed(), x, len, conv.weight, params, out, (&mut *ws.cols, &mut *ws.gathered));
     }
 
     /// Both halves requantised onto the concatenation's scale.
