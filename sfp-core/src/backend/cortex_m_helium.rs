@@ -525,7 +525,7 @@ fn transposed_tiles<A: Activation>(
 }
 
 /// A resampling layer's requantisation parameters, checked for [`requantize_tile`]: at most
-/// 256 taps per output (so every sum is below `256 · 128 · 32768 = 2^30` in magnitude), every
+/// 256 taps per output (so no sum exceeds `256 · 128 · 32768 = 2^30` in magnitude), every
 /// bias below 2^30 (so `sum + bias` fits `i32`), every shift in `17 ..= 31` and multiplier in
 /// `0 ..= 2^15` (so `m · 2^(31 − shift) ≤ 2^29`).
 struct RequantTiles<'p> {
@@ -760,7 +760,7 @@ impl Kernels for CortexMHelium {
             let Some(row) = out.get_mut(o * out_len..(o + 1) * out_len) else { return };
             let (b, m, shift) = (rq.bias[o], rq.requant[2 * o], rq.requant[2 * o + 1]);
             if n == TILE {
-                // Each sum below 2^30 in magnitude (`RequantTiles::new`): exact as `i32`.
+                // Each sum at most 2^30 in magnitude (`RequantTiles::new`): exact as `i32`.
                 let sums = total.map(|t| t as i32);
                 requantize_tile(sums, (b, m << (31 - shift)), (row, first, &offsets));
                 return;
