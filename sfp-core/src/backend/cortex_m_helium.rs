@@ -68,8 +68,9 @@ fn block_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
     // SAFETY: the loop reads exactly `8n` bytes of `w` and `32n` halfwords of `cols`, both
     // checked in bounds above; `cols` is halfword aligned (an `&[i16]`), as `vldrh` needs, and
     // `vldrb` has no alignment requirement. It writes only its operands: the four accumulators
-    // (even registers, as `vmladava` requires), the two pointers (the weights' in r1: the widening `vldrb.s16` takes a low register), `lr` (the low-overhead
-    // loop's counter) and q0–q3 (d0–d7). No stack, no memory written.
+    // (even registers, as `vmladava` requires), the two pointers (the weights' in r1: the
+    // widening `vldrb.s16` takes a low register), `lr` (the low-overhead loop's counter) and
+    // q0–q3 (d0–d7). No stack, no memory written.
     unsafe {
         core::arch::asm!(
             "dls lr, {n}",
@@ -445,6 +446,18 @@ fn phases_in_blocks(s: &Conv1dShape, len: usize) -> bool {
     (0..phases).all(|r| (s.cin * phase_taps(s, r).1) % BLOCK == 0)
 }
 
+/// The columns of the tile at `p0`: the UNet's 1×1 and k3 shapes by their own copies, any
+/// other by [`im2col`].
+#[inline(always)]
+fn columns<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p0: usize, cols: &mut [i16]) {
+    if !im2col_k1(s, x, len, p0, cols)
+        && !im2col_k3::<A, 1>(s, x, len, p0, cols)
+        && !im2col_k3::<A, 2>(s, x, len, p0, cols)
+    {
+        im2col(s, x, len, out_len, p0, cols);
+    }
+}
+
 /// The convolutions' tile loop (whole blocks of taps): per tile of four positions and output
 /// channel, `tile(o, p0, 1, sums, n)`, the sums of positions `p0 …` of which the first `n`
 /// are outputs.
@@ -461,12 +474,7 @@ fn conv_tiles<A: Activation>(
     let blocks = taps / BLOCK;
     let cols = &mut cols[..taps * TILE];
     for p0 in (0..out_len).step_by(TILE) {
-        if !im2col_k1(s, x, len, p0, cols)
-            && !im2col_k3::<A, 1>(s, x, len, p0, cols)
-            && !im2col_k3::<A, 2>(s, x, len, p0, cols)
-        {
-            im2col(s, x, len, out_len, p0, cols);
-        }
+        columns(s, x, len, out_len, p0, cols);
         let n = TILE.min(out_len - p0);
         for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
             tile(o, p0, 1, tile_row(w, cols, blocks), n);
@@ -671,12 +679,7 @@ impl Kernels for CortexMHelium {
         let cols = &mut cols[..taps * TILE];
         let vector = elementwise::dequant_ok(&dequant[..s.cout.min(dequant.len())], &bias[..s.cout.min(bias.len())]);
         for p0 in (0..out_len).step_by(TILE) {
-            if !im2col_k1(s, x, len, p0, cols)
-                && !im2col_k3::<A, 1>(s, x, len, p0, cols)
-                && !im2col_k3::<A, 2>(s, x, len, p0, cols)
-            {
-                im2col(s, x, len, out_len, p0, cols);
-            }
+            columns(s, x, len, out_len, p0, cols);
             let tile = TILE.min(out_len - p0);
             let rows = weight.chunks_exact(taps).zip(dequant).zip(bias).take(s.cout);
             for (o, ((w, &d), &b)) in rows.enumerate() {
