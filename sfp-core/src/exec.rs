@@ -55,6 +55,28 @@ pub struct Time<'t> {
     pub vector: &'t [f32],
     /// Its row in the sampler's time table, if known.
     pub index: Option<u32>,
+    /// The scratch still holds the time conditioning of an evaluation of the same model at
+    /// this same row, so a format may keep it instead of recomputing it (bit-identical either
+    /// way). Only [`crate::Policy`], which owns its scratch, can know that; [`Time::new`]
+    /// says `false`.
+    pub(crate) repeat: bool,
+}
+
+impl<'t> Time<'t> {
+    /// The time vector `vector`, row `index` of the sampler's time table if known.
+    pub fn new(vector: &'t [f32], index: Option<u32>) -> Self {
+        Self { vector, index, repeat: false }
+    }
+
+    /// This time again, on a scratch that still holds the evaluation before it: one of the
+    /// same model at the same time (equal `vector` and `index`), the scratch untouched since.
+    /// A format may then keep that evaluation's time conditioning (the f32 format keeps
+    /// `Mish(time feature)`, an MLP over `W·dsed` sinusoids). When the promise holds the
+    /// result is bit-identical to a fresh evaluation; when it does not, the velocity is
+    /// wrong (never unsafe). [`crate::Policy`] evaluates its steady state this way.
+    pub fn repeated(self) -> Self {
+        Self { repeat: true, ..self }
+    }
 }
 
 /// What binding a layer needs besides its tensor source.

@@ -262,7 +262,9 @@ impl Format for Float {
     }
 
     /// `Mish(g)` with `g = [time_encoder(timestep); global_cond]`: every FiLM Linear starts
-    /// with that Mish, so it is done once per evaluation.
+    /// with that Mish, so it is done once per evaluation. A repeated time row keeps the time
+    /// half from the evaluation before (in a steady state every step has the same time
+    /// vector): Mish is element-wise, so `cond[..dsed]` is what recomputing would give.
     fn condition<K: Kernels>(
         &time_embed_scale: &f32,
         w: &TimeEncoder<'_>,
@@ -270,10 +272,13 @@ impl Format for Float {
         global_cond: &[f32],
         ws: &mut Workspace<'_>,
     ) -> Result<(), Error> {
-        Self::time_feature::<K>(w, time_embed_scale, time.vector, ws);
         let dsed = ws.hidden.len() / 4;
+        if !time.repeat {
+            Self::time_feature::<K>(w, time_embed_scale, time.vector, ws);
+            K::mish_in_place(&mut ws.cond[..dsed]);
+        }
         ws.cond[dsed..].copy_from_slice(global_cond);
-        K::mish_in_place(ws.cond);
+        K::mish_in_place(&mut ws.cond[dsed..]);
         Ok(())
     }
 

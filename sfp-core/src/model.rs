@@ -262,8 +262,7 @@ impl<'a> Model<'a> {
         scratch: &mut [f32],
         velocity: &mut [f32],
     ) -> Result<(), Error> {
-        let time = Time { vector: timestep, index: schedule_index };
-        with_kernels!(self.layout, K => self.evaluate_with::<K>(sample, time, global_cond, scratch, velocity, &mut NoObserver))
+        self.evaluate_at(sample, Time::new(timestep, schedule_index), global_cond, scratch, velocity, &mut NoObserver)
     }
 
     /// [`Model::evaluate`] with an observer of the quantisation sites (f32 values for f32
@@ -279,7 +278,20 @@ impl<'a> Model<'a> {
         velocity: &mut [f32],
         observer: &mut impl Observer,
     ) -> Result<(), Error> {
-        let time = Time { vector: timestep, index: schedule_index };
+        self.evaluate_at(sample, Time::new(timestep, schedule_index), global_cond, scratch, velocity, observer)
+    }
+
+    /// One evaluation with this model's kernels at `time` (which [`crate::Policy`] marks as a
+    /// repeat when its scratch still holds that row's time conditioning).
+    pub(crate) fn evaluate_at(
+        &self,
+        sample: RingView<'_>,
+        time: Time<'_>,
+        global_cond: &[f32],
+        scratch: &mut [f32],
+        velocity: &mut [f32],
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
         with_kernels!(self.layout, K => self.evaluate_with::<K>(sample, time, global_cond, scratch, velocity, observer))
     }
 

@@ -2,7 +2,7 @@
 //! then exactly one network evaluation per control step.
 
 use crate::error::Buffer;
-use crate::exec::{NoObserver, Observer};
+use crate::exec::{NoObserver, Observer, Time};
 use crate::model::Model;
 use crate::noise::{NoiseSource, NOISE_LIMIT};
 use crate::schedule::tau_vector;
@@ -259,6 +259,8 @@ pub struct Policy<'m, 'w> {
     steps: u32,
     /// Chunked sampler: chunk rows executed since the last replan.
     chunk_position: u32,
+    /// The time row of the last evaluation, whose time conditioning `scratch` still holds.
+    conditioned: Option<u32>,
 }
 
 impl<'m, 'w> Policy<'m, 'w> {
@@ -285,6 +287,7 @@ impl<'m, 'w> Policy<'m, 'w> {
             scratch,
             steps: 0,
             chunk_position: 0,
+            conditioned: None,
         })
     }
 
@@ -598,7 +601,13 @@ impl<'m, 'w> Policy<'m, 'w> {
 
     fn evaluate(&mut self, time_index: u32, observer: &mut impl Observer) -> Result<(), Error> {
         let (window, t, gc) = (self.window.view(), &*self.timestep, &*self.global_cond);
-        self.model.evaluate_observed(window, t, Some(time_index), gc, self.scratch, self.velocity, observer)?;
+        // Only this policy writes its scratch, so it knows which row's time conditioning the
+        // scratch holds: none after a failed evaluation (it may have stopped half-way).
+        let time = Time::new(t, Some(time_index));
+        let time = if self.conditioned == Some(time_index) { time.repeated() } else { time };
+        self.conditioned = None;
+        self.model.evaluate_at(window, time, gc, self.scratch, self.velocity, observer)?;
+        self.conditioned = Some(time_index);
         if all_finite(self.velocity) {
             Ok(())
         } else {

@@ -41,7 +41,7 @@ fn velocities_by(
         let Ok(index) = model.schedule_index(t) else { continue };
         let sample = RingView::contiguous(&net.sample[i * wd..(i + 1) * wd], cfg.action_dim as usize);
         let gc = &net.global_cond[i * hc..(i + 1) * hc];
-        let time = Time { vector: t, index: Some(index) };
+        let time = Time::new(t, Some(index));
         evaluate(sample, time, gc, &mut scratch, &mut velocity).unwrap();
         out.extend_from_slice(&velocity);
     }
@@ -119,7 +119,7 @@ fn a_model_runs_only_on_kernels_of_its_weight_layout() {
     let d = cfg.action_dim as usize;
     let t = vec![0.5; cfg.window as usize];
     let gc = vec![0.0; cfg.global_cond_dim() as usize];
-    let time = Time { vector: &t, index: None };
+    let time = Time::new(&t, None);
     let run = |m: &Model<'_>, plain: bool, scratch: &mut [f32], velocity: &mut [f32]| {
         if plain {
             m.evaluate_with::<Reference>(
@@ -147,4 +147,62 @@ fn a_model_runs_only_on_kernels_of_its_weight_layout() {
     // Too little memory for the copy is an error, not a panic.
     let mut short = vec![0.0; model.packed_words() - 1];
     assert!(matches!(model.packed(&mut short), Err(sfp_core::Error::ArenaTooSmall { .. })));
+}
+
+/// An evaluation marked as a repeat of the one before ([`Time::repeated`], as the policy's
+/// steady state runs) gives, bit for bit, what a fresh evaluation on clean scratch gives:
+/// with another sample and observation, for every fixture, f32 and int8x16, plain and packed.
+#[test]
+fn a_repeated_time_row_evaluates_as_a_fresh_one() {
+    use sfp_core::backend::{DefaultKernels, PackedKernels};
+    for dir in fixture_dirs() {
+        let bundle = Bundle::load(&dir).unwrap();
+        let f32_blob = bundle.f32_blob().unwrap();
+        let calib = Calibration::from_file(&f32_blob.model().unwrap(), &dir.join("calib.safetensors")).unwrap();
+        let io = sfp_export::read_file(&dir.join("io.safetensors")).unwrap();
+        let golden = sfp_export::GoldenFile::parse(&io, &bundle.config).unwrap();
+        let net = golden.net.as_ref().unwrap();
+        let blobs =
+            [sfp_export::convert_f32(&bundle).unwrap(), quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap()];
+        for blob in blobs {
+            let blob = AlignedBytes::new(&blob);
+            let plain = Model::from_blob(blob.as_bytes()).unwrap();
+            repeats_evaluate_as_fresh::<DefaultKernels>(&plain, net, &dir);
+            let mut words = vec![0.0; plain.packed_words()];
+            repeats_evaluate_as_fresh::<PackedKernels>(&plain.packed(&mut words).unwrap(), net, &dir);
+        }
+    }
+}
+
+/// Each pair of consecutive schedule-vector items `a`, `b` of `net`: `b`'s sample and
+/// observation at `a`'s time, evaluated as a repeat after `a`, and fresh.
+fn repeats_evaluate_as_fresh<K: Kernels>(
+    model: &Model<'_>,
+    net: &sfp_export::golden::NetInputs,
+    dir: &std::path::Path,
+) {
+    let cfg = model.config();
+    let (wd, w, hc) = (cfg.window_len(), cfg.window as usize, cfg.global_cond_dim() as usize);
+    let item = |i: usize| {
+        let sample = RingView::contiguous(&net.sample[i * wd..(i + 1) * wd], cfg.action_dim as usize);
+        (sample, &net.timestep[i * w..(i + 1) * w], &net.global_cond[i * hc..(i + 1) * hc])
+    };
+    let scheduled: Vec<usize> = (0..net.batch).filter(|&i| model.schedule_index(item(i).1).is_ok()).collect();
+    assert!(scheduled.len() >= 2, "{}: too few schedule-vector items", dir.display());
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for (&a, &b) in scheduled.iter().zip(scheduled.iter().skip(1)) {
+        let ((sample_a, t, gc_a), (sample_b, _, gc_b)) = (item(a), item(b));
+        let time = Time::new(t, Some(model.schedule_index(t).unwrap()));
+        let run = |sample, time, gc, scratch: &mut [f32]| {
+            let mut velocity = vec![0.0; wd];
+            model.evaluate_with::<K>(sample, time, gc, scratch, &mut velocity, &mut NoObserver).unwrap();
+            velocity
+        };
+        let mut scratch = vec![0.0; model.scratch_len()];
+        let first = run(sample_a, time, gc_a, &mut scratch);
+        let repeated = run(sample_b, time.repeated(), gc_b, &mut scratch);
+        let fresh = run(sample_b, time, gc_b, &mut vec![0.0; model.scratch_len()]);
+        assert_ne!(bits(&first), bits(&fresh), "{}: items {a} and {b} give the same velocity", dir.display());
+        assert_eq!(bits(&repeated), bits(&fresh), "{}: items {a}, {b}", dir.display());
+    }
 }
