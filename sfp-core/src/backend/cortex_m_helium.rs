@@ -387,11 +387,16 @@ fn im2col_k3<A: Activation, const S: usize>(s: &Conv1dShape, x: &[A], len: usize
     };
     // Eight channels' 24 taps are three whole blocks, so each of their 96 slots is a constant
     // offset from the group's first: the loops below unroll to plain stores.
-    const GROUP_CHANNELS: usize = 8;
-    const GROUP_SLOTS: usize = 3 * BLOCK_VALUES;
     let groups = s.cin / GROUP_CHANNELS;
     let (grouped, rest) = x[..s.cin * len].split_at(groups * GROUP_CHANNELS * len);
-    for (dst, rows) in cols.chunks_exact_mut(GROUP_SLOTS).zip(grouped.chunks_exact(GROUP_CHANNELS * len)) {
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    let gathered = k3_gathers::<A, S>(grouped, len, p0, (left_keep != 0, right_keep != 0), cols);
+    #[cfg(not(all(target_arch = "arm", sfp_helium)))]
+    let gathered = false;
+    let scalar_groups = if gathered { 0 } else { groups };
+    for (dst, rows) in
+        cols.chunks_exact_mut(GROUP_SLOTS).zip(grouped.chunks_exact(GROUP_CHANNELS * len)).take(scalar_groups)
+    {
         let Ok(dst) = <&mut [i16; GROUP_SLOTS]>::try_from(dst) else { return false };
         for (c, row) in rows.chunks_exact(len).enumerate().take(GROUP_CHANNELS) {
             let v = window(row);
@@ -410,6 +415,109 @@ fn im2col_k3<A: Activation, const S: usize>(s: &Conv1dShape, x: &[A], len: usize
             let base = column_index(3 * c + jj, 0);
             for q in 0..TILE {
                 cols[base + q * BLOCK] = v[q * S + jj];
+            }
+        }
+    }
+    true
+}
+
+/// Channels per group of [`im2col_k3`]: their 24 taps are three whole blocks.
+const GROUP_CHANNELS: usize = 8;
+/// Column slots of one group of [`im2col_k3`].
+const GROUP_SLOTS: usize = 3 * BLOCK_VALUES;
+
+/// [`im2col_k3`]'s whole groups of eight channels on MVE: per group, block of eight taps and
+/// position, one gather of the block's eight inputs and one store of the slots they fill.
+/// Lane `l` of block `b` is tap `t = 8b + l` of the group, input `(t mod 3) − 1 + position·S`
+/// of its channel `t / 3`. Where the tile touches the padding (`left_in`/`right_in` false),
+/// the first position's `t mod 3 = 0` lanes and the last one's `t mod 3 = 2` lanes are
+/// predicated off, and a predicated MVE load writes zero to its inactive lanes: exactly the
+/// zero padding. `false` (nothing written) where the offsets would not fit 16 bits.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(always)]
+fn k3_gathers<A: Activation, const S: usize>(
+    grouped: &[A],
+    len: usize,
+    p0: usize,
+    (left_in, right_in): (bool, bool),
+    cols: &mut [i16],
+) -> bool {
+    let size = core::mem::size_of::<A>();
+    let groups = grouped.len() / (GROUP_CHANNELS * len).max(1);
+    if (size != 1 && size != 2)
+        || (GROUP_CHANNELS - 1) * len + 2 > u16::MAX as usize
+        || cols.len() < groups * GROUP_SLOTS
+    {
+        return false;
+    }
+    // Each block's input offsets from the group's window start, and its predicates (two bits
+    // per 16-bit lane): the first position's [0..3], the last one's [3..6].
+    let mut offsets = [0u16; 3 * BLOCK];
+    let mut masks = [0u32; 6];
+    for (t, offset) in offsets.iter_mut().enumerate() {
+        let (b, lane, tap) = (t / BLOCK, t % BLOCK, t % 3);
+        *offset = ((t / 3) * len + tap) as u16;
+        let bits = 0b11 << (2 * lane);
+        if left_in || tap != 0 {
+            masks[b] |= bits;
+        }
+        if right_in || tap != 2 {
+            masks[3 + b] |= bits;
+        }
+    }
+    // The window's first input, `p0·S − 1`, of the group's first channel: one element before
+    // `grouped` for the first tile, which only predicated-off lanes address.
+    let start = grouped.as_ptr().cast::<u8>().wrapping_add(p0 * S * size).wrapping_sub(size);
+    let (step, group_bytes) = (S * size, GROUP_CHANNELS * len * size);
+    for (g, dst) in cols.chunks_exact_mut(GROUP_SLOTS).take(groups).enumerate() {
+        let window = start.wrapping_add(g * group_bytes);
+        for b in 0..3 {
+            let block = &mut dst[b * BLOCK_VALUES..(b + 1) * BLOCK_VALUES];
+            let (first, last) = (masks[b], masks[3 + b]);
+            // SAFETY: every active lane reads input `e = (p0 + q)·S + t mod 3 − 1` of channel
+            // `8g + t / 3 < 8·groups`, and `0 ≤ e < len` there: `e < 0` only for `q = 0`,
+            // `t mod 3 = 0`, `p0 = 0`, and `e ≥ len` only for `q = 3`, `t mod 3 = 2` (as
+            // `im2col_k3` checked `(p0 + 3)·S < len`), lanes the predicates turn off; so every
+            // read is inside `grouped`, at its elements' alignment. The stores write the
+            // block's 32 slots (halfword aligned). It writes q0, q1 (d0–d3), P0 and `p`.
+            unsafe {
+                macro_rules! block_asm {
+                    ($load:literal, $load_t:literal, $scale:literal) => {
+                        core::arch::asm!(
+                            "vldrh.u16 q1, [{offsets}]",
+                            "vmsr p0, {first}",
+                            "mov {p}, {x}",
+                            "vpst",
+                            concat!($load_t, " q0, [{p}, q1", $scale, "]"),
+                            "vstrh.16 q0, [{dst}]",
+                            "add {p}, {step}",
+                            concat!($load, " q0, [{p}, q1", $scale, "]"),
+                            "vstrh.16 q0, [{dst}, #16]",
+                            "add {p}, {step}",
+                            concat!($load, " q0, [{p}, q1", $scale, "]"),
+                            "vstrh.16 q0, [{dst}, #32]",
+                            "add {p}, {step}",
+                            "vmsr p0, {last}",
+                            "vpst",
+                            concat!($load_t, " q0, [{p}, q1", $scale, "]"),
+                            "vstrh.16 q0, [{dst}, #48]",
+                            offsets = in(reg) offsets[b * BLOCK..].as_ptr(),
+                            first = in(reg) first,
+                            last = in(reg) last,
+                            x = in(reg) window,
+                            step = in(reg) step,
+                            dst = in(reg) block.as_mut_ptr(),
+                            p = out(reg) _,
+                            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                            options(nostack),
+                        )
+                    };
+                }
+                if size == 2 {
+                    block_asm!("vldrh.u16", "vldrht.u16", ", uxtw #1");
+                } else {
+                    block_asm!("vldrb.s16", "vldrbt.s16", "");
+                }
             }
         }
     }
