@@ -27,11 +27,16 @@ pub(super) fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize,
         let mean = sum(group, zero) / n;
         let var = sum_squared_deviations(group, mean, zero) / n;
         let inv_std = 1.0 / sqrt(var + GROUP_NORM_EPS);
-        for (c, row) in group.chunks_exact_mut(length).enumerate() {
-            let channel = g * per_group + c;
-            let (Some(&gamma), Some(&beta)) = (gamma.get(channel), beta.get(channel)) else { return };
-            let scale = gamma * inv_std;
-            affine_in_place(row, scale, beta - mean * scale);
+        let channels = g * per_group..(g + 1) * per_group;
+        let (Some(gamma), Some(beta)) = (gamma.get(channels.clone()), beta.get(channels)) else { return };
+        if length > 0 && length % 4 == 0 {
+            // The UNet's lengths: the whole group in one pass, with no call per row.
+            affine_rows(group, length, (gamma, beta), (inv_std, mean));
+        } else {
+            for (row, (&gamma, &beta)) in group.chunks_exact_mut(length).zip(gamma.iter().zip(beta)) {
+                let scale = gamma * inv_std;
+                affine_in_place(row, scale, beta - mean * scale);
+            }
         }
     }
 }
@@ -203,6 +208,67 @@ fn affine_blocks(values: &mut [f32], scale: f32, shift: f32) {
     }
 }
 
+/// `v = v · scale_r + shift_r` for row `r` of `rows` (rows of `length`, a multiple of 4),
+/// with `scale_r = gamma[r] · inv_std` and `shift_r = beta[r] − mean · scale_r` as the
+/// reference computes them, four values per step as in `affine_blocks`.
+#[cfg(all(target_arch = "arm", target_abi = "eabihf"))]
+fn affine_rows(rows: &mut [f32], length: usize, (gamma, beta): (&[f32], &[f32]), (inv_std, mean): (f32, f32)) {
+    let (n, blocks) = (gamma.len(), length / 4);
+    if n == 0 || blocks == 0 || length % 4 != 0 || beta.len() != n || rows.len() != n * length {
+        return;
+    }
+    let coefficients = [inv_std, mean];
+    // SAFETY: reads and writes back `n·length = rows.len()` floats of `rows` (4-byte aligned,
+    // as `vldmia`/`vstmia` need), each block stored where it was loaded, and reads the `n`
+    // floats of `gamma` and of `beta` and the two of `coefficients`; s0-s7 are saved first and
+    // restored last.
+    unsafe {
+        core::arch::asm!(
+            "vpush {{s0-s7}}",
+            "vldmia {c}, {{s6-s7}}",
+            "3:",
+            "vldmia {g}!, {{s0}}",
+            "vldmia {b}!, {{s1}}",
+            "vmul.f32 s0, s0, s6",
+            "vmul.f32 s2, s7, s0",
+            "vsub.f32 s1, s1, s2",
+            "mov {k}, {blocks}",
+            "2:",
+            "vldmia {p}, {{s2-s5}}",
+            "vmul.f32 s2, s2, s0",
+            "vmul.f32 s3, s3, s0",
+            "vmul.f32 s4, s4, s0",
+            "vmul.f32 s5, s5, s0",
+            "vadd.f32 s2, s2, s1",
+            "vadd.f32 s3, s3, s1",
+            "vadd.f32 s4, s4, s1",
+            "vadd.f32 s5, s5, s1",
+            "vstmia {p}!, {{s2-s5}}",
+            "subs {k}, {k}, #1",
+            "bne 2b",
+            "subs {n}, {n}, #1",
+            "bne 3b",
+            "vpop {{s0-s7}}",
+            c = in(reg) coefficients.as_ptr(),
+            g = inout(reg) gamma.as_ptr() => _,
+            b = inout(reg) beta.as_ptr() => _,
+            p = inout(reg) rows.as_mut_ptr() => _,
+            n = inout(reg) n => _,
+            blocks = in(reg) blocks,
+            k = out(reg) _,
+        );
+    }
+}
+
+/// The portable twin of the `vldmia`/`vstmia` rows: the same operations row by row.
+#[cfg(not(all(target_arch = "arm", target_abi = "eabihf")))]
+fn affine_rows(rows: &mut [f32], length: usize, (gamma, beta): (&[f32], &[f32]), (inv_std, mean): (f32, f32)) {
+    for (row, (&gamma, &beta)) in rows.chunks_exact_mut(length.max(1)).zip(gamma.iter().zip(beta)) {
+        let scale = gamma * inv_std;
+        affine_blocks(row, scale, beta - mean * scale);
+    }
+}
+
 /// The portable twin of `vsqrt.f32`: libm's correctly rounded square root.
 #[cfg(not(all(target_arch = "arm", target_abi = "eabihf")))]
 fn sqrt(x: f32) -> f32 {
@@ -236,7 +302,7 @@ mod tests {
 
     /// Shapes with rows of any length (blocks and remainders), values over many magnitudes.
     fn case() -> impl Strategy<Value = (usize, usize, Vec<f32>, Vec<f32>, Vec<f32>)> {
-        (1usize..5, 1usize..5, 1usize..21).prop_flat_map(|(groups, per_group, length)| {
+        (1usize..5, 1usize..21, 1usize..21).prop_flat_map(|(groups, per_group, length)| {
             let channels = groups * per_group;
             let value = prop_oneof![-1e3f32..1e3, -1e-3f32..1e-3, Just(0.0), Just(-0.0)];
             (
