@@ -344,6 +344,19 @@ fn im2col_k1<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, col
     if !fits || p0 + TILE > len || x.len() < s.cin * len || cols.len() < s.cin.div_ceil(BLOCK) * BLOCK_VALUES {
         return false;
     }
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    if s.cin % BLOCK == 0 && (BLOCK - 1) * len <= u16::MAX as usize {
+        // Per block of eight channels one gather per position: lane `l` is channel `8b + l`.
+        let size = core::mem::size_of::<A>();
+        let offsets: [u16; BLOCK] = core::array::from_fn(|l| (l * len) as u16);
+        let start = x.as_ptr().cast::<u8>().wrapping_add(p0 * size);
+        for (b, block) in cols.chunks_exact_mut(BLOCK_VALUES).take(s.cin / BLOCK).enumerate() {
+            // SAFETY: lane `l` at position `q` reads element `(8b + l)·len + p0 + q` of `x`,
+            // inside it: the channel is below `cin` and `p0 + q < len` (both checked above).
+            unsafe { gather_block::<A>(start.wrapping_add(b * BLOCK * len * size), &offsets, size, (!0, !0), block) };
+        }
+        return true;
+    }
     for (c, row) in x.chunks_exact(len).take(s.cin).enumerate() {
         let base = column_index(c, 0);
         for q in 0..TILE {
@@ -471,57 +484,79 @@ fn k3_gathers<A: Activation, const S: usize>(
     let (step, group_bytes) = (S * size, GROUP_CHANNELS * len * size);
     for (g, dst) in cols.chunks_exact_mut(GROUP_SLOTS).take(groups).enumerate() {
         let window = start.wrapping_add(g * group_bytes);
-        for b in 0..3 {
-            let block = &mut dst[b * BLOCK_VALUES..(b + 1) * BLOCK_VALUES];
-            let (first, last) = (masks[b], masks[3 + b]);
+        for (b, block) in dst.chunks_exact_mut(BLOCK_VALUES).enumerate() {
+            let offsets = &offsets[b * BLOCK..(b + 1) * BLOCK];
             // SAFETY: every active lane reads input `e = (p0 + q)·S + t mod 3 − 1` of channel
             // `8g + t / 3 < 8·groups`, and `0 ≤ e < len` there: `e < 0` only for `q = 0`,
             // `t mod 3 = 0`, `p0 = 0`, and `e ≥ len` only for `q = 3`, `t mod 3 = 2` (as
             // `im2col_k3` checked `(p0 + 3)·S < len`), lanes the predicates turn off; so every
-            // read is inside `grouped`, at its elements' alignment. The stores write the
-            // block's 32 slots (halfword aligned). It writes q0, q1 (d0–d3), P0 and `p`.
-            unsafe {
-                macro_rules! block_asm {
-                    ($load:literal, $load_t:literal, $scale:literal) => {
-                        core::arch::asm!(
-                            "vldrh.u16 q1, [{offsets}]",
-                            "vmsr p0, {first}",
-                            "mov {p}, {x}",
-                            "vpst",
-                            concat!($load_t, " q0, [{p}, q1", $scale, "]"),
-                            "vstrh.16 q0, [{dst}]",
-                            "add {p}, {step}",
-                            concat!($load, " q0, [{p}, q1", $scale, "]"),
-                            "vstrh.16 q0, [{dst}, #16]",
-                            "add {p}, {step}",
-                            concat!($load, " q0, [{p}, q1", $scale, "]"),
-                            "vstrh.16 q0, [{dst}, #32]",
-                            "add {p}, {step}",
-                            "vmsr p0, {last}",
-                            "vpst",
-                            concat!($load_t, " q0, [{p}, q1", $scale, "]"),
-                            "vstrh.16 q0, [{dst}, #48]",
-                            offsets = in(reg) offsets[b * BLOCK..].as_ptr(),
-                            first = in(reg) first,
-                            last = in(reg) last,
-                            x = in(reg) window,
-                            step = in(reg) step,
-                            dst = in(reg) block.as_mut_ptr(),
-                            p = out(reg) _,
-                            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
-                            options(nostack),
-                        )
-                    };
-                }
-                if size == 2 {
-                    block_asm!("vldrh.u16", "vldrht.u16", ", uxtw #1");
-                } else {
-                    block_asm!("vldrb.s16", "vldrbt.s16", "");
-                }
-            }
+            // read is inside `grouped`.
+            unsafe { gather_block::<A>(window, offsets, step, (masks[b], masks[3 + b]), block) };
         }
     }
     true
+}
+
+/// One block of a tile's columns by MVE gathers: slot `q·8 + l` of `block` gets the element
+/// at byte `window + q·step + offsets[l]·size_of::<A>()` (widened), for positions `q < 4`;
+/// the first position's lanes outside `masks.0` and the last one's outside `masks.1` (two
+/// predicate bits per lane) get zero, as a predicated MVE load writes zero to inactive lanes.
+///
+/// # Safety
+/// Every address an active lane reads must be an element of one live `[A]` slice.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(always)]
+unsafe fn gather_block<A: Activation>(
+    window: *const u8,
+    offsets: &[u16],
+    step: usize,
+    (first, last): (u32, u32),
+    block: &mut [i16],
+) {
+    if offsets.len() < BLOCK || block.len() < BLOCK_VALUES {
+        return;
+    }
+    // SAFETY: the caller vouches for the reads; `offsets` holds 8 halfwords and the stores
+    // write the block's 32 slots (halfword aligned). It writes q0, q1 (d0–d3), P0 and `p`.
+    unsafe {
+        macro_rules! block_asm {
+            ($load:literal, $load_t:literal, $scale:literal) => {
+                core::arch::asm!(
+                    "vldrh.u16 q1, [{offsets}]",
+                    "vmsr p0, {first}",
+                    "mov {p}, {x}",
+                    "vpst",
+                    concat!($load_t, " q0, [{p}, q1", $scale, "]"),
+                    "vstrh.16 q0, [{dst}]",
+                    "add {p}, {step}",
+                    concat!($load, " q0, [{p}, q1", $scale, "]"),
+                    "vstrh.16 q0, [{dst}, #16]",
+                    "add {p}, {step}",
+                    concat!($load, " q0, [{p}, q1", $scale, "]"),
+                    "vstrh.16 q0, [{dst}, #32]",
+                    "add {p}, {step}",
+                    "vmsr p0, {last}",
+                    "vpst",
+                    concat!($load_t, " q0, [{p}, q1", $scale, "]"),
+                    "vstrh.16 q0, [{dst}, #48]",
+                    offsets = in(reg) offsets.as_ptr(),
+                    first = in(reg) first,
+                    last = in(reg) last,
+                    x = in(reg) window,
+                    step = in(reg) step,
+                    dst = in(reg) block.as_mut_ptr(),
+                    p = out(reg) _,
+                    out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                    options(nostack),
+                )
+            };
+        }
+        if core::mem::size_of::<A>() == 2 {
+            block_asm!("vldrh.u16", "vldrht.u16", ", uxtw #1");
+        } else {
+            block_asm!("vldrb.s16", "vldrbt.s16", "");
+        }
+    }
 }
 
 /// A tile's columns for one phase of a transposed convolution: tap `t = i·taps + tt` of tile
