@@ -353,7 +353,9 @@ fn im2col_k1<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, col
         for (b, block) in cols.chunks_exact_mut(BLOCK_VALUES).take(s.cin / BLOCK).enumerate() {
             // SAFETY: lane `l` at position `q` reads element `(8b + l)·len + p0 + q` of `x`,
             // inside it: the channel is below `cin` and `p0 + q < len` (both checked above).
-            unsafe { gather_block::<A>(start.wrapping_add(b * BLOCK * len * size), &offsets, size, (!0, !0), block) };
+            unsafe {
+                gather_block::<A, true>(start.wrapping_add(b * BLOCK * len * size), &offsets, size, [!0; TILE], block)
+            };
         }
         return true;
     }
@@ -491,7 +493,7 @@ fn k3_gathers<A: Activation, const S: usize>(
             // `t mod 3 = 0`, `p0 = 0`, and `e ≥ len` only for `q = 3`, `t mod 3 = 2` (as
             // `im2col_k3` checked `(p0 + 3)·S < len`), lanes the predicates turn off; so every
             // read is inside `grouped`.
-            unsafe { gather_block::<A>(window, offsets, step, (masks[b], masks[3 + b]), block) };
+            unsafe { gather_block::<A, true>(window, offsets, step, [masks[b], !0, !0, masks[3 + b]], block) };
         }
     }
     true
@@ -499,18 +501,19 @@ fn k3_gathers<A: Activation, const S: usize>(
 
 /// One block of a tile's columns by MVE gathers: slot `q·8 + l` of `block` gets the element
 /// at byte `window + q·step + offsets[l]·size_of::<A>()` (widened), for positions `q < 4`;
-/// the first position's lanes outside `masks.0` and the last one's outside `masks.1` (two
-/// predicate bits per lane) get zero, as a predicated MVE load writes zero to inactive lanes.
+/// lanes outside position `q`'s predicate `masks[q]` (two bits per lane) get zero, as a
+/// predicated MVE load writes zero to its inactive lanes. With `EDGES` only the first and last
+/// positions are predicated (the middle ones read every lane).
 ///
 /// # Safety
 /// Every address an active lane reads must be an element of one live `[A]` slice.
 #[cfg(all(target_arch = "arm", sfp_helium))]
 #[inline(always)]
-unsafe fn gather_block<A: Activation>(
+unsafe fn gather_block<A: Activation, const EDGES: bool>(
     window: *const u8,
     offsets: &[u16],
     step: usize,
-    (first, last): (u32, u32),
+    masks: [u32; TILE],
     block: &mut [i16],
 ) {
     if offsets.len() < BLOCK || block.len() < BLOCK_VALUES {
@@ -520,28 +523,30 @@ unsafe fn gather_block<A: Activation>(
     // write the block's 32 slots (halfword aligned). It writes q0, q1 (d0–d3), P0 and `p`.
     unsafe {
         macro_rules! block_asm {
-            ($load:literal, $load_t:literal, $scale:literal) => {
+            ($load:literal, $load_t:literal, $scale:literal, $mid_pst:literal, $mid_load:literal) => {
                 core::arch::asm!(
                     "vldrh.u16 q1, [{offsets}]",
-                    "vmsr p0, {first}",
+                    "vmsr p0, {m0}",
                     "mov {p}, {x}",
                     "vpst",
                     concat!($load_t, " q0, [{p}, q1", $scale, "]"),
                     "vstrh.16 q0, [{dst}]",
                     "add {p}, {step}",
-                    concat!($load, " q0, [{p}, q1", $scale, "]"),
+                    concat!($mid_pst, "{m1}\n", $mid_load, " q0, [{p}, q1", $scale, "]"),
                     "vstrh.16 q0, [{dst}, #16]",
                     "add {p}, {step}",
-                    concat!($load, " q0, [{p}, q1", $scale, "]"),
+                    concat!($mid_pst, "{m2}\n", $mid_load, " q0, [{p}, q1", $scale, "]"),
                     "vstrh.16 q0, [{dst}, #32]",
                     "add {p}, {step}",
-                    "vmsr p0, {last}",
+                    "vmsr p0, {m3}",
                     "vpst",
                     concat!($load_t, " q0, [{p}, q1", $scale, "]"),
                     "vstrh.16 q0, [{dst}, #48]",
                     offsets = in(reg) offsets.as_ptr(),
-                    first = in(reg) first,
-                    last = in(reg) last,
+                    m0 = in(reg) masks[0],
+                    m1 = in(reg) masks[1],
+                    m2 = in(reg) masks[2],
+                    m3 = in(reg) masks[3],
                     x = in(reg) window,
                     step = in(reg) step,
                     dst = in(reg) block.as_mut_ptr(),
@@ -551,10 +556,13 @@ unsafe fn gather_block<A: Activation>(
                 )
             };
         }
-        if core::mem::size_of::<A>() == 2 {
-            block_asm!("vldrh.u16", "vldrht.u16", ", uxtw #1");
-        } else {
-            block_asm!("vldrb.s16", "vldrbt.s16", "");
+        // The middle positions: `vmsr`/`vpst` before a predicated load, or a plain load (the
+        // mask operand then only appears in a comment).
+        match (core::mem::size_of::<A>() == 2, EDGES) {
+            (true, false) => block_asm!("vldrh.u16", "vldrht.u16", ", uxtw #1", "vmsr p0, ", "vpst\nvldrht.u16"),
+            (true, true) => block_asm!("vldrh.u16", "vldrht.u16", ", uxtw #1", "@ ", "vldrh.u16"),
+            (false, false) => block_asm!("vldrb.s16", "vldrbt.s16", "", "vmsr p0, ", "vpst\nvldrbt.s16"),
+            (false, true) => block_asm!("vldrb.s16", "vldrbt.s16", "", "@ ", "vldrb.s16"),
         }
     }
 }
@@ -570,6 +578,10 @@ fn transposed_columns<A: Activation>(
     (taps, base, outputs, tile): (usize, usize, usize, usize),
     cols: &mut [i16],
 ) {
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    if transposed_gathers(x, len, cin, (taps, base, outputs, tile), cols) {
+        return;
+    }
     for (i, row) in x.chunks_exact(len).take(cin).enumerate() {
         for tt in 0..taps {
             let slot = column_index(i * taps + tt, 0);
@@ -599,6 +611,51 @@ fn columns<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, 
     {
         im2col(s, x, len, out_len, p0, cols);
     }
+}
+
+/// [`transposed_columns`] on MVE where a block of eight taps is whole channels (`taps`
+/// divides 8): per block and position one gather, its out-of-range lanes (before or past the
+/// input, or past the phase's outputs) predicated off, so zero. Lane `l` is tap `tt = l mod
+/// taps` of the block's channel `l / taps`. `false` (nothing written) where it does not apply.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(always)]
+fn transposed_gathers<A: Activation>(
+    x: &[A],
+    len: usize,
+    cin: usize,
+    (taps, base, outputs, tile): (usize, usize, usize, usize),
+    cols: &mut [i16],
+) -> bool {
+    let blocks = (cin * taps) / BLOCK;
+    if taps == 0
+        || BLOCK % taps != 0
+        || (cin * taps) % BLOCK != 0
+        || BLOCK * len > u16::MAX as usize
+        || x.len() < cin * len
+        || cols.len() < blocks * BLOCK_VALUES
+    {
+        return false;
+    }
+    let size = core::mem::size_of::<A>();
+    let channels = BLOCK / taps;
+    // Lane l reads element `(l / taps)·len + base + m − tt` of the block's first channel,
+    // `m = 4·tile + q`: from a window `taps − 1` elements before `base + m`.
+    let offsets: [u16; BLOCK] = core::array::from_fn(|l| ((l / taps) * len + taps - 1 - l % taps) as u16);
+    let masks: [u32; TILE] = core::array::from_fn(|q| {
+        let m = tile * TILE + q;
+        (0..BLOCK)
+            .filter(|&l| m < outputs && base + m >= l % taps && base + m - l % taps < len)
+            .fold(0, |bits, l| bits | 0b11 << (2 * l))
+    });
+    let start = x.as_ptr().cast::<u8>().wrapping_add((base + tile * TILE) * size).wrapping_sub((taps - 1) * size);
+    for (b, block) in cols.chunks_exact_mut(BLOCK_VALUES).take(blocks).enumerate() {
+        let window = start.wrapping_add(b * channels * len * size);
+        // SAFETY: an active lane at position q reads element `e = base + m − tt` of channel
+        // `b·8/taps + l/taps < cin`, with `0 ≤ e < len` (the masks keep only those lanes),
+        // inside `x`.
+        unsafe { gather_block::<A, false>(window, &offsets, size, masks, block) };
+    }
+    true
 }
 
 /// The convolutions' tile loop (whole blocks of taps): per tile of four positions and output
