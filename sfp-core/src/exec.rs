@@ -188,7 +188,7 @@ pub trait Format {
         ws: &mut Self::Workspace<'_>,
     );
     /// Appends `skip` to `x` (which holds the layer's input in its first `cin·len` elements).
-    fn concat(layer: &Layer, w: &Self::Concat<'_>, x: &mut [Self::Act], skip: &[Self::Act]);
+    fn concat<K: Kernels>(layer: &Layer, w: &Self::Concat<'_>, x: &mut [Self::Act], skip: &[Self::Act]);
     /// The final block from `x` into `out`.
     fn final_block<K: Kernels>(
         g: &Self::Globals<'_>,
@@ -391,7 +391,7 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
             }
             (Op::Concat { skip_offset, .. }, Bound::Concat(w)) => {
                 let skip = &skips[skip_offset as usize..][..n_out - n_in];
-                F::concat(layer, w, &mut x[..n_out], skip);
+                F::concat::<K>(layer, w, &mut x[..n_out], skip);
             }
             (Op::FinalBlock, Bound::Final(w)) => {
                 F::final_block::<K>(g, layer, w, &x[..n_in], &mut y[..n_out], &mut ws);

@@ -335,7 +335,7 @@ impl Format for Float {
         }
     }
 
-    fn concat(layer: &Layer, _: &(), x: &mut [f32], skip: &[f32]) {
+    fn concat<K: Kernels>(layer: &Layer, _: &(), x: &mut [f32], skip: &[f32]) {
         x[layer.input_len()..].copy_from_slice(skip);
     }
 

@@ -732,6 +732,62 @@ fn transposed_tiles<A: Activation>(
     }
 }
 
+/// `quant::requantize_activation` of every value: on MVE, where `shift` is in `1 ..= 30` and
+/// the multiplier in `0 ..= 2^15` (the definition's 32-bit form, as the scalar path has it:
+/// `|v · m| ≤ 2^30`), four values per step: a widening load, `vmul.i32` by the multiplier,
+/// `vrshl.s32` by `−shift` (`(x + 2^(shift−1)) >> shift`, the definition's rounding), the
+/// clamp to the activation's range and a narrowing store. The last `len mod 4` values, and
+/// any other parameters, by the definition.
+fn requantize_activations<A: Activation>(values: &mut [A], multiplier: i32, shift: i32) {
+    #[allow(unused_mut)]
+    let mut done = 0;
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    if (1..=30).contains(&shift) && (0..=quant::MAX_MULTIPLIER).contains(&multiplier) {
+        let n = values.len() / 4;
+        if n > 0 {
+            // SAFETY: reads and writes back `4n ≤ values.len()` elements of `values` in place,
+            // at their alignment (`vldrh`/`vstrh` need halfwords, `vldrb`/`vstrb` none). It
+            // writes q0–q2 (d0–d5), `lr` (the low-overhead loop's counter) besides.
+            unsafe {
+                macro_rules! requant_asm {
+                    ($load:literal, $store:literal) => {
+                        core::arch::asm!(
+                            "vdup.32 q1, {max}",
+                            "vneg.s32 q2, q1",
+                            "dls lr, {n}",
+                            "2:",
+                            $load,
+                            "vmul.i32 q0, q0, {m}",
+                            "vrshl.s32 q0, {neg_shift}",
+                            "vmin.s32 q0, q0, q1",
+                            "vmax.s32 q0, q0, q2",
+                            $store,
+                            "le lr, 2b",
+                            max = in(reg) A::MAX,
+                            m = in(reg) multiplier,
+                            neg_shift = in(reg) -shift,
+                            n = in(reg) n,
+                            p = inout(reg) values.as_mut_ptr() => _,
+                            out("lr") _,
+                            out("d0") _, out("d1") _, out("d2") _, out("d3") _, out("d4") _, out("d5") _,
+                            options(nostack),
+                        )
+                    };
+                }
+                if core::mem::size_of::<A>() == 2 {
+                    requant_asm!("vldrh.s32 q0, [{p}]", "vstrh.32 q0, [{p}], #8");
+                } else {
+                    requant_asm!("vldrb.s32 q0, [{p}]", "vstrb.32 q0, [{p}], #4");
+                }
+            }
+            done = 4 * n;
+        }
+    }
+    for v in &mut values[done..] {
+        *v = quant::requantize_activation(*v, multiplier, shift);
+    }
+}
+
 /// A resampling layer's requantisation parameters, checked for [`requantize_tile`]: at most
 /// 256 taps per output (so no sum exceeds `256 · 128 · 32768 = 2^30` in magnitude), every
 /// bias below 2^30 (so `sum + bias` fits `i32`), every shift in `17 ..= 31` and multiplier in
@@ -1000,6 +1056,12 @@ impl Kernels for CortexMHelium {
         if let Some(w) = pairs.remainder().get(..n) {
             emit(o, row_pair(w, w, x, blocks).0 as i64);
         }
+    }
+
+    /// Four values per step on MVE where the 32-bit form is exact (see
+    /// [`requantize_activations`]).
+    fn requantize_activations<A: Activation>(values: &mut [A], multiplier: i32, shift: i32) {
+        requantize_activations(values, multiplier, shift);
     }
 
     fn mish_film_quantize<A: Activation>(

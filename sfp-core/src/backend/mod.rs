@@ -161,6 +161,14 @@ pub trait Kernels {
         conv_requant_by_outputs::<Self, A>(s, transposed, (x, len), weight, (bias, requant), out, scratch);
     }
 
+    /// `v = quant::requantize_activation(v, multiplier, shift)` for every value: the
+    /// requantisation of both halves of a skip concatenation to the common scale.
+    fn requantize_activations<A: Activation>(values: &mut [A], multiplier: i32, shift: i32) {
+        for v in values {
+            *v = quant::requantize_activation(*v, multiplier, shift);
+        }
+    }
+
     /// The FiLM stage of a quantised residual block: `out[i] = quantize(scale[c] · mish(e[i]) +
     /// bias[c], inv_scale)` with `c = i / len` (`e` is `[channels, len]`).
     fn mish_film_quantize<A: Activation>(

@@ -178,6 +178,9 @@ pub enum Pass {
     Residual,
     /// `Kernels::mish_identity_quantize`.
     Identity,
+    /// `Kernels::requantize_activations` (the skip concatenation's), on the case's
+    /// activations.
+    Requantize,
 }
 
 /// Most values of an element-wise case.
@@ -253,9 +256,55 @@ pub fn check_elementwise_passes<K: Kernels>(
         if let Some((index, expected, found)) = mismatch {
             return Err(SelfCheckError::Elementwise { case, pass, index, expected, found });
         }
-        compared += count as u64;
+        // The same activations requantised, as a skip concatenation does.
+        let pair = requant_pair(&mut rng);
+        let mismatch = if case % 2 == 0 {
+            if below(&mut rng, 4) == 0 {
+                x16[0] = i16::MIN;
+                x16[count - 1] = i16::MAX;
+            }
+            requantize_case::<K, i16>(&x16[..count], pair, &mut got16[..count])
+        } else {
+            requantize_case::<K, i8>(&x8[..count], pair, &mut got8[..count])
+        };
+        if let Some((index, expected, found)) = mismatch {
+            return Err(SelfCheckError::Elementwise { case, pass: Pass::Requantize, index, expected, found });
+        }
+        compared += 2 * count as u64;
     }
     Ok(compared)
+}
+
+/// A fixed-point `(multiplier, shift)`: mostly what the exporter writes for a concatenation
+/// (shift `1 ..= 30`), sometimes the largest multiplier, 0 or 1, or a shift past 30 (the
+/// 64-bit definition's range).
+fn requant_pair(rng: &mut GaussianNoise) -> (i32, i32) {
+    let m = between(rng, 0, crate::quant::MAX_MULTIPLIER as usize) as i32;
+    let shift = between(rng, 1, 30) as i32;
+    if below(rng, 4) != 0 {
+        return (m, shift);
+    }
+    const MULTIPLIERS: [i32; 3] = [0, 1, crate::quant::MAX_MULTIPLIER];
+    const SHIFTS: [i32; 5] = [1, 30, 31, 40, crate::quant::MAX_SHIFT];
+    (
+        [MULTIPLIERS[below(rng, MULTIPLIERS.len())], m][below(rng, 2)],
+        [SHIFTS[below(rng, SHIFTS.len())], shift][below(rng, 2)],
+    )
+}
+
+/// `K::requantize_activations` of a copy of `x` in `got` against `quant::requantize_activation`;
+/// the first output that differs, as `(index, expected, found)`.
+fn requantize_case<K: Kernels, A: Activation>(
+    x: &[A],
+    (m, shift): (i32, i32),
+    got: &mut [A],
+) -> Option<(usize, i32, i32)> {
+    got.copy_from_slice(x);
+    K::requantize_activations(got, m, shift);
+    x.iter().zip(got.iter()).enumerate().find_map(|(i, (&v, &found))| {
+        let expected = crate::quant::requantize_activation(v, m, shift);
+        (expected.widen() != found.widen()).then(|| (i, expected.widen(), found.widen()))
+    })
 }
 
 /// The inputs of one element-wise case: values, row length, FiLM (scales, biases), the
@@ -284,6 +333,8 @@ fn run_pass<K: Kernels, D: Kernels, A: Activation>(
             K::mish_identity_quantize(mish, e, x, inv, got);
             D::mish_identity_quantize(mish, e, x, inv, want);
         }
+        // Checked on its own by `requantize_case`.
+        Pass::Requantize => return None,
     }
     let first = got.iter().zip(&*want).position(|(g, w)| g.widen() != w.widen())?;
     Some((first, want[first].widen(), got[first].widen()))

@@ -5,7 +5,7 @@
 use core::marker::PhantomData;
 
 use super::kernels::{acc_to_f32, MishTable};
-use super::{quantize, requantize_activation, Activation};
+use super::{quantize, Activation};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
 use crate::float::{norm_weights, resample_path, Norm};
@@ -332,14 +332,13 @@ impl<A: Activation> Format for Quant<A> {
     }
 
     /// Both halves requantised onto the concatenation's scale.
-    fn concat(layer: &Layer, requant: &&[i32], x: &mut [A], skip: &[A]) {
+    fn concat<K: Kernels>(layer: &Layer, requant: &&[i32], x: &mut [A], skip: &[A]) {
         let (head, tail) = x.split_at_mut(layer.input_len());
-        for v in head.iter_mut() {
-            *v = requantize_activation(*v, requant[0], requant[1]);
-        }
-        for (t, s) in tail.iter_mut().zip(skip) {
-            *t = requantize_activation(*s, requant[2], requant[3]);
-        }
+        K::requantize_activations(head, requant[0], requant[1]);
+        let n = tail.len().min(skip.len());
+        let tail = &mut tail[..n];
+        tail.copy_from_slice(&skip[..n]);
+        K::requantize_activations(tail, requant[2], requant[3]);
     }
 
     fn final_block<K: Kernels>(
