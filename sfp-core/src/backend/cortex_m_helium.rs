@@ -441,6 +441,25 @@ const GROUP_CHANNELS: usize = 8;
 /// Column slots of one group of [`im2col_k3`].
 const GROUP_SLOTS: usize = 3 * BLOCK_VALUES;
 
+/// `K3_LANES_BUT[j][b]`: the predicate (two bits per 16-bit lane) of block `b`'s lanes whose
+/// tap `t mod 3` (for group tap `t = 8b + lane`) is not `j`.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+const K3_LANES_BUT: [[u32; 3]; 3] = {
+    let mut masks = [[0u32; 3]; 3];
+    let mut t = 0;
+    while t < 3 * BLOCK {
+        let mut j = 0;
+        while j < 3 {
+            if t % 3 != j {
+                masks[j][t / BLOCK] |= 0b11 << (2 * (t % BLOCK));
+            }
+            j += 1;
+        }
+        t += 1;
+    }
+    masks
+};
+
 /// [`im2col_k3`]'s whole groups of eight channels on MVE: per group, block of eight taps and
 /// position, one gather of the block's eight inputs and one store of the slots they fill.
 /// Lane `l` of block `b` is tap `t = 8b + l` of the group, input `(t mod 3) − 1 + position·S`
@@ -465,21 +484,12 @@ fn k3_gathers<A: Activation, const S: usize>(
     {
         return false;
     }
-    // Each block's input offsets from the group's window start, and its predicates (two bits
-    // per 16-bit lane): the first position's [0..3], the last one's [3..6].
-    let mut offsets = [0u16; 3 * BLOCK];
-    let mut masks = [0u32; 6];
-    for (t, offset) in offsets.iter_mut().enumerate() {
-        let (b, lane, tap) = (t / BLOCK, t % BLOCK, t % 3);
-        *offset = ((t / 3) * len + tap) as u16;
-        let bits = 0b11 << (2 * lane);
-        if left_in || tap != 0 {
-            masks[b] |= bits;
-        }
-        if right_in || tap != 2 {
-            masks[3 + b] |= bits;
-        }
-    }
+    // Each block's input offsets from the group's window start, and its predicates: every
+    // lane, or (at the padding) the lanes of taps 1 and 2 first, of taps 0 and 1 last.
+    let offsets: [u16; 3 * BLOCK] = core::array::from_fn(|t| ((t / 3) * len + t % 3) as u16);
+    let first = if left_in { [!0; 3] } else { K3_LANES_BUT[0] };
+    let last = if right_in { [!0; 3] } else { K3_LANES_BUT[2] };
+    let masks = [first[0], first[1], first[2], last[0], last[1], last[2]];
     // The window's first input, `p0·S − 1`, of the group's first channel: one element before
     // `grouped` for the first tile, which only predicated-off lanes address.
     let start = grouped.as_ptr().cast::<u8>().wrapping_add(p0 * S * size).wrapping_sub(size);
