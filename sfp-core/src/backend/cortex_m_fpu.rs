@@ -29,15 +29,7 @@ pub(super) fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize,
         let inv_std = 1.0 / sqrt(var + GROUP_NORM_EPS);
         let channels = g * per_group..(g + 1) * per_group;
         let (Some(gamma), Some(beta)) = (gamma.get(channels.clone()), beta.get(channels)) else { return };
-        if length > 0 && length % 4 == 0 {
-            // The UNet's lengths: the whole group in one pass, with no call per row.
-            affine_rows(group, length, (gamma, beta), (inv_std, mean));
-        } else {
-            for (row, (&gamma, &beta)) in group.chunks_exact_mut(length).zip(gamma.iter().zip(beta)) {
-                let scale = gamma * inv_std;
-                affine_in_place(row, scale, beta - mean * scale);
-            }
-        }
+        affine_rows(group, length, (gamma, beta), (inv_std, mean));
     }
 }
 
@@ -53,20 +45,10 @@ fn sum_squared_deviations(values: &[f32], mean: f32, acc: f32) -> f32 {
     rest.iter().fold(squared_deviation_blocks(blocks, mean, acc), |a, &v| a + (v - mean) * (v - mean))
 }
 
-/// `v = v · scale + shift` for every value.
-fn affine_in_place(values: &mut [f32], scale: f32, shift: f32) {
-    let split = values.len() / 4 * 4;
-    let (blocks, rest) = values.split_at_mut(split);
-    affine_blocks(blocks, scale, shift);
-    for v in rest {
-        *v = *v * scale + shift;
-    }
-}
-
 // The blocks below exchange their floats through memory and save the FPU registers they use
 // (`vpush`/`vpop`): naming `s` registers as operands needs the `vfp2` target feature (double
 // precision), which single-precision cores such as the M4F do not have. They run once per
-// group or row, so that costs nothing per element.
+// group, so that costs nothing per element.
 
 #[cfg(all(target_arch = "arm", target_abi = "eabihf"))]
 fn sqrt(x: f32) -> f32 {
@@ -173,53 +155,19 @@ fn squared_deviation_blocks(values: &[f32], mean: f32, mut acc: f32) -> f32 {
     acc
 }
 
-#[cfg(all(target_arch = "arm", target_abi = "eabihf"))]
-fn affine_blocks(values: &mut [f32], scale: f32, shift: f32) {
-    let n = values.len() / 4;
-    if n == 0 {
-        return;
-    }
-    let coefficients = [scale, shift];
-    // SAFETY: reads and writes back `4n ≤ values.len()` floats of `values` (4-byte aligned,
-    // as `vldmia`/`vstmia` need), each block stored where it was loaded, and reads
-    // `coefficients`; s0-s5 are saved first and restored last.
-    unsafe {
-        core::arch::asm!(
-            "vpush {{s0-s5}}",
-            "vldmia {c}, {{s0-s1}}",
-            "2:",
-            "vldmia {p}, {{s2-s5}}",
-            "vmul.f32 s2, s2, s0",
-            "vmul.f32 s3, s3, s0",
-            "vmul.f32 s4, s4, s0",
-            "vmul.f32 s5, s5, s0",
-            "vadd.f32 s2, s2, s1",
-            "vadd.f32 s3, s3, s1",
-            "vadd.f32 s4, s4, s1",
-            "vadd.f32 s5, s5, s1",
-            "vstmia {p}!, {{s2-s5}}",
-            "subs {n}, {n}, #1",
-            "bne 2b",
-            "vpop {{s0-s5}}",
-            c = in(reg) coefficients.as_ptr(),
-            p = inout(reg) values.as_mut_ptr() => _,
-            n = inout(reg) n => _,
-        );
-    }
-}
-
-/// `v = v · scale_r + shift_r` for row `r` of `rows` (rows of `length`, a multiple of 4),
-/// with `scale_r = gamma[r] · inv_std` and `shift_r = beta[r] − mean · scale_r` as the
-/// reference computes them, four values per step as in `affine_blocks`.
+/// `v = v · scale_r + shift_r` for row `r` of `rows` (rows of `length`), with
+/// `scale_r = gamma[r] · inv_std` and `shift_r = beta[r] − mean · scale_r` as the reference
+/// computes them: the whole group in one loop, four values per `vldmia`/`vstmia` and the
+/// last `length mod 4` of a row one at a time.
 #[cfg(all(target_arch = "arm", target_abi = "eabihf"))]
 fn affine_rows(rows: &mut [f32], length: usize, (gamma, beta): (&[f32], &[f32]), (inv_std, mean): (f32, f32)) {
-    let (n, blocks) = (gamma.len(), length / 4);
-    if n == 0 || blocks == 0 || length % 4 != 0 || beta.len() != n || rows.len() != n * length {
+    let n = gamma.len();
+    if n == 0 || length == 0 || beta.len() != n || rows.len() != n * length {
         return;
     }
     let coefficients = [inv_std, mean];
     // SAFETY: reads and writes back `n·length = rows.len()` floats of `rows` (4-byte aligned,
-    // as `vldmia`/`vstmia` need), each block stored where it was loaded, and reads the `n`
+    // as `vldmia`/`vstmia` need), each value stored where it was loaded, and reads the `n`
     // floats of `gamma` and of `beta` and the two of `coefficients`; s0-s7 are saved first and
     // restored last.
     unsafe {
@@ -232,7 +180,8 @@ fn affine_rows(rows: &mut [f32], length: usize, (gamma, beta): (&[f32], &[f32]),
             "vmul.f32 s0, s0, s6",
             "vmul.f32 s2, s7, s0",
             "vsub.f32 s1, s1, s2",
-            "mov {k}, {blocks}",
+            "movs {k}, {blocks}",
+            "beq 4f",
             "2:",
             "vldmia {p}, {{s2-s5}}",
             "vmul.f32 s2, s2, s0",
@@ -246,6 +195,17 @@ fn affine_rows(rows: &mut [f32], length: usize, (gamma, beta): (&[f32], &[f32]),
             "vstmia {p}!, {{s2-s5}}",
             "subs {k}, {k}, #1",
             "bne 2b",
+            "4:",
+            "movs {k}, {rest}",
+            "beq 5f",
+            "6:",
+            "vldmia {p}, {{s2}}",
+            "vmul.f32 s2, s2, s0",
+            "vadd.f32 s2, s2, s1",
+            "vstmia {p}!, {{s2}}",
+            "subs {k}, {k}, #1",
+            "bne 6b",
+            "5:",
             "subs {n}, {n}, #1",
             "bne 3b",
             "vpop {{s0-s7}}",
@@ -254,7 +214,8 @@ fn affine_rows(rows: &mut [f32], length: usize, (gamma, beta): (&[f32], &[f32]),
             b = inout(reg) beta.as_ptr() => _,
             p = inout(reg) rows.as_mut_ptr() => _,
             n = inout(reg) n => _,
-            blocks = in(reg) blocks,
+            blocks = in(reg) length / 4,
+            rest = in(reg) length % 4,
             k = out(reg) _,
         );
     }
@@ -265,7 +226,10 @@ fn affine_rows(rows: &mut [f32], length: usize, (gamma, beta): (&[f32], &[f32]),
 fn affine_rows(rows: &mut [f32], length: usize, (gamma, beta): (&[f32], &[f32]), (inv_std, mean): (f32, f32)) {
     for (row, (&gamma, &beta)) in rows.chunks_exact_mut(length.max(1)).zip(gamma.iter().zip(beta)) {
         let scale = gamma * inv_std;
-        affine_blocks(row, scale, beta - mean * scale);
+        let shift = beta - mean * scale;
+        for v in row {
+            *v = *v * scale + shift;
+        }
     }
 }
 
@@ -285,14 +249,6 @@ fn sum_blocks(values: &[f32], acc: f32) -> f32 {
 #[cfg(not(all(target_arch = "arm", target_abi = "eabihf")))]
 fn squared_deviation_blocks(values: &[f32], mean: f32, acc: f32) -> f32 {
     values.iter().fold(acc, |a, &v| a + (v - mean) * (v - mean))
-}
-
-/// The portable twin of the `vldmia`/`vstmia` affine.
-#[cfg(not(all(target_arch = "arm", target_abi = "eabihf")))]
-fn affine_blocks(values: &mut [f32], scale: f32, shift: f32) {
-    for v in values {
-        *v = *v * scale + shift;
-    }
 }
 
 #[cfg(test)]
