@@ -489,7 +489,6 @@ fn k3_gathers<A: Activation, const S: usize>(
     let offsets: [u16; 3 * BLOCK] = core::array::from_fn(|t| ((t / 3) * len + t % 3) as u16);
     let first = if left_in { [!0; 3] } else { K3_LANES_BUT[0] };
     let last = if right_in { [!0; 3] } else { K3_LANES_BUT[2] };
-    let masks = [first[0], first[1], first[2], last[0], last[1], last[2]];
     // The window's first input, `p0·S − 1`, of the group's first channel: one element before
     // `grouped` for the first tile, which only predicated-off lanes address.
     let start = grouped.as_ptr().cast::<u8>().wrapping_add(p0 * S * size).wrapping_sub(size);
@@ -503,7 +502,7 @@ fn k3_gathers<A: Activation, const S: usize>(
             // `t mod 3 = 0`, `p0 = 0`, and `e ≥ len` only for `q = 3`, `t mod 3 = 2` (as
             // `im2col_k3` checked `(p0 + 3)·S < len`), lanes the predicates turn off; so every
             // read is inside `grouped`.
-            unsafe { gather_block::<A, true>(window, offsets, step, [masks[b], !0, !0, masks[3 + b]], block) };
+            unsafe { gather_block::<A, true>(window, offsets, step, [first[b], !0, !0, last[b]], block) };
         }
     }
     true
@@ -752,7 +751,7 @@ fn requantize_activations<A: Activation>(values: &mut [A], multiplier: i32, shif
     #[allow(unused_mut)]
     let mut done = 0;
     #[cfg(all(target_arch = "arm", sfp_helium))]
-    if (1..=30).contains(&shift) && (0..=quant::MAX_MULTIPLIER).contains(&multiplier) {
+    if quant::activation_requant_fits_i32(multiplier, shift) {
         let n = values.len() / 4;
         if n > 0 {
             // SAFETY: reads and writes back `4n ≤ values.len()` elements of `values` in place,
@@ -793,9 +792,7 @@ fn requantize_activations<A: Activation>(values: &mut [A], multiplier: i32, shif
             done = 4 * n;
         }
     }
-    for v in &mut values[done..] {
-        *v = quant::requantize_activation(*v, multiplier, shift);
-    }
+    CortexMDsp::requantize_activations(&mut values[done..], multiplier, shift);
 }
 
 /// A resampling layer's requantisation parameters, checked for [`requantize_tile`]: at most

@@ -120,11 +120,18 @@ pub fn requantize_accumulator<A: Activation>(acc: i64, multiplier: i32, shift: i
 /// 64-bit definition. Equal to it for every activation (tested exhaustively).
 #[inline(always)]
 pub fn requantize_activation<A: Activation>(v: A, multiplier: i32, shift: i32) -> A {
-    if (1..=30).contains(&shift) && (0..=MAX_MULTIPLIER).contains(&multiplier) {
+    if activation_requant_fits_i32(multiplier, shift) {
         A::saturate(((v.widen() * multiplier + (1 << (shift - 1))) >> shift) as i64)
     } else {
         requantize_activation_wide(v, multiplier, shift)
     }
+}
+
+/// Whether [`requantize_activation`] with these parameters is exact in 32-bit arithmetic:
+/// shift `1 ..= 30`, multiplier `0 ..= 2^15` (vector kernels use the same form under it).
+#[inline(always)]
+pub fn activation_requant_fits_i32(multiplier: i32, shift: i32) -> bool {
+    (1..=30).contains(&shift) && (0..=MAX_MULTIPLIER).contains(&multiplier)
 }
 
 /// [`requantize_activation`]'s other parameters: the 64-bit definition, out of line.
