@@ -205,6 +205,132 @@ fn tile_row(w: &[i8], cols: &[i16], blocks: usize) -> [i64; TILE] {
     total
 }
 
+/// Output channels per pass of [`rows_block_loop`].
+const ROWS: usize = 3;
+
+/// The MVE loop over `n` whole blocks (at most [`RUN_BLOCKS`]) for three rows of weights and
+/// one pair of a tile's positions (`cols` starts at the pair's first position: the tile's
+/// columns, or 16 halfwords into them): `[row 0 at the pair's first position, row 0 at its
+/// second, row 1 …, row 2 …]`; zeros if a slice is shorter. Per block two column loads and,
+/// per row, one weight load and two `vmladava`: 11 instructions for 48 MACs where
+/// [`block_loop`] takes 9 for 32. Six accumulators is what the even registers hold (`r6`
+/// and `r7` are LLVM's, `lr` counts the loop).
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(always)]
+fn pair_loop(w: [&[i8]; ROWS], cols: &[i16], n: usize) -> [i32; 2 * ROWS] {
+    let mut a = [0i32; 2 * ROWS];
+    if n == 0 || w.iter().any(|r| r.len() < n * BLOCK) || cols.len() < (n - 1) * BLOCK_VALUES + 2 * BLOCK {
+        return a;
+    }
+    macro_rules! block {
+        () => {
+            concat!(
+                "vldrh.u16 q1, [{c}, #16]\n",
+                "vldrh.u16 q2, [{c}], #64\n",
+                "vldrb.s16 q0, [r1], #8\n",
+                "vmladava.s16 r0, q0, q2\n",
+                "vmladava.s16 r2, q0, q1\n",
+                "vldrb.s16 q0, [r3], #8\n",
+                "vmladava.s16 r4, q0, q2\n",
+                "vmladava.s16 r8, q0, q1\n",
+                "vldrb.s16 q0, [r5], #8\n",
+                "vmladava.s16 r10, q0, q2\n",
+                "vmladava.s16 r12, q0, q1\n",
+            )
+        };
+    }
+    macro_rules! run {
+        ($count:expr, $($body:expr),+) => {
+            core::arch::asm!(
+                "dls lr, {n}",
+                "2:",
+                $($body,)+
+                "le lr, 2b",
+                n = in(reg) $count,
+                c = inout(reg) cols.as_ptr() => _,
+                // The widening `vldrb.s16` takes a low register.
+                inout("r1") w[0].as_ptr() => _,
+                inout("r3") w[1].as_ptr() => _,
+                inout("r5") w[2].as_ptr() => _,
+                // `vmladava` accumulates into even registers.
+                inout("r0") a[0],
+                inout("r2") a[1],
+                inout("r4") a[2],
+                inout("r8") a[3],
+                inout("r10") a[4],
+                inout("r12") a[5],
+                out("lr") _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _, out("d4") _, out("d5") _,
+                options(nostack, readonly),
+            )
+        };
+    }
+    // SAFETY: the loop reads `8n` bytes of each row and, per block `b < n`, halfwords
+    // `32b … 32b + 15` of `cols`, all checked in bounds above; `cols` is halfword aligned (an
+    // `&[i16]`), as `vldrh` needs, and `vldrb` has no alignment requirement. It writes only
+    // its operands, `lr` (the low-overhead loop's counter) and q0–q2 (d0–d5). No stack, no
+    // memory written.
+    unsafe {
+        if n % 2 == 0 {
+            // Two blocks per iteration: one `le` per 96 MACs.
+            run!(n / 2, block!(), block!());
+        } else {
+            run!(n, block!());
+        }
+    }
+    a
+}
+
+/// The portable twin of [`pair_loop`]: the same sums, in Rust.
+#[cfg(not(all(target_arch = "arm", sfp_helium)))]
+#[inline(always)]
+fn pair_loop(w: [&[i8]; ROWS], cols: &[i16], n: usize) -> [i32; 2 * ROWS] {
+    let mut a = [0i32; 2 * ROWS];
+    if n == 0 || w.iter().any(|r| r.len() < n * BLOCK) || cols.len() < (n - 1) * BLOCK_VALUES + 2 * BLOCK {
+        return a;
+    }
+    for b in 0..n {
+        for (r, row) in w.iter().enumerate() {
+            let wb = &row[b * BLOCK..(b + 1) * BLOCK];
+            for q in 0..2 {
+                let c = &cols[b * BLOCK_VALUES + q * BLOCK..][..BLOCK];
+                // vmladava: the eight products summed, added with wrap-around.
+                let dot: i32 = wb.iter().zip(c).map(|(&wv, &cv)| wv as i32 * cv as i32).sum();
+                a[2 * r + q] = a[2 * r + q].wrapping_add(dot);
+            }
+        }
+    }
+    a
+}
+
+/// [`block_loop`] for three rows: each row's four positions' sums over `n` whole blocks (at
+/// most [`RUN_BLOCKS`]), by [`pair_loop`] on the tile's first and second pair of positions.
+#[inline(always)]
+fn rows_block_loop(w: [&[i8]; ROWS], cols: &[i16], n: usize) -> [[i32; TILE]; ROWS] {
+    let first = pair_loop(w, cols, n);
+    let second = pair_loop(w, cols.get(2 * BLOCK..).unwrap_or(&[]), n);
+    core::array::from_fn(|r| [first[2 * r], first[2 * r + 1], second[2 * r], second[2 * r + 1]])
+}
+
+/// [`tile_row`] for three rows: their four positions' sums, exactly, over `blocks` blocks.
+#[inline(never)]
+fn tile_rows(w: [&[i8]; ROWS], cols: &[i16], blocks: usize) -> [[i64; TILE]; ROWS] {
+    let mut total = [[0i64; TILE]; ROWS];
+    let mut b = 0;
+    while b < blocks {
+        let n = RUN_BLOCKS.min(blocks - b);
+        let run = w.map(|r| r.get(b * BLOCK..).unwrap_or(&[]));
+        let acc = rows_block_loop(run, cols.get(b * BLOCK_VALUES..).unwrap_or(&[]), n);
+        for (row, sums) in total.iter_mut().zip(acc) {
+            for (t, a) in row.iter_mut().zip(sums) {
+                *t += a as i64;
+            }
+        }
+        b += n;
+    }
+    total
+}
+
 /// The four sums as `i32`, if each fits.
 #[inline(always)]
 fn narrow(total: [i64; TILE]) -> Option<[i32; TILE]> {
@@ -685,8 +811,18 @@ fn conv_tiles<A: Activation>(
     for p0 in (0..out_len).step_by(TILE) {
         columns(s, x, len, out_len, p0, cols);
         let n = TILE.min(out_len - p0);
-        for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
-            tile(o, p0, 1, tile_row(w, cols, blocks), n);
+        let rows = s.cout.min(weight.len() / taps);
+        let row = |o: usize| &weight[o * taps..(o + 1) * taps];
+        let mut o = 0;
+        while o + ROWS <= rows {
+            let sums = tile_rows([row(o), row(o + 1), row(o + 2)], cols, blocks);
+            for (r, total) in sums.into_iter().enumerate() {
+                tile(o + r, p0, 1, total, n);
+            }
+            o += ROWS;
+        }
+        for o in o..rows {
+            tile(o, p0, 1, tile_row(row(o), cols, blocks), n);
         }
     }
 }
@@ -878,6 +1014,19 @@ fn requantize_tile<A: Activation>(
     }
 }
 
+/// `dst[q] = quant::dequantize(total[q], d, b)` for one row's tile (`dst` its outputs): one
+/// MVE vector where `vector` ([`elementwise::dequant_ok`]), the tile is whole and every sum
+/// fits 32 bits.
+#[inline(always)]
+fn dequantize_sums(total: [i64; TILE], (d, b): (f32, f32), vector: bool, dst: &mut [f32]) {
+    if let (true, Some(acc), Ok(dst)) = (vector, narrow(total), <&mut [f32; TILE]>::try_from(&mut *dst)) {
+        return elementwise::dequantize4(acc, (d, b), dst);
+    }
+    for (v, &acc) in dst.iter_mut().zip(&total) {
+        *v = quant::dequantize(acc, d, b);
+    }
+}
+
 impl Kernels for CortexMHelium {
     fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
         CortexMDsp::conv1d(s, x, len, weight, bias, out, cols);
@@ -941,32 +1090,34 @@ impl Kernels for CortexMHelium {
         let blocks = taps / BLOCK;
         let cols = &mut cols[..taps * TILE];
         let vector = elementwise::dequant_ok(&dequant[..s.cout.min(dequant.len())], &bias[..s.cout.min(bias.len())]);
+        let rows = s.cout.min(weight.len() / taps).min(dequant.len()).min(bias.len());
+        let row = |o: usize| &weight[o * taps..(o + 1) * taps];
         for p0 in (0..out_len).step_by(TILE) {
             columns(s, x, len, out_len, p0, cols);
             let tile = TILE.min(out_len - p0);
-            let rows = weight.chunks_exact(taps).zip(dequant).zip(bias).take(s.cout);
-            for (o, ((w, &d), &b)) in rows.enumerate() {
-                let at = o * out_len + p0;
-                let Some(dst) = out.get_mut(at..at + tile) else { continue };
-                // A whole tile of sums that fit 32 bits: one MVE vector.
-                if let (true, Ok(dst)) = (vector, <&mut [f32; TILE]>::try_from(&mut *dst)) {
-                    if blocks <= RUN_BLOCKS {
-                        elementwise::dequantize4(block_loop(w, cols, blocks), (d, b), dst);
-                        continue;
-                    }
-                    let total = tile_row(w, cols, blocks);
-                    if let Some(acc) = narrow(total) {
-                        elementwise::dequantize4(acc, (d, b), dst);
-                    } else {
-                        for (v, &acc) in dst.iter_mut().zip(&total) {
-                            *v = quant::dequantize(acc, d, b);
+            let span = |o: usize| o * out_len + p0..o * out_len + p0 + tile;
+            let mut o = 0;
+            // Three rows per pass; a whole tile of sums that fit 32 bits is one MVE vector.
+            while o + ROWS <= rows {
+                let w = [row(o), row(o + 1), row(o + 2)];
+                if vector && tile == TILE && blocks <= RUN_BLOCKS {
+                    for (r, acc) in rows_block_loop(w, cols, blocks).into_iter().enumerate() {
+                        if let Some(Ok(d)) = out.get_mut(span(o + r)).map(<&mut [f32; TILE]>::try_from) {
+                            elementwise::dequantize4(acc, (dequant[o + r], bias[o + r]), d);
                         }
                     }
-                    continue;
+                } else {
+                    for (r, total) in tile_rows(w, cols, blocks).into_iter().enumerate() {
+                        if let Some(d) = out.get_mut(span(o + r)) {
+                            dequantize_sums(total, (dequant[o + r], bias[o + r]), vector, d);
+                        }
+                    }
                 }
-                let total = tile_row(w, cols, blocks);
-                for (v, &acc) in dst.iter_mut().zip(&total) {
-                    *v = quant::dequantize(acc, d, b);
+                o += ROWS;
+            }
+            for o in o..rows {
+                if let Some(d) = out.get_mut(span(o)) {
+                    dequantize_sums(tile_row(row(o), cols, blocks), (dequant[o], bias[o]), vector, d);
                 }
             }
         }
