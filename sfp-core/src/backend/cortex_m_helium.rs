@@ -45,9 +45,13 @@ const BLOCK_VALUES: usize = BLOCK * TILE;
 /// Blocks an `i32` accumulator holds exactly: `64 · 8 · 128 · 32767 < 2^31`.
 const RUN_BLOCKS: usize = 64;
 
-/// Scratch of these kernels: the DSP kernels' (the same `cin·k·4` columns, laid out otherwise).
+/// Scratch of these kernels: the DSP kernels' (the same `cin·k·4` columns, laid out
+/// otherwise), and one whole block per position for a convolution of fewer than eight taps
+/// ([`short_conv_dequant`]'s layout).
 pub(super) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
-    super::cortex_m_dsp::scratch(s, len, transposed)
+    let dsp = super::cortex_m_dsp::scratch(s, len, transposed);
+    let short = !transposed && s.cin * s.kernel < BLOCK;
+    ConvScratch { columns: if short { dsp.columns.max(BLOCK_VALUES) } else { dsp.columns }, ..dsp }
 }
 
 /// Where tap `t` of tile position `q` goes in a tile's columns.
@@ -1014,6 +1018,138 @@ fn requantize_tile<A: Activation>(
     }
 }
 
+/// [`Kernels::conv1d_dequant`] for a convolution of fewer than eight taps per output (the
+/// first residual block's, `cin = D`) in whole tiles: each position's taps in a block of its
+/// own (`cols[q·8 + t]`, which [`columns`] writes for `t < 8`), the tile's four loaded once,
+/// predicated to `taps` lanes (`vctp`: inactive lanes read nothing and are zero); then per
+/// output channel a predicated weight load (`taps` bytes), four `vmladav` and the output
+/// stage on one vector. `false` (nothing written) where the shape, the coefficients
+/// ([`elementwise::dequant_ok`]) or a slice do not qualify. Exact: `taps · 128 · 32768 < 2^31`.
+fn short_conv_dequant<A: Activation>(
+    s: &Conv1dShape,
+    (x, len): (&[A], usize),
+    weight: &[i8],
+    (dequant, bias): (&[f32], &[f32]),
+    out: &mut [f32],
+    cols: &mut [i16],
+) -> bool {
+    let (taps, cout, out_len) = (s.cin * s.kernel, s.cout, s.conv_out_len(len));
+    let fits = (1..BLOCK).contains(&taps)
+        && cout > 0
+        && out_len % TILE == 0
+        && cols.len() >= BLOCK_VALUES
+        && weight.len() >= cout * taps
+        && out.len() >= cout * out_len
+        && dequant.len() >= cout
+        && bias.len() >= cout;
+    if !fits || !elementwise::dequant_ok(&dequant[..cout], &bias[..cout]) {
+        return false;
+    }
+    let cols = &mut cols[..BLOCK_VALUES];
+    for p0 in (0..out_len).step_by(TILE) {
+        columns(s, x, len, out_len, p0, cols);
+        short_tile(&weight[..cout * taps], taps, cols, (&dequant[..cout], &bias[..cout]), (out, out_len, p0));
+    }
+    true
+}
+
+/// One tile of [`short_conv_dequant`]: `out[o·out_len + p0 + q]` for every row `o` of
+/// `weight` (`taps` each, as many as `dequant` and `bias` hold) and position `q < 4`.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(never)]
+fn short_tile(
+    weight: &[i8],
+    taps: usize,
+    cols: &[i16],
+    (dequant, bias): (&[f32], &[f32]),
+    (out, out_len, p0): (&mut [f32], usize, usize),
+) {
+    let rows = dequant.len();
+    let fits = (1..BLOCK).contains(&taps)
+        && rows > 0
+        && bias.len() == rows
+        && weight.len() == rows * taps
+        && cols.len() >= BLOCK_VALUES
+        && p0 + TILE <= out_len
+        && out.len() >= rows * out_len;
+    if !fits {
+        return;
+    }
+    // SAFETY: the four column loads read halfwords `8q … 8q + taps − 1` of `cols` (32 held,
+    // checked above; halfword aligned as `vldrh` needs), the predicated weight loads
+    // `taps` bytes of row `o` (`rows·taps = weight.len()`), the coefficient loads `rows`
+    // floats of `dequant` and of `bias`; the stores write four floats at `o·out_len + p0`,
+    // inside `out` (`p0 + 4 ≤ out_len`, `rows·out_len ≤ out.len()`), word aligned (an
+    // `&mut [f32]`) as `vstrw` needs. It writes only its operands, `lr`, q0–q4 (d0–d9) and
+    // the predicate, which the AAPCS does not preserve. No stack.
+    unsafe {
+        core::arch::asm!(
+            "vctp.16 {taps}",
+            "vpstttt",
+            "vldrht.u16 q1, [{t}]",
+            "vldrht.u16 q2, [{t}, #16]",
+            "vldrht.u16 q3, [{t}, #32]",
+            "vldrht.u16 q4, [{t}, #48]",
+            "dls lr, lr",
+            "2:",
+            "vpst",
+            "vldrbt.s16 q0, [r1]",
+            "add r1, {taps}",
+            "vmladav.s16 r0, q0, q1",
+            "vmladav.s16 r2, q0, q2",
+            "vmladav.s16 r4, q0, q3",
+            "vmladav.s16 r8, q0, q4",
+            // The FPU's doubleword moves, as in `dequantize4`.
+            "vmov d0, r0, r2",
+            "vmov d1, r4, r8",
+            "ldr {t}, [{d}], #4",
+            "vcvt.f32.s32 q0, q0",
+            "vmul.f32 q0, q0, {t}",
+            "ldr {t}, [{b}], #4",
+            "vadd.f32 q0, q0, {t}",
+            "vstrw.32 q0, [{o}]",
+            "add {o}, {stride}",
+            "le lr, 2b",
+            taps = in(reg) taps,
+            t = inout(reg) cols.as_ptr() => _,
+            d = inout(reg) dequant.as_ptr() => _,
+            b = inout(reg) bias.as_ptr() => _,
+            o = inout(reg) out.as_mut_ptr().add(p0) => _,
+            stride = in(reg) out_len * 4,
+            // The widening `vldrb.s16` takes a low register; `vmladav` writes even ones.
+            inout("r1") weight.as_ptr() => _,
+            inout("lr") rows => _,
+            out("r0") _,
+            out("r2") _,
+            out("r4") _,
+            out("r8") _,
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _, out("d4") _,
+            out("d5") _, out("d6") _, out("d7") _, out("d8") _, out("d9") _,
+            options(nostack),
+        );
+    }
+}
+
+/// The portable twin of [`short_tile`]: the same sums and output stage, in Rust.
+#[cfg(not(all(target_arch = "arm", sfp_helium)))]
+fn short_tile(
+    weight: &[i8],
+    taps: usize,
+    cols: &[i16],
+    (dequant, bias): (&[f32], &[f32]),
+    (out, out_len, p0): (&mut [f32], usize, usize),
+) {
+    let rows = weight.chunks_exact(taps).zip(dequant).zip(bias);
+    for (o, ((w, &d), &b)) in rows.enumerate() {
+        let acc: [i32; TILE] =
+            core::array::from_fn(|q| w.iter().zip(&cols[q * BLOCK..]).map(|(&wv, &cv)| wv as i32 * cv as i32).sum());
+        if let Some(Ok(dst)) = out.get_mut(o * out_len + p0..o * out_len + p0 + TILE).map(<&mut [f32; TILE]>::try_from)
+        {
+            elementwise::dequantize4(acc, (d, b), dst);
+        }
+    }
+}
+
 /// `dst[q] = quant::dequantize(total[q], d, b)` for one row's tile (`dst` its outputs): one
 /// MVE vector where `vector` ([`elementwise::dequant_ok`]), the tile is whole and every sum
 /// fits 32 bits.
@@ -1083,6 +1219,9 @@ impl Kernels for CortexMHelium {
         cols: &mut [i16],
     ) {
         let taps = s.cin * s.kernel;
+        if taps < BLOCK && short_conv_dequant(s, (x, len), weight, (dequant, bias), out, cols) {
+            return;
+        }
         if taps % BLOCK != 0 {
             return CortexMDsp::conv1d_dequant(s, x, len, weight, (dequant, bias), out, cols);
         }
