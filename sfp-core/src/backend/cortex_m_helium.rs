@@ -172,6 +172,64 @@ fn row_pair(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
     (dot(w0), dot(w1))
 }
 
+/// `Σ w_r[i]·x[i]` for four rows over the first `n` blocks of eight (at most
+/// [`RUN_BLOCKS`]); zeros if a slice is shorter. Per block one load of `x` and, per row, one
+/// weight load and one `vmladava`: 9 instructions for 32 MACs where [`row_pair`] takes 5 for
+/// 16.
+#[cfg(all(target_arch = "arm", sfp_helium))]
+#[inline(always)]
+fn row_quad(w: [&[i8]; 4], x: &[i16], n: usize) -> [i32; 4] {
+    let mut a = [0i32; 4];
+    if n == 0 || w.iter().any(|r| r.len() < n * BLOCK) || x.len() < n * BLOCK {
+        return a;
+    }
+    // SAFETY: the loop reads exactly `8n` bytes of each row and `8n` halfwords of `x`, all
+    // checked in bounds above; `x` is halfword aligned (an `&[i16]`), as `vldrh` needs, and
+    // `vldrb` has none. The rows' pointers are in low registers (r1–r4: the widening
+    // `vldrb.s16` takes one), the sums in even ones (r0, r8, r10, r12, as `vmladava`
+    // requires). It writes only its operands, `lr` (the loop counter) and q0, q1. No stack,
+    // no memory written.
+    unsafe {
+        core::arch::asm!(
+            "dls lr, {n}",
+            "2:",
+            "vldrh.u16 q0, [{x}], #16",
+            "vldrb.s16 q1, [r1], #8",
+            "vmladava.s16 r0, q1, q0",
+            "vldrb.s16 q1, [r2], #8",
+            "vmladava.s16 r8, q1, q0",
+            "vldrb.s16 q1, [r3], #8",
+            "vmladava.s16 r10, q1, q0",
+            "vldrb.s16 q1, [r4], #8",
+            "vmladava.s16 r12, q1, q0",
+            "le lr, 2b",
+            x = inout(reg) x.as_ptr() => _,
+            n = in(reg) n,
+            inout("r1") w[0].as_ptr() => _,
+            inout("r2") w[1].as_ptr() => _,
+            inout("r3") w[2].as_ptr() => _,
+            inout("r4") w[3].as_ptr() => _,
+            inout("r0") a[0],
+            inout("r8") a[1],
+            inout("r10") a[2],
+            inout("r12") a[3],
+            out("lr") _,
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+            options(nostack, readonly),
+        );
+    }
+    a
+}
+
+/// The portable twin of [`row_quad`]: the same block sums, in Rust.
+#[cfg(not(all(target_arch = "arm", sfp_helium)))]
+#[inline(always)]
+fn row_quad(w: [&[i8]; 4], x: &[i16], n: usize) -> [i32; 4] {
+    let (a, b) = row_pair(w[0], w[1], x, n);
+    let (c, d) = row_pair(w[2], w[3], x, n);
+    [a, b, c, d]
+}
+
 /// The portable twin of the MVE loop: the same layout and block sums, in Rust.
 #[cfg(not(all(target_arch = "arm", sfp_helium)))]
 #[inline(always)]
@@ -1352,6 +1410,50 @@ impl Kernels for CortexMHelium {
         }
         if let Some(w) = pairs.remainder().get(..n) {
             emit(o, row_pair(w, w, x, blocks).0 as i64);
+        }
+    }
+
+    /// Four rows per pass ([`row_quad`]) and their output stage on one MVE vector
+    /// ([`elementwise::film4`]) where the rows are one run of whole blocks and the
+    /// coefficients tame; else the default.
+    fn linear_dequant(
+        weight: &[i8],
+        x: &[i16],
+        scratch: &mut [i16],
+        (dequant, bias): (&[f32], &[f32]),
+        scale: f32,
+        out: &mut [f32],
+    ) {
+        let n = x.len();
+        let blocks = n / BLOCK;
+        let rows = out.len().min(dequant.len()).min(bias.len()).min(weight.len() / n.max(1));
+        let vector = n % BLOCK == 0
+            && (1..=RUN_BLOCKS).contains(&blocks)
+            && elementwise::dequant_ok(&dequant[..rows], &bias[..rows])
+            && elementwise::dequant_ok(&[scale], &[]);
+        if !vector {
+            // The definition, on this backend's rows.
+            return Self::linear_acc(weight, x, scratch, |o, acc| {
+                if let (Some(v), Some(&d), Some(&b)) = (out.get_mut(o), dequant.get(o), bias.get(o)) {
+                    *v = quant::acc_to_f32(acc) * d * scale + b;
+                }
+            });
+        }
+        let row = |o: usize| &weight[o * n..(o + 1) * n];
+        let mut o = 0;
+        while o + 4 <= rows {
+            let sums = row_quad([row(o), row(o + 1), row(o + 2), row(o + 3)], x, blocks);
+            let coefficients = (&dequant[o..o + 4], &bias[o..o + 4]);
+            if let (Ok(d), Ok(b), Ok(v)) =
+                (coefficients.0.try_into(), coefficients.1.try_into(), (&mut out[o..o + 4]).try_into())
+            {
+                elementwise::film4(sums, (d, b), scale, v);
+            }
+            o += 4;
+        }
+        for o in o..rows {
+            let acc = row_pair(row(o), row(o), x, blocks).0;
+            out[o] = quant::acc_to_f32(acc as i64) * dequant[o] * scale + bias[o];
         }
     }
 

@@ -42,6 +42,47 @@ fn tame(v: f32) -> bool {
     v == 0.0 || (LO..=HI).contains(&v.abs())
 }
 
+/// [`tame`] of every value, four per step on MVE: on the bits with the sign shifted out (`m`,
+/// the exponent in the top eight bits), a value is tame where `m − (67 << 24)` is at most
+/// `120 << 24` unsigned (`2^−60 ≤ |v| ≤ 2^60`: biased exponents 67 to 187, and 187 only with
+/// a zero fraction) or `m` is 0 (±0); `vpt` takes the first test, the predicated `vcmp` ANDs
+/// in the second, so P0 holds the lanes that are neither. The last `len mod 4` by [`tame`].
+#[cfg(all(target_arch = "arm", sfp_helium))]
+fn all_tame(values: &[f32]) -> bool {
+    let n = values.len() / LANES;
+    let mut bad = 0u32;
+    if n > 0 {
+        // SAFETY: reads `4n ≤ values.len()` floats of `values`, word aligned (an `&[f32]`) as
+        // `vldrw` needs. It writes only its operands, `lr` (the loop counter), q0–q2 (d0–d5)
+        // and the predicate, which the AAPCS does not preserve. No stack, no memory written.
+        unsafe {
+            core::arch::asm!(
+                "dls lr, {n}",
+                "2:",
+                "vldrw.u32 q0, [{p}], #16",
+                "vshl.i32 q1, q0, #1",
+                "vsub.i32 q2, q1, {low}",
+                "vpt.u32 hi, q2, {span}",
+                "vcmpt.i32 ne, q1, {zero}",
+                "vmrs {t}, p0",
+                "orrs {bad}, {t}",
+                "le lr, 2b",
+                n = in(reg) n,
+                p = inout(reg) values.as_ptr() => _,
+                low = in(reg) 67u32 << 24,
+                span = in(reg) 120u32 << 24,
+                zero = in(reg) 0u32,
+                t = out(reg) _,
+                bad = inout(reg) bad,
+                out("lr") _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _, out("d4") _, out("d5") _,
+                options(nostack, readonly),
+            );
+        }
+    }
+    bad == 0 && values[LANES * n..].iter().all(|&v| tame(v))
+}
+
 /// Whether a convolution's output stage may run on MVE: every row's `dequant` and `bias`
 /// tame. Then for a sum `acc` that fits 32 bits, `acc as f32 · d + b` has no subnormal
 /// anywhere: the conversion is exact or a normal rounding, `acc · d` is 0 or at least 2^−60
@@ -52,7 +93,7 @@ fn tame(v: f32) -> bool {
 #[inline(always)]
 pub(super) fn dequant_ok(dequant: &[f32], bias: &[f32]) -> bool {
     #[cfg(all(target_arch = "arm", sfp_helium))]
-    return dequant.iter().chain(bias).all(|&v| tame(v));
+    return all_tame(dequant) && all_tame(bias);
     #[cfg(not(all(target_arch = "arm", sfp_helium)))]
     {
         // The portable twin computes the scalar definition: any coefficient will do.
@@ -95,6 +136,51 @@ pub(super) fn dequantize4(acc: [i32; LANES], (d, b): (f32, f32), out: &mut [f32;
     #[cfg(not(all(target_arch = "arm", sfp_helium)))]
     for (v, &a) in out.iter_mut().zip(&acc) {
         *v = crate::quant::dequantize(a as i64, d, b);
+    }
+}
+
+/// `out[r] = acc[r] as f32 · d[r] · scale + b[r]` for four FiLM projection rows, one
+/// vector (`vcvt`, `vmul` by the four `d`, `vmul` by `scale`, `vadd` of the four `b`):
+/// `acc_to_f32(acc) · d · scale + b` of each, bit for bit, for `d`, `b` and `scale` that
+/// [`dequant_ok`] passed. As in [`dequantize4`], `acc · d` is 0 or a normal in `[2^−60,
+/// 2^91]`; times a tame `scale` it is 0, normal (at least 2^−120) or infinite; and its sum
+/// with a tame `b` is 0, normal or not finite: if both terms are non-zero and the sum is
+/// below half the larger, they are within a factor of three of each other, so both at least
+/// 2^−62 and multiples of 2^−85, and so is the sum. Nothing is subnormal, so MVE's flushing
+/// changes nothing.
+#[inline(always)]
+pub(super) fn film4(acc: [i32; LANES], (d, b): (&[f32; LANES], &[f32; LANES]), scale: f32, out: &mut [f32; LANES]) {
+    #[cfg(all(target_arch = "arm", sfp_helium))]
+    // SAFETY: two `vldrw.32` of four floats from `d` and `b` and one `vstrw.32` of four to
+    // `out`, each a `[f32; 4]` (word aligned, as the loads and the store need); the block
+    // writes q0, q1 (d0–d3) besides, and reads only its operands.
+    unsafe {
+        core::arch::asm!(
+            // The FPU's doubleword moves, as in `dequantize4`.
+            "vmov d0, {a0}, {a1}",
+            "vmov d1, {a2}, {a3}",
+            "vcvt.f32.s32 q0, q0",
+            "vldrw.u32 q1, [{d}]",
+            "vmul.f32 q0, q0, q1",
+            "vmul.f32 q0, q0, {scale}",
+            "vldrw.u32 q1, [{b}]",
+            "vadd.f32 q0, q0, q1",
+            "vstrw.32 q0, [{out}]",
+            a0 = in(reg) acc[0],
+            a1 = in(reg) acc[1],
+            a2 = in(reg) acc[2],
+            a3 = in(reg) acc[3],
+            d = in(reg) d.as_ptr(),
+            b = in(reg) b.as_ptr(),
+            scale = in(reg) scale.to_bits(),
+            out = in(reg) out.as_mut_ptr(),
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+            options(nostack),
+        );
+    }
+    #[cfg(not(all(target_arch = "arm", sfp_helium)))]
+    for (((v, &a), &d), &b) in out.iter_mut().zip(&acc).zip(d).zip(b) {
+        *v = crate::quant::acc_to_f32(a as i64) * d * scale + b;
     }
 }
 
@@ -164,7 +250,7 @@ fn vector_ok<A: Activation>(term: &Term<'_, A>, inv_scale: f32) -> bool {
     tame(inv_scale)
         && match *term {
             Term::Film(s, b) => tame(s) && tame(b),
-            Term::FilmRows4(s, b) => s.iter().chain(b).all(|&v| tame(v)),
+            Term::FilmRows4(s, b) => all_tame(s) && all_tame(b),
             Term::Residual(_) => true,
             Term::Identity(_, scale) => tame(scale),
         }

@@ -218,6 +218,26 @@ pub trait Kernels {
     /// `weight` (`[rows, x.len()]`), as `quant::dot_acc` per row. `scratch` holds at least
     /// `x.len()` elements.
     fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64));
+
+    /// The integer FiLM projection with its f32 output stage fused: `out[o] =
+    /// quant::acc_to_f32(acc) · dequant[o] · scale + bias[o]` (in that order) for the
+    /// accumulator `acc` of [`Kernels::linear_acc`]'s row `o`, for every row that `out`,
+    /// `dequant` and `bias` all hold. Backends that compute several rows per pass override
+    /// it, so the output stage runs on accumulators still in registers.
+    fn linear_dequant(
+        weight: &[i8],
+        x: &[i16],
+        scratch: &mut [i16],
+        (dequant, bias): (&[f32], &[f32]),
+        scale: f32,
+        out: &mut [f32],
+    ) {
+        Self::linear_acc(weight, x, scratch, |o, acc| {
+            if let (Some(v), Some(&d), Some(&b)) = (out.get_mut(o), dequant.get(o), bias.get(o)) {
+                *v = quant::acc_to_f32(acc) * d * scale + b;
+            }
+        });
+    }
 }
 
 /// The backend of [`crate::Model::evaluate`] on this target: the DSP kernels where the core

@@ -54,12 +54,14 @@ pub enum SelfCheckError {
         /// The backend's.
         found: i64,
     },
-    /// An output of the fused f32 output stage (`Kernels::conv1d_dequant`, run on every
-    /// convolution case) differs in any bit from the reference's accumulator through
-    /// `quant::dequantize`.
+    /// An output of a fused f32 output stage (`Kernels::conv1d_dequant`, run on every
+    /// convolution case, or `Kernels::linear_dequant`, on every Linear case) differs in any
+    /// bit from the reference's accumulator through the stage's definition.
     OutputStage {
         /// The case number.
         case: u32,
+        /// The kernel (`Conv`: `conv1d_dequant`, `Linear`: `linear_dequant`).
+        kernel: KernelKind,
         /// The case's shape.
         shape: Conv1dShape,
         /// Its input length.
@@ -131,9 +133,10 @@ impl fmt::Display for SelfCheckError {
                 f,
                 "case {case} ({kernel:?}, {shape:?}, len {len}): output {at:?} is {found}, the reference gives {expected}"
             ),
-            SelfCheckError::OutputStage { case, shape, len, at, expected, found } => write!(
+            SelfCheckError::OutputStage { case, kernel, shape, len, at, expected, found } => write!(
                 f,
-                "case {case} (conv1d_dequant, {shape:?}, len {len}): output {at:?} is {:e}, the reference gives {:e}",
+                "case {case} ({} output stage, {shape:?}, len {len}): output {at:?} is {:e}, the reference gives {:e}",
+                if *kernel == KernelKind::Linear { "linear_dequant" } else { "conv1d_dequant" },
                 f32::from_bits(*found),
                 f32::from_bits(*expected)
             ),
@@ -420,7 +423,7 @@ fn draw_case(rng: &mut GaussianNoise, case: u32) -> (KernelKind, Conv1dShape, us
         _ => {
             let shape = Conv1dShape {
                 cin: between(rng, 1, MAX_LINEAR_INPUTS),
-                cout: between(rng, 1, 5),
+                cout: between(rng, 1, 9),
                 kernel: 1,
                 stride: 1,
                 padding: 0,
@@ -547,7 +550,8 @@ fn run_case<K: Kernels, A: Activation>(
         return Err(SelfCheckError::Emitted { case, kernel, at: (at / out_len, at % out_len), times: seen[at] });
     }
     if kernel == KernelKind::Linear {
-        return Ok(outputs as u64);
+        check_film::<K>(rng, (case, s), (w, wide), (expected, dequantized), cols)?;
+        return Ok(2 * outputs as u64);
     }
     check_requant::<K, A>(rng, (case, kernel), (s, len), (x, w), (expected, requantized), (cols, gathered))?;
     if kernel == KernelKind::Conv {
@@ -645,7 +649,57 @@ fn check_dequant<K: Kernels, A: Activation>(
         if expected.to_bits() != found.to_bits() {
             let at = (o, at % out_len.max(1));
             let (expected, found) = (expected.to_bits(), found.to_bits());
-            return Err(SelfCheckError::OutputStage { case, shape: *s, len, at, expected, found });
+            return Err(SelfCheckError::OutputStage {
+                case,
+                kernel: KernelKind::Conv,
+                shape: *s,
+                len,
+                at,
+                expected,
+                found,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Most rows of a Linear case.
+const MAX_LINEAR_ROWS: usize = 12;
+
+/// `K::linear_dequant` against the reference's accumulators (in `accs`) through the FiLM
+/// output stage, with random per-row scales and biases and a random input scale (in one case
+/// in four some extremes, as in [`check_dequant`]); `out` is scratch.
+fn check_film<K: Kernels>(
+    rng: &mut GaussianNoise,
+    (case, s): (u32, &Conv1dShape),
+    (w, x): (&[i8], &[i16]),
+    (accs, out): (&[i64], &mut [f32]),
+    scratch: &mut [i16],
+) -> Result<(), SelfCheckError> {
+    let (mut dequant, mut bias) = ([0f32; MAX_LINEAR_ROWS], [0f32; MAX_LINEAR_ROWS]);
+    let rows = s.cout;
+    if rows > MAX_LINEAR_ROWS {
+        return Err(SelfCheckError::Memory { case, needed: 8 * rows });
+    }
+    const EDGES: [f32; 4] = [8.673_617e-19, -1.152_921_5e18, 1e-40, -0.0];
+    let extremes = case % 4 == 3;
+    for (d, b) in dequant.iter_mut().zip(bias.iter_mut()).take(rows) {
+        *d = between(rng, 1, 4000) as f32 * 3.1e-7;
+        *b = value(rng, 2000) as f32 * 1e-3;
+        if extremes && below(rng, 3) == 0 {
+            *d = if below(rng, 2) == 0 { coefficient(rng) } else { EDGES[below(rng, 4)] };
+            *b = if below(rng, 2) == 0 { coefficient(rng) } else { -EDGES[below(rng, 4)] };
+        }
+    }
+    let scale = if extremes && below(rng, 2) == 0 { EDGES[below(rng, 4)] } else { between(rng, 1, 999) as f32 * 1e-3 };
+    out.fill(f32::NAN);
+    K::linear_dequant(w, x, scratch, (&dequant[..rows], &bias[..rows]), scale, out);
+    for (o, (&acc, &found)) in accs.iter().zip(out.iter()).enumerate() {
+        let expected = crate::quant::acc_to_f32(acc) * dequant[o] * scale + bias[o];
+        if expected.to_bits() != found.to_bits() {
+            let (expected, found) = (expected.to_bits(), found.to_bits());
+            let (kernel, at) = (KernelKind::Linear, (o, 0));
+            return Err(SelfCheckError::OutputStage { case, kernel, shape: *s, len: 1, at, expected, found });
         }
     }
     Ok(())
@@ -676,11 +730,16 @@ mod tests {
         }
     }
 
-    /// A backend that is off by one somewhere: in an accumulator, or (`OUTPUT_STAGE`) in the
-    /// last bit of a fused output stage's f32. The check must say so.
-    struct OffByOne<const OUTPUT_STAGE: bool>;
+    /// Where [`OffByOne`] is off: in an accumulator, or in the last bit of the f32 of a fused
+    /// output stage (the convolution's, the FiLM projection's).
+    const ACCUMULATOR: u8 = 0;
+    const CONV_STAGE: u8 = 1;
+    const FILM_STAGE: u8 = 2;
 
-    impl<const OUTPUT_STAGE: bool> Kernels for OffByOne<OUTPUT_STAGE> {
+    /// A backend that is off by one somewhere (`WHERE`). The check must say so.
+    struct OffByOne<const WHERE: u8>;
+
+    impl<const WHERE: u8> Kernels for OffByOne<WHERE> {
         fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, w: &[f32], b: &[f32], out: &mut [f32], cols: &mut [f32]) {
             Reference::conv1d(s, x, len, w, b, out, cols);
         }
@@ -706,7 +765,7 @@ mod tests {
             cols: &mut [i16],
             mut emit: impl FnMut(usize, usize, i64),
         ) {
-            let off = !OUTPUT_STAGE;
+            let off = WHERE == ACCUMULATOR;
             Reference::conv1d_acc(s, x, len, weight, cols, |o, p, a| emit(o, p, a + i64::from(off && o + p == 1)));
         }
         fn conv1d_dequant<A: Activation>(
@@ -719,7 +778,7 @@ mod tests {
             cols: &mut [i16],
         ) {
             Reference::conv1d_dequant(s, x, len, weight, scales, out, cols);
-            if let (true, Some(v)) = (OUTPUT_STAGE, out.last_mut()) {
+            if let (true, Some(v)) = (WHERE == CONV_STAGE, out.last_mut()) {
                 *v = f32::from_bits(v.to_bits() ^ 1);
             }
         }
@@ -736,15 +795,31 @@ mod tests {
         fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
             Reference::linear_acc(weight, x, scratch, emit);
         }
+        fn linear_dequant(
+            weight: &[i8],
+            x: &[i16],
+            scratch: &mut [i16],
+            coefficients: (&[f32], &[f32]),
+            scale: f32,
+            out: &mut [f32],
+        ) {
+            Reference::linear_dequant(weight, x, scratch, coefficients, scale, out);
+            if let (true, Some(v)) = (WHERE == FILM_STAGE, out.last_mut()) {
+                *v = f32::from_bits(v.to_bits() ^ 1);
+            }
+        }
     }
 
     #[test]
     fn a_wrong_backend_is_caught_and_named() {
-        let err = check_integer_kernels::<OffByOne<false>>(1, 50, &mut memory()).unwrap_err();
+        let err = check_integer_kernels::<OffByOne<ACCUMULATOR>>(1, 50, &mut memory()).unwrap_err();
         assert!(matches!(err, SelfCheckError::Mismatch { kernel: KernelKind::Conv, .. }), "{err}");
         assert!(err.to_string().contains("the reference gives"), "{err}");
-        let err = check_integer_kernels::<OffByOne<true>>(1, 50, &mut memory()).unwrap_err();
-        assert!(matches!(err, SelfCheckError::OutputStage { .. }), "{err}");
+        let err = check_integer_kernels::<OffByOne<CONV_STAGE>>(1, 50, &mut memory()).unwrap_err();
+        assert!(matches!(err, SelfCheckError::OutputStage { kernel: KernelKind::Conv, .. }), "{err}");
+        let err = check_integer_kernels::<OffByOne<FILM_STAGE>>(1, 50, &mut memory()).unwrap_err();
+        assert!(matches!(err, SelfCheckError::OutputStage { kernel: KernelKind::Linear, .. }), "{err}");
+        assert!(err.to_string().contains("linear_dequant"), "{err}");
     }
 
     #[test]

@@ -4,7 +4,7 @@
 
 use core::marker::PhantomData;
 
-use super::kernels::{acc_to_f32, MishTable};
+use super::kernels::MishTable;
 use super::{quantize, Activation};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
@@ -299,10 +299,8 @@ impl<A: Activation> Format for Quant<A> {
         conv_f32::<K, A>(&layer.conv(), &blk.conv1, x, len, e1, ws.cols);
         K::group_norm_in_place(e1, cout, groups, blk.norm1.gamma, blk.norm1.beta);
         let film = &mut ws.film[..2 * cout];
-        let cond_scale = ws.cond_scale;
-        K::linear_acc(blk.film.weight, ws.cond_q, ws.cols, |o, acc| {
-            film[o] = acc_to_f32(acc) * blk.film.dequant[o] * cond_scale + blk.film.bias[o];
-        });
+        let film_params = (blk.film.dequant, blk.film.bias);
+        K::linear_dequant(blk.film.weight, ws.cond_q, ws.cols, film_params, ws.cond_scale, film);
         K::mish_film_quantize(&g.mish, e1, len, film.split_at(cout), inv_film, h);
         if let Some(site) = layer.film_site() {
             observer.observe_quantized(site, h, 1.0 / inv_film);
