@@ -1432,12 +1432,7 @@ impl Kernels for CortexMHelium {
             && elementwise::dequant_ok(&dequant[..rows], &bias[..rows])
             && elementwise::dequant_ok(&[scale], &[]);
         if !vector {
-            // The definition, on this backend's rows.
-            return Self::linear_acc(weight, x, scratch, |o, acc| {
-                if let (Some(v), Some(&d), Some(&b)) = (out.get_mut(o), dequant.get(o), bias.get(o)) {
-                    *v = quant::acc_to_f32(acc) * d * scale + b;
-                }
-            });
+            return super::linear_dequant_by_rows::<Self>(weight, x, scratch, (dequant, bias), scale, out);
         }
         let row = |o: usize| &weight[o * n..(o + 1) * n];
         let mut o = 0;

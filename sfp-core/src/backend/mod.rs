@@ -232,11 +232,7 @@ pub trait Kernels {
         scale: f32,
         out: &mut [f32],
     ) {
-        Self::linear_acc(weight, x, scratch, |o, acc| {
-            if let (Some(v), Some(&d), Some(&b)) = (out.get_mut(o), dequant.get(o), bias.get(o)) {
-                *v = quant::acc_to_f32(acc) * d * scale + b;
-            }
-        });
+        linear_dequant_by_rows::<Self>(weight, x, scratch, (dequant, bias), scale, out);
     }
 }
 
@@ -298,6 +294,23 @@ impl ConvScratch {
             gathered_bytes: self.gathered_bytes.max(other.gathered_bytes),
         }
     }
+}
+
+/// [`Kernels::linear_dequant`] through `K`'s [`Kernels::linear_acc`] and the definition, row by
+/// row (its default, and the fallback of backends that override it).
+pub(crate) fn linear_dequant_by_rows<K: Kernels + ?Sized>(
+    weight: &[i8],
+    x: &[i16],
+    scratch: &mut [i16],
+    (dequant, bias): (&[f32], &[f32]),
+    scale: f32,
+    out: &mut [f32],
+) {
+    K::linear_acc(weight, x, scratch, |o, acc| {
+        if let (Some(v), Some(&d), Some(&b)) = (out.get_mut(o), dequant.get(o), bias.get(o)) {
+            *v = quant::acc_to_f32(acc) * d * scale + b;
+        }
+    });
 }
 
 /// [`Kernels::conv_requant`] one output at a time through `K`'s accumulator kernels (its
