@@ -779,7 +779,7 @@ impl Kernels for CortexMDsp {
     }
 
     /// As `conv1d_acc`, with whole tiles of single-run rows (every convolution of the default
-    /// policy) through [`dequantize_tile`].
+    /// policy) through `dequantize_tile`.
     fn conv1d_dequant<A: Activation>(
         s: &Conv1dShape,
         x: &[A],

@@ -6,11 +6,15 @@
 //! Layout: the column buffer holds a tile of four output positions in blocks of eight taps,
 //! position-interleaved — `cols[(t / 8)·32 + q·8 + t mod 8]` for tap `t` (`t = i·k + j`) of
 //! tile position `q` — so one pointer walks a block's four positions, and the weights stay in
-//! the blob's PyTorch order (`[cout, cin·k]`, eight taps per `vldrb.s16`). Per block and
-//! output channel: one weight load, four column loads, four `vmladava` for 32 MACs, and the
-//! loop's `le`. Transposed convolutions run the same loop per phase on gathered weights.
-//! Convolutions whose taps per output (`cin·k`, or `cin·taps` of a phase) are not a multiple
-//! of eight (the first one, `cin = D`) run [`CortexMDsp`]'s kernels.
+//! the blob's PyTorch order (`[cout, cin·k]`, eight taps per `vldrb.s16`). The loop takes
+//! three output channels and two of the tile's positions per pass ([`pair_loop`]: per block
+//! two column loads and, per channel, one weight load and two `vmladava`, 11 instructions for
+//! 48 MACs; six accumulators is what the even registers hold), the last `cout mod 3` channels
+//! all four positions at once ([`block_loop`]). Transposed convolutions run per phase, on
+//! their weights in place ([`PairPhase`]) or gathered. Convolutions of fewer than eight taps
+//! per output (the first block's, `cin = D`) have their own predicated kernel
+//! ([`short_conv_dequant`]); other taps per output (`cin·k`, or `cin·taps` of a phase) that
+//! are not a multiple of eight run [`CortexMDsp`]'s kernels.
 //!
 //! Exactness: a block's eight products are each below `128 · 32768` in magnitude, so an `i32`
 //! accumulator is exact for [`RUN_BLOCKS`] blocks; longer rows are summed run by run in `i64`.
@@ -1339,7 +1343,7 @@ impl Kernels for CortexMHelium {
     }
 
     /// The tile loops with the requantisation on MVE (`requantize_tile`) where
-    /// [`RequantTiles::new`] allows it, else one output at a time.
+    /// `RequantTiles::new` allows it, else one output at a time.
     fn conv_requant<A: Activation>(
         s: &Conv1dShape,
         transposed: bool,
@@ -1413,8 +1417,8 @@ impl Kernels for CortexMHelium {
         }
     }
 
-    /// Four rows per pass ([`row_quad`]) and their output stage on one MVE vector
-    /// ([`elementwise::film4`]) where the rows are one run of whole blocks and the
+    /// Four rows per pass (`row_quad`) and their output stage on one MVE vector
+    /// (`elementwise::film4`) where the rows are one run of whole blocks and the
     /// coefficients tame; else the default.
     fn linear_dequant(
         weight: &[i8],
@@ -1452,8 +1456,8 @@ impl Kernels for CortexMHelium {
         }
     }
 
-    /// Four values per step on MVE where the 32-bit form is exact (see
-    /// [`requantize_activations`]).
+    /// Four values per step on MVE where the 32-bit form is exact (see the module's
+    /// `requantize_activations`).
     fn requantize_activations<A: Activation>(values: &mut [A], multiplier: i32, shift: i32) {
         requantize_activations(values, multiplier, shift);
     }
