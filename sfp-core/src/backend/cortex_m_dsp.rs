@@ -454,50 +454,71 @@ fn im2col<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p
     });
 }
 
-/// [`im2col`] for the UNet's own convolutions (`k 3, stride 1, padding 1`, channels in fours)
-/// on a tile of four positions inside the output: four channels' twelve taps are exactly three
-/// whole groups, so every column slot of such a block is a constant offset, and each channel's
-/// six input values (`p0 − 1 … p0 + 4`, zero where that is padding) are loaded once instead of
-/// once per tap. `false` (nothing written) where the shape or the tile does not qualify.
+/// [`im2col`] for the UNet's own convolutions (`k 3, padding 1`, stride `S`: 1 in the residual
+/// blocks, 2 in the downsampling; channels in fours) on a tile of four positions inside the
+/// output: four channels' twelve taps are exactly three whole groups, so every column slot of
+/// such a block is a constant offset, and each channel's `3S + 3` input values (`p0·S − 1 …
+/// (p0 + 3)·S + 1`, zero where that is padding) are loaded once instead of once per tap.
+/// `false` (nothing written) where the shape or the tile does not qualify.
 #[inline(never)]
-fn im2col_k3<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, p0: usize, cols: &mut [i16]) -> bool {
+fn im2col_k3<A: Activation, const S: usize, const WINDOW: usize>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    p0: usize,
+    cols: &mut [i16],
+) -> bool {
     const CHANNELS: usize = 4;
     const BLOCK: usize = CHANNELS * 3 * TILE;
-    let fits = s.kernel == 3 && s.stride == 1 && s.padding == 1 && s.cin % CHANNELS == 0;
-    if !fits || p0 + TILE > len || x.len() < s.cin * len || cols.len() < s.cin * 3 * TILE {
+    // The window: inputs p0·S − 1 … (p0 + 3)·S + 1, `WINDOW` of them (a parameter of its own:
+    // array lengths cannot be computed from `S`).
+    let fits = s.kernel == 3 && s.stride == S && s.padding == 1 && s.cin % CHANNELS == 0 && WINDOW == 3 * S + 3;
+    // Every window value but the first and last is inside the input.
+    if !fits || (p0 + TILE - 1) * S >= len || x.len() < s.cin * len || cols.len() < s.cin * 3 * TILE {
         return false;
     }
     // The padding at either end: read an in-bounds value and mask it away.
-    let (left, left_keep) = if p0 > 0 { (p0 - 1, -1i16) } else { (0, 0) };
-    let (right, right_keep) = if p0 + TILE < len { (p0 + TILE, -1i16) } else { (0, 0) };
+    let (left, left_keep) = if p0 > 0 { (p0 * S - 1, -1i16) } else { (0, 0) };
+    let last = (p0 + TILE - 1) * S + 1;
+    let (right, right_keep) = if last < len { (last, -1i16) } else { (0, 0) };
     for (b, block) in cols.chunks_exact_mut(BLOCK).take(s.cin / CHANNELS).enumerate() {
         let Ok(block) = <&mut [i16; BLOCK]>::try_from(block) else { return false };
         for c in 0..CHANNELS {
             let row = (b * CHANNELS + c) * len;
-            // SAFETY: `row + len ≤ cin·len ≤ x.len()` (checked above) and every offset read
-            // (`left`, `p0 … p0 + 3`, `right`) is below `len`.
-            let v: [i16; TILE + 2] = unsafe {
-                [
-                    x.get_unchecked(row + left).widen() as i16 & left_keep,
-                    x.get_unchecked(row + p0).widen() as i16,
-                    x.get_unchecked(row + p0 + 1).widen() as i16,
-                    x.get_unchecked(row + p0 + 2).widen() as i16,
-                    x.get_unchecked(row + p0 + 3).widen() as i16,
-                    x.get_unchecked(row + right).widen() as i16 & right_keep,
-                ]
-            };
+            // SAFETY: `row + len ≤ cin·len ≤ x.len()` (checked above) and every offset read is
+            // below `len`: `left` is `p0·S − 1` or 0, the inner ones run from `p0·S` to
+            // `(p0 + 3)·S < len` (checked above), `right` is `last < len` or 0.
+            let v: [i16; WINDOW] = core::array::from_fn(|k| unsafe {
+                // `k` is a constant once unrolled: one load per window value.
+                if k == 0 {
+                    x.get_unchecked(row + left).widen() as i16 & left_keep
+                } else if k + 1 < WINDOW {
+                    x.get_unchecked(row + p0 * S + k - 1).widen() as i16
+                } else {
+                    x.get_unchecked(row + right).widen() as i16 & right_keep
+                }
+            });
             // Tap `jj` of channel `c` is the block's tap `3c + jj`; position `q` reads
-            // `p0 + q + jj − 1`, which is `v[q + jj]`.
+            // `(p0 + q)·S + jj − 1`, which is `v[q·S + jj]`.
             for jj in 0..3 {
                 let t = 3 * c + jj;
                 let slot = (t / GROUP) * GROUP_VALUES + [0, 2, 1, 3][t % GROUP];
                 for q in 0..TILE {
-                    block[slot + q * GROUP] = v[q + jj];
+                    block[slot + q * GROUP] = v[q * S + jj];
                 }
             }
         }
     }
     true
+}
+
+/// The columns of the tile at `p0`: the UNet's k3 shapes by [`im2col_k3`], any other by
+/// [`im2col`].
+#[inline(always)]
+fn columns<A: Activation>(s: &Conv1dShape, x: &[A], len: usize, out_len: usize, p0: usize, cols: &mut [i16]) {
+    if !im2col_k3::<A, 1, 6>(s, x, len, p0, cols) && !im2col_k3::<A, 2, 9>(s, x, len, p0, cols) {
+        im2col(s, x, len, out_len, p0, cols);
+    }
 }
 
 /// Unrolls a transposed convolution's input for one tile of one output phase: output
@@ -765,9 +786,7 @@ impl Kernels for CortexMDsp {
         let taps = s.cin * s.kernel;
         let cols = &mut cols[..taps * TILE];
         for p0 in (0..out_len).step_by(TILE) {
-            if !im2col_k3(s, x, len, p0, cols) {
-                im2col(s, x, len, out_len, p0, cols);
-            }
+            columns(s, x, len, out_len, p0, cols);
             let tile = TILE.min(out_len - p0);
             for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
                 let total = tile_row(w, cols, taps);
@@ -794,9 +813,7 @@ impl Kernels for CortexMDsp {
         let one_run = taps <= MAX_RUN_TAPS;
         let cols = &mut cols[..taps * TILE];
         for p0 in (0..out_len).step_by(TILE) {
-            if !im2col_k3(s, x, len, p0, cols) {
-                im2col(s, x, len, out_len, p0, cols);
-            }
+            columns(s, x, len, out_len, p0, cols);
             let tile = TILE.min(out_len - p0);
             if one_run && tile == TILE {
                 dequantize_tile(weight, cols, (taps, s.cout), (dequant, bias), (out, out_len, p0));
@@ -924,11 +941,11 @@ mod tests {
         })
     }
 
-    /// The shapes `im2col_k3` takes (k 3, stride 1, padding 1, channels in fours), at lengths
-    /// with and without partial tiles.
+    /// The shapes `im2col_k3` takes (k 3, stride 1 or 2, padding 1, channels in fours), at
+    /// lengths with and without partial tiles.
     fn unet_case() -> impl Strategy<Value = (Conv1dShape, usize, Vec<i16>, Vec<i8>)> {
-        (1usize..12, 1usize..9, 1usize..21).prop_flat_map(|(fours, cout, len)| {
-            let s = Conv1dShape { cin: 4 * fours, cout, kernel: 3, stride: 1, padding: 1 };
+        (1usize..12, 1usize..9, 1usize..21, 1usize..=2).prop_flat_map(|(fours, cout, len, stride)| {
+            let s = Conv1dShape { cin: 4 * fours, cout, kernel: 3, stride, padding: 1 };
             (Just(s), Just(len), activations::<i16>(s.cin * len), weights(cout * s.cin * 3))
         })
     }
