@@ -1452,7 +1452,7 @@ impl Kernels for CortexMHelium {
         }
         for o in o..rows {
             let acc = row_pair(row(o), row(o), x, blocks).0;
-            out[o] = quant::acc_to_f32(acc as i64) * dequant[o] * scale + bias[o];
+            out[o] = quant::film_dequantize(acc as i64, dequant[o], scale, bias[o]);
         }
     }
 

@@ -141,7 +141,7 @@ pub(super) fn dequantize4(acc: [i32; LANES], (d, b): (f32, f32), out: &mut [f32;
 
 /// `out[r] = acc[r] as f32 · d[r] · scale + b[r]` for four FiLM projection rows, one
 /// vector (`vcvt`, `vmul` by the four `d`, `vmul` by `scale`, `vadd` of the four `b`):
-/// `acc_to_f32(acc) · d · scale + b` of each, bit for bit, for `d`, `b` and `scale` that
+/// `quant::film_dequantize` of each, bit for bit, for `d`, `b` and `scale` that
 /// [`dequant_ok`] passed. As in [`dequantize4`], `acc · d` is 0 or a normal in `[2^−60,
 /// 2^91]`; times a tame `scale` it is 0, normal (at least 2^−120) or infinite; and its sum
 /// with a tame `b` is 0, normal or not finite: if both terms are non-zero and the sum is
@@ -180,7 +180,7 @@ pub(super) fn film4(acc: [i32; LANES], (d, b): (&[f32; LANES], &[f32; LANES]), s
     }
     #[cfg(not(all(target_arch = "arm", sfp_helium)))]
     for (((v, &a), &d), &b) in out.iter_mut().zip(&acc).zip(d).zip(b) {
-        *v = crate::quant::acc_to_f32(a as i64) * d * scale + b;
+        *v = crate::quant::film_dequantize(a as i64, d, scale, b);
     }
 }
 

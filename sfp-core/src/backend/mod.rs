@@ -220,7 +220,7 @@ pub trait Kernels {
     fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64));
 
     /// The integer FiLM projection with its f32 output stage fused: `out[o] =
-    /// quant::acc_to_f32(acc) · dequant[o] · scale + bias[o]` (in that order) for the
+    /// quant::film_dequantize(acc, dequant[o], scale, bias[o])` for the
     /// accumulator `acc` of [`Kernels::linear_acc`]'s row `o`, for every row that `out`,
     /// `dequant` and `bias` all hold. Backends that compute several rows per pass override
     /// it, so the output stage runs on accumulators still in registers.
@@ -308,7 +308,7 @@ pub(crate) fn linear_dequant_by_rows<K: Kernels + ?Sized>(
 ) {
     K::linear_acc(weight, x, scratch, |o, acc| {
         if let (Some(v), Some(&d), Some(&b)) = (out.get_mut(o), dequant.get(o), bias.get(o)) {
-            *v = quant::acc_to_f32(acc) * d * scale + b;
+            *v = quant::film_dequantize(acc, d, scale, b);
         }
     });
 }

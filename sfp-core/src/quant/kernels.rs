@@ -90,6 +90,14 @@ pub fn dequantize(acc: i64, dequant: f32, bias: f32) -> f32 {
     acc_to_f32(acc) * dequant + bias
 }
 
+/// The f32 output stage of a FiLM projection: `acc · dequant · scale + bias`, in that order
+/// (the row's weight scale, the condition's input scale, the row's bias). Every backend's
+/// [`crate::backend::Kernels::linear_dequant`] computes exactly this.
+#[inline(always)]
+pub fn film_dequantize(acc: i64, dequant: f32, scale: f32, bias: f32) -> f32 {
+    acc_to_f32(acc) * dequant * scale + bias
+}
+
 /// Mish sampled on `[LOW, HIGH]` at `1/64` steps, linearly interpolated; built at export.
 /// Above `HIGH` Mish is the identity to f32 precision, below `LOW` it is within `2e-6` of the
 /// first entry. Interpolation error is below `2e-5` (measured in the tests).

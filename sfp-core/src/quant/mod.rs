@@ -33,7 +33,7 @@ pub use fast::{
     dot_acc_fast,
 };
 pub use format::{QConvF, QConvQ, QFilm, QFinal, QGlobals, QResBlock, Quant, Workspace};
-pub use kernels::{acc_to_f32, conv1d_acc, conv_transpose1d_acc, dequantize, dot_acc, MishTable};
+pub use kernels::{acc_to_f32, conv1d_acc, conv_transpose1d_acc, dequantize, dot_acc, film_dequantize, MishTable};
 
 /// Storage type of quantised activations: `i16` (16x8) or `i8`.
 pub trait Activation: bytemuck::Pod + Default + core::fmt::Debug {
