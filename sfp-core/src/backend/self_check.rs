@@ -611,6 +611,24 @@ fn check_requant<K: Kernels, A: Activation>(
     Ok(())
 }
 
+/// Coefficients at the edges: the ends of the Helium output stages' tame range (2^−60 and
+/// 2^60), a subnormal and −0.
+const EDGE_COEFFICIENTS: [f32; 4] = [8.673_617e-19, -1.152_921_5e18, 1e-40, -0.0];
+
+/// Each row's output-stage coefficients (a scale and a bias) of the kinds the exporter writes;
+/// with `extremes` (one case in four) some rows instead get extremes (zero, subnormal, tiny,
+/// huge, [`EDGE_COEFFICIENTS`]), which take the scalar path on Helium.
+fn draw_row_coefficients(rng: &mut GaussianNoise, extremes: bool, (dequant, bias): (&mut [f32], &mut [f32])) {
+    for (d, b) in dequant.iter_mut().zip(bias.iter_mut()) {
+        *d = between(rng, 1, 4000) as f32 * 3.1e-7;
+        *b = value(rng, 2000) as f32 * 1e-3;
+        if extremes && below(rng, 3) == 0 {
+            *d = if below(rng, 2) == 0 { coefficient(rng) } else { EDGE_COEFFICIENTS[below(rng, 4)] };
+            *b = if below(rng, 2) == 0 { coefficient(rng) } else { -EDGE_COEFFICIENTS[below(rng, 4)] };
+        }
+    }
+}
+
 /// Most output channels of a convolution case.
 const MAX_CONV_COUT: usize = 12;
 
@@ -629,17 +647,7 @@ fn check_dequant<K: Kernels, A: Activation>(
     if cout > MAX_CONV_COUT {
         return Err(SelfCheckError::Memory { case, needed: 8 * cout });
     }
-    for (d, b) in dequant.iter_mut().zip(bias.iter_mut()).take(cout) {
-        *d = between(rng, 1, 4000) as f32 * 3.1e-7;
-        *b = value(rng, 2000) as f32 * 1e-3;
-        // One case in four: rows with the extremes (zero, subnormal, tiny, huge, the ends of
-        // the Helium output stage's tame range), which take the scalar path there.
-        if case % 4 == 3 && below(rng, 3) == 0 {
-            const EDGES: [f32; 4] = [8.673_617e-19, -1.152_921_5e18, 1e-40, -0.0];
-            *d = if below(rng, 2) == 0 { coefficient(rng) } else { EDGES[below(rng, 4)] };
-            *b = if below(rng, 2) == 0 { coefficient(rng) } else { -EDGES[below(rng, 4)] };
-        }
-    }
+    draw_row_coefficients(rng, case % 4 == 3, (&mut dequant[..cout], &mut bias[..cout]));
     out.fill(f32::NAN);
     K::conv1d_dequant(s, x, len, w, (&dequant[..cout], &bias[..cout]), out, cols);
     let out_len = s.conv_out_len(len);
@@ -681,21 +689,17 @@ fn check_film<K: Kernels>(
     if rows > MAX_LINEAR_ROWS {
         return Err(SelfCheckError::Memory { case, needed: 8 * rows });
     }
-    const EDGES: [f32; 4] = [8.673_617e-19, -1.152_921_5e18, 1e-40, -0.0];
     let extremes = case % 4 == 3;
-    for (d, b) in dequant.iter_mut().zip(bias.iter_mut()).take(rows) {
-        *d = between(rng, 1, 4000) as f32 * 3.1e-7;
-        *b = value(rng, 2000) as f32 * 1e-3;
-        if extremes && below(rng, 3) == 0 {
-            *d = if below(rng, 2) == 0 { coefficient(rng) } else { EDGES[below(rng, 4)] };
-            *b = if below(rng, 2) == 0 { coefficient(rng) } else { -EDGES[below(rng, 4)] };
-        }
-    }
-    let scale = if extremes && below(rng, 2) == 0 { EDGES[below(rng, 4)] } else { between(rng, 1, 999) as f32 * 1e-3 };
+    draw_row_coefficients(rng, extremes, (&mut dequant[..rows], &mut bias[..rows]));
+    let scale = if extremes && below(rng, 2) == 0 {
+        EDGE_COEFFICIENTS[below(rng, 4)]
+    } else {
+        between(rng, 1, 999) as f32 * 1e-3
+    };
     out.fill(f32::NAN);
     K::linear_dequant(w, x, scratch, (&dequant[..rows], &bias[..rows]), scale, out);
     for (o, (&acc, &found)) in accs.iter().zip(out.iter()).enumerate() {
-        let expected = crate::quant::acc_to_f32(acc) * dequant[o] * scale + bias[o];
+        let expected = crate::quant::film_dequantize(acc, dequant[o], scale, bias[o]);
         if expected.to_bits() != found.to_bits() {
             let (expected, found) = (expected.to_bits(), found.to_bits());
             let (kernel, at) = (KernelKind::Linear, (o, 0));
