@@ -71,15 +71,17 @@ fn column_index(t: usize, q: usize, taps: usize) -> usize {
 #[inline(never)]
 fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
     let groups = taps / GROUP;
+    let aligned = word_aligned(w);
     if taps <= MAX_RUN_TAPS {
         // Every convolution of the default policy: one run.
-        return one_run_row(w, cols, taps).map(i64::from);
+        return one_run_row(w, cols, taps, aligned).map(i64::from);
     }
     let mut total = [0i64; TILE];
     let mut g = 0;
     while g < groups {
         let n = RUN_GROUPS.min(groups - g);
-        let acc = group_loop(&w[g * GROUP..], &cols[g * GROUP_VALUES..], n);
+        // A run starts a multiple of 4·RUN_GROUPS bytes into the row: aligned as the row is.
+        let acc = group_loop(&w[g * GROUP..], &cols[g * GROUP_VALUES..], n, aligned);
         for (t, a) in total.iter_mut().zip(acc) {
             *t += a as i64;
         }
@@ -97,6 +99,12 @@ fn tile_row(w: &[i8], cols: &[i16], taps: usize) -> [i64; TILE] {
     total
 }
 
+/// Whether `w` starts on a 4-byte boundary, as the `smlad` loop's paired weight loads need.
+#[inline(always)]
+fn word_aligned(w: &[i8]) -> bool {
+    w.as_ptr() as usize % 4 == 0
+}
+
 /// Most taps of a row that one `i32` run holds exactly, tail included: `511 · 128 · 32767 <
 /// 2^31`.
 const MAX_RUN_TAPS: usize = GROUP * RUN_GROUPS + GROUP - 1;
@@ -105,9 +113,9 @@ const MAX_RUN_TAPS: usize = GROUP * RUN_GROUPS + GROUP - 1;
 /// the whole groups, then the tail taps (`taps mod 4`, the first convolution's and the 1×1
 /// residual convolutions' of narrow inputs) multiplied in. Zeros where a slice is shorter.
 #[inline(always)]
-fn one_run_row(w: &[i8], cols: &[i16], taps: usize) -> [i32; TILE] {
+fn one_run_row(w: &[i8], cols: &[i16], taps: usize, aligned: bool) -> [i32; TILE] {
     let groups = taps / GROUP;
-    let mut acc = group_loop(w, cols, groups);
+    let mut acc = group_loop(w, cols, groups, aligned);
     let (rem, at) = (taps % GROUP, groups * GROUP_VALUES);
     if let (true, Some(tail), Some(wt)) = (rem > 0, cols.get(at..at + TILE * rem), w.get(groups * GROUP..taps)) {
         for (r, &wv) in wt.iter().enumerate() {
@@ -132,9 +140,11 @@ fn dequantize_tile(
     (dequant, bias): (&[f32], &[f32]),
     (out, out_len, p0): (&mut [f32], usize, usize),
 ) {
+    // Every row starts on a word boundary if the first does and rows are whole groups.
+    let aligned = word_aligned(weight) && taps % GROUP == 0;
     let rows = weight.chunks_exact(taps.max(1)).zip(dequant).zip(bias).take(channels);
     for (o, ((w, &d), &b)) in rows.enumerate() {
-        let acc = one_run_row(w, cols, taps);
+        let acc = one_run_row(w, cols, taps, aligned);
         let at = o * out_len + p0;
         if let Some(Ok(dst)) = out.get_mut(at..at + TILE).map(<&mut [f32; TILE]>::try_from) {
             *dst = acc.map(|a| quant::dequantize(a.into(), d, b));
@@ -143,67 +153,77 @@ fn dequantize_tile(
 }
 
 /// The `smlad` loop over the first `n` whole groups (at most [`RUN_GROUPS`]) of `w` (`4n`
-/// weights) and `cols` (`16n` column values); zeros if either is shorter.
+/// weights) and `cols` (`16n` column values); zeros if either is shorter. `aligned` says `w`
+/// starts on a word boundary (the caller knows it once for all rows of a convolution): then the
+/// weights come two words per `ldm`, otherwise a word per `ldr`, which may be unaligned.
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 #[inline(always)]
-fn group_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
+fn group_loop(w: &[i8], cols: &[i16], n: usize, aligned: bool) -> [i32; TILE] {
     let [mut a0, mut a1, mut a2, mut a3] = [0i32; TILE];
     if n == 0 || w.len() < n * GROUP || cols.len() < n * GROUP_VALUES {
         return [0; TILE];
     }
-    // One group's worth: a weight word, its two unpacked pairs (lr, r12), the four positions'
-    // column pairs in two `ldm`s of four words (r2-r5, ascending, so word k of the tile's
-    // group lands in register 2 + k), eight smlad into r8-r11.
+    // Eight groups per pass of the first loop where the weights are aligned, the rest one by one.
+    let (passes, rest) = if aligned { (n / 8, n % 8) } else { (0, n) };
+    // One group's eight smlad into r8-r11, with its weight pair in (lr, $w) (`sxtb16` of the
+    // word, and of the word rotated by 8: (w0, w2) and (w1, w3)) and the four positions' column
+    // pairs in two `ldm`s of four words (r2-r5, ascending, so word k of the tile's group lands
+    // in register 2 + k).
     macro_rules! group {
-        () => {
-            concat!(
-                "ldr r12, [r0], #4\n",
-                "sxtb16 lr, r12\n",
-                "sxtb16 r12, r12, ror #8\n",
+        ($w:literal) => {
+            concat! {
+                "sxtb16 lr, ", $w, "\n",
+                "sxtb16 ", $w, ", ", $w, ", ror #8\n",
                 "ldm r1!, {{r2, r3, r4, r5}}\n",
                 "smlad r8, lr, r2, r8\n",
-                "smlad r8, r12, r3, r8\n",
+                "smlad r8, ", $w, ", r3, r8\n",
                 "smlad r9, lr, r4, r9\n",
-                "smlad r9, r12, r5, r9\n",
+                "smlad r9, ", $w, ", r5, r9\n",
                 "ldm r1!, {{r2, r3, r4, r5}}\n",
                 "smlad r10, lr, r2, r10\n",
-                "smlad r10, r12, r3, r10\n",
+                "smlad r10, ", $w, ", r3, r10\n",
                 "smlad r11, lr, r4, r11\n",
-                "smlad r11, r12, r5, r11\n",
-            )
+                "smlad r11, ", $w, ", r5, r11\n",
+            }
         };
     }
-    // SAFETY: the loop reads exactly `4n` bytes from `w` and `16n` halfwords (32n bytes) from
+    // Two groups whose weight words come in one `ldm` (r7, r12).
+    macro_rules! two_groups {
+        () => {
+            concat!("ldm r0!, {{r7, r12}}\n", group!("r7"), group!("r12"))
+        };
+    }
+    // SAFETY: the loops read exactly `4n` bytes from `w` and `16n` halfwords (32n bytes) from
     // `cols`, both checked above to be in bounds; `cols` is 4-byte aligned (the workspace is
     // carved from f32 words and every tile and group starts on a multiple of 16 halfwords), as
-    // `ldm` needs; `ldr` of the weights may be unaligned, which ARMv7-M and ARMv8-M allow.
-    // Registers: every one it writes is an operand, except r6 (LLVM's base pointer, which
-    // cannot be one), which holds the loop count and is pushed first and popped last with
-    // `n` (read back from the stack for the remainder), so the block leaves the stack and r6
-    // as it found them. Four groups per iteration, then the remaining `n mod 4` one by one,
-    // quarter the loop's branch overhead.
+    // `ldm` needs; the weights' `ldm` runs only where the caller has found `w` word-aligned
+    // (`passes` is 0 otherwise), and their `ldr` may be unaligned, which ARMv7-M and ARMv8-M
+    // allow. Registers: every one it writes is an operand, except r6 (LLVM's base pointer) and
+    // r7 (its frame pointer), which cannot be operands: they hold the loop count and a weight
+    // word, and are pushed first and popped last with `rest` (lr, read back from the stack for
+    // the second loop), so the block leaves the stack, r6 and r7 as it found them.
     unsafe {
         core::arch::asm!(
-            "push {{r6, r12}}",
-            "lsrs r6, r12, #2",
+            "push {{r6, r7, lr}}",
+            "movs r6, r12",
             "beq 2f",
             "1:",
-            group!(),
-            group!(),
-            group!(),
-            group!(),
+            two_groups!(),
+            two_groups!(),
+            two_groups!(),
+            two_groups!(),
             "subs r6, r6, #1",
             "bne 1b",
             "2:",
-            "ldr r6, [sp, #4]",
-            "ands r6, r6, #3",
-            "beq 4f",
+            "ldr r6, [sp, #8]",
+            "cbz r6, 4f",
             "3:",
-            group!(),
+            "ldr r12, [r0], #4",
+            group!("r12"),
             "subs r6, r6, #1",
             "bne 3b",
             "4:",
-            "pop {{r6, r12}}",
+            "pop {{r6, r7, lr}}",
             inout("r0") w.as_ptr() => _,
             inout("r1") cols.as_ptr() => _,
             out("r2") _,
@@ -214,8 +234,8 @@ fn group_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
             inout("r9") a1,
             inout("r10") a2,
             inout("r11") a3,
-            inout("r12") n => _,
-            out("lr") _,
+            inout("r12") passes => _,
+            inout("lr") rest => _,
         );
     }
     [a0, a1, a2, a3]
@@ -224,7 +244,7 @@ fn group_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
 /// The portable twin of the `smlad` loop: the same layout and pairing, in Rust.
 #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
 #[inline(always)]
-fn group_loop(w: &[i8], cols: &[i16], n: usize) -> [i32; TILE] {
+fn group_loop(w: &[i8], cols: &[i16], n: usize, _aligned: bool) -> [i32; TILE] {
     let mut acc = [0i32; TILE];
     if w.len() < n * GROUP || cols.len() < n * GROUP_VALUES {
         return acc;
