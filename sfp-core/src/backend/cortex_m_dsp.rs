@@ -23,6 +23,7 @@
 //! portable twin), so the host tests check everything but the inline assembly, which the
 //! firmware golden runs in QEMU check bit for bit.
 
+use super::requant_tiles::{requantize_sum, RequantTiles};
 use super::{ConvScratch, Kernels, Portable};
 use crate::ops::Conv1dShape;
 use crate::quant::{self, Activation};
@@ -311,61 +312,85 @@ fn dot_groups(w: &[i8], x: &[i16]) -> i32 {
 
 /// [`dot_groups`] of two weight rows against the same `x`, sharing its loads: `(Σ w0·x,
 /// Σ w1·x)` over the first `n` groups (at most [`RUN_GROUPS`]); zeros if a slice is shorter.
+/// `aligned` says both rows start on a word boundary: then four groups per pass, each row's
+/// four words in two `ldm`s and `x`'s in two, otherwise a group at a time with `ldr`.
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 #[inline(always)]
-fn dot2_groups(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
+fn dot2_groups(w0: &[i8], w1: &[i8], x: &[i16], n: usize, aligned: bool) -> (i32, i32) {
     let (mut a0, mut a1) = (0i32, 0i32);
     if n == 0 || w0.len() < n * GROUP || w1.len() < n * GROUP || x.len() < n * GROUP {
         return (0, 0);
     }
-    // One group of both rows: the shared column pair, then each row's word.
-    macro_rules! group {
-        () => {
-            concat!(
-                "ldrd {c0}, {c1}, [{xp}], #8\n",
-                "ldr {w}, [{wp0}], #4\n",
-                "sxtb16 {wb}, {w}, ror #8\n",
-                "sxtb16 {w}, {w}\n",
-                "smlad {a0}, {w}, {c0}, {a0}\n",
-                "smlad {a0}, {wb}, {c1}, {a0}\n",
-                "ldr {w}, [{wp1}], #4\n",
-                "sxtb16 {wb}, {w}, ror #8\n",
-                "sxtb16 {w}, {w}\n",
-                "smlad {a1}, {w}, {c0}, {a1}\n",
-                "smlad {a1}, {wb}, {c1}, {a1}\n",
-            )
+    let (passes, rest) = if aligned { (n / 4, n % 4) } else { (0, n) };
+    // A group of row $w's word in $r: unpacked to (w0, w2) in place and (w1, w3) in r11, two
+    // smlad with the group's column pairs ($c0, $c1) into $a.
+    macro_rules! row_group {
+        ($r:literal, $a:literal, $c0:literal, $c1:literal) => {
+            concat! {
+                "sxtb16 r11, ", $r, ", ror #8\n",
+                "sxtb16 ", $r, ", ", $r, "\n",
+                "smlad ", $a, ", ", $r, ", ", $c0, ", ", $a, "\n",
+                "smlad ", $a, ", r11, ", $c1, ", ", $a, "\n",
+            }
         };
     }
-    // SAFETY: reads exactly `4n` bytes of each of `w0` and `w1` and `4n` halfwords of `x`
-    // (`n / 2` double groups, then one group if `n` is odd), checked in bounds above; `x` is
-    // 4-byte aligned (the workspace is carved from f32 words), as `ldrd` needs; no stack or
-    // memory is written.
+    // Two groups of both rows: x's four words (r3, r4, r5, r8), then each row's two words
+    // (r9, r10) into its accumulator (r12, lr).
+    macro_rules! two_groups {
+        () => {
+            concat! {
+                "ldm r2!, {{r3, r4, r5, r8}}\n",
+                "ldm r0!, {{r9, r10}}\n",
+                row_group!("r9", "r12", "r3", "r4"),
+                row_group!("r10", "r12", "r5", "r8"),
+                "ldm r1!, {{r9, r10}}\n",
+                row_group!("r9", "lr", "r3", "r4"),
+                row_group!("r10", "lr", "r5", "r8"),
+            }
+        };
+    }
+    // SAFETY: reads exactly `4n` bytes of each of `w0` and `w1` and `4n` halfwords of `x`,
+    // checked in bounds above; `x` is 4-byte aligned (the workspace is carved from f32 words),
+    // as `ldm` and `ldrd` need; the rows' `ldm` runs only where the caller has found them
+    // word-aligned (`passes` is 0 otherwise); their `ldr` may be unaligned. Registers: every
+    // one written is an operand, except r6 (LLVM's base pointer, which cannot be one), which
+    // holds the loop count and is pushed first and popped last with `rest` (r10), so the
+    // block leaves the stack and r6 as it found them. No memory is written.
     unsafe {
         core::arch::asm!(
-            "lsrs {k}, {n}, #1",
-            "beq 3f",
+            "push {{r6, r10}}",
+            "movs r6, r9",
+            "beq 2f",
+            "1:",
+            two_groups!(),
+            two_groups!(),
+            "subs r6, r6, #1",
+            "bne 1b",
             "2:",
-            group!(),
-            group!(),
-            "subs {k}, {k}, #1",
-            "bne 2b",
+            "ldr r6, [sp, #4]",
+            "cbz r6, 4f",
             "3:",
-            "tst {n}, #1",
-            "beq 4f",
-            group!(),
+            "ldrd r3, r4, [r2], #8",
+            "ldr r9, [r0], #4",
+            row_group!("r9", "r12", "r3", "r4"),
+            "ldr r9, [r1], #4",
+            row_group!("r9", "lr", "r3", "r4"),
+            "subs r6, r6, #1",
+            "bne 3b",
             "4:",
-            wp0 = inout(reg) w0.as_ptr() => _,
-            wp1 = inout(reg) w1.as_ptr() => _,
-            xp = inout(reg) x.as_ptr() => _,
-            n = in(reg) n,
-            k = out(reg) _,
-            w = out(reg) _,
-            wb = out(reg) _,
-            c0 = out(reg) _,
-            c1 = out(reg) _,
-            a0 = inout(reg) a0,
-            a1 = inout(reg) a1,
-            options(nostack, readonly),
+            "pop {{r6, r10}}",
+            inout("r0") w0.as_ptr() => _,
+            inout("r1") w1.as_ptr() => _,
+            inout("r2") x.as_ptr() => _,
+            out("r3") _,
+            out("r4") _,
+            out("r5") _,
+            out("r8") _,
+            inout("r9") passes => _,
+            inout("r10") rest => _,
+            out("r11") _,
+            inout("r12") a0,
+            inout("lr") a1,
         );
     }
     (a0, a1)
@@ -374,7 +399,7 @@ fn dot2_groups(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
 /// The portable twin of [`dot2_groups`].
 #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
 #[inline(always)]
-fn dot2_groups(w0: &[i8], w1: &[i8], x: &[i16], n: usize) -> (i32, i32) {
+fn dot2_groups(w0: &[i8], w1: &[i8], x: &[i16], n: usize, _aligned: bool) -> (i32, i32) {
     if w0.len() < n * GROUP || w1.len() < n * GROUP || x.len() < n * GROUP {
         return (0, 0);
     }
@@ -596,6 +621,88 @@ pub(super) fn gather(s: &Conv1dShape, weight: &[i8], o: usize, (j0, taps): (usiz
     }
 }
 
+/// The convolution's loop: per tile of four output positions its columns once, then per
+/// output channel `tile(o, p0, 1, sums, n)` with the sums of positions `p0 … p0 + 3`, the
+/// first `n` of them outputs.
+fn conv_tiles<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    cols: &mut [i16],
+    mut tile: impl FnMut(usize, usize, usize, [i64; TILE], usize),
+) {
+    let out_len = s.conv_out_len(len);
+    let taps = s.cin * s.kernel;
+    let cols = &mut cols[..taps * TILE];
+    for p0 in (0..out_len).step_by(TILE) {
+        columns(s, x, len, out_len, p0, cols);
+        let n = TILE.min(out_len - p0);
+        for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
+            tile(o, p0, 1, tile_row(w, cols, taps), n);
+        }
+    }
+}
+
+/// The transposed convolution's loop, as the portable kernel's: per phase of the output (`p
+/// mod stride`) its inputs unrolled for every tile of the phase once, each output channel's
+/// weights for the taps that reach it gathered once (the upsampling reads them in place:
+/// [`upsample_k4s2`]); per channel and tile `tile(o, first, stride, sums, n)` for the outputs
+/// `first + q·stride`, the first `n` of them outputs.
+fn transposed_tiles<A: Activation>(
+    s: &Conv1dShape,
+    x: &[A],
+    len: usize,
+    weight: &[i8],
+    (cols, gathered): (&mut [i16], &mut [i8]),
+    mut tile: impl FnMut(usize, usize, usize, [i64; TILE], usize),
+) {
+    if upsample_k4s2(s, x, len, weight, cols, &mut tile) {
+        return;
+    }
+    let out_len = s.transpose_out_len(len);
+    for r in 0..s.stride.min(out_len) {
+        let j0 = (r + s.padding) % s.stride;
+        let taps = if j0 < s.kernel { (s.kernel - j0).div_ceil(s.stride) } else { 0 };
+        let outputs = (out_len - r).div_ceil(s.stride);
+        let tiles = outputs.div_ceil(TILE);
+        let width = s.cin * taps;
+        if width == 0 {
+            // No tap reaches this phase (kernel < stride): its outputs are empty sums.
+            for o in 0..s.cout {
+                for t in 0..tiles {
+                    tile(o, r + t * TILE * s.stride, s.stride, [0; TILE], TILE.min(outputs - t * TILE));
+                }
+            }
+            continue;
+        }
+        let cols = &mut cols[..width * TILE * tiles];
+        // Where the phase's first tap lands: r + padding − j0 is a multiple of the stride.
+        let base = (r + s.padding - j0) / s.stride;
+        for (t, chunk) in cols.chunks_exact_mut(width * TILE).enumerate() {
+            transposed_columns(x, len, s.cin, (taps, base, outputs, t), chunk);
+        }
+        let gathered = &mut gathered[..width];
+        for o in 0..s.cout {
+            gather(s, weight, o, (j0, taps), gathered);
+            for (t, chunk) in cols.chunks_exact(width * TILE).enumerate() {
+                let total = tile_row(gathered, chunk, width);
+                tile(o, r + t * TILE * s.stride, s.stride, total, TILE.min(outputs - t * TILE));
+            }
+        }
+    }
+}
+
+/// A tile callback that emits each of the tile's outputs (the accumulator kernels' form).
+#[inline(always)]
+fn each_output(emit: &mut impl FnMut(usize, usize, i64)) -> impl FnMut(usize, usize, usize, [i64; TILE], usize) + '_ {
+    move |o, first, step, sums, n| {
+        for (q, &acc) in sums.iter().enumerate().take(n) {
+            emit(o, first + q * step, acc);
+        }
+    }
+}
+
 /// Most input channels [`pair_loop`] takes: `2 · 255 · 128 · 32767 < 2^31`, so its `i32`
 /// accumulators are exact.
 const MAX_PAIR_CHANNELS: usize = 255;
@@ -614,7 +721,7 @@ fn upsample_k4s2<A: Activation>(
     len: usize,
     weight: &[i8],
     cols: &mut [i16],
-    emit: &mut impl FnMut(usize, usize, i64),
+    tile: &mut impl FnMut(usize, usize, usize, [i64; TILE], usize),
 ) -> bool {
     let fits = s.kernel == 4 && s.stride == 2 && (1..=MAX_PAIR_CHANNELS).contains(&s.cin) && s.cout > 0;
     let out_len = s.transpose_out_len(len);
@@ -635,14 +742,9 @@ fn upsample_k4s2<A: Activation>(
         }
         for o in 0..s.cout {
             let w = &weight[4 * o..];
-            for (tile, chunk) in cols.chunks_exact(per_tile).enumerate() {
+            for (t, chunk) in cols.chunks_exact(per_tile).enumerate() {
                 let acc = pair_loop(w, row_stride, chunk, s.cin, j0 == 1);
-                for (q, &a) in acc.iter().enumerate() {
-                    let m = tile * TILE + q;
-                    if m < outputs {
-                        emit(o, r + 2 * m, a.into());
-                    }
-                }
+                tile(o, r + 2 * TILE * t, 2, acc.map(i64::from), TILE.min(outputs - t * TILE));
             }
         }
     }
@@ -802,19 +904,7 @@ impl Kernels for CortexMDsp {
         cols: &mut [i16],
         mut emit: impl FnMut(usize, usize, i64),
     ) {
-        let out_len = s.conv_out_len(len);
-        let taps = s.cin * s.kernel;
-        let cols = &mut cols[..taps * TILE];
-        for p0 in (0..out_len).step_by(TILE) {
-            columns(s, x, len, out_len, p0, cols);
-            let tile = TILE.min(out_len - p0);
-            for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
-                let total = tile_row(w, cols, taps);
-                for (q, &acc) in total.iter().enumerate().take(tile) {
-                    emit(o, p0 + q, acc);
-                }
-            }
-        }
+        conv_tiles(s, x, len, weight, cols, each_output(&mut emit));
     }
 
     /// As `conv1d_acc`, with whole tiles of single-run rows (every convolution of the default
@@ -852,54 +942,62 @@ impl Kernels for CortexMDsp {
     }
 
     /// Per phase of the output (`p mod stride`), a stride-1 correlation over the taps that
-    /// reach it, as the portable kernel does: its inputs unrolled for every tile of the phase
-    /// once, each output channel's weights for those taps gathered once.
+    /// reach it ([`transposed_tiles`]).
     fn conv_transpose1d_acc<A: Activation>(
         s: &Conv1dShape,
         x: &[A],
         len: usize,
         weight: &[i8],
-        (cols, gathered): (&mut [i16], &mut [i8]),
+        scratch: (&mut [i16], &mut [i8]),
         mut emit: impl FnMut(usize, usize, i64),
     ) {
-        if upsample_k4s2(s, x, len, weight, cols, &mut emit) {
-            return;
-        }
-        let out_len = s.transpose_out_len(len);
-        for r in 0..s.stride.min(out_len) {
-            let j0 = (r + s.padding) % s.stride;
-            let taps = if j0 < s.kernel { (s.kernel - j0).div_ceil(s.stride) } else { 0 };
-            let outputs = (out_len - r).div_ceil(s.stride);
-            let tiles = outputs.div_ceil(TILE);
-            let width = s.cin * taps;
-            if width == 0 {
-                // No tap reaches this phase (kernel < stride): its outputs are empty sums.
-                for o in 0..s.cout {
-                    for m in 0..outputs {
-                        emit(o, r + m * s.stride, 0);
+        transposed_tiles(s, x, len, weight, scratch, each_output(&mut emit));
+    }
+
+    /// The output stage on each tile's four sums where [`RequantTiles`] admits the layer (every
+    /// resampling layer of the default policy): a bias add, one rounded high multiply and the
+    /// saturation per output, the channel's parameters fetched once per tile. Else the trait's
+    /// definition per output.
+    fn conv_requant<A: Activation>(
+        s: &Conv1dShape,
+        transposed: bool,
+        x: &[A],
+        len: usize,
+        weight: &[i8],
+        (bias, requant): (&[i32], &[i32]),
+        out: &mut [A],
+        scratch: (&mut [i16], &mut [i8]),
+    ) {
+        let (taps, out_len) = if transposed {
+            (s.cin * s.kernel.div_ceil(s.stride.max(1)), s.transpose_out_len(len))
+        } else {
+            (s.cin * s.kernel, s.conv_out_len(len))
+        };
+        // Out of those bounds, the definition, output by output (one loop for both keeps the
+        // tile loops instantiated once: flash is the smaller parts' limit).
+        let rq = RequantTiles::new(s.cout, taps, (bias, requant));
+        let tile = |o: usize, first: usize, step: usize, sums: [i64; TILE], n: usize| {
+            let Some(row) = out.get_mut(o * out_len..(o + 1) * out_len) else { return };
+            let outputs = sums.iter().enumerate().take(n).map(|(q, &sum)| (first + q * step, sum));
+            if let Some(params) = rq.as_ref().and_then(|rq| rq.channel(o)) {
+                for (p, sum) in outputs {
+                    if let Some(v) = row.get_mut(p) {
+                        // Each sum at most 2^30 in magnitude (`RequantTiles::new`): exact as `i32`.
+                        *v = requantize_sum(sum as i32, params);
                     }
                 }
-                continue;
-            }
-            let cols = &mut cols[..width * TILE * tiles];
-            // Where the phase's first tap lands: r + padding − j0 is a multiple of the stride.
-            let base = (r + s.padding - j0) / s.stride;
-            for (tile, chunk) in cols.chunks_exact_mut(width * TILE).enumerate() {
-                transposed_columns(x, len, s.cin, (taps, base, outputs, tile), chunk);
-            }
-            let gathered = &mut gathered[..width];
-            for o in 0..s.cout {
-                gather(s, weight, o, (j0, taps), gathered);
-                for (tile, chunk) in cols.chunks_exact(width * TILE).enumerate() {
-                    let total = tile_row(gathered, chunk, width);
-                    for (q, &acc) in total.iter().enumerate() {
-                        let m = tile * TILE + q;
-                        if m < outputs {
-                            emit(o, r + m * s.stride, acc);
-                        }
+            } else if let (Some(&b), Some(&[m, shift])) = (bias.get(o), requant.get(2 * o..2 * o + 2)) {
+                for (p, sum) in outputs {
+                    if let Some(v) = row.get_mut(p) {
+                        *v = quant::requantize_accumulator(sum + b as i64, m, shift);
                     }
                 }
             }
+        };
+        if transposed {
+            transposed_tiles(s, x, len, weight, scratch, tile);
+        } else {
+            conv_tiles(s, x, len, weight, scratch.0, tile);
         }
     }
 
@@ -916,10 +1014,12 @@ impl Kernels for CortexMDsp {
         let xp = &*xp;
         if n % GROUP == 0 && (1..=RUN_GROUPS).contains(&groups) {
             // Every FiLM projection of the default policy: rows two at a time, one run each.
+            // Rows are whole groups: each starts on a word boundary if the first does.
+            let aligned = word_aligned(weight);
             let mut pairs = weight.chunks_exact(2 * n);
             let mut o = 0;
             for pair in pairs.by_ref() {
-                let (a, b) = dot2_groups(&pair[..n], &pair[n..], xp, groups);
+                let (a, b) = dot2_groups(&pair[..n], &pair[n..], xp, groups, aligned);
                 emit(o, a as i64);
                 emit(o + 1, b as i64);
                 o += 2;

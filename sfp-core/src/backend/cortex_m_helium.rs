@@ -31,6 +31,7 @@
 
 use super::cortex_m_dsp::gather;
 use super::helium_elementwise::{self as elementwise, Term};
+use super::requant_tiles::RequantTiles;
 use super::{ConvScratch, CortexMDsp, Kernels};
 use crate::ops::Conv1dShape;
 use crate::quant::fast::phase_taps;
@@ -995,26 +996,6 @@ fn requantize_activations<A: Activation>(values: &mut [A], multiplier: i32, shif
         }
     }
     CortexMDsp::requantize_activations(&mut values[done..], multiplier, shift);
-}
-
-/// A resampling layer's requantisation parameters, checked for [`requantize_tile`]: at most
-/// 256 taps per output (so no sum exceeds `256 · 128 · 32768 = 2^30` in magnitude), every
-/// bias below 2^30 (so `sum + bias` fits `i32`), every shift in `17 ..= 31` and multiplier in
-/// `0 ..= 2^15` (so `m · 2^(31 − shift) ≤ 2^29`).
-struct RequantTiles<'p> {
-    bias: &'p [i32],
-    requant: &'p [i32],
-}
-
-impl<'p> RequantTiles<'p> {
-    fn new(cout: usize, taps: usize, (bias, requant): (&'p [i32], &'p [i32])) -> Option<Self> {
-        let (bias, requant) = (bias.get(..cout)?, requant.get(..2 * cout)?);
-        let params_ok = bias.iter().all(|&b| b.unsigned_abs() < 1 << 30)
-            && requant
-                .chunks_exact(2)
-                .all(|p| (0..=quant::MAX_MULTIPLIER).contains(&p[0]) && (17..=31).contains(&p[1]));
-        (taps <= 256 && params_ok).then_some(RequantTiles { bias, requant })
-    }
 }
 
 /// `row[first + offsets[q]] = A::saturate(requantize(sums[q] + b, m, shift))` for a tile of

@@ -43,6 +43,7 @@ mod helium_elementwise;
 pub mod layout;
 mod portable;
 mod reference;
+mod requant_tiles;
 pub mod self_check;
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
