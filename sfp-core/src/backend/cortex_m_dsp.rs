@@ -23,10 +23,11 @@
 //! portable twin), so the host tests check everything but the inline assembly, which the
 //! firmware golden runs in QEMU check bit for bit.
 
+use super::fpu_elementwise::{self, Term};
 use super::requant_tiles::{requantize_sum, RequantTiles};
 use super::{ConvScratch, Kernels, Portable};
 use crate::ops::Conv1dShape;
-use crate::quant::{self, Activation};
+use crate::quant::{self, Activation, MishTable};
 
 /// Cortex-M DSP kernels (the f32 kernels are [`Portable`]'s).
 #[derive(Clone, Copy, Debug, Default)]
@@ -894,6 +895,39 @@ impl Kernels for CortexMDsp {
     /// GroupNorm's passes with `vldmia`/`vstmia` (bit-identical to the reference).
     fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
         super::cortex_m_fpu::group_norm_in_place(x, channels, groups, gamma, beta);
+    }
+
+    /// The residual blocks' element-wise passes in hand-scheduled FPU loops
+    /// ([`fpu_elementwise`]; the definition elsewhere).
+    fn mish_film_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        len: usize,
+        (scale, bias): (&[f32], &[f32]),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        fpu_elementwise::pass(mish, e, Term::Film { scale, bias, len }, inv_scale, out);
+    }
+
+    fn mish_residual_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        residual: &[f32],
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        fpu_elementwise::pass(mish, e, Term::Residual(residual), inv_scale, out);
+    }
+
+    fn mish_identity_quantize<A: Activation>(
+        mish: &MishTable<'_>,
+        e: &[f32],
+        (x, in_scale): (&[A], f32),
+        inv_scale: f32,
+        out: &mut [A],
+    ) {
+        fpu_elementwise::pass(mish, e, Term::Identity(x, in_scale), inv_scale, out);
     }
 
     fn conv1d_acc<A: Activation>(

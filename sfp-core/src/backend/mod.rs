@@ -39,6 +39,8 @@ mod cortex_m_fpu;
 #[allow(unsafe_code)]
 mod cortex_m_helium;
 #[allow(unsafe_code)]
+mod fpu_elementwise;
+#[allow(unsafe_code)]
 mod helium_elementwise;
 pub mod layout;
 mod portable;
