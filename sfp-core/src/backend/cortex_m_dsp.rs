@@ -898,7 +898,7 @@ impl Kernels for CortexMDsp {
     }
 
     /// The residual blocks' element-wise passes in hand-scheduled FPU loops
-    /// ([`fpu_elementwise`]; the definition elsewhere).
+    /// (`fpu_elementwise`; the definition elsewhere).
     fn mish_film_quantize<A: Activation>(
         mish: &MishTable<'_>,
         e: &[f32],
@@ -976,7 +976,7 @@ impl Kernels for CortexMDsp {
     }
 
     /// Per phase of the output (`p mod stride`), a stride-1 correlation over the taps that
-    /// reach it ([`transposed_tiles`]).
+    /// reach it (`transposed_tiles`).
     fn conv_transpose1d_acc<A: Activation>(
         s: &Conv1dShape,
         x: &[A],
@@ -988,7 +988,7 @@ impl Kernels for CortexMDsp {
         transposed_tiles(s, x, len, weight, scratch, each_output(&mut emit));
     }
 
-    /// The output stage on each tile's four sums where [`RequantTiles`] admits the layer (every
+    /// The output stage on each tile's four sums where `RequantTiles` admits the layer (every
     /// resampling layer of the default policy): a bias add, one rounded high multiply and the
     /// saturation per output, the channel's parameters fetched once per tile. Else the trait's
     /// definition per output.

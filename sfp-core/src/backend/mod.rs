@@ -10,7 +10,7 @@
 //! | --- | --- | --- |
 //! | [`Reference`] | `ops::conv1d`, `ops::conv_transpose1d` | `quant::conv1d_acc`, … (i64 sums) |
 //! | [`Portable`] | tiled `ops::conv1d_fast` (LLVM vectorises it) | 4-position tiles with i32 runs |
-//! | [`CortexMDsp`] | as `Portable` | dual 16-bit MACs (`smlad`) on the Arm DSP extension; its portable twin elsewhere |
+//! | [`CortexMDsp`] | as `Portable`; the residual blocks' Mish/FiLM/quantise passes in hand-scheduled FPU loops | dual 16-bit MACs (`smlad`) on the Arm DSP extension; its portable twin elsewhere |
 //! | [`CortexMHelium`] | as `Portable` | eight 16-bit MACs per `vmladava` (Helium/MVE, `--cfg sfp_helium`) for convolutions, the residual blocks' Mish/FiLM/quantise passes on MVE floating point, else as `CortexMDsp` |
 //! | `X86Avx2` (x86-64) | AVX2 conv, Linear, GroupNorm sums, Mish, 8 channels per vector; `Portable` without AVX2 | as `Portable` |
 //! | `X86Avx2Packed` (x86-64) | as `X86Avx2`, reading [`WeightLayout::Blocked8`] conv and Linear weights (no transposes) | as `X86Avx2` |
