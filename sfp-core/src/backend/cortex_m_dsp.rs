@@ -10,8 +10,10 @@
 //!   `x0 x2 x1 x3`, so `ldrd` fetches the pairs `(x0, x2), (x1, x3)` for the two `smlad`s. The
 //!   permutation costs nothing: the unrolling writes every value once anyway. Taps past the
 //!   last whole group (`cin·k mod 4`) follow, position by position, in plain order.
-//! - The inner loop, per group and output channel: one weight load, two unpacks, four `ldrd`
-//!   and eight `smlad` for sixteen MACs over the tile's four positions.
+//! - The inner loop, per group and output channel: two unpacks of the weight word, two `ldm` of
+//!   the tile's four column words each and eight `smlad`, sixteen MACs over the tile's four
+//!   positions; the weight words come two per `ldm` where the row is word-aligned, eight groups
+//!   per pass (102 instructions per 128 MACs).
 //!
 //! Exactness: products are at most `128 · 32767` in magnitude (activations saturate at
 //! ±[`Activation::MAX`](crate::quant::Activation)), so an `i32` accumulator is exact for
