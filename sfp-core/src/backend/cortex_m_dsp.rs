@@ -199,8 +199,8 @@ fn group_loop(w: &[i8], cols: &[i16], n: usize, aligned: bool) -> [i32; TILE] {
     }
     // SAFETY: the loops read exactly `4n` bytes from `w` and `16n` halfwords (32n bytes) from
     // `cols`, both checked above to be in bounds; `cols` is 4-byte aligned (the workspace is
-    // carved from f32 words and every tile and group starts on a multiple of 16 halfwords), as
-    // `ldm` needs; the weights' `ldm` runs only where the caller has found `w` word-aligned
+    // carved from f32 words, a tile's columns start on a multiple of `4·taps` halfwords and its
+    // groups on multiples of 16), as `ldm` needs; the weights' `ldm` runs only where the caller has found `w` word-aligned
     // (`passes` is 0 otherwise), and their `ldr` may be unaligned, which ARMv7-M and ARMv8-M
     // allow. Registers: every one it writes is an operand, except r6 (LLVM's base pointer) and
     // r7 (its frame pointer), which cannot be operands: they hold the loop count and a weight

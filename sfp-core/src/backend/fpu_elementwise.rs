@@ -40,7 +40,7 @@ impl<A: Activation> Term<'_, A> {
     /// How many values the term has (for FiLM: whole rows with both coefficients).
     fn len(&self) -> usize {
         match self {
-            Term::Film { scale, bias, len } => len * scale.len().min(bias.len()),
+            Term::Film { scale, bias, len } => len.saturating_mul(scale.len().min(bias.len())),
             Term::Residual(r) => r.len(),
             Term::Identity(x, _) => x.len(),
         }
@@ -91,7 +91,14 @@ fn run<A: Activation>(
     out: &mut [A],
 ) -> usize {
     let size = core::mem::size_of::<A>();
-    if from >= n || n > e.len().min(out.len()).min(term.len()) || (size != 1 && size != 2) {
+    let whole_rows = match term {
+        Term::Film { len, .. } => len > 0 && n % len == 0,
+        _ => true,
+    };
+    // The loops store `i8` or `i16` (`ssat` to 8 or 16 bits): other activation types, lengths
+    // the caller did not check, the definition.
+    let known = matches!((size, A::MAX), (1, 127) | (2, 32767));
+    if from >= n || n > e.len().min(out.len()).min(term.len()) || !whole_rows || !known {
         return 0;
     }
     let consts = Consts {
@@ -111,7 +118,8 @@ fn run<A: Activation>(
     // checked above), reads the term's values `from .. n` (its slice holds `n`: `term.len()`;
     // for FiLM the rows `from / len ..` of `scale` and `bias`, at most `n / len` of them), and
     // reads table entries `i` and `i + 1` only for an `i` it has checked to be in `[1, LEN −
-    // 2]` (the table holds `LEN` floats). `A` is `i8` or `i16` (checked by size above).
+    // 2]` (the table holds `LEN` floats); FiLM's `n` is whole rows (checked above), so its
+    // loop ends at `n`. `A` is `i8` or `i16` (checked by size and range above).
     let stored = unsafe {
         match (term, size == 2) {
             (Term::Film { scale, bias, len }, wide) => {
