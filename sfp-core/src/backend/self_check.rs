@@ -473,7 +473,7 @@ fn run_case<K: Kernels, A: Activation>(
     let outputs = s.cout * out_len;
     let sizes = [
         inputs * core::mem::size_of::<A>(),
-        weights,
+        weights + 3,
         8 * outputs,
         outputs,
         2 * scratch.columns,
@@ -489,7 +489,11 @@ fn run_case<K: Kernels, A: Activation>(
     }
     let mut rest = memory;
     let x = carve::<A>(&mut rest, inputs).ok_or(too_small)?;
-    let w = carve::<i8>(&mut rest, weights).ok_or(too_small)?;
+    // One case in four with the weights 1 to 3 bytes off a word boundary: the paths of kernels
+    // that load aligned weight words where they can and unaligned ones elsewhere.
+    let offset = if below(rng, 4) == 0 { between(rng, 1, 3) } else { 0 };
+    let w = carve::<i8>(&mut rest, weights + 3).ok_or(too_small)?;
+    let w = w.get_mut(offset..offset + weights).ok_or(too_small)?;
     let expected = carve::<i64>(&mut rest, outputs).ok_or(too_small)?;
     let seen = carve::<u8>(&mut rest, outputs).ok_or(too_small)?;
     let cols = carve::<i16>(&mut rest, scratch.columns).ok_or(too_small)?;
