@@ -29,6 +29,7 @@ use super::fpu_elementwise::{self, Term};
 use super::requant_tiles::{requantize_sum, RequantTiles};
 use super::{ConvScratch, Kernels, Portable};
 use crate::ops::Conv1dShape;
+use crate::quant::fast::phase_taps;
 use crate::quant::{self, Activation, MishTable};
 
 /// Cortex-M DSP kernels (the f32 kernels are [`Portable`]'s).
@@ -665,8 +666,7 @@ fn transposed_tiles<A: Activation>(
     }
     let out_len = s.transpose_out_len(len);
     for r in 0..s.stride.min(out_len) {
-        let j0 = (r + s.padding) % s.stride;
-        let taps = if j0 < s.kernel { (s.kernel - j0).div_ceil(s.stride) } else { 0 };
+        let (j0, taps) = phase_taps(s, r);
         let outputs = (out_len - r).div_ceil(s.stride);
         let tiles = outputs.div_ceil(TILE);
         let width = s.cin * taps;
