@@ -156,6 +156,14 @@ fn read_u32(bytes: &[u8], at: usize) -> u32 {
     u32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]])
 }
 
+/// Padding `bytes[from..to]` is all zero; otherwise the offset of the first non-zero byte.
+fn check_zero(bytes: &[u8], from: usize, to: usize) -> Result<(), Error> {
+    match bytes[from..to].iter().position(|&b| b != 0) {
+        Some(i) => Err(Error::NonZeroPadding { offset: (from + i) as u32 }),
+        None => Ok(()),
+    }
+}
+
 impl<'a> Blob<'a> {
     /// Validates magic, version, reserved field, lengths, checksum, header and tensor table;
     /// `bytes` may be longer than the blob (a flash partition), never shorter. Nothing is
@@ -211,29 +219,47 @@ impl<'a> Blob<'a> {
         Ok(blob)
     }
 
-    /// Walks the tensor table once: every entry decodes, lies in the data section at the next
-    /// 16-byte boundary after the one before (the writer's layout: no gap, overlap or alias,
-    /// so tensors can later be found from their shapes alone), and the entries end exactly
-    /// where the stated header ends.
+    /// Walks the tensor table once: every entry decodes, has a rank of 1 to 3 with the unused
+    /// dimensions 1, lies in the data section at the next 16-byte boundary after the one before
+    /// (the writer's layout: no gap, overlap or alias, so tensors can later be found from their
+    /// shapes alone), and the entries end exactly where the stated header ends. The bytes no
+    /// tensor owns — the padding after the table, between tensors and after the last one — are
+    /// zero, and the data section ends at the 16-byte boundary after the last tensor: a blob
+    /// the writer did not lay out byte for byte is refused, even with a valid CRC.
     fn check_table(&self) -> Result<(), Error> {
-        let data_len = self.bytes.len() - 4 - self.data_start;
+        let body_end = self.bytes.len() - 4;
+        let data_len = body_end - self.data_start;
+        let header_end = PREFIX_LEN + read_u32(self.bytes, 12) as usize;
+        check_zero(self.bytes, header_end, self.data_start)?;
         let mut rest = self.entries;
         let mut end = 0usize;
         for index in 0..self.header.tensor_count {
             let (entry, tail) = postcard::take_from_bytes::<TensorEntry>(rest).map_err(|_| Error::MalformedHeader)?;
             rest = tail;
+            let rank = entry.rank as usize;
+            if !(1..=entry.dims.len()).contains(&rank) {
+                return Err(Error::TensorRank { index, rank: entry.rank });
+            }
+            if entry.dims[rank..].iter().any(|&d| d != 1) {
+                return Err(Error::UnusedDims { index });
+            }
             let start = entry.offset as usize;
             let stop = start.checked_add(entry.byte_len as usize).ok_or(Error::TensorLayout { index })?;
             if start != end.next_multiple_of(DATA_ALIGN) || stop > data_len {
                 return Err(Error::TensorLayout { index });
             }
+            check_zero(self.bytes, self.data_start + end, self.data_start + start)?;
             end = stop;
         }
         if !rest.is_empty() {
             let stated = read_u32(self.bytes, 12);
             return Err(Error::HeaderLength { stated, decoded: stated - rest.len() as u32 });
         }
-        Ok(())
+        let expected = end.next_multiple_of(DATA_ALIGN);
+        if data_len != expected {
+            return Err(Error::DataLength { found: data_len as u32, expected: expected as u32 });
+        }
+        check_zero(self.bytes, self.data_start + end, body_end)
     }
 
     /// The decoded header.

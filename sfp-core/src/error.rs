@@ -214,6 +214,31 @@ pub enum Error {
         /// Position of the entry in the table.
         index: u32,
     },
+    /// A tensor-table entry's rank is not 1, 2 or 3.
+    TensorRank {
+        /// Position of the entry in the table.
+        index: u32,
+        /// The rank it states.
+        rank: u8,
+    },
+    /// A tensor-table entry sets a dimension beyond its rank to something other than 1.
+    UnusedDims {
+        /// Position of the entry in the table.
+        index: u32,
+    },
+    /// A padding byte of the blob (after the table, between tensors or after the last one) is
+    /// not zero.
+    NonZeroPadding {
+        /// Offset of the first non-zero padding byte from the start of the blob.
+        offset: u32,
+    },
+    /// The data section does not end at the 16-byte boundary after its last tensor.
+    DataLength {
+        /// Bytes the data section has.
+        found: u32,
+        /// Bytes the tensor table lays out.
+        expected: u32,
+    },
     /// A header field that belongs to another sampler is set.
     UnusedSamplerField {
         /// The field.
@@ -348,6 +373,17 @@ impl fmt::Display for Error {
             Error::TensorLayout { index } => write!(
                 f,
                 "tensor table entry {index} is misaligned, outside the data section or overlaps the one before"
+            ),
+            Error::TensorRank { index, rank } => {
+                write!(f, "tensor table entry {index} has rank {rank}; 1 to 3 are valid")
+            }
+            Error::UnusedDims { index } => {
+                write!(f, "tensor table entry {index} sets dimensions beyond its rank; they must be 1")
+            }
+            Error::NonZeroPadding { offset } => write!(f, "blob byte {offset} is padding and must be 0"),
+            Error::DataLength { found, expected } => write!(
+                f,
+                "the blob's data section has {found} bytes but its tensor table lays out {expected}"
             ),
             Error::UnusedSamplerField { field } => {
                 write!(f, "blob header field {field} does not apply to its sampler and must be 0")

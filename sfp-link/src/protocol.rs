@@ -271,6 +271,10 @@ impl ModelFault {
             | E::ReservedField { .. }
             | E::HeaderLength { .. }
             | E::TensorLayout { .. }
+            | E::TensorRank { .. }
+            | E::UnusedDims { .. }
+            | E::NonZeroPadding { .. }
+            | E::DataLength { .. }
             | E::UnusedSamplerField { .. }
             | E::NonFiniteTensor { .. }
             | E::DegenerateTensor { .. } => ModelFault::Malformed,

@@ -243,6 +243,77 @@ fn a_header_length_beyond_the_header_is_refused() {
     assert_eq!(load(&padded), Err(Error::HeaderLength { stated: header_len as u32 + 16, decoded: header_len as u32 }));
 }
 
+/// Table entries are read field by field as the writer lays them out: a rank outside 1..=3
+/// and dimensions beyond the rank other than 1 are refused, even with a valid CRC (they were
+/// read as rank 3 and ignored).
+#[test]
+fn table_entries_with_a_bad_rank_or_stray_dims_are_refused() {
+    let blob = small_blob();
+    for rank in [0u8, 4, 255] {
+        let bad = rewrite(&blob, |_, e| e[1].rank = rank);
+        assert_eq!(load(&bad), Err(Error::TensorRank { index: 1, rank }));
+    }
+    // Entry 0, the observation scale, is rank 1: its second and third dims must be 1.
+    for dim in [1usize, 2] {
+        let bad = rewrite(&blob, |_, e| {
+            assert_eq!(e[0].rank, 1);
+            e[0].dims[dim] = 7;
+        });
+        assert_eq!(load(&bad), Err(Error::UnusedDims { index: 0 }));
+    }
+    // A rank-3 convolution weight stated as rank 2 with its third dim kept.
+    let conv = rewrite(&blob, |_, e| {
+        let i = e.iter().position(|t| t.rank == 3 && t.dims[2] > 1).unwrap();
+        e[i].rank = 2;
+    });
+    assert!(matches!(load(&conv), Err(Error::UnusedDims { .. })), "{:?}", load(&conv));
+}
+
+/// Every byte no tensor owns is zero, and the data section ends at the 16-byte boundary after
+/// the last tensor; a blob with a stray byte in any padding, or extra bytes at the end, is
+/// refused naming the offset (before, it loaded and acted).
+#[test]
+fn non_zero_padding_and_trailing_data_are_refused() {
+    let mut paddings_seen = [false; 3];
+    for blob in [small_blob(), small_int8_blob()] {
+        let header_len = u32::from_le_bytes(blob[12..16].try_into().unwrap()) as usize;
+        let (header, mut rest) = postcard::take_from_bytes::<BlobHeader>(&blob[PREFIX_LEN..]).unwrap();
+        let data_start = (PREFIX_LEN + header_len).next_multiple_of(DATA_ALIGN);
+        let mut gaps = vec![(PREFIX_LEN + header_len, data_start, 0)];
+        let mut end = 0usize;
+        for _ in 0..header.tensor_count {
+            let (e, r) = postcard::take_from_bytes::<TensorEntry>(rest).unwrap();
+            rest = r;
+            gaps.push((data_start + end, data_start + e.offset as usize, 1));
+            end = (e.offset + e.byte_len) as usize;
+        }
+        gaps.push((data_start + end, blob.len() - 4, 2));
+        for (from, to, kind) in gaps {
+            if from == to {
+                continue;
+            }
+            paddings_seen[kind] = true;
+            for at in [from, to - 1] {
+                let mut bad = blob.clone();
+                bad[at] = 0x5a;
+                reseal(&mut bad);
+                assert_eq!(load(&bad), Err(Error::NonZeroPadding { offset: at as u32 }), "padding kind {kind}");
+            }
+        }
+        // Sixteen more zero bytes after the data.
+        let data = &blob[data_start..blob.len() - 4];
+        let mut longer = data.to_vec();
+        longer.extend_from_slice(&[0u8; DATA_ALIGN]);
+        let table = &blob[PREFIX_LEN..PREFIX_LEN + header_len];
+        assert_eq!(load(&seal(table, data)), Ok(()), "the seal reproduces a loadable blob");
+        assert_eq!(
+            load(&seal(table, &longer)),
+            Err(Error::DataLength { found: (data.len() + DATA_ALIGN) as u32, expected: data.len() as u32 })
+        );
+    }
+    assert_eq!(paddings_seen, [true; 3], "each kind of padding was exercised");
+}
+
 #[test]
 fn sampler_fields_that_do_not_apply_are_refused() {
     let blob = small_blob();
