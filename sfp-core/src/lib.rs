@@ -57,6 +57,6 @@ extern crate std;
 pub use config::{ModelConfig, MAX_LEVELS};
 pub use error::{Buffer, ConfigError, Error};
 pub use model::Model;
-pub use noise::{GaussianNoise, NoiseSource, StreamNoise};
+pub use noise::{check_noise, GaussianNoise, NoiseSource, StreamNoise};
 pub use normalizer::Normalizer;
 pub use sampler::{alphas_cumprod, ArenaPlan, Policy, SamplerKind, DDPM_STEPS};

@@ -15,10 +15,22 @@ fn mix32(mut z: u32) -> u32 {
     z ^ (z >> 15)
 }
 
+/// Every value is finite and within ±[`NOISE_LIMIT`]; otherwise the index of the first that
+/// is not ([`Error::NoiseOutOfRange`]). Sources of recorded noise run it *before* they consume
+/// anything, so a refused step leaves them where they were.
+pub fn check_noise<'a>(values: impl IntoIterator<Item = &'a f32>) -> Result<(), Error> {
+    match values.into_iter().position(|v| v.is_nan() || v.abs() > NOISE_LIMIT) {
+        Some(index) => Err(Error::NoiseOutOfRange { index: index as u32 }),
+        None => Ok(()),
+    }
+}
+
 /// Fills buffers with standard-normal samples.
 pub trait NoiseSource {
     /// Fills `out` with the next `out.len()` samples of the stream. On error nothing is
-    /// written (the policy relies on this to stay unchanged when noise runs out).
+    /// written and nothing is consumed: a source that holds recorded values refuses values
+    /// outside [`check_noise`]'s range before it takes them, so the policy and the stream both
+    /// stay as they were when noise runs out or a bad value comes.
     fn fill(&mut self, out: &mut [f32]) -> Result<(), Error>;
 }
 
@@ -104,12 +116,18 @@ impl<'a> StreamNoise<'a> {
     pub fn new(values: &'a [f32]) -> Self {
         Self { values, position: 0 }
     }
+
+    /// Values not yet consumed.
+    pub fn remaining(&self) -> usize {
+        self.values.len() - self.position
+    }
 }
 
 impl NoiseSource for StreamNoise<'_> {
     fn fill(&mut self, out: &mut [f32]) -> Result<(), Error> {
         let rest = &self.values[self.position..];
         let taken = rest.get(..out.len()).ok_or(Error::NoiseExhausted)?;
+        check_noise(taken)?;
         out.copy_from_slice(taken);
         self.position += out.len();
         Ok(())
@@ -165,6 +183,22 @@ mod tests {
         let low = GOLDEN.wrapping_neg();
         assert_eq!(mix32(low.wrapping_add(GOLDEN)), 0);
         assert_ne!(GaussianNoise::new(low as u64).state[1], 0);
+    }
+
+    #[test]
+    fn a_stream_refuses_a_bad_value_without_consuming_it() {
+        let data = [0.5, f32::NAN, 1.0, 2.0];
+        let mut s = StreamNoise::new(&data);
+        let mut two = [7.0; 2];
+        assert_eq!(s.fill(&mut two), Err(Error::NoiseOutOfRange { index: 1 }));
+        assert_eq!((s.remaining(), two), (4, [7.0; 2]), "nothing consumed or written");
+        assert_eq!(s.fill(&mut two), Err(Error::NoiseOutOfRange { index: 1 }), "the same refusal again");
+        let mut one = [0.0; 1];
+        s.fill(&mut one).unwrap();
+        assert_eq!((one, s.remaining()), ([0.5], 3));
+        assert_eq!(check_noise(&[0.0, -NOISE_LIMIT, NOISE_LIMIT]), Ok(()));
+        assert_eq!(check_noise(&[0.0, 65.0]), Err(Error::NoiseOutOfRange { index: 1 }));
+        assert_eq!(check_noise(&[f32::NEG_INFINITY]), Err(Error::NoiseOutOfRange { index: 0 }));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use crate::error::Buffer;
 use crate::exec::{NoObserver, Observer, Time};
 use crate::model::Model;
-use crate::noise::{NoiseSource, NOISE_LIMIT};
+use crate::noise::{check_noise, NoiseSource};
 use crate::schedule::tau_vector;
 use crate::window::Ring;
 use crate::{Error, ModelConfig};
@@ -244,7 +244,8 @@ impl ArenaPlan {
 /// retry with the next observation: a non-finite observation ([`Error::NonFiniteObservation`]),
 /// one that normalises beyond ±[`OBSERVATION_LIMIT`](crate::normalizer::OBSERVATION_LIMIT)
 /// ([`Error::ObservationOutOfRange`]), a
-/// noise value that is non-finite or beyond ±[`NOISE_LIMIT`] ([`Error::NoiseOutOfRange`]).
+/// noise value that is non-finite or beyond ±[`NOISE_LIMIT`](crate::noise::NOISE_LIMIT)
+/// ([`Error::NoiseOutOfRange`]; a recorded source keeps the value, so a retry meets it again).
 /// Every step that returns `Ok` wrote a finite action; should the network ever produce a
 /// non-finite value, the step returns [`Error::NonFiniteOutput`] and the next one warms up
 /// again (`docs/reliability.md`).
@@ -521,7 +522,7 @@ impl<'m, 'w> Policy<'m, 'w> {
             // Pure noise refills positions (h − 1)·execute … W − 1 after the kept chunks move
             // up by one chunk (a tail beyond h·execute is dropped with the executed chunk).
             noise.fill(self.velocity)?;
-            check_noise(self.velocity)?;
+            check_noise(&*self.velocity)?;
             let (execute, keep) = (execute as usize, (chunks as usize - 1) * execute as usize);
             for r in 0..keep {
                 for j in 0..d {
@@ -682,12 +683,4 @@ impl DdpmStep {
 
 fn all_finite(values: &[f32]) -> bool {
     values.iter().all(|v| v.is_finite())
-}
-
-/// Every noise value the step drew is finite and within ±[`NOISE_LIMIT`].
-fn check_noise(values: &[f32]) -> Result<(), Error> {
-    match values.iter().position(|v| v.is_nan() || v.abs() > NOISE_LIMIT) {
-        Some(index) => Err(Error::NoiseOutOfRange { index: index as u32 }),
-        None => Ok(()),
-    }
 }

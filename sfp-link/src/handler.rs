@@ -222,8 +222,15 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         let d = cfg.action_dim as usize;
         let evaluations = episode.policy.evaluations_next_step();
         let needed = noise_values_for_step(&cfg, episode.sampler, episode.policy.steps_taken());
-        if episode.injected && episode.queue.len() < needed {
-            return Err(error(ErrorCode::NoiseExhausted, needed as u32));
+        if episode.injected {
+            // The step's whole noise checked before the policy pops any (a streaming call pops
+            // value by value), so a refusal leaves the queue, like the policy, as it was.
+            if episode.queue.len() < needed {
+                return Err(error(ErrorCode::NoiseExhausted, needed as u32));
+            }
+            if let Err(sfp_core::Error::NoiseOutOfRange { index }) = episode.queue.check_next(needed) {
+                return Err(error(ErrorCode::NoiseOutOfRange, index));
+            }
         }
         let noise: &mut dyn NoiseSource = if episode.injected { &mut episode.queue } else { &mut episode.rng };
         let mut action = [0.0f32; MAX_ACTION_VALUES];

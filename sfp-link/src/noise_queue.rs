@@ -44,6 +44,13 @@ impl NoiseQueue {
         true
     }
 
+    /// The next `count` values (at least that many are queued) are all usable noise
+    /// ([`sfp_core::check_noise`]); checked before a step pops any of them, so a step refused
+    /// for a bad value leaves the queue as it was.
+    pub fn check_next(&self, count: usize) -> Result<(), Error> {
+        sfp_core::check_noise(self.values.iter().take(count))
+    }
+
     /// Drops every queued value.
     pub fn clear(&mut self) {
         self.values.clear();
@@ -51,12 +58,13 @@ impl NoiseQueue {
 }
 
 impl NoiseSource for NoiseQueue {
-    /// Takes the next `out.len()` values, or none at all if fewer are queued, so a failed step
-    /// leaves the queue as it was.
+    /// Takes the next `out.len()` values, or none at all if fewer are queued or one of them
+    /// is out of range, so a failed step leaves the queue as it was.
     fn fill(&mut self, out: &mut [f32]) -> Result<(), Error> {
         if out.len() > self.values.len() {
             return Err(Error::NoiseExhausted);
         }
+        self.check_next(out.len())?;
         for v in out {
             *v = self.values.pop_front().unwrap_or(0.0);
         }

@@ -283,3 +283,116 @@ fn bad_inputs_are_refused_with_their_own_codes_and_the_episode_goes_on() {
     assert_eq!((k, evaluations), (0, 4));
     assert!(values.iter().all(|v| v.is_finite()));
 }
+
+/// The queue's length as the device reports it (an empty `Noise` frame adds nothing).
+fn queued(h: &mut Handler<'_, '_, Unmeasured>) -> u32 {
+    match h.handle(&rows(&[])) {
+        Response::Queued { values } => values,
+        other => panic!("expected Queued, got {other:?}"),
+    }
+}
+
+/// Every refusal leaves the whole device state as it was: a twin device that never saw the
+/// refused request answers the rest of the episode identically, bit for bit (window, history,
+/// queue, step counter and expected `k` all feed those answers).
+#[test]
+fn every_refusal_leaves_the_whole_device_state_as_before() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let noise = noise_stream(6);
+    let mut nan = obs(2);
+    nan[1] = f32::NAN;
+    let huge: HVec<f32, MAX_OBS_VALUES> = (0..3).map(|_| 1e30).collect();
+    let short: HVec<f32, MAX_OBS_VALUES> = obs(2).iter().take(2).copied().collect();
+    let full = vec![0.5f32; NOISE_QUEUE_VALUES];
+    // (the refused request, its code) at step 2, before step 2's noise was sent or after.
+    let cases: Vec<(Request, ErrorCode, bool)> = vec![
+        (Request::Observation { k: 2, values: obs(2) }, ErrorCode::NoiseExhausted, false),
+        (Request::Observation { k: 3, values: obs(2) }, ErrorCode::OutOfOrder, true),
+        (Request::Observation { k: 2, values: short }, ErrorCode::ObservationLength, true),
+        (Request::Observation { k: 2, values: nan }, ErrorCode::NonFiniteObservation, true),
+        (Request::Observation { k: 2, values: huge }, ErrorCode::ObservationOutOfRange, true),
+        (rows(&[0.1]), ErrorCode::NoiseShape, true),
+        (Request::Noise { rows: HVec::from_slice(&full[..MAX_NOISE_VALUES]).unwrap() }, ErrorCode::NoiseOverflow, true),
+    ];
+    for (refused, code, after_noise) in cases {
+        let (mut arena_a, mut arena_b) = (vec![0.0; ARENA], vec![0.0; ARENA]);
+        let mut a = Handler::new(Ok(&loaded), &mut arena_a, Unmeasured);
+        let mut b = Handler::new(Ok(&loaded), &mut arena_b, Unmeasured);
+        let mut fed = 0;
+        for k in 0..6usize {
+            let need = if k == 0 { 8 } else { 2 };
+            // (request, whether the twin gets it too)
+            let mut requests = vec![];
+            if k == 0 {
+                requests.push((Request::Reset { seed: 9 }, true));
+            }
+            if k == 2 && !after_noise {
+                requests.push((refused.clone(), false));
+            }
+            requests.push((rows(&noise[fed..fed + need]), true));
+            fed += need;
+            if k == 2 && after_noise {
+                if code == ErrorCode::NoiseOverflow {
+                    // Fill the queue to less than one frame from full, so the next overflows.
+                    let pad = (NOISE_QUEUE_VALUES - need - MAX_NOISE_VALUES) / 2 * 2 + 2;
+                    requests.push((rows(&full[..pad]), true));
+                }
+                requests.push((refused.clone(), false));
+            }
+            requests.push((Request::Observation { k: k as u32, values: obs(k) }, true));
+            for (r, both) in &requests {
+                let got = a.handle(r);
+                if *both {
+                    let want = b.handle(r);
+                    assert_eq!(format!("{got:?}"), format!("{want:?}"), "{code:?}: step {k}, {r:?}");
+                } else {
+                    assert_eq!(err(got).0, code, "step {k}");
+                }
+            }
+            assert_eq!(queued(&mut a), queued(&mut b), "{code:?}: step {k}");
+            assert_eq!(format!("{:?}", a.handle(&Request::Stats)), format!("{:?}", b.handle(&Request::Stats)));
+        }
+    }
+}
+
+/// A bad injected value is refused before anything is popped: the queue keeps every value
+/// (the retry meets the same value), the step is not taken, and `k` stays; for the shifted
+/// sampler's warm-up and steady steps, and for the streaming sampler, whose call draws its
+/// noise value by value while it runs (a bad value deep in the call).
+#[test]
+fn a_bad_noise_value_is_refused_without_consuming_the_queue() {
+    let shifted = blob();
+    let mut bundle = random_bundle(&config(), 11);
+    bundle.sampler = sfp_core::SamplerKind::Streaming { execute: 2, chunks: 2 };
+    let streaming = AlignedBytes::new(&convert_f32(&bundle).unwrap());
+    for (blob, bad_step) in [(&shifted, 0usize), (&shifted, 2), (&streaming, 0), (&streaming, 2)] {
+        let loaded = load(blob.as_bytes(), ARENA).unwrap();
+        let sampler = loaded.info.sampler_kind().unwrap();
+        let mut arena = vec![0.0; ARENA];
+        let mut h = Handler::new(Ok(&loaded), &mut arena, Unmeasured);
+        h.handle(&Request::Reset { seed: 1 });
+        for k in 0..=bad_step {
+            let need = noise_values_for_step(&config(), sampler, k as u32);
+            let mut values: Vec<f32> = (0..need).map(|i| ((i as f32) * 0.7).sin()).collect();
+            if k == bad_step {
+                // The last value the step needs: for the streaming call, the final z.
+                values[need - 1] = f32::NAN;
+            }
+            for chunk in values.chunks(MAX_NOISE_VALUES) {
+                assert!(matches!(h.handle(&rows(chunk)), Response::Queued { .. }));
+            }
+            let observe = Request::Observation { k: k as u32, values: obs(k) };
+            if k < bad_step {
+                action(h.handle(&observe));
+                continue;
+            }
+            for _ in 0..2 {
+                assert_eq!(err(h.handle(&observe)), (ErrorCode::NoiseOutOfRange, need as u32 - 1), "{sampler:?}");
+                assert_eq!(queued(&mut h), need as u32, "{sampler:?} step {k}: nothing popped");
+            }
+            let later = Request::Observation { k: k as u32 + 1, values: obs(k) };
+            assert_eq!(err(h.handle(&later)), (ErrorCode::OutOfOrder, k as u32));
+        }
+    }
+}

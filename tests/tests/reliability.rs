@@ -369,8 +369,8 @@ fn non_finite_or_huge_injected_noise_is_refused_and_changes_nothing() {
         let err = policy.step(&obs(0.1), &mut StreamNoise::new(&warm), &mut action).unwrap_err();
         assert_eq!(err, Error::NoiseOutOfRange { index: 3 });
         assert_eq!(policy.steps_taken(), 0);
-        // A bad row at a steady step: refused, and the next good row continues the episode
-        // exactly as if the bad one never came.
+        // A bad row at a steady step: refused without consuming it (a retry meets it again),
+        // and the policy continued with good rows goes on exactly as if it never came.
         let good: Vec<f32> = (0..wd + 2 * d).map(|i| ((i * 7919) % 17) as f32 / 17.0 - 0.5).collect();
         let mut with_bad = good[..wd + d].to_vec();
         with_bad.extend(std::iter::repeat_n(bad, d));
@@ -379,8 +379,12 @@ fn non_finite_or_huge_injected_noise_is_refused_and_changes_nothing() {
         let mut noise = StreamNoise::new(&with_bad);
         policy.step(&obs(0.1), &mut noise, &mut action).unwrap();
         policy.step(&obs(0.2), &mut noise, &mut action).unwrap();
-        assert_eq!(policy.step(&obs(0.3), &mut noise, &mut action), Err(Error::NoiseOutOfRange { index: 0 }));
-        policy.step(&obs(0.3), &mut noise, &mut action).unwrap();
+        let remaining = noise.remaining();
+        for _ in 0..2 {
+            assert_eq!(policy.step(&obs(0.3), &mut noise, &mut action), Err(Error::NoiseOutOfRange { index: 0 }));
+            assert_eq!((noise.remaining(), policy.steps_taken()), (remaining, 2), "nothing consumed or taken");
+        }
+        policy.step(&obs(0.3), &mut StreamNoise::new(&good[wd + d..]), &mut action).unwrap();
         let after_bad = action.clone();
         let mut policy = Policy::new(&model, &mut arena).unwrap();
         let mut noise = StreamNoise::new(&good);
