@@ -1,8 +1,9 @@
-//! Blob format v1: the policy as it sits in flash. See `docs/blob-format.md`.
+//! Blob format v2 (and v1, read as before): the policy as it sits in flash. See
+//! `docs/blob-format.md`.
 //!
 //! ```text
 //! offset 0   magic "SFPB"
-//!        4   format version, u16 LE (1)
+//!        4   format version, u16 LE (2; 1 is still read)
 //!        6   reserved, u16 LE (0)
 //!        8   total length in bytes incl. the CRC, u32 LE
 //!       12   header length in bytes, u32 LE
@@ -23,8 +24,11 @@ use crate::{Error, ModelConfig};
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"SFPB";
-/// The format version this runtime writes and reads.
-pub const FORMAT_VERSION: u16 = 1;
+/// The format version this runtime writes; it reads this one and [`LEGACY_VERSION`].
+pub const FORMAT_VERSION: u16 = 2;
+/// Version 1: the header without `obs_limit`; such a blob runs with the legacy limit
+/// [`crate::normalizer::OBSERVATION_LIMIT`], as it did before version 2 existed.
+pub const LEGACY_VERSION: u16 = 1;
 /// Bytes of the fixed prefix before the postcard header.
 pub const PREFIX_LEN: usize = 16;
 /// Alignment of the data section and of every tensor in it.
@@ -118,6 +122,31 @@ pub struct BlobHeader {
     pub arena_words: u32,
     /// Number of [`TensorEntry`] records after the header.
     pub tensor_count: u32,
+    /// The largest magnitude a normalised observation value may have (training data spans
+    /// ±1); beyond it a step is refused ([`Error::ObservationOutOfRange`]). Set at export
+    /// (`docs/reliability.md`); a version-1 blob reads as the legacy
+    /// [`crate::normalizer::OBSERVATION_LIMIT`].
+    pub obs_limit: f32,
+}
+
+/// The version-1 header: [`BlobHeader`] without `obs_limit`.
+#[derive(Deserialize)]
+struct HeaderV1 {
+    precision: u8,
+    sampler: u8,
+    execute: u32,
+    euler_steps: u32,
+    config: ModelConfig,
+    arena_words: u32,
+    tensor_count: u32,
+}
+
+impl From<HeaderV1> for BlobHeader {
+    fn from(h: HeaderV1) -> Self {
+        let HeaderV1 { precision, sampler, execute, euler_steps, config, arena_words, tensor_count } = h;
+        let obs_limit = crate::normalizer::OBSERVATION_LIMIT;
+        Self { precision, sampler, execute, euler_steps, config, arena_words, tensor_count, obs_limit }
+    }
 }
 
 impl BlobHeader {
@@ -182,7 +211,7 @@ impl<'a> Blob<'a> {
             return Err(Error::BadMagic { found: magic });
         }
         let version = u16::from_le_bytes([bytes[4], bytes[5]]);
-        if version != FORMAT_VERSION {
+        if version != FORMAT_VERSION && version != LEGACY_VERSION {
             return Err(Error::UnsupportedVersion { found: version, supported: FORMAT_VERSION });
         }
         let reserved = u16::from_le_bytes([bytes[6], bytes[7]]);
@@ -205,8 +234,14 @@ impl<'a> Blob<'a> {
         }
         let header_len = read_u32(bytes, 12) as usize;
         let header_end = PREFIX_LEN.checked_add(header_len).filter(|&e| e <= body_end).ok_or(Error::MalformedHeader)?;
-        let (header, entries) = postcard::take_from_bytes::<BlobHeader>(&bytes[PREFIX_LEN..header_end])
-            .map_err(|_| Error::MalformedHeader)?;
+        let region = &bytes[PREFIX_LEN..header_end];
+        let decoded = if version == LEGACY_VERSION {
+            postcard::take_from_bytes::<HeaderV1>(region).map(|(h, rest)| (h.into(), rest))
+        } else {
+            postcard::take_from_bytes::<BlobHeader>(region)
+        };
+        let (header, entries) = decoded.map_err(|_| Error::MalformedHeader)?;
+        crate::normalizer::check_obs_limit(header.obs_limit)?;
         Precision::from_code(header.precision)?;
         header.config.validate()?;
         header.sampler()?.validate(header.config.window)?;
@@ -265,6 +300,11 @@ impl<'a> Blob<'a> {
     /// The decoded header.
     pub fn header(&self) -> &BlobHeader {
         &self.header
+    }
+
+    /// The blob's format version ([`FORMAT_VERSION`] or [`LEGACY_VERSION`]).
+    pub fn version(&self) -> u16 {
+        u16::from_le_bytes([self.bytes[4], self.bytes[5]])
     }
 
     /// The policy's configuration.

@@ -259,11 +259,21 @@ pub enum Error {
         /// Index of the first bad value.
         index: u32,
     },
-    /// A normalised observation value is non-finite or beyond
-    /// [`crate::normalizer::OBSERVATION_LIMIT`]; the step was not taken.
+    /// A normalised observation value is non-finite or beyond the blob's observation limit
+    /// (training data spans ±1); the step was not taken.
     ObservationOutOfRange {
         /// Index of the offending value within the observation.
         index: u32,
+        /// The value it normalises to.
+        value: f32,
+        /// The blob's limit.
+        limit: f32,
+    },
+    /// A blob states an observation limit that is not finite, below 1 or above
+    /// [`crate::normalizer::OBSERVATION_LIMIT`].
+    ObservationLimit {
+        /// The limit stated.
+        found: f32,
     },
     /// A noise value is NaN, infinite or beyond [`crate::noise::NOISE_LIMIT`]; the step was
     /// not taken.
@@ -392,9 +402,13 @@ impl fmt::Display for Error {
             Error::DegenerateTensor { path, index } => {
                 write!(f, "tensor {path} value {index} makes the policy degenerate (e.g. a zero scale)")
             }
-            Error::ObservationOutOfRange { index } => write!(
+            Error::ObservationOutOfRange { index, value, limit } => write!(
                 f,
-                "observation value {index} normalises outside ±{}; step rejected",
+                "observation value {index} normalises to {value}, outside ±{limit} (the training data spans ±1: a sensor in the wrong unit or far outside the demonstrations?); step rejected"
+            ),
+            Error::ObservationLimit { found } => write!(
+                f,
+                "blob states an observation limit of {found}; 1 to {} are valid",
                 crate::normalizer::OBSERVATION_LIMIT
             ),
             Error::NoiseOutOfRange { index } => {

@@ -95,7 +95,7 @@ impl<'a> Model<'a> {
         let program = Program::new(config)?;
         sampler.validate(config.window)?;
         let source = &mut LoadChecks(source);
-        Normalizer::build(config, source)?;
+        Normalizer::build(config, source, crate::normalizer::OBSERVATION_LIMIT)?;
         let rows = sampler.time_vectors(config.window);
         with_format!(precision, F => bind_all::<F>(&program, rows, source))
     }
@@ -119,7 +119,7 @@ impl<'a> Model<'a> {
         tensors.finish()?;
         // The checked table is the canonical layout, so the same tensors follow from the shapes.
         let mut data = Sequential::new(blob.data(), 0);
-        let normalizer = Normalizer::build(config, &mut data)?;
+        let normalizer = Normalizer::build(config, &mut data, blob.header().obs_limit)?;
         let model = Self {
             program: Program::new(config)?,
             sampler,
@@ -201,7 +201,7 @@ impl<'a> Model<'a> {
             with_format!(self.precision, F => bind_all::<F>(&self.program, rows, packer))?;
         }
         let data = &bytemuck::cast_slice::<f32, u8>(words)[..self.data.len()];
-        let normalizer = Normalizer::build(self.config(), &mut Sequential::new(data, 0))?;
+        let normalizer = Normalizer::build(self.config(), &mut Sequential::new(data, 0), self.normalizer.obs_limit())?;
         Ok(Model { program: self.program.clone(), normalizer, data, layout, ..*self })
     }
 

@@ -3,13 +3,28 @@
 use crate::tensor::{NormParam, Shape, TensorPath, TensorSource};
 use crate::{Error, ModelConfig};
 
-/// Largest magnitude a normalised observation value may have; beyond it a step is refused
-/// ([`Error::ObservationOutOfRange`]). Training data normalises to `[-1, 1]`: ±10 000 is four
-/// orders of magnitude past anything the policy has seen, i.e. a faulty sensor, and keeps every
-/// sum the FiLM Linears form far from f32 overflow. Values in between pass unchanged (not
-/// clamped): closed-loop observations slightly outside the training range are normal, and a
-/// clamped observation would be one the sensor never reported. See `docs/reliability.md`.
+/// The largest observation limit a blob may state, and the one version-1 blobs run with:
+/// ±10 000 is four orders of magnitude past anything the policy has seen and keeps every sum
+/// the FiLM Linears form far from f32 overflow. See `docs/reliability.md`.
 pub const OBSERVATION_LIMIT: f32 = 1.0e4;
+
+/// The observation limit `sfp-export` writes when the bundle states none: training data
+/// normalises to `[-1, 1]`, so ±4 admits values up to one and a half training ranges beyond
+/// either edge (closed-loop observations a little outside the demonstrations are normal) and
+/// refuses a sensor in the wrong unit (metres for millimetres is a factor of 1000). Values
+/// within the limit pass unchanged, not clamped: a clamped observation would be one the
+/// sensor never reported.
+pub const DEFAULT_OBS_LIMIT: f32 = 4.0;
+
+/// A blob's stated observation limit is usable: finite, at least 1 (the training range
+/// itself) and at most [`OBSERVATION_LIMIT`].
+pub fn check_obs_limit(limit: f32) -> Result<(), Error> {
+    if (1.0..=OBSERVATION_LIMIT).contains(&limit) {
+        Ok(())
+    } else {
+        Err(Error::ObservationLimit { found: limit })
+    }
+}
 
 /// Per-dimension affine maps for observations and actions.
 #[derive(Clone, Copy, Debug)]
@@ -18,11 +33,14 @@ pub struct Normalizer<'a> {
     obs_offset: &'a [f32],
     action_scale: &'a [f32],
     action_offset: &'a [f32],
+    obs_limit: f32,
 }
 
 impl<'a> Normalizer<'a> {
-    /// Takes the four normaliser vectors from `source`.
-    pub fn build(config: &ModelConfig, source: &mut impl TensorSource<'a>) -> Result<Self, Error> {
+    /// Takes the four normaliser vectors from `source`; observations must normalise to within
+    /// ±`obs_limit` ([`check_obs_limit`]).
+    pub fn build(config: &ModelConfig, source: &mut impl TensorSource<'a>, obs_limit: f32) -> Result<Self, Error> {
+        check_obs_limit(obs_limit)?;
         let obs = Shape::d1(config.obs_dim);
         let action = Shape::d1(config.action_dim);
         let normalizer = Self {
@@ -30,6 +48,7 @@ impl<'a> Normalizer<'a> {
             obs_offset: source.take::<f32>(TensorPath::Normalizer(NormParam::ObsOffset), obs)?,
             action_scale: source.take::<f32>(TensorPath::Normalizer(NormParam::ActionScale), action)?,
             action_offset: source.take::<f32>(TensorPath::Normalizer(NormParam::ActionOffset), action)?,
+            obs_limit,
         };
         // Unnormalising divides by the action scale.
         if let Some(index) = normalizer.action_scale.iter().position(|&s| s == 0.0) {
@@ -39,14 +58,20 @@ impl<'a> Normalizer<'a> {
         Ok(normalizer)
     }
 
-    /// Checks that `raw` normalises to finite values within [`OBSERVATION_LIMIT`], without
-    /// writing anything (so a refused observation leaves every buffer as it was).
+    /// Checks that `raw` normalises to finite values within the blob's observation limit,
+    /// without writing anything (so a refused observation leaves every buffer as it was).
     pub fn check_obs(&self, raw: &[f32]) -> Result<(), Error> {
-        let mut values = raw.iter().zip(self.obs_scale).zip(self.obs_offset).map(|((&x, &s), &b)| x * s + b);
-        match values.position(|v: f32| v.is_nan() || v.abs() > OBSERVATION_LIMIT) {
-            Some(index) => Err(Error::ObservationOutOfRange { index: index as u32 }),
+        let limit = self.obs_limit;
+        let values = raw.iter().zip(self.obs_scale).zip(self.obs_offset).map(|((&x, &s), &b)| x * s + b);
+        match values.enumerate().find(|&(_, v)| v.is_nan() || v.abs() > limit) {
+            Some((index, value)) => Err(Error::ObservationOutOfRange { index: index as u32, value, limit }),
             None => Ok(()),
         }
+    }
+
+    /// The largest magnitude a normalised observation value may have.
+    pub fn obs_limit(&self) -> f32 {
+        self.obs_limit
     }
 
     /// Raw observation → network space.

@@ -31,6 +31,10 @@ pub struct Bundle {
     pub sampler: SamplerKind,
     /// Policy tensors by state-dict name (`model.*` and the normaliser's scale/offset).
     pub tensors: BTreeMap<String, HostTensor>,
+    /// The observation limit the blob states (`config.json`'s optional `obs_limit`, else
+    /// [`sfp_core::normalizer::DEFAULT_OBS_LIMIT`]): normalised observations beyond ±it are
+    /// refused on the device.
+    pub obs_limit: f32,
 }
 
 /// Whether the runtime reads a state-dict entry; other `normalizer.*` entries
@@ -58,7 +62,7 @@ impl Bundle {
     /// Builds a bundle from the two files' contents.
     pub fn from_parts(config_json: &str, safetensors_bytes: &[u8]) -> Result<Self> {
         let file = ConfigFile::parse(config_json)?;
-        let (config, sampler) = (file.model_config()?, file.sampler()?);
+        let (config, sampler, obs_limit) = (file.model_config()?, file.sampler()?, file.obs_limit()?);
         let st = parse_safetensors("model.safetensors", safetensors_bytes)?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
@@ -73,7 +77,7 @@ impl Bundle {
             let values = f32_values(&name, &view)?;
             tensors.insert(name, HostTensor { shape, values });
         }
-        Ok(Self { config, sampler, tensors })
+        Ok(Self { config, sampler, tensors, obs_limit })
     }
 
     /// The bundle's tensors in the order an f32 blob holds them, checked exactly as the device
@@ -180,6 +184,10 @@ pub struct ConfigFile {
     pub euler_steps: Option<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ddim_steps: Option<u32>,
+    /// The largest magnitude a normalised observation may have on the device (training data
+    /// spans ±1); absent: [`sfp_core::normalizer::DEFAULT_OBS_LIMIT`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obs_limit: Option<f32>,
 }
 
 /// The `format` every bundle's `config.json` carries.
@@ -274,6 +282,16 @@ impl ConfigFile {
         Ok(sampler)
     }
 
+    /// The observation limit, checked as the device checks it (1 ..= 10 000).
+    pub fn obs_limit(&self) -> Result<f32> {
+        let limit = self.obs_limit.unwrap_or(sfp_core::normalizer::DEFAULT_OBS_LIMIT);
+        sfp_core::normalizer::check_obs_limit(limit).map_err(|_| {
+            let max = sfp_core::normalizer::OBSERVATION_LIMIT;
+            field_error("obs_limit", format!("is {limit}; it must be between 1 (the training range) and {max}"))
+        })?;
+        Ok(limit)
+    }
+
     /// DP and SDP networks embed the raw diffusion step: `time_embed_scale` must be 1.
     fn raw_diffusion_steps(&self, sampler: &str) -> Result<()> {
         if self.time_embed_scale == 1.0 {
@@ -310,6 +328,7 @@ impl ConfigFile {
             execute,
             euler_steps,
             ddim_steps,
+            obs_limit: None,
         }
     }
 }

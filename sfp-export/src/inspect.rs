@@ -14,6 +14,8 @@ use crate::error::Result;
 pub struct BlobSummary {
     /// Format version.
     pub version: u16,
+    /// Normalised observations beyond ±this are refused (training data spans ±1).
+    pub obs_limit: f32,
     /// Precision code (0 = f32).
     pub precision: u8,
     /// The policy's configuration.
@@ -99,7 +101,8 @@ impl BlobSummary {
             }
         }
         Ok(Self {
-            version: sfp_core::blob::FORMAT_VERSION,
+            version: blob.version(),
+            obs_limit: blob.header().obs_limit,
             precision: blob.header().precision,
             config: *blob.config(),
             sampler: model.sampler(),
@@ -129,6 +132,7 @@ impl fmt::Display for BlobSummary {
         writeln!(f, "format            v{}, precision {precision}", self.version)?;
         writeln!(f, "action_dim        {}", c.action_dim)?;
         writeln!(f, "obs_dim           {} x {} steps", c.obs_dim, c.n_obs_steps)?;
+        writeln!(f, "obs_limit         ±{} normalised (training data spans ±1)", self.obs_limit)?;
         writeln!(f, "window            {}", c.window)?;
         match self.sampler {
             sfp_core::SamplerKind::Shifted => writeln!(

@@ -391,7 +391,7 @@ pub fn quantize_bundle(bundle: &Bundle, calib: &Calibration, precision: Precisio
             BlobTensor { dtype: t.dtype, shape: t.shape, bytes: t.bytes() }
         })
         .collect();
-    let blob = write_blob(precision, bundle.sampler, &config, arena_words, &entries)?;
+    let blob = write_blob(precision, bundle.sampler, &config, bundle.obs_limit, arena_words, &entries)?;
     Model::from_blob(crate::AlignedBytes::new(&blob).as_bytes())?;
     Ok(blob)
 }

@@ -61,5 +61,10 @@ pub fn random_bundle(config: &ModelConfig, seed: u64) -> Bundle {
         let shape = dims.iter().map(|&d| d as usize).collect();
         tensors.insert(path.to_string(), HostTensor { shape, values });
     }
-    Bundle { config: *config, sampler: sfp_core::SamplerKind::Shifted, tensors }
+    Bundle {
+        config: *config,
+        sampler: sfp_core::SamplerKind::Shifted,
+        tensors,
+        obs_limit: sfp_core::normalizer::DEFAULT_OBS_LIMIT,
+    }
 }

@@ -1,4 +1,4 @@
-//! Writes blob format v1 (layout in `sfp_core::blob` and `docs/blob-format.md`).
+//! Writes blob format v2 (layout in `sfp_core::blob` and `docs/blob-format.md`).
 
 use sfp_core::blob::{BlobHeader, DType, Precision, TensorEntry, CRC, DATA_ALIGN, FORMAT_VERSION, MAGIC, PREFIX_LEN};
 use sfp_core::tensor::Shape;
@@ -23,6 +23,7 @@ pub fn write_blob(
     precision: Precision,
     sampler: SamplerKind,
     config: &ModelConfig,
+    obs_limit: f32,
     arena_words: u32,
     tensors: &[BlobTensor<'_>],
 ) -> Result<Vec<u8>> {
@@ -36,6 +37,7 @@ pub fn write_blob(
         config: *config,
         arena_words,
         tensor_count: tensors.len() as u32,
+        obs_limit,
     };
     let mut table = postcard::to_allocvec(&header).map_err(encode_err)?;
     let mut offset = 0usize;
@@ -77,6 +79,7 @@ pub fn write_blob(
 pub fn write_f32_blob(
     config: &ModelConfig,
     sampler: SamplerKind,
+    obs_limit: f32,
     arena_words: u32,
     tensors: &[TakenTensor<'_>],
 ) -> Result<Vec<u8>> {
@@ -84,14 +87,14 @@ pub fn write_f32_blob(
         .iter()
         .map(|t| BlobTensor { dtype: DType::F32, shape: t.shape, bytes: bytemuck::cast_slice(t.values) })
         .collect();
-    write_blob(Precision::F32, sampler, config, arena_words, &entries)
+    write_blob(Precision::F32, sampler, config, obs_limit, arena_words, &entries)
 }
 
 /// Converts a bundle to an f32 blob and proves it loads (the device's own checks, run here).
 pub fn convert_f32(bundle: &Bundle) -> Result<Vec<u8>> {
     let tensors = bundle.tensors_in_order()?;
     let arena = Model::arena_words(&bundle.config, Precision::F32)? as u32;
-    let blob = write_f32_blob(&bundle.config, bundle.sampler, arena, &tensors)?;
+    let blob = write_f32_blob(&bundle.config, bundle.sampler, bundle.obs_limit, arena, &tensors)?;
     let aligned = AlignedBytes::new(&blob);
     Model::from_blob(aligned.as_bytes())?;
     Ok(blob)

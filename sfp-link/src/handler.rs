@@ -247,7 +247,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
                 Ok(Response::Action { k, values, evaluations, instructions })
             }
             Err(sfp_core::Error::NonFiniteObservation { index }) => Err(error(ErrorCode::NonFiniteObservation, index)),
-            Err(sfp_core::Error::ObservationOutOfRange { index }) => {
+            Err(sfp_core::Error::ObservationOutOfRange { index, .. }) => {
                 Err(error(ErrorCode::ObservationOutOfRange, index))
             }
             Err(sfp_core::Error::NoiseOutOfRange { index }) => Err(error(ErrorCode::NoiseOutOfRange, index)),

@@ -4,8 +4,8 @@
 //! random corruption of blobs with their CRC recomputed.
 
 use proptest::prelude::*;
-use sfp_core::blob::{BlobHeader, Precision, TensorEntry, DATA_ALIGN, PREFIX_LEN};
-use sfp_core::normalizer::OBSERVATION_LIMIT;
+use sfp_core::blob::{BlobHeader, Precision, TensorEntry, DATA_ALIGN, LEGACY_VERSION, PREFIX_LEN};
+use sfp_core::normalizer::{DEFAULT_OBS_LIMIT, OBSERVATION_LIMIT};
 use sfp_core::tensor::{NormParam, TensorPath};
 use sfp_core::{Error, GaussianNoise, Model, NoiseSource, Policy, StreamNoise};
 use sfp_export::quantize::{quantize_bundle, Calibration};
@@ -117,7 +117,7 @@ fn a_huge_finite_observation_is_refused_and_leaves_the_episode_as_it_was() {
     let blob = small_blob();
     for huge in [f32::MAX, -1e30, 1e8] {
         let with_glitch = actions(&blob, &[obs(0.1), obs(huge), obs(0.2), obs(0.3)], 5);
-        assert!(matches!(with_glitch[1], Err(Error::ObservationOutOfRange { index: 0 })), "{:?}", with_glitch[1]);
+        assert!(matches!(with_glitch[1], Err(Error::ObservationOutOfRange { index: 0, .. })), "{:?}", with_glitch[1]);
         let without = actions(&blob, &[obs(0.1), obs(0.2), obs(0.3)], 5);
         // The refused step drew no noise and changed nothing: the episode goes on bit for bit.
         let ok: Vec<_> = with_glitch.into_iter().filter_map(Result::ok).collect();
@@ -138,10 +138,80 @@ fn observations_up_to_the_limit_pass_unchanged() {
     let model = blob_bytes.model().unwrap();
     let n = model.normalizer();
     let o = bundle.config.obs_dim as usize;
+    assert_eq!(n.obs_limit(), DEFAULT_OBS_LIMIT, "a bundle without obs_limit gets the default");
     let mut raw = vec![0.0; o];
-    n.unnormalize_obs(&vec![0.5 * OBSERVATION_LIMIT; o], &mut raw);
+    n.unnormalize_obs(&vec![0.99 * DEFAULT_OBS_LIMIT; o], &mut raw);
     let out = actions(&small_blob(), &[raw.clone(), raw], 3);
     assert!(out.iter().all(|a| a.as_ref().is_ok_and(|a| a.iter().all(|v| v.is_finite()))), "{out:?}");
+}
+
+/// The metres-for-millimetres mistake: an observation a few training ranges outside what the
+/// policy saw is refused by the blob's limit (before, anything within ±1e4 normalised acted),
+/// naming the value and the limit; the limit comes from `config.json`'s `obs_limit`.
+#[test]
+fn an_observation_far_outside_the_training_range_is_refused_by_the_blobs_limit() {
+    let mut bundle = small_bundle();
+    let o = bundle.config.obs_dim as usize;
+    let unnormalize = |bundle: &Bundle, v: f32| {
+        let blob = bundle.f32_blob().unwrap();
+        let model = blob.model().unwrap();
+        let mut raw = vec![0.0; o];
+        model.normalizer().unnormalize_obs(&vec![v; o], &mut raw);
+        raw
+    };
+    for limit in [DEFAULT_OBS_LIMIT, 1.5, 50.0] {
+        bundle.obs_limit = limit;
+        let blob = sfp_export::convert_f32(&bundle).unwrap();
+        let inside = unnormalize(&bundle, 0.98 * limit);
+        let outside = unnormalize(&bundle, 1.02 * limit);
+        let out = actions(&blob, &[inside.clone(), outside, inside], 3);
+        assert!(out[0].is_ok() && out[2].is_ok(), "{out:?}");
+        match out[1] {
+            Err(Error::ObservationOutOfRange { index: 0, value, limit: l }) => {
+                assert_eq!(l, limit);
+                assert!((value - 1.02 * limit).abs() < 1e-3 * limit, "{value}");
+            }
+            ref other => panic!("limit {limit}: {other:?}"),
+        }
+        // Quantised blobs carry the same limit.
+        let bytes = AlignedBytes::new(&sfp_export::convert_f32(&bundle).unwrap());
+        let model = Model::from_blob(bytes.as_bytes()).unwrap();
+        let calib = Calibration::from_sampler(&model, 1, 4, 1).unwrap();
+        let q = AlignedBytes::new(&quantize_bundle(&bundle, &calib, Precision::Int8x16).unwrap());
+        assert_eq!(Model::from_blob(q.as_bytes()).unwrap().normalizer().obs_limit(), limit);
+    }
+}
+
+/// A blob stating an unusable limit is refused at load; one of format version 1 (no limit in
+/// its header) loads with the legacy ±1e4, as it always ran.
+#[test]
+fn blob_observation_limits_are_checked_and_version_1_keeps_its_legacy_limit() {
+    let blob = small_blob();
+    for bad in [0.5f32, 0.0, -4.0, f32::NAN, f32::INFINITY, 2.0 * OBSERVATION_LIMIT] {
+        let edited = rewrite(&blob, |h, _| h.obs_limit = bad);
+        assert!(matches!(load(&edited), Err(Error::ObservationLimit { .. })), "{bad}: {:?}", load(&edited));
+    }
+    // The same blob written as version 1: its header without the trailing f32.
+    let header_len = u32::from_le_bytes(blob[12..16].try_into().unwrap()) as usize;
+    let (header, entries) =
+        postcard::take_from_bytes::<BlobHeader>(&blob[PREFIX_LEN..PREFIX_LEN + header_len]).unwrap();
+    let mut table = postcard::to_allocvec(&header).unwrap();
+    table.truncate(table.len() - 4);
+    table.extend_from_slice(entries);
+    let data = &blob[(PREFIX_LEN + header_len).next_multiple_of(DATA_ALIGN)..blob.len() - 4];
+    let mut v1 = seal(&table, data);
+    v1[4..6].copy_from_slice(&LEGACY_VERSION.to_le_bytes());
+    reseal(&mut v1);
+    let bytes = AlignedBytes::new(&v1);
+    let model = Model::from_blob(bytes.as_bytes()).unwrap();
+    assert_eq!(model.normalizer().obs_limit(), OBSERVATION_LIMIT);
+    assert_eq!(sfp_core::blob::Blob::parse(bytes.as_bytes()).unwrap().version(), LEGACY_VERSION);
+    // A version-2 reader of the version-1 header would find it a byte string short.
+    let mut as_v2 = v1.clone();
+    as_v2[4..6].copy_from_slice(&sfp_core::blob::FORMAT_VERSION.to_le_bytes());
+    reseal(&mut as_v2);
+    assert!(load(&as_v2).is_err());
+    assert_eq!(load(&blob), Ok(()));
 }
 
 // --- Class 2: non-finite or degenerate stored values ----------------------------------------
