@@ -342,7 +342,11 @@ impl fmt::Display for Error {
             }
             Error::BadMagic { found } => write!(f, "not an sfp blob: magic is {found:02x?}, expected \"SFPB\""),
             Error::UnsupportedVersion { found, supported } => {
-                write!(f, "blob format version {found} is not supported (this runtime reads version {supported})")
+                write!(
+                    f,
+                    "blob format version {found} is not supported (this runtime reads versions {} to {supported})",
+                    crate::blob::LEGACY_VERSION
+                )
             }
             Error::ChecksumMismatch { stored, computed } => {
                 write!(f, "blob corrupted: CRC-32 is {computed:#010x}, header says {stored:#010x}")

@@ -60,6 +60,18 @@ pub enum ExportError {
     /// A golden I/O file is unusable for another reason.
     #[error("io file: {0}")]
     IoFile(String),
+    /// The blob loads, but its network overflows f32: the export check rollout
+    /// (`act_check`) got a non-finite action, as every such step on the device would.
+    #[error(
+        "the policy cannot act: step {step} of the export check ({observations}) gave a non-finite action, \
+         so its network overflows f32 (weights or normaliser scales far too large?); the checkpoint is refused"
+    )]
+    CannotAct {
+        /// The rollout step that failed.
+        step: u32,
+        /// What the rollout fed.
+        observations: &'static str,
+    },
     /// The runtime rejected the blob or an input.
     #[error(transparent)]
     Core(#[from] sfp_core::Error),

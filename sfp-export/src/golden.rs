@@ -73,6 +73,18 @@ impl Reader<'_> {
         f32_values(name, &view)
     }
 
+    /// [`Reader::get`] for an input: every value must be finite (a NaN input would run and
+    /// write NaN rows, or finite garbage through an int8 blob's quantiser).
+    fn input(&self, name: &str, expected: &[Option<usize>]) -> Result<Vec<f32>> {
+        let values = self.get(name, expected)?;
+        match values.iter().position(|v| !v.is_finite()) {
+            Some(index) => {
+                Err(ExportError::IoFile(format!("{name} value {index} is {}; inputs must be finite", values[index])))
+            }
+            None => Ok(values),
+        }
+    }
+
     fn leading(&self, name: &str) -> Result<usize> {
         let view = self.st.tensor(name).map_err(|_| ExportError::IoFile(format!("{name} is missing")))?;
         view.shape().first().copied().ok_or_else(|| ExportError::IoFile(format!("{name} has rank 0")))
@@ -97,9 +109,9 @@ impl GoldenFile {
             let b = r.leading("net.sample")?;
             let net = NetInputs {
                 batch: b,
-                sample: r.get("net.sample", &[Some(b), Some(w), Some(d)])?,
-                timestep: r.get("net.timestep", &[Some(b), Some(w)])?,
-                global_cond: r.get("net.global_cond", &[Some(b), Some(hc)])?,
+                sample: r.input("net.sample", &[Some(b), Some(w), Some(d)])?,
+                timestep: r.input("net.timestep", &[Some(b), Some(w)])?,
+                global_cond: r.input("net.global_cond", &[Some(b), Some(hc)])?,
             };
             if r.has("net.velocity") {
                 file.net_velocity = Some(r.get("net.velocity", &[Some(b), Some(w), Some(d)])?);
@@ -115,8 +127,8 @@ impl GoldenFile {
             let noise_rows = values / d.max(1);
             let roll = RollInputs {
                 steps: t,
-                obs: r.get("roll.obs", &[Some(t), Some(o)])?,
-                noise: r.get("roll.noise", &[Some(noise_rows), Some(d)])?,
+                obs: r.input("roll.obs", &[Some(t), Some(o)])?,
+                noise: r.input("roll.noise", &[Some(noise_rows), Some(d)])?,
             };
             if r.has("roll.action") {
                 file.roll_action = Some(r.get("roll.action", &[Some(t), Some(d)])?);

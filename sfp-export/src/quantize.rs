@@ -392,6 +392,6 @@ pub fn quantize_bundle(bundle: &Bundle, calib: &Calibration, precision: Precisio
         })
         .collect();
     let blob = write_blob(precision, bundle.sampler, &config, bundle.obs_limit, arena_words, &entries)?;
-    Model::from_blob(crate::AlignedBytes::new(&blob).as_bytes())?;
+    crate::act_check::check_policy_acts(&Model::from_blob(crate::AlignedBytes::new(&blob).as_bytes())?)?;
     Ok(blob)
 }

@@ -90,13 +90,14 @@ pub fn write_f32_blob(
     write_blob(Precision::F32, sampler, config, obs_limit, arena_words, &entries)
 }
 
-/// Converts a bundle to an f32 blob and proves it loads (the device's own checks, run here).
+/// Converts a bundle to an f32 blob and proves it loads (the device's own checks, run here)
+/// and acts ([`crate::act_check`]).
 pub fn convert_f32(bundle: &Bundle) -> Result<Vec<u8>> {
     let tensors = bundle.tensors_in_order()?;
     let arena = Model::arena_words(&bundle.config, Precision::F32)? as u32;
     let blob = write_f32_blob(&bundle.config, bundle.sampler, bundle.obs_limit, arena, &tensors)?;
     let aligned = AlignedBytes::new(&blob);
-    Model::from_blob(aligned.as_bytes())?;
+    crate::act_check::check_policy_acts(&Model::from_blob(aligned.as_bytes())?)?;
     Ok(blob)
 }
 

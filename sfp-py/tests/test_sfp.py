@@ -75,6 +75,10 @@ def test_errors_are_typed(int8: sfp.Blob, tmp_path: Path) -> None:
         policy.step([0.0, float("nan"), 0.0, 0.8])
     with pytest.raises(sfp.InputError):
         policy.step([1e6, 0.0, 0.0, 0.8])
+    # Millimetres where the policy was trained on metres: refused by the blob's observation
+    # limit (±4 normalised by default), not acted on.
+    with pytest.raises(sfp.InputError, match=r"outside ±4"):
+        policy.step([1000.0 * v for v in observations(1, 0)[0]])
     policy.step(observations(1, 0)[0])  # still usable after refused inputs
     data = int8.to_bytes()
     with pytest.raises(sfp.BlobError, match="truncated"):

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use sfp_core::blob::FORMAT_VERSION;
 use sfp_core::tensor::{NormParam, Param, ResPart, Stage, TensorPath};
 use sfp_core::{ConfigError, Error, GaussianNoise, Model, Policy, StreamNoise};
 use sfp_export::{AlignedBytes, Bundle, ExportError, GoldenFile};
@@ -68,7 +69,7 @@ fn wrong_magic() {
 fn unknown_version_is_named_before_anything_else_is_decoded() {
     let mut blob = small_blob();
     blob[4..6].copy_from_slice(&7u16.to_le_bytes());
-    assert_eq!(parse(&blob), Err(Error::UnsupportedVersion { found: 7, supported: 1 }));
+    assert_eq!(parse(&blob), Err(Error::UnsupportedVersion { found: 7, supported: FORMAT_VERSION }));
     assert!(parse(&blob).unwrap_err().to_string().contains("version 7"));
 }
 
@@ -326,7 +327,11 @@ fn nan_observation_is_rejected_and_leaves_the_policy_unchanged() {
         let mut noise = GaussianNoise::new(3);
         let mut actions = Vec::new();
         for k in 0..12 {
-            let obs: Vec<f32> = (0..o).map(|i| ((k * o + i) as f32 * 0.37).sin()).collect();
+            // Inside the training range (normalised ±1): the fixture's random normaliser puts
+            // raw zero near the edge of its observation limit.
+            let normalised: Vec<f32> = (0..o).map(|i| ((k * o + i) as f32 * 0.37).sin()).collect();
+            let mut obs = vec![0.0; o];
+            model.normalizer().unnormalize_obs(&normalised, &mut obs);
             if inject_nan && k == 5 {
                 let mut bad = obs.clone();
                 bad[2] = f32::NAN;

@@ -474,7 +474,12 @@ fn a_network_that_overflows_is_refused_and_warms_up_again() {
     for v in &mut bundle.tensors.get_mut("model.final_conv.1.weight").unwrap().values {
         *v = 3e38;
     }
-    let blob = sfp_export::convert_f32(&bundle).unwrap();
+    // The exporter refuses it (below); written without that check, the runtime's last line of
+    // defence still holds.
+    let arena = Model::arena_words(&bundle.config, Precision::F32).unwrap() as u32;
+    let tensors = bundle.tensors_in_order().unwrap();
+    let blob =
+        sfp_export::writer::write_f32_blob(&bundle.config, bundle.sampler, bundle.obs_limit, arena, &tensors).unwrap();
     let bytes = AlignedBytes::new(&blob);
     let model = Model::from_blob(bytes.as_bytes()).unwrap();
     let mut arena = vec![0.0; model.arena_len()];
@@ -484,6 +489,56 @@ fn a_network_that_overflows_is_refused_and_warms_up_again() {
     assert_eq!(err, Error::NonFiniteOutput);
     assert_eq!(policy.steps_taken(), 0);
     assert_eq!(policy.evaluations_next_step(), model.config().window, "the next step warms up again");
+}
+
+/// A finite checkpoint whose network overflows f32 is refused at convert time (it converted,
+/// then failed every step on the device). Checkpoints with one huge weight either are refused
+/// too or, where they convert, act finitely on random in-range observations.
+#[test]
+fn the_exporter_refuses_a_policy_that_cannot_act() {
+    let huge = |name: &str, all: bool, value: f32| {
+        let mut bundle = small_bundle();
+        let values = &mut bundle.tensors.get_mut(name).unwrap().values;
+        let n = if all { values.len() } else { 1 };
+        values[..n].fill(value);
+        bundle
+    };
+    let all = huge("model.final_conv.1.weight", true, 3e38);
+    // The int8 conversion starts from the same f32 blob (its calibration runs on it).
+    for result in [sfp_export::convert_f32(&all).map(|_| ()), all.f32_blob().map(|_| ())] {
+        assert!(matches!(result, Err(ExportError::CannotAct { .. })), "{result:?}");
+    }
+    let mut refused = 0;
+    for name in [
+        "model.final_conv.1.weight",
+        "model.down_modules.0.0.blocks.0.block.0.weight",
+        "normalizer.params_dict.action.scale",
+    ] {
+        let value = if name.contains("scale") { 1e-38 } else { 1e38 };
+        let bundle = huge(name, false, value);
+        match sfp_export::convert_f32(&bundle) {
+            Err(ExportError::CannotAct { .. }) => refused += 1,
+            Err(e) => panic!("{name}: {e}"),
+            Ok(blob) => {
+                let bytes = AlignedBytes::new(&blob);
+                let model = Model::from_blob(bytes.as_bytes()).unwrap();
+                let mut rng = GaussianNoise::new(3);
+                let o = model.config().obs_dim as usize;
+                let observations: Vec<Vec<f32>> = (0..200)
+                    .map(|_| {
+                        let normalised: Vec<f32> = (0..o).map(|_| rng.next_gaussian().clamp(-3.0, 3.0)).collect();
+                        let mut raw = vec![0.0; o];
+                        model.normalizer().unnormalize_obs(&normalised, &mut raw);
+                        raw
+                    })
+                    .collect();
+                for (k, a) in actions(&blob, &observations, 4).iter().enumerate() {
+                    assert!(a.is_ok(), "{name}: step {k}: {a:?}");
+                }
+            }
+        }
+    }
+    assert!(refused > 0, "at least one single-weight checkpoint overflows");
 }
 
 // --- Random corruption with the CRC recomputed ----------------------------------------------
@@ -547,4 +602,47 @@ fn noise_sources_fill_nothing_on_error() {
     let mut out = [9.0; 3];
     assert_eq!(short.fill(&mut out), Err(Error::NoiseExhausted));
     assert_eq!(out, [9.0; 3]);
+}
+
+// --- Tools: golden files with non-finite inputs ---------------------------------------------
+
+/// `sfp-export eval` refuses a golden file whose inputs hold NaN or infinity, naming the
+/// tensor and the index (it ran them and wrote NaN rows, or finite garbage through an int8
+/// blob's quantiser, with exit 0).
+#[test]
+fn golden_files_with_non_finite_inputs_are_refused() {
+    let dir = fixtures_dir().join("default");
+    let bytes = std::fs::read(dir.join("io.safetensors")).unwrap();
+    let config = sfp_export::Bundle::load(&dir).unwrap().config;
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let tensors: Vec<(String, Vec<usize>, Vec<f32>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            let values = view.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+            (name, view.shape().to_vec(), values)
+        })
+        .collect();
+    let write = |poison: Option<(&str, f32)>| {
+        let owned: Vec<(String, Vec<usize>, Vec<f32>)> = tensors
+            .iter()
+            .map(|(n, s, v)| {
+                let mut v = v.clone();
+                if let Some((_, value)) = poison.filter(|(name, _)| name == n) {
+                    v[5] = value;
+                }
+                (n.clone(), s.clone(), v)
+            })
+            .collect();
+        let views: Vec<(&str, Vec<usize>, &[f32])> =
+            owned.iter().map(|(n, s, v)| (n.as_str(), s.clone(), v.as_slice())).collect();
+        sfp_export::serialize_f32(&views).unwrap()
+    };
+    assert!(sfp_export::GoldenFile::parse(&write(None), &config).is_ok());
+    for name in ["net.sample", "net.timestep", "net.global_cond", "roll.obs", "roll.noise"] {
+        for value in [f32::NAN, f32::INFINITY] {
+            let err = sfp_export::GoldenFile::parse(&write(Some((name, value))), &config).unwrap_err();
+            assert!(err.to_string().contains(&format!("{name} value 5 is")), "{name}: {err}");
+        }
+    }
 }
