@@ -24,8 +24,9 @@ enum Command {
         /// Which task.
         #[arg(long, value_enum)]
         task: TaskKind,
-        /// Successful episodes to write.
-        #[arg(short = 'n', long, default_value_t = 100)]
+        /// Successful episodes to write (at least 1: a file without episodes is not a dataset).
+        #[arg(short = 'n', long, default_value_t = 100,
+              value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
         episodes: usize,
         /// First seed.
         #[arg(long, default_value_t = 0)]

@@ -336,3 +336,18 @@ fn the_cli_stops_quietly_when_its_reader_does() {
     assert!(status.success(), "{status}: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+/// `demos -n 0` is a usage error (exit 2, nothing written): a file of no episodes is one the
+/// trainer refuses, so the writer refuses to make it.
+#[test]
+fn demos_of_zero_episodes_is_a_usage_error() {
+    let path = std::env::temp_dir().join(format!("sfp-tasks-zero-{}.safetensors", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_sfp-tasks"))
+        .args(["demos", "--task", "reach", "-n", "0", "-o"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("-n"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!path.exists());
+}

@@ -57,6 +57,11 @@ class Demos:
         return self.obs[start:end], self.action[start:end]
 
 
+#: Largest magnitude a demonstration value may have: far beyond any sensor reading or command in
+#: SI units, millimetres or encoder counts, and far below where f32 ranges overflow.
+MAX_DEMO_MAGNITUDE = 1e9
+
+
 def validate(obs: torch.Tensor, action: torch.Tensor, episode_ends: torch.Tensor) -> None:
     """Raise ValueError naming the tensor for anything the dataset could silently misread."""
     if obs.ndim != 2 or obs.dtype != torch.float32:
@@ -77,6 +82,13 @@ def validate(obs: torch.Tensor, action: torch.Tensor, episode_ends: torch.Tensor
     for name, x in (("obs", obs), ("action", action)):
         if not bool(torch.isfinite(x).all()):
             raise ValueError(f"demos '{name}' holds NaN or infinite values")
+        # Finite but absurd (3.4e38, an uninitialised buffer or a unit gone wrong): the
+        # normaliser built from it would put every real value outside the device's limit.
+        big = x.abs() > MAX_DEMO_MAGNITUDE
+        if bool(big.any()):
+            row, col = (int(i) for i in big.nonzero()[0])
+            raise ValueError(f"demos '{name}' row {row} column {col} is {float(x[row, col]):.4g}, beyond "
+                             f"±{MAX_DEMO_MAGNITUDE:.0e}: not a physical reading (uninitialised data or a wrong unit?)")
 
 
 def load_demos(path: str | Path, obs_key: str | None = None, action_key: str | None = None) -> Demos:

@@ -77,7 +77,15 @@ def load_lerobot(root: str | Path, obs_key: str | None = None, action_key: str |
 
     root = Path(root)
     info = json.loads((root / "meta" / "info.json").read_text())
+    if not isinstance(info, dict):
+        raise ValueError(f"LeRobot dataset {root}: meta/info.json is a JSON {type(info).__name__}, not an object")
     features = info.get("features", {})
+    if not isinstance(features, dict):
+        raise ValueError(f"LeRobot dataset {root}: meta/info.json 'features' is {json.dumps(features)}, not an object")
+    sfp_metadata = info.get("sfp_metadata", {})
+    if not isinstance(sfp_metadata, dict):
+        raise ValueError(
+            f"LeRobot dataset {root}: meta/info.json 'sfp_metadata' is {json.dumps(sfp_metadata)}, not an object")
     obs_keys = _keys(obs_key, DEFAULT_KEYS["lerobot"][0])
     action_key = action_key or DEFAULT_KEYS["lerobot"][1]
     for key in [*obs_keys, action_key, "episode_index", "frame_index"]:
@@ -101,7 +109,7 @@ def load_lerobot(root: str | Path, obs_key: str | None = None, action_key: str |
     order, ends = _episode_ends(column("episode_index"), column("frame_index"), root)
     obs = torch.cat([_to_f32(column(k)[order], k, root) for k in obs_keys], dim=1)
     action = _to_f32(column(action_key)[order], action_key, root)
-    metadata = {str(k): str(v) for k, v in info.get("sfp_metadata", {}).items()}
+    metadata = {str(k): str(v) for k, v in sfp_metadata.items()}
     metadata.setdefault("task", _lerobot_task(root) or root.name)
     metadata.setdefault("control_hz", str(info.get("fps", "unstated")))
     metadata.update({"format": f"lerobot {info.get('codebase_version', '?')}", "obs_keys": ",".join(obs_keys),
@@ -113,7 +121,14 @@ def _lerobot_task(root: Path) -> str | None:
     """The dataset's task descriptions (v2: tasks.jsonl, v3: tasks.parquet), joined by ' | '."""
     jsonl = root / "meta" / "tasks.jsonl"
     if jsonl.is_file():
-        tasks = [json.loads(line)["task"] for line in jsonl.read_text().splitlines() if line.strip()]
+        tasks = []
+        for number, line in enumerate(jsonl.read_text().splitlines(), 1):
+            if not line.strip():
+                continue
+            entry = json.loads(line)
+            if not isinstance(entry, dict) or "task" not in entry:
+                raise ValueError(f"LeRobot dataset {root}: meta/tasks.jsonl line {number} has no 'task' field")
+            tasks.append(str(entry["task"]))
         return " | ".join(tasks) or None
     parquet = root / "meta" / "tasks.parquet"
     if parquet.is_file():

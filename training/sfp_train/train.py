@@ -127,7 +127,9 @@ class TrainConfig:
 
 # Names a --config file may use besides the TrainConfig fields: a bundle's config.json works too.
 _ALIASES = {"diffusion_step_embed_dim": "dsed"}
-_IGNORED = ("format", "version", "action_dim", "obs_dim", "sampler")
+_IGNORED = ("format", "version", "sampler")
+#: Fields a --config may state that the demos decide: checked against them, never ignored.
+DEMO_DIMS = ("action_dim", "obs_dim")
 
 
 def config_from_json(d: dict[str, Any]) -> dict[str, Any]:
@@ -136,7 +138,7 @@ def config_from_json(d: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in d.items():
         key = _ALIASES.get(key, key)
-        if key in _IGNORED:
+        if key in _IGNORED or key in DEMO_DIMS:
             continue
         if key not in names:
             raise ValueError(f"--config: unknown field {key!r}")
@@ -346,12 +348,23 @@ def _progress(total: int, initial: int, enabled: bool) -> Any:
     return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, smoothing=0.05)
 
 
+def check_demo_dims(demos: Demos, expected: dict[str, Any]) -> None:
+    """A --config's `obs_dim` / `action_dim` (a bundle's config.json used as a template) must be
+    what the demos have: the demos decide the network's input and output sizes."""
+    for name in DEMO_DIMS:
+        if name in expected and expected[name] != getattr(demos, name):
+            raise ValueError(f"--config says {name} = {expected[name]} but the demos have {name} = "
+                             f"{getattr(demos, name)}; remove the field or use the matching demos")
+
+
 def train(cfg: TrainConfig, demos_path: str | Path, out: str | Path, resume: bool = False,
-          ckpt: str | Path | None = None, obs_key: str | None = None, action_key: str | None = None) -> TrainResult:
+          ckpt: str | Path | None = None, obs_key: str | None = None, action_key: str | None = None,
+          expected_dims: dict[str, Any] | None = None) -> TrainResult:
     """Train (or continue, with `resume`) and, once `cfg.steps` are done, write the outputs.
 
     `demos_path` is a safetensors demo file, a LeRobot dataset or a Zarr replay buffer;
-    `obs_key` / `action_key` pick the latter's columns (`demos.load_demos`).
+    `obs_key` / `action_key` pick the latter's columns (`demos.load_demos`); `expected_dims`
+    (`obs_dim` / `action_dim` of a --config) must match the demos.
 
     `ckpt` names the checkpoint file (default `out/checkpoints/latest.pt`); `cfg.stop_after`
     ends this run early after that step, with a checkpoint but no bundle.
@@ -360,6 +373,7 @@ def train(cfg: TrainConfig, demos_path: str | Path, out: str | Path, resume: boo
     world = distributed.launched_world()
     try:
         demos = load_demos(demos_path, obs_key, action_key)
+        check_demo_dims(demos, expected_dims or {})
         return _train(cfg, demos, Path(demos_path), Path(out), resume, ckpt, world)
     finally:
         torch.set_num_threads(threads)  # a library call leaves the process as it found it
@@ -487,8 +501,13 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no tqdm bar")
     args = p.parse_args(None if argv is None else list(argv))
     values: dict[str, Any] = {}
+    args.expected_dims = {}
     if args.config:
-        values.update(config_from_json(json.loads(args.config.read_text())))
+        file = json.loads(args.config.read_text())
+        if not isinstance(file, dict):
+            raise ValueError(f"--config {args.config} is a JSON {type(file).__name__}, not an object")
+        values.update(config_from_json(file))
+        args.expected_dims = {k: file[k] for k in DEMO_DIMS if k in file}
     for name, _, _ in flags:
         if getattr(args, name) is not None:
             values[name] = getattr(args, name)
@@ -504,10 +523,10 @@ USER_ERRORS = (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryEr
 
 
 def main(argv: Iterable[str] | None = None) -> None:
-    cfg, args = parse_args(argv)
     try:
+        cfg, args = parse_args(argv)
         result = train(cfg, args.demos, args.out, resume=args.resume, ckpt=args.ckpt, obs_key=args.obs_key,
-                       action_key=args.action_key)
+                       action_key=args.action_key, expected_dims=args.expected_dims)
     except USER_ERRORS as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
