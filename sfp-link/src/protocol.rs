@@ -47,7 +47,8 @@ pub enum Request {
     Observation {
         /// Control step: 0 after a reset, then 1, 2, …; anything else is refused.
         k: u32,
-        /// The raw (unnormalised) observation, `O` values.
+        /// The raw (unnormalised) observation of this step, `obs_dim` values; the device keeps
+        /// the `n_obs_steps` history itself.
         values: Vec<f32, MAX_OBS_VALUES>,
     },
     /// Noise rows (`D` values each, row-major) appended to the device's injection queue.
@@ -76,11 +77,14 @@ pub struct BlobInfo {
     pub precision: u8,
     /// The policy's hyper-parameters.
     pub config: ModelConfig,
-    /// Sampler code (`sfp_core::SamplerKind::to_code`: 0 shifted, 1 chunked, 2 DDIM).
+    /// Sampler code (`sfp_core::SamplerKind::to_code`: 0 shifted, 1 chunked, 2 DDIM, 3
+    /// streaming).
     pub sampler: u8,
-    /// Chunked sampler: actions executed per chunk (0 for the shifted sampler).
+    /// Actions executed per plan (chunked, DDIM) or per call (streaming); 0 for the shifted
+    /// sampler.
     pub execute: u32,
-    /// Chunked sampler: Euler steps per chunk (0 for the shifted sampler).
+    /// Euler steps per plan (chunked), DDIM steps per plan (DDIM) or chunks `W / execute`
+    /// (streaming); 0 for the shifted sampler.
     pub euler_steps: u32,
     /// Multiply-accumulates of one network evaluation.
     pub macs_per_step: u64,
