@@ -396,3 +396,26 @@ fn a_bad_noise_value_is_refused_without_consuming_the_queue() {
         }
     }
 }
+
+/// The documented order of an observation's checks (docs/protocol.md, "Which check comes
+/// first"): the step's injected noise before the observation's values, so a host that sends a
+/// bad observation before its noise hears `NoiseExhausted`, and one with a bad noise value
+/// hears `NoiseOutOfRange`, whatever the observation holds.
+#[test]
+fn noise_is_checked_before_the_observations_values() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let mut arena = vec![0.0; ARENA];
+    let mut h = Handler::new(Ok(&loaded), &mut arena, Unmeasured);
+    h.handle(&Request::Reset { seed: 2 });
+    h.handle(&rows(&noise_stream(1)));
+    action(h.handle(&Request::Observation { k: 0, values: obs(0) }));
+    let mut nan = obs(1);
+    nan[0] = f32::NAN;
+    let short: HVec<f32, MAX_OBS_VALUES> = obs(1).iter().take(2).copied().collect();
+    assert_eq!(err(h.handle(&Request::Observation { k: 1, values: nan.clone() })), (ErrorCode::NoiseExhausted, 2));
+    // The length is checked before the noise.
+    assert_eq!(err(h.handle(&Request::Observation { k: 1, values: short })), (ErrorCode::ObservationLength, 3));
+    h.handle(&rows(&[f32::NAN, 0.5]));
+    assert_eq!(err(h.handle(&Request::Observation { k: 1, values: nan })), (ErrorCode::NoiseOutOfRange, 0));
+}

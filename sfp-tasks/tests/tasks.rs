@@ -348,6 +348,6 @@ fn demos_of_zero_episodes_is_a_usage_error() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("-n"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--episodes"), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(!path.exists());
 }
