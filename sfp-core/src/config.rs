@@ -1,4 +1,4 @@
-//! The policy's hyper-parameters (SPEC §5 `config.json`) and the shapes they imply.
+//! The policy's hyper-parameters (docs/spec.md §5 `config.json`) and the shapes they imply.
 //!
 //! Shapes are runtime values, not const generics: one firmware image must run whatever
 //! model is flashed into its model partition, and the blob already says the shapes. The
@@ -14,10 +14,10 @@ pub const MAX_LEVELS: usize = 6;
 pub const MAX_DIM: u32 = 4096;
 /// Largest observation history (`n_obs_steps`).
 pub const MAX_OBS_STEPS: u32 = 64;
-/// GroupNorm groups of the final `Conv1dBlock`, whatever `n_groups` says (SPEC §4).
+/// GroupNorm groups of the final `Conv1dBlock`, whatever `n_groups` says (docs/spec.md §4).
 pub const FINAL_GROUPS: u32 = 8;
 
-/// Hyper-parameters of one policy, exactly the fields of SPEC §5 `config.json`.
+/// Hyper-parameters of one policy, exactly the fields of docs/spec.md §5 `config.json`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
     /// `D`: action dimension.
@@ -77,7 +77,7 @@ impl ModelConfig {
         Ok(config)
     }
 
-    /// Checks every rule of SPEC §4 "Valid shapes" plus this runtime's maxima.
+    /// Checks every rule of docs/spec.md §4 "Valid shapes" plus this runtime's maxima.
     pub fn validate(&self) -> Result<(), Error> {
         let levels = self.levels as usize;
         if levels == 0 || levels > MAX_LEVELS {
@@ -137,7 +137,7 @@ impl ModelConfig {
         &self.down_dims[..self.levels as usize]
     }
 
-    /// `dims = [D, d_0 … d_{n-1}]` of SPEC §4, element `i`.
+    /// `dims = [D, d_0 … d_{n-1}]` of docs/spec.md §4, element `i`.
     pub fn dim(&self, i: usize) -> u32 {
         if i == 0 {
             self.action_dim

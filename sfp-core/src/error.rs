@@ -5,7 +5,7 @@ use core::fmt;
 
 use crate::tensor::{Shape, TensorPath};
 
-/// A configuration that breaks SPEC §4 "Valid shapes" or this runtime's maxima.
+/// A configuration that breaks docs/spec.md §4 "Valid shapes" or this runtime's maxima.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[non_exhaustive]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

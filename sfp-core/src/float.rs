@@ -1,4 +1,4 @@
-//! The f32 format: the SPEC §4 network in f32 over borrowed f32 weights, as a [`Format`] for
+//! The f32 format: the docs/spec.md §4 network in f32 over borrowed f32 weights, as a [`Format`] for
 //! the executor. This is the arithmetic the PyTorch goldens check.
 
 use crate::backend::Kernels;

@@ -11,7 +11,7 @@
 //!   work depends only on the shapes; there are no data-dependent loops.
 //! - Bad input never panics: every failure is an [`Error`] naming what is wrong.
 //!
-//! The maths is `SPEC.md` of the project; module docs cite its sections.
+//! The maths is `docs/spec.md` of the repository; module docs cite its sections.
 //!
 //! ```no_run
 //! use sfp_core::{GaussianNoise, Model, Policy};

@@ -92,7 +92,7 @@ impl NoiseSource for GaussianNoise {
     }
 }
 
-/// Replays a recorded noise stream (SPEC §6 `roll.noise`, rows of `D` values in order).
+/// Replays a recorded noise stream (docs/spec.md §6 `roll.noise`, rows of `D` values in order).
 #[derive(Clone, Debug)]
 pub struct StreamNoise<'a> {
     values: &'a [f32],

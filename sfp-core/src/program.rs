@@ -1,4 +1,4 @@
-//! The layer program: the SPEC §4 network as a flat list of typed layer descriptors, built once
+//! The layer program: the docs/spec.md §4 network as a flat list of typed layer descriptors, built once
 //! from the config.
 //!
 //! This is the only place that knows the UNet's shape. Binding a blob's tensors, the

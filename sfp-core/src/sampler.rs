@@ -1,4 +1,4 @@
-//! The shifted-flow sampler of SPEC §3: a W-evaluation warm-up on the first observation,
+//! The shifted-flow sampler of docs/spec.md §3: a W-evaluation warm-up on the first observation,
 //! then exactly one network evaluation per control step.
 
 use crate::error::Buffer;
@@ -12,7 +12,7 @@ use crate::{Error, ModelConfig};
 /// How a policy turns network evaluations into actions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SamplerKind {
-    /// SPEC §3: a `W`-evaluation warm-up, then one evaluation per action.
+    /// docs/spec.md §3: a `W`-evaluation warm-up, then one evaluation per action.
     Shifted,
     /// The chunked flow-matching baseline: from fresh noise, `euler_steps` Euler steps with
     /// one time `k / euler_steps` for the whole chunk, execute its first `execute` actions,
@@ -227,7 +227,7 @@ impl ArenaPlan {
     }
 }
 
-/// A running policy: the window state of SPEC §3 over caller-owned memory.
+/// A running policy: the window state of docs/spec.md §3 over caller-owned memory.
 ///
 /// ```
 /// # fn demo(model: &sfp_core::Model<'_>, arena: &mut [f32], obs: &[f32]) -> Result<(), sfp_core::Error> {
@@ -380,7 +380,7 @@ impl<'m, 'w> Policy<'m, 'w> {
         Ok(())
     }
 
-    /// SPEC §3; returns the window row to execute (always 0).
+    /// docs/spec.md §3; returns the window row to execute (always 0).
     fn shifted_step(
         &mut self,
         observation: &[f32],
@@ -585,7 +585,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     }
 
     /// Normalises `observation` into the history as its newest row. Before the episode has
-    /// H observations, the first one stands in for the missing older ones (SPEC §2).
+    /// H observations, the first one stands in for the missing older ones (docs/spec.md §2).
     fn record_observation(&mut self, observation: &[f32], first: bool) {
         let normalizer = *self.model.normalizer();
         if first {

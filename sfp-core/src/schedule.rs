@@ -1,4 +1,4 @@
-//! The shifted time schedule of SPEC §1 and §3.
+//! The shifted time schedule of docs/spec.md §1 and §3.
 
 /// `τ^i_w = clip((i − w)/W, 0, 1)`: flow time of window position `w` after `i` warm-up steps.
 #[inline]
@@ -15,7 +15,7 @@ pub fn tau_vector(i: u32, out: &mut [f32]) {
 }
 
 /// `t_w(t) = clip(t − w/W, 0, 1)`: the shifted time of position `w` at base time `t`
-/// (SPEC §1, used by training).
+/// (docs/spec.md §1, used by training).
 #[inline]
 pub fn shifted_time(t: f32, w: u32, window: u32) -> f32 {
     (t - w as f32 / window as f32).clamp(0.0, 1.0)

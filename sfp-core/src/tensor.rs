@@ -1,5 +1,5 @@
 //! Tensor identities and shapes: every weight of the network has a [`TensorPath`] whose
-//! `Display` is its SPEC §5 checkpoint name, so errors on the device and in the exporter
+//! `Display` is its docs/spec.md §5 checkpoint name, so errors on the device and in the exporter
 //! name the same tensor the same way.
 
 use core::fmt;
@@ -150,7 +150,7 @@ pub enum NormParam {
     ActionOffset,
 }
 
-/// Identity of one weight tensor; `Display` gives its SPEC §5 state-dict name.
+/// Identity of one weight tensor; `Display` gives its docs/spec.md §5 state-dict name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum TensorPath {

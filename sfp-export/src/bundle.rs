@@ -1,4 +1,4 @@
-//! The checkpoint bundle desktop training writes (SPEC §5): `config.json` + `model.safetensors`.
+//! The checkpoint bundle desktop training writes (docs/spec.md §5): `config.json` + `model.safetensors`.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -34,7 +34,7 @@ pub struct Bundle {
 }
 
 /// Whether the runtime reads a state-dict entry; other `normalizer.*` entries
-/// (`input_stats`, …) are ignored, as SPEC §5 says.
+/// (`input_stats`, …) are ignored, as docs/spec.md §5 says.
 fn is_policy_tensor(name: &str) -> bool {
     name.starts_with("model.")
         || matches!(
@@ -139,7 +139,7 @@ impl<'a> TensorSource<'a> for BundleSource<'a> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SamplerName {
-    /// SPEC §3 (the default when the field is absent).
+    /// docs/spec.md §3 (the default when the field is absent).
     Shifted,
     /// The chunked flow-matching baseline; needs `execute` and `euler_steps`.
     Chunked,
@@ -151,7 +151,7 @@ pub enum SamplerName {
     Streaming,
 }
 
-/// SPEC §5 `config.json`, plus the optional sampler fields training writes (`sampler`, and
+/// docs/spec.md §5 `config.json`, plus the optional sampler fields training writes (`sampler`, and
 /// for the chunked baseline `execute` and `euler_steps`, for DP `execute` and `ddim_steps`, for SDP `execute`). The one Rust type of the file:
 /// [`ConfigFile::parse`] names the field at fault in every error, and
 /// [`ConfigFile::model_config`] and [`ConfigFile::sampler`] check it against the runtime's
@@ -213,7 +213,7 @@ impl ConfigFile {
         Ok(file)
     }
 
-    /// The runtime configuration, checked against SPEC §4's shape rules.
+    /// The runtime configuration, checked against docs/spec.md §4's shape rules.
     pub fn model_config(&self) -> Result<ModelConfig> {
         if self.format != CONFIG_FORMAT {
             return Err(field_error("format", format!("must be \"{CONFIG_FORMAT}\", got {:?}", self.format)));

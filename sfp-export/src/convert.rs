@@ -14,7 +14,7 @@ use crate::{convert_f32, Bundle, Result};
 pub enum CalibrationSource {
     /// Not quantised.
     None,
-    /// A SPEC §6 file of network inputs (`--calib`).
+    /// A docs/spec.md §6 file of network inputs (`--calib`).
     File,
     /// The float sampler's own path: `episodes` × `steps` over observations inside the
     /// normaliser's range (no `--calib`).
@@ -43,7 +43,7 @@ pub struct Converted {
 const CALIBRATION_SEED: u64 = 0x5fb;
 
 /// Converts the bundle at `dir` to a blob of `precision`, calibrating a quantised one on
-/// `calib` (a SPEC §6 file) or, without it, on the float sampler's own path.
+/// `calib` (a docs/spec.md §6 file) or, without it, on the float sampler's own path.
 pub fn convert_bundle(dir: &Path, precision: Precision, calib: Option<&Path>) -> Result<Converted> {
     let bundle = Bundle::load(dir)?;
     if precision == Precision::F32 {

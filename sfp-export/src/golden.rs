@@ -1,4 +1,4 @@
-//! The golden I/O file of SPEC §6 and its evaluation on the runtime.
+//! The golden I/O file of docs/spec.md §6 and its evaluation on the runtime.
 
 use sfp_core::{Model, ModelConfig, Policy, SamplerKind, StreamNoise};
 
@@ -183,7 +183,7 @@ pub fn eval_golden(model: &Model<'_>, file: &GoldenFile) -> Result<GoldenOutputs
 }
 
 impl GoldenOutputs {
-    /// Serialises the outputs as a SPEC §6 file (`net.velocity` and/or `roll.action`).
+    /// Serialises the outputs as a docs/spec.md §6 file (`net.velocity` and/or `roll.action`).
     pub fn to_safetensors(&self, config: &ModelConfig) -> Result<Vec<u8>> {
         let (w, d) = (config.window as usize, config.action_dim as usize);
         let mut tensors = Vec::new();

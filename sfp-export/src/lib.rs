@@ -1,6 +1,6 @@
 //! `sfp-export`: the host side of sfp. Reads the checkpoint bundle desktop training wrote
-//! (SPEC §5), checks it with the device's own loader, writes the flash blob, summarises blobs
-//! and evaluates them on SPEC §6 golden files.
+//! (docs/spec.md §5), checks it with the device's own loader, writes the flash blob, summarises blobs
+//! and evaluates them on docs/spec.md §6 golden files.
 
 pub mod bundle;
 pub mod convert;

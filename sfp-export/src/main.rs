@@ -64,7 +64,7 @@ enum Command {
         /// Quantise the network's weights.
         #[arg(long, value_enum)]
         quantize: Option<Quantize>,
-        /// Calibration inputs: a SPEC §6 file with net.sample, net.timestep, net.global_cond.
+        /// Calibration inputs: a docs/spec.md §6 file with net.sample, net.timestep, net.global_cond.
         #[arg(long, value_name = "FILE", requires = "quantize")]
         calib: Option<PathBuf>,
         /// Activation width of a quantised blob: 16 (default, the accurate choice on
@@ -88,7 +88,7 @@ enum Command {
     Eval {
         /// The blob.
         blob: PathBuf,
-        /// Golden I/O file (safetensors, SPEC §6 names).
+        /// Golden I/O file (safetensors, docs/spec.md §6 names).
         #[arg(long)]
         io: PathBuf,
         /// Where to write the outputs (safetensors).

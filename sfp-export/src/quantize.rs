@@ -55,7 +55,7 @@ impl Calibration {
         Ok(calib)
     }
 
-    /// Reads a calibration file (the golden I/O layout of SPEC §6; only its `net.*` inputs are
+    /// Reads a calibration file (the golden I/O layout of docs/spec.md §6; only its `net.*` inputs are
     /// used, e.g. the `calib.safetensors` training writes) and observes the f32 network on it.
     pub fn from_file(model: &Model<'_>, path: &std::path::Path) -> Result<Self> {
         let file = GoldenFile::parse(&crate::read_file(path)?, model.config())?;
@@ -65,7 +65,7 @@ impl Calibration {
         Self::from_net_inputs(model, &net)
     }
 
-    /// Runs the float sampler of SPEC §3 for `episodes` episodes of `steps` control steps on
+    /// Runs the float sampler of docs/spec.md §3 for `episodes` episodes of `steps` control steps on
     /// observations that wander inside the normaliser's range (normalised values in [-1, 1]),
     /// observing every network evaluation on the way: calibration along the sampler's own path.
     pub fn from_sampler(model: &Model<'_>, episodes: usize, steps: usize, seed: u64) -> Result<Self> {

@@ -1,4 +1,4 @@
-//! The golden run: drive a device through SPEC §6 `roll.*` with the noise injected, and
+//! The golden run: drive a device through docs/spec.md §6 `roll.*` with the noise injected, and
 //! compare its actions with the host library's rollout of the same blob.
 
 use std::path::PathBuf;

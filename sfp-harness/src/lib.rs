@@ -8,7 +8,7 @@
 //! - [`in_process::InProcess`]: the firmware's own device loop compiled into this process,
 //!   for fast checks with no emulator.
 //!
-//! [`golden::golden_run`] feeds a SPEC §6 golden file through a device with the recorded
+//! [`golden::golden_run`] feeds a docs/spec.md §6 golden file through a device with the recorded
 //! noise injected, compares the actions with the host library's rollout of the same blob, and
 //! builds the [`report::Report`] (instructions per step and per MAC, flash, RAM, stack).
 //! Every wait has a deadline, so a silent or crashed device is an error, never a hang.

@@ -57,7 +57,7 @@ impl Blob {
 
     /// Converts a training bundle (config.json + model.safetensors) to a blob: f32, or
     /// quantised (`"int8"`: int8 weights with 16-bit activations, `"int8x8"`) and calibrated on
-    /// `calib` (a SPEC §6 file, e.g. the bundle's calib.safetensors) or, without it, on the
+    /// `calib` (a docs/spec.md §6 file, e.g. the bundle's calib.safetensors) or, without it, on the
     /// float sampler's own path. Errors are `sfp.ExportError`.
     #[staticmethod]
     #[pyo3(signature = (bundle, quantize = None, calib = None))]
@@ -77,7 +77,7 @@ impl Blob {
         PyBytes::new(py, self.bytes.as_bytes())
     }
 
-    /// Runs the blob on the inputs of a SPEC §6 golden file (`net.*` and/or `roll.*`), as
+    /// Runs the blob on the inputs of a docs/spec.md §6 golden file (`net.*` and/or `roll.*`), as
     /// `sfp-export eval` does: `{"net.velocity": (items, flat values), "roll.action": (steps,
     /// flat values)}` for whichever inputs the file holds.
     fn eval_golden<'py>(&self, py: Python<'py>, io: PathBuf) -> PyResult<Bound<'py, PyDict>> {

@@ -24,7 +24,7 @@
 //!   resolved before the first observation.
 //!
 //! Contact and mass properties are the source environment's, not the T's physical ones
-//! (`../shared/PUSHT.md`, corrected): **friction 0** (pusht_env sets `friction` on its bodies,
+//! (diffusion_policy's `pusht_env`, read from its source): **friction 0** (pusht_env sets `friction` on its bodies,
 //! which pymunk ignores; its shapes keep pymunk's default 0, so contacts push only along the
 //! normal) and **moment of inertia 3 000** (pusht_env adds `moment_for_poly(1, bar)` twice, each
 //! 1 500 about the vertices' origin; the true inertia of the T about `(0, 45)` would be

@@ -116,7 +116,7 @@ fn pushes_translate_and_rotate_as_expected_and_the_block_stops() {
     assert!(task.block_pose().theta > 0.05, "{:?}", task.block_pose());
 }
 
-/// Push-T's contacts are frictionless (`../shared/PUSHT.md`): an oblique push on the bar's flat
+/// Push-T's contacts are frictionless (diffusion_policy's `pusht_env`, see `pusht.rs`): an oblique push on the bar's flat
 /// lower face moves the block along the face's normal only, however far the agent slides along
 /// it; with friction the agent would drag the block sideways.
 #[test]

@@ -1,4 +1,4 @@
-"""PyTorch reference for Shifted Flow Policies (see shared SPEC.md): the contract the Rust runtime is tested against."""
+"""PyTorch reference for Shifted Flow Policies (see docs/spec.md): the contract the Rust runtime is tested against."""
 
 from .bundle import load_bundle, save_bundle
 from .config import SfpConfig

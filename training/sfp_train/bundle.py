@@ -1,4 +1,4 @@
-"""Checkpoint bundle (SPEC §5): the directory desktop training hands to `sfp-export`."""
+"""Checkpoint bundle (docs/spec.md §5): the directory desktop training hands to `sfp-export`."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def save_bundle(policy: SfpPolicy, config: Mapping[str, Any] | SfpConfig, direct
     """Write `config.json` and `model.safetensors` into `directory` (created if needed).
 
     `config` (a config.json-style dict, `format`/`version` optional, or an SfpConfig) must
-    describe `policy`; it is re-parsed so the written JSON is exactly SPEC §5.
+    describe `policy`; it is re-parsed so the written JSON is exactly docs/spec.md §5.
     """
     cfg = config if isinstance(config, SfpConfig) else SfpConfig.from_dict(config, strict=False)
     if cfg != policy.config:

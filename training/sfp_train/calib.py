@@ -1,6 +1,6 @@
 """Calibration inputs along the sampler's own path, for quantised exports.
 
-`sfp-export convert --quantize int8 --calib FILE` takes a SPEC §6 file with `net.sample`,
+`sfp-export convert --quantize int8 --calib FILE` takes a docs/spec.md §6 file with `net.sample`,
 `net.timestep`, `net.global_cond`; the best such file holds exactly what the network sees
 when the policy runs: the window states, schedule time vectors and observation histories of
 real rollouts. This records them by hooking the network during `rollout`.
@@ -16,7 +16,7 @@ from .policy import SfpPolicy
 @torch.no_grad()
 def sampler_path_inputs(policy: SfpPolicy, observations: list[torch.Tensor], seed: int) -> dict[str, torch.Tensor]:
     """Runs one rollout per raw observation sequence `[T, O]` with seeded noise and returns
-    every network input seen, stacked as SPEC §6 `net.*` tensors (float32)."""
+    every network input seen, stacked as docs/spec.md §6 `net.*` tensors (float32)."""
     c = policy.config
     seen: dict[str, list[torch.Tensor]] = {"net.sample": [], "net.timestep": [], "net.global_cond": []}
 

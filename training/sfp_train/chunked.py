@@ -2,13 +2,13 @@
 
 Training (`chunked_loss`): plain conditional flow matching on the whole chunk — one
 `t ~ U[0, 1]` per item, time vector `[t] * W` for every window position, interpolant
-`A^t = (1 - t) A⁰ + t A¹`, target `A¹ - A⁰` (SPEC §2's interpolant and target, without the shift).
+`A^t = (1 - t) A⁰ + t A¹`, target `A¹ - A⁰` (docs/spec.md §2's interpolant and target, without the shift).
 
 Sampling (`ChunkedSampler`, `chunked_rollout`): at each replanning step start from a fresh
 noise block `[W, D]`, run `K = euler_steps` Euler steps with time vector `[k/K] * W`
 (`k = 0 … K-1`, `dt = 1/K`), then execute the first `execute` actions of the plan, one per
 control step, before replanning with the newest observation history. The history is updated
-at every control step (first observation repeated before the start, as in SPEC §3), so a
+at every control step (first observation repeated before the start, as in docs/spec.md §3), so a
 replan at step `k` conditions on observations `k-H+1 … k`. No clipping anywhere.
 
 Golden file (`make_chunked_io`, `python -m sfp_train.chunked`), all f32, raw space:
@@ -19,10 +19,10 @@ Golden file (`make_chunked_io`, `python -m sfp_train.chunked`), all f32, raw spa
   of its actions are executed;
 - `roll.action [T, D]`: the reference actions.
 File metadata: `sampler = "chunked"`, `execute`, `euler_steps`, `window` (as decimal strings).
-SPEC §6 defines `roll.noise` for the shifted sampler only; this is the chunked counterpart.
+docs/spec.md §6 defines `roll.noise` for the shifted sampler only; this is the chunked counterpart.
 
 A chunked bundle's `config.json` carries `"sampler": "chunked", "execute": 8,
-"euler_steps": 10` next to every SPEC §5 field (a shifted one says `"sampler": "shifted"`).
+"euler_steps": 10` next to every docs/spec.md §5 field (a shifted one says `"sampler": "shifted"`).
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ def recorded_path_inputs(policy: SfpPolicy, observations: list[torch.Tensor], se
                          rollout: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
                          rows: Callable[[int], int] | None = None) -> dict[str, torch.Tensor]:
     """Every network input seen while `rollout(obs, noise)` runs each raw observation sequence
-    with seeded noise, as SPEC §6 `net.*` tensors (for calibration); `rows(T)` is the noise a
+    with seeded noise, as docs/spec.md §6 `net.*` tensors (for calibration); `rows(T)` is the noise a
     `T`-step rollout takes (default: the chunk layout's)."""
     c = policy.config
     rows = rows or (lambda steps: noise_rows(steps, c.window, execute))
@@ -174,7 +174,7 @@ def chunked_path_inputs(policy: SfpPolicy, observations: list[torch.Tensor], see
                         execute: int = DEFAULT_EXECUTE,
                         euler_steps: int = DEFAULT_EULER_STEPS) -> dict[str, torch.Tensor]:
     """`sfp_train.calib.sampler_path_inputs` for the chunked sampler: every network input seen
-    on seeded chunked rollouts of the raw observation sequences, as SPEC §6 `net.*` tensors."""
+    on seeded chunked rollouts of the raw observation sequences, as docs/spec.md §6 `net.*` tensors."""
     return recorded_path_inputs(policy, observations, seed, execute,
                                 lambda obs, noise: chunked_rollout(policy, obs, noise, execute, euler_steps))
 
@@ -205,7 +205,7 @@ def write_chunked_golden(policy: SfpPolicy, path: str | Path, obs_seq: torch.Ten
 
 
 def sampler_fields(bundle_dir: str | Path) -> tuple[str, int, int]:
-    """`(sampler, execute, euler_steps)` from a bundle's config.json; SPEC §5 bundles are "shifted"."""
+    """`(sampler, execute, euler_steps)` from a bundle's config.json; docs/spec.md §5 bundles are "shifted"."""
     cfg = json.loads((Path(bundle_dir) / CONFIG_FILE).read_text())
     sampler = cfg.get("sampler", "shifted")
     if sampler not in ("shifted", "chunked", "ddim", "streaming"):

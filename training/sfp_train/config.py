@@ -1,7 +1,7 @@
-"""`config.json` of a checkpoint bundle (SPEC §5), parsed strictly so errors name the field.
+"""`config.json` of a checkpoint bundle (docs/spec.md §5), parsed strictly so errors name the field.
 
 `SfpConfig` is the one description of a policy's shape on the Python side: the network
-(`ConditionalUnet1D`), the policy and the bundle writer all take it, and it checks SPEC §4
+(`ConditionalUnet1D`), the policy and the bundle writer all take it, and it checks docs/spec.md §4
 "Valid shapes" when it is made.
 """
 
@@ -42,7 +42,7 @@ class SfpConfig:
         return self.diffusion_step_embed_dim + self.n_obs_steps * self.obs_dim
 
     def validate(self) -> None:
-        """Raise ValueError for any shape SPEC §4 "Valid shapes" rules out."""
+        """Raise ValueError for any shape docs/spec.md §4 "Valid shapes" rules out."""
         for name in _INT_FIELDS:
             value = getattr(self, name)
             if _not_int(value) or value < 1:
@@ -73,7 +73,7 @@ class SfpConfig:
             raise ValueError(f"time_embed_scale must be finite, got {self.time_embed_scale!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The exact `config.json` object, keys in SPEC order."""
+        """The exact `config.json` object, keys in docs/spec.md §5 order."""
         return {
             "format": FORMAT,
             "version": VERSION,

@@ -1,4 +1,4 @@
-"""Training windows from a replay buffer (SPEC §2), padded the way diffusion_policy pads.
+"""Training windows from a replay buffer (docs/spec.md §2), padded the way diffusion_policy pads.
 
 For every time index `k` of every episode, one training item:
 - `action` `[W, D]`: normalised actions `k … k+W-1`; past the episode's last step the last

@@ -1,4 +1,4 @@
-"""Diffusion Policy (DP), the seed's first baseline, on the same network (SPEC §7).
+"""Diffusion Policy (DP), the seed's first baseline, on the same network (docs/spec.md §7).
 
 diffusion_policy's low-dim policy: a ConditionalUnet1D whose time encoder takes ONE diffusion
 step `k` per chunk (`SinEmb(k)` → `Linear(dsed, 4·dsed)` → Mish → `Linear(4·dsed, dsed)`),
@@ -6,12 +6,12 @@ trained with DDPM ε-prediction over 100 steps of the `squaredcos_cap_v2` schedu
 sampled with DDIM (η = 0, predicted clean sample clipped to [−1, 1]), executed in chunks like
 the FMP baseline (`sfp_train.chunked`).
 
-**Why it runs on the SFP runtime unchanged.** SPEC §4's vector time encoder feeds
+**Why it runs on the SFP runtime unchanged.** docs/spec.md §4's vector time encoder feeds
 `[SinEmb(scale·t_0) … SinEmb(scale·t_{W−1})]` to `Linear(W·dsed, 4·dsed)`. With
 `time_embed_scale = 1` and the time vector `[k] * W`, a first layer whose weight is
 `[M, 0, …, 0]` (DP's `M` in the first `dsed` columns, zeros elsewhere) computes exactly DP's
 `M · SinEmb(k)`. So `DpPolicy` trains DP's own scalar encoder, and `DpPolicy.folded()` writes
-it into that layout: a DP bundle is a SPEC §5 bundle (any exporter, any backend) whose sampler
+it into that layout: a DP bundle is a docs/spec.md §5 bundle (any exporter, any backend) whose sampler
 is `"ddim"`.
 
 Names: `alphas_cumprod` is diffusers' `ᾱ`; the DDIM timesteps are diffusers' "leading"
@@ -88,7 +88,7 @@ class DpPolicy(SfpPolicy):
         self.model.diffusion_step_encoder[1] = nn.Linear(dsed, 4 * dsed)
 
     def folded(self) -> SfpPolicy:
-        """The same function as a SPEC §4 network: the scalar encoder's first weight in the
+        """The same function as a docs/spec.md §4 network: the scalar encoder's first weight in the
         first `dsed` columns of the vector encoder's, zeros elsewhere."""
         plain = SfpPolicy(self.config)
         state = {k: v.detach().clone() for k, v in self.state_dict().items()}
@@ -165,6 +165,6 @@ def ddim_rollout(policy: SfpPolicy, obs_seq: torch.Tensor, noise: torch.Tensor, 
 
 def ddim_path_inputs(policy: SfpPolicy, observations: list[torch.Tensor], seed: int, execute: int = DEFAULT_EXECUTE,
                      ddim_steps: int = DEFAULT_DDIM_STEPS) -> dict[str, torch.Tensor]:
-    """Every network input seen on seeded DDIM rollouts (SPEC §6 `net.*`), for calibration."""
+    """Every network input seen on seeded DDIM rollouts (docs/spec.md §6 `net.*`), for calibration."""
     return recorded_path_inputs(policy, observations, seed, execute,
                                 lambda obs, noise: ddim_rollout(policy, obs, noise, execute, ddim_steps))

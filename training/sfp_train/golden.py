@@ -1,4 +1,4 @@
-"""Golden fixtures: random-init bundles plus `io.safetensors` (SPEC §6) the Rust runtime must reproduce.
+"""Golden fixtures: random-init bundles plus `io.safetensors` (docs/spec.md §6) the Rust runtime must reproduce.
 
 Run as `python -m sfp_train.golden [--out DIR]`. Everything is seeded, so a rerun with
 the same torch gives the same files (up to last-bit float differences across CPUs).
@@ -53,7 +53,7 @@ class Fixture:
 
 FIXTURES: tuple[Fixture, ...] = (
     Fixture("default", 1001, SfpConfig(2, 20, 2, 16, (32, 64, 128), 3, 8, 32, 100.0),
-            "the SPEC §5 example shape: three levels, kernel 3, n_groups 8"),
+            "the docs/spec.md §5 example shape: three levels, kernel 3, n_groups 8"),
     Fixture("small_w8_k5", 1002, SfpConfig(3, 5, 3, 8, (16, 32), 5, 4, 16, 50.0),
             "two levels, kernel 5, n_groups 4 (final GroupNorm still 8), H = 3"),
     Fixture("deep_h1", 1003, SfpConfig(4, 7, 1, 16, (16, 24, 32, 40), 3, 4, 8, 10.0),
@@ -119,7 +119,7 @@ def net_timesteps(window: int, batch: int, gen: torch.Generator) -> torch.Tensor
 
 @torch.no_grad()
 def make_io(policy: SfpPolicy, seed: int) -> dict[str, torch.Tensor]:
-    """All SPEC §6 tensors for one policy, reference outputs computed in float32."""
+    """All docs/spec.md §6 tensors for one policy, reference outputs computed in float32."""
     c = policy.config
     gen = torch.Generator().manual_seed(seed + 2)
     steps = c.window + EXTRA_STEPS
@@ -136,7 +136,7 @@ def make_io(policy: SfpPolicy, seed: int) -> dict[str, torch.Tensor]:
 
 
 def make_calib(policy: SfpPolicy, seed: int) -> dict[str, torch.Tensor]:
-    """Calibration inputs (SPEC §6 `net.*`, no reference outputs) drawn like `io`'s `net.*`
+    """Calibration inputs (docs/spec.md §6 `net.*`, no reference outputs) drawn like `io`'s `net.*`
     items but from another seed, with schedule time vectors only: what a quantised blob's
     network sees. The quantisation tests calibrate on these and measure on `io`."""
     c = policy.config
@@ -174,8 +174,8 @@ def readme(rows: list[str]) -> str:
         "which writes here by default (`--out DIR` writes elsewhere). Seeded: a rerun reproduces the",
         "files, up to last-bit float differences between CPUs or torch builds.",
         "",
-        "Each directory is a checkpoint bundle (SPEC §5: `config.json`, `model.safetensors`) of a",
-        "seeded random-init policy, plus `io.safetensors` (SPEC §6) with PyTorch float32 reference",
+        "Each directory is a checkpoint bundle (docs/spec.md §5: `config.json`, `model.safetensors`) of a",
+        "seeded random-init policy, plus `io.safetensors` (docs/spec.md §6) with PyTorch float32 reference",
         "outputs. Every parameter is moved off its trivial default (GroupNorm weight `1 + 0.1·randn`,",
         "bias `0.1·randn`, all biases shifted) and the normaliser is non-identity per dimension, so a",
         "bug in any affine part shows. `net.*`: batch 8, the first 4 time vectors are schedule",
@@ -205,7 +205,7 @@ def readme(rows: list[str]) -> str:
 
 
 def generate_dp(out: Path) -> Path:
-    """The DP fixture: a seeded random DP network folded into a SPEC §5 bundle (sampler
+    """The DP fixture: a seeded random DP network folded into a docs/spec.md §5 bundle (sampler
     "ddim"), its DDIM golden rollout (`ddim_io.safetensors`, chunked noise layout), the
     schedule (`ddim_schedule.safetensors`: `alphas_cumprod [100]`) and DDIM-path calibration."""
     import json
@@ -241,7 +241,7 @@ def generate_dp(out: Path) -> Path:
 
 
 def generate_sdp(out: Path) -> Path:
-    """The SDP fixture: a seeded random network (the SPEC §4 vector encoder, time_embed_scale 1)
+    """The SDP fixture: a seeded random network (the docs/spec.md §4 vector encoder, time_embed_scale 1)
     as a bundle with sampler "streaming", its golden rollout and streaming-path calibration."""
     import json
 

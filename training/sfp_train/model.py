@@ -1,8 +1,8 @@
-"""The SFP velocity network `v_theta(sample, timestep, global_cond)` (SPEC §4).
+"""The SFP velocity network `v_theta(sample, timestep, global_cond)` (docs/spec.md §4).
 
 A diffusion_policy `ConditionalUnet1D` with FiLM scale+bias and a *vector* time
 encoder (one time per window position). Module nesting is chosen so that the
-state_dict names are exactly the diffusion_policy names of SPEC §5, which is what
+state_dict names are exactly the diffusion_policy names of docs/spec.md §5, which is what
 `sfp-export` reads.
 """
 
@@ -100,7 +100,7 @@ class Upsample1d(nn.Module):
 
 
 class ConditionalUnet1D(nn.Module):
-    """The SPEC §4 network. `sample [B,W,D]`, `timestep [B,W]`, `global_cond [B,H*O]` -> `[B,W,D]`."""
+    """The docs/spec.md §4 network. `sample [B,W,D]`, `timestep [B,W]`, `global_cond [B,H*O]` -> `[B,W,D]`."""
 
     def __init__(self, shape: SfpConfig) -> None:
         super().__init__()

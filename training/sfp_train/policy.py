@@ -1,4 +1,4 @@
-"""SfpPolicy: normaliser + velocity network, the SPEC §2 loss and the SPEC §3 sampler."""
+"""SfpPolicy: normaliser + velocity network, the docs/spec.md §2 loss and the docs/spec.md §3 sampler."""
 
 from __future__ import annotations
 
@@ -99,7 +99,7 @@ class SfpPolicy(nn.Module):
             )
         return obs_hist_norm.reshape(obs_hist_norm.shape[0], -1)
 
-    # ---- training (SPEC §2) -------------------------------------------------------------
+    # ---- training (docs/spec.md §2) -------------------------------------------------------------
     def loss_inputs(self, actions: torch.Tensor, noise: torch.Tensor | None, t: torch.Tensor | None,
                     generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
         """Checks the window shape; draws A^0 `[B,W,D]` and `t` `[B]` from `generator` where not given."""
@@ -136,7 +136,7 @@ class SfpPolicy(nn.Module):
         win = self.flow_matching_mse(actions, noise, steady, cond)
         return LossTerms(cfm + win, cfm, win)
 
-    # ---- sampling (SPEC §3) -------------------------------------------------------------
+    # ---- sampling (docs/spec.md §3) -------------------------------------------------------------
     def warmup(self, a: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """W Euler steps along tau^0..tau^W from noise `a [B,W,D]`; position 0 ends at t = 1."""
         w = self.config.window
@@ -171,7 +171,7 @@ class SfpPolicy(nn.Module):
 
 
 class SfpSampler:
-    """Stateful SPEC §3 control loop over one episode (batch of one), raw in, raw out."""
+    """Stateful docs/spec.md §3 control loop over one episode (batch of one), raw in, raw out."""
 
     def __init__(self, policy: SfpPolicy) -> None:
         self.policy = policy

@@ -1,4 +1,4 @@
-"""Time bookkeeping of a Shifted Flow Policy (SPEC §1, §3).
+"""Time bookkeeping of a Shifted Flow Policy (docs/spec.md §1, §3).
 
 Flow time runs from 0 (noise) to 1 (clean action); window position w lags the
 global time by w/W, so the action executed next (w = 0) is always the cleanest.

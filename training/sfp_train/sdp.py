@@ -4,8 +4,8 @@ SDP keeps a persistent buffer of `W` actions whose positions sit at different DD
 levels, rising chunk by chunk along the horizon; each call denoises the whole buffer until its
 first chunk is clean, executes that chunk, shifts, and appends fresh noise (`docs/baselines.md`
 says where this comes from). Its network is diffusion_policy's ConditionalUnet1D with a
-per-position step vector embedded and concatenated: exactly SPEC §4's vector time encoder with
-`time_embed_scale = 1`, so an SDP bundle is a SPEC §5 bundle with `"sampler": "streaming"`.
+per-position step vector embedded and concatenated: exactly docs/spec.md §4's vector time encoder with
+`time_embed_scale = 1`, so an SDP bundle is a docs/spec.md §5 bundle with `"sampler": "streaming"`.
 
 Adapted to this runtime, whose window starts at the action to execute now (no past-side
 positions): with `E = execute` actions per call and `h = ⌊W / E⌋` chunks, position `p` belongs
@@ -163,7 +163,7 @@ def streaming_rollout(policy: SfpPolicy, obs_seq: torch.Tensor, noise: torch.Ten
 
 def streaming_path_inputs(policy: SfpPolicy, observations: list[torch.Tensor], seed: int,
                           execute: int = DEFAULT_EXECUTE) -> dict[str, torch.Tensor]:
-    """Every network input seen on seeded streaming rollouts (SPEC §6 `net.*`), for calibration."""
+    """Every network input seen on seeded streaming rollouts (docs/spec.md §6 `net.*`), for calibration."""
     w = policy.config.window
     return recorded_path_inputs(policy, observations, seed, execute,
                                 lambda obs, noise: streaming_rollout(policy, obs, noise, execute),

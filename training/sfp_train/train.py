@@ -4,16 +4,16 @@
         [--config HPARAMS.json] [--steps N] [--batch B] [--lr LR] [--seed S] [--resume]
     torchrun --nproc_per_node N -m sfp_train.train ...   (data-parallel: sfp_train.distributed)
 
-Mode `sfp` minimises SPEC §2's `L_CFM + L_Window` (`SfpPolicy.compute_loss`); mode `chunked`
+Mode `sfp` minimises docs/spec.md §2's `L_CFM + L_Window` (`SfpPolicy.compute_loss`); mode `chunked`
 trains the same network with plain flow matching (`sfp_train.chunked.chunked_loss`), the
 paper's "Flow Matching Policy" baseline; mode `dp` trains Diffusion Policy (`sfp_train.dp`:
-DDPM epsilon-prediction with diffusion_policy's scalar time encoder, folded into the SPEC §4
+DDPM epsilon-prediction with diffusion_policy's scalar time encoder, folded into the docs/spec.md §4
 layout in the bundle, sampler "ddim"); mode `sdp` trains Streaming Diffusion Policy
 (`sfp_train.sdp`: DDPM epsilon-prediction at per-position steps, sampler "streaming"). Optimiser as in diffusion_policy: AdamW
 (betas 0.95/0.999, weight decay 1e-6), cosine schedule with linear warm-up, power-schedule
 EMA of the weights (`sfp_train.ema`); the bundle holds the EMA weights.
 
-Outputs in BUNDLE_DIR: `config.json` + `model.safetensors` (SPEC §5, plus the `sampler`
+Outputs in BUNDLE_DIR: `config.json` + `model.safetensors` (docs/spec.md §5, plus the `sampler`
 fields of `sfp_train.chunked`), `calib.safetensors` (network inputs along the bundle's own
 sampler path on training observations, for `sfp-export convert --quantize int8 --calib`),
 `train.json` (hyper-parameters, data summary, timing), `log.jsonl` (loss curve) and
@@ -62,7 +62,7 @@ MODES = ("sfp", "chunked", "dp", "sdp")
 class TrainConfig:
     """Every knob of a run. Fields marked "run" may change on `--resume`; the rest must not."""
 
-    # network (SPEC §4/§5; action_dim / obs_dim come from the demos)
+    # network (docs/spec.md §4/§5; action_dim / obs_dim come from the demos)
     window: int = 16
     n_obs_steps: int = 2
     down_dims: tuple[int, ...] = (32, 64, 128)
@@ -302,7 +302,7 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
     cfg = trainer.cfg
     policy = trainer.ema.averaged.to("cpu").eval()
     if isinstance(policy, DpPolicy):
-        policy = policy.folded().eval()  # the same function in SPEC §4's layout
+        policy = policy.folded().eval()  # the same function in docs/spec.md §4's layout
     save_bundle(policy, policy.config, out)
     config_path = out / CONFIG_FILE
     config = json.loads(config_path.read_text())
@@ -497,7 +497,7 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
     return TrainConfig(**values), args
 
 
-#: What a user can get wrong (a bad demos file, a missing path, a config that breaks SPEC §4):
+#: What a user can get wrong (a bad demos file, a missing path, a config that breaks docs/spec.md §4):
 #: reported as one line and exit status 2, like a usage error, not as a traceback.
 USER_ERRORS = (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError,
                SafetensorError)

@@ -1,4 +1,4 @@
-"""Bundle save/load (SPEC §5) and config parsing."""
+"""Bundle save/load (docs/spec.md §5) and config parsing."""
 
 from __future__ import annotations
 

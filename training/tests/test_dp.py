@@ -102,7 +102,7 @@ def test_dp_trains_into_a_spec_bundle(tmp_path: Path) -> None:
     config = json.loads((tmp_path / "dp" / "config.json").read_text())
     assert (config["sampler"], config["execute"], config["ddim_steps"]) == ("ddim", 8, 10)
     assert config["time_embed_scale"] == 1.0
-    policy = load_bundle(tmp_path / "dp")  # a plain SPEC §5 bundle
+    policy = load_bundle(tmp_path / "dp")  # a plain docs/spec.md §5 bundle
     result = evaluate(policy, "ddim", n_episodes=2, execute=8, euler_steps=10)
     assert 0.0 <= result["success_rate"] <= 1.0
     sampler = DdimSampler(policy)

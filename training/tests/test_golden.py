@@ -1,4 +1,4 @@
-"""The committed fixtures agree with this reference and have the SPEC §6 layout."""
+"""The committed fixtures agree with this reference and have the docs/spec.md §6 layout."""
 
 from __future__ import annotations
 

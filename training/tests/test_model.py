@@ -1,4 +1,4 @@
-"""Network structure against SPEC §4/§5: names, shapes, the time encoder, shape validation."""
+"""Network structure against docs/spec.md §4/§5: names, shapes, the time encoder, shape validation."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from sfp_train import SfpConfig, SfpPolicy
 
 
 def spec_tensors(c: SfpConfig) -> dict[str, tuple[int, ...]]:
-    """Every `model.*` tensor SPEC §5 names, with its shape, derived from the SPEC text alone."""
+    """Every `model.*` tensor docs/spec.md §5 names, with its shape, derived from the docs/spec.md text alone."""
     k, dsed, cond = c.kernel_size, c.diffusion_step_embed_dim, c.diffusion_step_embed_dim + c.n_obs_steps * c.obs_dim
     out: dict[str, tuple[int, ...]] = {
         "model.diffusion_step_encoder.1.weight": (4 * dsed, c.window * dsed),

@@ -1,4 +1,4 @@
-"""Sampler (SPEC §3), loss (SPEC §2) and normaliser behaviour."""
+"""Sampler (docs/spec.md §3), loss (docs/spec.md §2) and normaliser behaviour."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from sfp_train.golden import random_policy
 
 
 def hand_rollout(policy: SfpPolicy, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-    """SPEC §3 unrolled from scratch: per-position times tracked explicitly, nothing from sfp_train.schedule."""
+    """docs/spec.md §3 unrolled from scratch: per-position times tracked explicitly, nothing from sfp_train.schedule."""
     c = policy.config
     W, H, T = c.window, c.n_obs_steps, obs.shape[0]
     nrm = policy.normalizer.params_dict

@@ -1,4 +1,4 @@
-"""Schedule identities of SPEC §1 and §3 that the sampler relies on."""
+"""Schedule identities of docs/spec.md §1 and §3 that the sampler relies on."""
 
 from __future__ import annotations
 

@@ -142,7 +142,7 @@ def test_sdp_trains_into_a_spec_bundle(tmp_path: Path) -> None:
     assert res.finished and sum(res.losses[-5:]) < sum(res.losses[:5])
     config = json.loads((tmp_path / "sdp" / "config.json").read_text())
     assert (config["sampler"], config["execute"], config["time_embed_scale"]) == ("streaming", 4, 1.0)
-    load_bundle(tmp_path / "sdp")  # a plain SPEC §5 bundle
+    load_bundle(tmp_path / "sdp")  # a plain docs/spec.md §5 bundle
     with pytest.raises(ValueError, match="divide"):
         TrainConfig(mode="sdp", window=16, execute=5)
     sfp = pytest.importorskip("sfp", reason="the sfp package is not installed (scripts/setup.sh builds it)")

@@ -9,7 +9,7 @@ use crate::ops::Conv1dShape;
 pub(super) fn f32_columns<'c>(s: &Conv1dShape, x: &[f32], len: usize, cols: &'c mut [f32]) -> &'c [f32] {
     let out_len = s.conv_out_len(len);
     let cols = &mut cols[..out_len * s.cin * s.kernel];
-    // The kernel sizes of the SPEC network get copies of known length (no `memcpy` calls).
+    // The kernel sizes of the docs/spec.md network get copies of known length (no `memcpy` calls).
     let (input, positions) = ((x, len), (0, out_len));
     match s.kernel {
         1 => im2col::<1, f32, f32>(s, input, positions, cols, |v| v),

@@ -1,4 +1,4 @@
-//! Sinusoidal embedding of SPEC §4: `[sin(x f_0) … sin(x f_{h-1}), cos(x f_0) … cos(x f_{h-1})]`
+//! Sinusoidal embedding of docs/spec.md §4: `[sin(x f_0) … sin(x f_{h-1}), cos(x f_0) … cos(x f_{h-1})]`
 //! with `f_j = exp(−j · ln(10000)/(h − 1))`, computed in f32 as PyTorch does.
 
 /// Writes the `out.len()`-wide embedding of `x` (`out.len()` even and ≥ 4).

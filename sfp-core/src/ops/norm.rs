@@ -1,6 +1,6 @@
 //! GroupNorm over a `[channels, length]` activation, PyTorch semantics (biased variance).
 
-/// GroupNorm's epsilon (PyTorch's default, used by every SPEC block).
+/// GroupNorm's epsilon (PyTorch's default, used by every docs/spec.md §4 block).
 pub const GROUP_NORM_EPS: f32 = 1e-5;
 
 /// Normalises each group of `channels / groups` channels over all of its values, then applies

@@ -29,7 +29,7 @@ __all__ = ["Blob", "Policy", "Device", "eval_golden", "SfpError", "BlobError", "
 
 
 def eval_golden(blob: Blob, io: str | PathLike[str]) -> dict[str, np.ndarray]:
-    """`sfp-export eval` in-process: the blob on a SPEC §6 golden file's inputs;
+    """`sfp-export eval` in-process: the blob on a docs/spec.md §6 golden file's inputs;
     `net.velocity` `[N, W, D]` and/or `roll.action` `[T, D]`."""
     cfg = blob.config
     out = {}
