@@ -196,3 +196,116 @@ impl GoldenOutputs {
         serialize_f32(&tensors)
     }
 }
+
+/// How far one output tensor is from its reference, absolute and as a fraction of the action
+/// range (the raw width `2 / |scale|` that the normaliser maps onto `[-1, 1]`; in the network's
+/// normalised space that width is 2).
+#[derive(Clone, Debug, PartialEq)]
+pub struct OutputError {
+    /// `net.velocity` or `roll.action`.
+    pub name: &'static str,
+    /// Values compared.
+    pub compared: usize,
+    /// Values left out: the rows of net items a quantised blob cannot evaluate.
+    pub skipped: usize,
+    /// Largest absolute difference (infinite where an output is not finite).
+    pub max_abs: f64,
+    /// Root mean square of the differences.
+    pub rmse: f64,
+    /// Largest difference divided by its dimension's action range.
+    pub max_rel: f64,
+    /// Root mean square of the differences divided by their dimension's action range.
+    pub rmse_rel: f64,
+}
+
+impl OutputError {
+    /// Compares `ours` with `reference` (row-major, action dimension innermost); values whose
+    /// index `skip` names are left out.
+    pub fn measure(
+        name: &'static str,
+        ours: &[f32],
+        reference: &[f32],
+        range: impl Fn(usize) -> f32,
+        skip: impl Fn(usize) -> bool,
+    ) -> Self {
+        let mut e = OutputError { name, compared: 0, skipped: 0, max_abs: 0.0, rmse: 0.0, max_rel: 0.0, rmse_rel: 0.0 };
+        let (mut sq, mut sq_rel) = (0.0f64, 0.0f64);
+        for (i, (&a, &r)) in ours.iter().zip(reference).enumerate() {
+            if skip(i) {
+                e.skipped += 1;
+                continue;
+            }
+            e.compared += 1;
+            let diff = (f64::from(a) - f64::from(r)).abs();
+            let diff = if diff.is_finite() { diff } else { f64::INFINITY };
+            let rel = diff / f64::from(range(i));
+            e.max_abs = e.max_abs.max(diff);
+            e.max_rel = e.max_rel.max(rel);
+            sq += diff * diff;
+            sq_rel += rel * rel;
+        }
+        if e.compared > 0 {
+            e.rmse = (sq / e.compared as f64).sqrt();
+            e.rmse_rel = (sq_rel / e.compared as f64).sqrt();
+        }
+        e
+    }
+}
+
+impl std::fmt::Display for OutputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: max |error| {:.3e} ({:.3e} of the action range), RMSE {:.3e} ({:.3e} of the range), {} values",
+            self.name, self.max_abs, self.max_rel, self.rmse, self.rmse_rel, self.compared
+        )?;
+        if self.skipped > 0 {
+            write!(f, " ({} off-schedule values skipped)", self.skipped)?;
+        }
+        Ok(())
+    }
+}
+
+/// The error of every output that has a reference: `net.velocity` against `net_reference`
+/// (the items in `skip_items` left out) and `roll.action` against `roll_reference`. Ranges come
+/// from `model`'s normaliser.
+pub fn output_errors(
+    model: &Model<'_>,
+    outputs: &GoldenOutputs,
+    net_reference: Option<&[f32]>,
+    roll_reference: Option<&[f32]>,
+    skip_items: &[usize],
+) -> Vec<OutputError> {
+    let cfg = model.config();
+    let (d, wd) = (cfg.action_dim as usize, cfg.window_len());
+    let mut errors = Vec::new();
+    if let (Some((_, ours)), Some(reference)) = (&outputs.net_velocity, net_reference) {
+        // Normalised space: an action dimension's range [-1, 1] is 2 wide.
+        let skip = |i: usize| skip_items.contains(&(i / wd.max(1)));
+        errors.push(OutputError::measure("net.velocity", ours, reference, |_| 2.0, skip));
+    }
+    if let (Some((_, ours)), Some(reference)) = (&outputs.roll_action, roll_reference) {
+        let range = |i: usize| model.normalizer().action_range(i % d.max(1));
+        errors.push(OutputError::measure("roll.action", ours, reference, range, |_| false));
+    }
+    errors
+}
+
+/// The default tolerance of `sfp-export eval` and `compare` for output `name` (`net.velocity`
+/// or `roll.action`) of a blob of `precision` against a float32 reference, as a fraction of
+/// the action range. f32 agrees with PyTorch to float rounding (measured below 1e-5; the
+/// fixture tests hold rollouts to 1e-3). The int8 defaults hold about twice the worst error
+/// measured on the bundled policies' goldens (`python -m sfp_train.golden --bundle`, seed 0):
+/// int8x16 at most 0.041 (velocity) and 0.0053 (actions), int8x8 0.243 and 0.018. A single
+/// network evaluation errs more than the actions, which move by `velocity / W` per step.
+pub fn default_tolerance(precision: sfp_core::blob::Precision, name: &str) -> f64 {
+    use sfp_core::blob::Precision;
+    let velocity = name == "net.velocity";
+    match precision {
+        Precision::F32 => 1e-3,
+        Precision::Int8x16 if velocity => 0.1,
+        Precision::Int8x16 => 0.02,
+        Precision::Int8x8 if velocity => 0.5,
+        Precision::Int8x8 => 0.05,
+    }
+}

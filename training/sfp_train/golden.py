@@ -1,7 +1,19 @@
-"""Golden fixtures: random-init bundles plus `io.safetensors` (docs/spec.md §6) the Rust runtime must reproduce.
+"""Golden I/O files (docs/spec.md §6): for your own bundle, and the repository's fixtures.
 
-Run as `python -m sfp_train.golden [--out DIR]`. Everything is seeded, so a rerun with
-the same torch gives the same files (up to last-bit float differences across CPUs).
+    python -m sfp_train.golden --bundle DIR -o io.safetensors [--steps T] [--batch B] [--seed S]
+
+writes a golden file for any bundle (its own sampler: shifted, chunked, ddim or streaming):
+`roll.obs` (a smooth random walk inside the normaliser's observation range, or the first
+episode of `--demos`), the noise stream `roll.noise`, the reference `roll.action`, and `B`
+network items `net.*` recorded along that rollout (so every time vector is one a quantised
+blob tabulates) with their reference `net.velocity`. Check an export against it with
+`sfp-export eval BLOB --io io.safetensors` (prints the error, exits 1 beyond the tolerance).
+
+    python -m sfp_train.golden [--out DIR]
+
+regenerates the repository's fixtures (`tests/fixtures`): random-init bundles the Rust runtime
+must reproduce. Everything is seeded, so a rerun with the same torch gives the same files (up
+to last-bit float differences across CPUs).
 """
 
 from __future__ import annotations
@@ -297,11 +309,85 @@ def generate(out: Path) -> None:
     (out / "README.md").write_text(readme(rows))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output directory (default {DEFAULT_OUT})")
-    args = parser.parse_args()
-    generate(args.out)
+@torch.no_grad()
+def bundle_io(bundle: str | Path, steps: int | None = None, batch: int = NET_BATCH, seed: int = 0,
+              obs: torch.Tensor | None = None) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """The golden tensors and metadata for any bundle (layout in the module docstring).
+
+    `obs` (raw `[T, O]`) replaces the random walk; `steps` defaults to `T = W + 8` (the shifted
+    ring buffer wraps) or three plans and a bit for the chunked samplers."""
+    from .samplers import BundleSampler, recorded_inputs
+
+    s = BundleSampler.load(bundle)
+    c = s.policy.config
+    if obs is None:
+        if steps is None:
+            steps = c.window + EXTRA_STEPS if s.sampler == "shifted" else 3 * s.execute + 3
+        obs = smooth_obs(s.policy, steps, torch.Generator().manual_seed(seed + 1))
+    elif steps is not None:
+        obs = obs[:steps]
+    obs = obs.to(torch.float32)
+    if obs.ndim != 2 or obs.shape[1] != c.obs_dim or obs.shape[0] < 1:
+        raise ValueError(f"observations must be [T >= 1, {c.obs_dim}], got {list(obs.shape)}")
+    if batch < 1:
+        raise ValueError(f"--batch must be >= 1, got {batch}")
+    noise = torch.randn(s.noise_rows(obs.shape[0]), c.action_dim, generator=torch.Generator().manual_seed(seed + 2))
+    io: dict[str, torch.Tensor] = {}
+    seen = recorded_inputs(s.policy, lambda: io.update({"roll.action": s.rollout(obs, noise)}))
+    # `batch` items spread evenly over the rollout's network evaluations (warm-up and steady state).
+    total = seen["net.sample"].shape[0]
+    picks = torch.linspace(0, total - 1, min(batch, total)).round().long().unique()
+    io.update({k: v[picks] for k, v in seen.items()})
+    io["net.velocity"] = s.policy.model(io["net.sample"], io["net.timestep"], io["net.global_cond"])
+    io.update({"roll.obs": obs, "roll.noise": noise})
+    return {k: v.to(torch.float32).contiguous() for k, v in io.items()}, s.metadata()
+
+
+def write_bundle_golden(bundle: str | Path, output: str | Path, steps: int | None = None, batch: int = NET_BATCH,
+                        seed: int = 0, obs: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """Writes `bundle_io(...)` to `output` (parent directories created); returns the tensors."""
+    io, meta = bundle_io(bundle, steps, batch, seed, obs)
+    out = Path(output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_file(io, str(out), metadata=meta)
+    return io
+
+
+def main(argv: list[str] | None = None) -> None:
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m sfp_train.golden", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--bundle", type=Path, help="write a golden file for this bundle (config.json, "
+                                                    "model.safetensors) instead of the fixtures")
+    parser.add_argument("-o", "--output", type=Path, help="with --bundle: the golden file to write")
+    parser.add_argument("--steps", type=int, help="with --bundle: control steps T (default W + 8 for the shifted "
+                                                  "sampler, 3*execute + 3 for the others)")
+    parser.add_argument("--batch", type=int, default=NET_BATCH,
+                        help=f"with --bundle: net.* items (default {NET_BATCH})")
+    parser.add_argument("--seed", type=int, default=0, help="with --bundle: seed of observations and noise")
+    parser.add_argument("--demos", type=Path, help="with --bundle: take roll.obs from this demo file's first "
+                                                   "episode instead of a random walk (any format the trainer reads)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                        help=f"without --bundle: fixture directory (default {DEFAULT_OUT})")
+    args = parser.parse_args(argv)
+    if args.bundle is None:
+        generate(args.out)
+        return
+    if args.output is None:
+        parser.error("--bundle needs -o/--output FILE")
+    try:
+        obs = None
+        if args.demos is not None:
+            from .demos import load_demos
+
+            obs = load_demos(args.demos).episode(0)[0]
+        io = write_bundle_golden(args.bundle, args.output, args.steps, args.batch, args.seed, obs)
+    except (ValueError, FileNotFoundError, NotADirectoryError, PermissionError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    print(f"wrote {args.output}: net.* {io['net.sample'].shape[0]} items, roll.* T = {io['roll.obs'].shape[0]} "
+          f"steps; check a blob with: sfp-export eval BLOB --io {args.output}")
 
 
 if __name__ == "__main__":
