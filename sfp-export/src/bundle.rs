@@ -155,8 +155,10 @@ pub enum SamplerName {
 /// for the chunked baseline `execute` and `euler_steps`, for DP `execute` and `ddim_steps`, for SDP `execute`). The one Rust type of the file:
 /// [`ConfigFile::parse`] names the field at fault in every error, and
 /// [`ConfigFile::model_config`] and [`ConfigFile::sampler`] check it against the runtime's
-/// rules. Unknown fields are ignored, as the Python reader ignores them.
+/// rules. An unknown field (a typo such as `"samplr"`) is refused, naming it, as the Python
+/// reader refuses it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 #[allow(missing_docs)]
 pub struct ConfigFile {
     /// Must be `"sfp-policy"`.
@@ -203,6 +205,10 @@ impl ConfigFile {
             // serde reports a missing field at its parent, in the message.
             if let Some(name) = message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
                 return field_error(name, "is missing");
+            }
+            if let Some(name) = message.strip_prefix("unknown field `").and_then(|m| m.split('`').next()) {
+                let known = message.split_once(", expected ").map_or("", |(_, k)| k);
+                return field_error(name, format!("is unknown (expected {})", strip_position(known)));
             }
             match path.split(['.', '[']).next().filter(|f| !f.is_empty() && *f != "?") {
                 Some(field) => field_error(field, format!("is invalid: {}", strip_position(&message))),
@@ -334,5 +340,41 @@ mod tests {
             let file = ConfigFile::parse(&text).unwrap();
             assert_eq!((file.model_config().unwrap(), file.sampler().unwrap()), (config, sampler), "{text}");
         }
+    }
+
+    /// A typo'd key is refused naming it; every config.json the repository ships still parses.
+    #[test]
+    fn an_unknown_key_is_refused_naming_it() {
+        let config = ModelConfig::new(2, 20, 2, 16, &[32, 64, 128], 3, 8, 32, 100.0).unwrap();
+        let mut value = serde_json::to_value(ConfigFile::new(&config, SamplerKind::Shifted)).unwrap();
+        value.as_object_mut().unwrap().insert("samplr".into(), "chunked".into());
+        let err = ConfigFile::parse(&value.to_string()).unwrap_err();
+        match &err {
+            ExportError::ConfigField { field, problem } => {
+                assert_eq!(field, "samplr");
+                assert!(problem.contains("`sampler`"), "{problem}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut checked = 0;
+        for top in ["policies", "tests/fixtures"] {
+            let mut stack = vec![root.join(top)];
+            while let Some(dir) = stack.pop() {
+                for entry in std::fs::read_dir(&dir).unwrap() {
+                    let path = entry.unwrap().path();
+                    if path.is_dir() {
+                        stack.push(path);
+                    } else if path.file_name().is_some_and(|n| n == "config.json") {
+                        let text = std::fs::read_to_string(&path).unwrap();
+                        let file = ConfigFile::parse(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                        file.model_config().unwrap();
+                        file.sampler().unwrap();
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked >= 15, "only {checked} config.json files found");
     }
 }

@@ -16,6 +16,8 @@ FINAL_CONV_GROUPS = 8
 
 FORMAT = "sfp-policy"
 VERSION = 1
+#: The optional sampler fields training adds to `config.json` (`sfp_train.chunked`, `.dp`, `.sdp`).
+SAMPLER_FIELDS = ("sampler", "execute", "euler_steps", "ddim_steps")
 _INT_FIELDS = ("action_dim", "obs_dim", "n_obs_steps", "window", "kernel_size", "n_groups",
                "diffusion_step_embed_dim")
 
@@ -93,8 +95,14 @@ class SfpConfig:
         """Parse a `config.json` object; a missing or ill-typed field raises ValueError naming it.
 
         With `strict=False`, `format` and `version` may be omitted (so a plain
-        hyper-parameter dict works), but must still be right when present.
+        hyper-parameter dict works), but must still be right when present. A key that is
+        neither a docs/spec.md §5 field nor a sampler field (a typo such as `"samplr"`) raises,
+        naming it, as `sfp-export` does.
         """
+        known = ("format", "version", *_INT_FIELDS, "down_dims", "time_embed_scale", *SAMPLER_FIELDS)
+        for name in d:
+            if name not in known:
+                raise ValueError(f"config field {name!r} is unknown (expected one of {', '.join(known)})")
         if strict:
             for name in ("format", "version"):
                 if name not in d:

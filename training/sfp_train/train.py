@@ -1,7 +1,8 @@
 """Desktop training: demos in, a bundle for `sfp-export` out.
 
     python -m sfp_train.train --demos DEMOS.safetensors --out BUNDLE_DIR [--mode sfp|chunked|dp|sdp]
-        [--config HPARAMS.json] [--steps N] [--batch B] [--lr LR] [--seed S] [--resume]
+        [--config HPARAMS.json] [--steps N] [--batch B] [--lr LR] [--seed S] [--holdout N] [--resume]
+    python -m sfp_train.train evaluate --bundle BUNDLE_DIR --demos DEMOS [--episodes 40:50]
     torchrun --nproc_per_node N -m sfp_train.train ...   (data-parallel: sfp_train.distributed)
 
 Mode `sfp` minimises docs/spec.md §2's `L_CFM + L_Window` (`SfpPolicy.compute_loss`); mode `chunked`
@@ -18,6 +19,14 @@ fields of `sfp_train.chunked`), `calib.safetensors` (network inputs along the bu
 sampler path on training observations, for `sfp-export convert --quantize int8 --calib`),
 `train.json` (hyper-parameters, data summary, timing), `log.jsonl` (loss curve) and
 `checkpoints/latest.pt` (everything `--resume` needs to continue bit-exactly).
+
+`evaluate` (`sfp_train.offline`) replays held-out episodes (`--holdout N` keeps the last N out
+of training and records them in `train.json`) through the bundle's sampler and reports the
+action error per step and per horizon position.
+
+Threads: on CPU the trainer uses `--threads` threads, else `OMP_NUM_THREADS` when set, else
+every core it may run on; `OMP_WAIT_POLICY` defaults to PASSIVE (set by `sfp_train` before
+torch loads; export another value to override), so a busy machine does not stall the steps.
 """
 
 from __future__ import annotations
@@ -80,6 +89,7 @@ class TrainConfig:
     ema_power: float = 0.75
     ema_max: float = 0.9999
     seed: int = 0
+    holdout: int = 0  # the last N episodes are kept out of training (for `evaluate`)
     # chunked sampler (written to config.json, used for its calib path)
     execute: int = DEFAULT_EXECUTE
     euler_steps: int = DEFAULT_EULER_STEPS
@@ -103,6 +113,8 @@ class TrainConfig:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.mode == "sdp":
             chunks(self.window, self.execute)  # the streaming schedule must be periodic
+        if self.holdout < 0:
+            raise ValueError(f"holdout must be >= 0, got {self.holdout}")
         for name in ("steps", "batch", "ckpt_every", "log_every", "calib_episodes", "execute", "euler_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -171,6 +183,27 @@ def pick_device(name: str | None) -> torch.device:
     if name:
         return torch.device(name)
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def default_threads(world_size: int = 1) -> int:
+    """CPU threads when `--threads` is not given: `OMP_NUM_THREADS` if set, else the cores this
+    process may run on, shared among `world_size` processes."""
+    env = os.environ.get("OMP_NUM_THREADS", "")
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    return max(1, _cpu_cores() // world_size)
+
+
+def split_holdout(demos: Demos, holdout: int) -> tuple[Demos, list[int]]:
+    """The demos without their last `holdout` episodes, and those episodes' indices."""
+    if holdout == 0:
+        return demos, []
+    if holdout >= demos.n_episodes:
+        raise ValueError(f"--holdout {holdout} leaves no training episode (the demos have {demos.n_episodes})")
+    keep = demos.n_episodes - holdout
+    end = int(demos.episode_ends[keep - 1])
+    kept = Demos(demos.obs[:end], demos.action[:end], demos.episode_ends[:keep].clone(), dict(demos.metadata))
+    return kept, list(range(keep, demos.n_episodes))
 
 
 def _cpu_cores() -> int:
@@ -248,7 +281,8 @@ class Trainer:
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        saved = state["train_config"]
+        # A field added since the checkpoint was written (e.g. holdout) counts as its default.
+        saved = {**TrainConfig().to_dict(), **state["train_config"]}
         mine = self.cfg.to_dict()
         changed = [k for k in mine if k not in TrainConfig.RUN_FIELDS and saved.get(k) != mine[k]]
         if changed:
@@ -359,22 +393,22 @@ def train(cfg: TrainConfig, demos_path: str | Path, out: str | Path, resume: boo
     threads = torch.get_num_threads()
     world = distributed.launched_world()
     try:
-        demos = load_demos(demos_path, obs_key, action_key)
-        return _train(cfg, demos, Path(demos_path), Path(out), resume, ckpt, world)
+        demos, held = split_holdout(load_demos(demos_path, obs_key, action_key), cfg.holdout)
+        return _train(cfg, demos, Path(demos_path), Path(out), resume, ckpt, world, held)
     finally:
         torch.set_num_threads(threads)  # a library call leaves the process as it found it
         distributed.stop(world)
 
 
 def _train(cfg: TrainConfig, demos: Demos, demos_path: Path, out: Path, resume: bool, ckpt: str | Path | None,
-           world: World) -> TrainResult:
+           world: World, holdout_episodes: list[int] | None = None) -> TrainResult:
     ckpt_path = Path(ckpt) if ckpt else out / CKPT_DIR / CKPT_FILE
     device = pick_device(cfg.device)
     if device.type == "cuda" and world.size > 1:
         device = torch.device("cuda", world.local_rank)
     if device.type == "cpu":
         # Under torchrun the processes share the cores.
-        torch.set_num_threads(cfg.threads or max(1, _cpu_cores() // world.size))
+        torch.set_num_threads(cfg.threads or default_threads(world.size))
         _warn_if_contended(torch.get_num_threads())
     distributed.start(world, device)
     trainer = Trainer(cfg, demos, device, world)
@@ -425,7 +459,7 @@ def _train(cfg: TrainConfig, demos: Demos, demos_path: Path, out: Path, resume: 
         result.finished = True
     summary = {
         "train_config": cfg.to_dict(), "demos": str(demos_path), "demos_metadata": demos.metadata,
-        "episodes": demos.n_episodes, "samples": len(trainer.data), "device": str(device),
+        "episodes": demos.n_episodes, "holdout_episodes": holdout_episodes or [], "samples": len(trainer.data), "device": str(device),
         "threads": torch.get_num_threads(), "step": trainer.step, "finished": result.finished,
         "this_run": {"steps": trainer.step - first_step, "seconds": elapsed, "steps_per_s": result.steps_per_s},
         "params": sum(p.numel() for p in trainer.policy.model.parameters()),
@@ -443,7 +477,9 @@ def _int_list(text: str) -> list[int]:
 
 def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse.Namespace]:
     p = argparse.ArgumentParser(prog="python -m sfp_train.train",
-                                description="Train a Shifted Flow Policy (or the chunked baseline) from demos.")
+                                description="Train a Shifted Flow Policy (or the chunked baseline) from demos. "
+                                            "`python -m sfp_train.train evaluate --help`: the offline "
+                                            "evaluation of a bundle on held-out demonstrations.")
     p.add_argument("--demos", type=Path, required=True,
                    help="demonstrations: a safetensors demo file, a LeRobot dataset directory (v2.x or v3.0) "
                         "or a diffusion_policy Zarr replay buffer (directory or .zip)")
@@ -472,6 +508,7 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
         ("warmup", int, "LR warm-up steps (default min(500, steps/10))"),
         ("ema_power", float, f"EMA warm-up power (default {d.ema_power})"),
         ("seed", int, f"(default {d.seed})"),
+        ("holdout", int, "keep the last N episodes out of training, for `evaluate` (default 0)"),
         ("execute", int, f"chunked, dp, sdp: actions executed per plan (sdp: per call) (default {d.execute})"),
         ("euler_steps", int, f"chunked: Euler steps per plan; dp: DDIM steps per plan (default {d.euler_steps})"),
         ("calib_episodes", int, f"episodes whose observations drive calib.safetensors (default {d.calib_episodes})"),
@@ -480,7 +517,8 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
         ("log_every", int, f"log.jsonl period in steps (default {d.log_every})"),
         ("stop_after", int, "end this run after this step (checkpoint, no bundle); continue with --resume"),
         ("device", str, "cpu or cuda (default cuda when available)"),
-        ("threads", int, "CPU threads (default: all cores)"),
+        ("threads", int, "CPU threads (default: OMP_NUM_THREADS if set, else every core; OMP_WAIT_POLICY "
+                         "defaults to PASSIVE)"),
     ]
     for name, typ, help_text in flags:
         p.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=None, help=help_text)
@@ -504,6 +542,12 @@ USER_ERRORS = (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryEr
 
 
 def main(argv: Iterable[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["evaluate"]:
+        from .offline import main as evaluate_main
+
+        evaluate_main(argv[1:])
+        return
     cfg, args = parse_args(argv)
     try:
         result = train(cfg, args.demos, args.out, resume=args.resume, ckpt=args.ckpt, obs_key=args.obs_key,

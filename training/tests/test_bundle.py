@@ -9,7 +9,7 @@ import pytest
 import torch
 from safetensors import safe_open
 
-from conftest import SHAPES
+from conftest import FIXTURES_DIR, SHAPES
 from sfp_train import SfpConfig, load_bundle, save_bundle
 from sfp_train.golden import random_policy
 
@@ -80,6 +80,23 @@ def test_config_ill_typed_field_is_named(field: str, value: object) -> None:
     d = SHAPES[0].to_dict() | {field: value}
     with pytest.raises(ValueError, match=field):
         SfpConfig.from_dict(d)
+
+
+def test_config_unknown_key_is_named() -> None:
+    d = SHAPES[0].to_dict() | {"samplr": "chunked"}
+    with pytest.raises(ValueError, match="'samplr' is unknown"):
+        SfpConfig.from_dict(d)
+    with pytest.raises(ValueError, match="samplr"):
+        SfpConfig.from_dict(d, strict=False)
+
+
+def test_every_shipped_config_still_loads() -> None:
+    """Every config.json under policies/ and tests/fixtures/ passes the strict reader."""
+    root = FIXTURES_DIR.parents[1]
+    paths = sorted([*root.glob("policies/**/config.json"), *root.glob("tests/fixtures/**/config.json")])
+    assert len(paths) >= 15
+    for path in paths:
+        SfpConfig.from_dict(json.loads(path.read_text()))
 
 
 def test_config_accepts_integer_time_scale() -> None:

@@ -199,3 +199,76 @@ def test_two_processes_need_an_even_split(demos_file: Path, tmp_path: Path) -> N
 
     with pytest.raises(subprocess.CalledProcessError):
         _two_process_run(demos_file, tiny(batch=33, steps=2), tmp_path / "odd")
+
+
+def test_holdout_and_offline_evaluation(demos_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--holdout 2` trains on 6 of the 8 episodes and records the other two; `evaluate` replays
+    exactly those by default and reports per-step and per-position errors."""
+    from sfp_train.demos import load_demos
+    from sfp_train.offline import evaluate, parse_episodes
+
+    out = tmp_path / "held"
+    res = train(tiny(holdout=2, mode="chunked", execute=3, euler_steps=2), demos_file, out)
+    demos = load_demos(demos_file)
+    summary = json.loads((out / "train.json").read_text())
+    assert summary["holdout_episodes"] == [6, 7] and summary["episodes"] == 6
+    assert summary["samples"] == int(demos.episode_ends[5]) and res.finished
+
+    main(["evaluate", "--bundle", str(out), "--demos", str(demos_file), "--json", str(tmp_path / "r.json")])
+    text = capsys.readouterr().out
+    assert "on 2 episodes" in text and "per horizon position" in text
+    r = json.loads((tmp_path / "r.json").read_text())
+    steps = int(demos.episode_ends[7] - demos.episode_ends[5])
+    assert r["episodes"] == [6, 7] and r["steps"] == steps and r["sampler"] == "chunked"
+    assert len(r["per_position"]) == 8 and len(r["per_dim_rmse_of_range"]) == 2
+    assert r["per_step"]["values"] == 2 * steps and 0 < r["per_step"]["rmse_of_range"] < 10
+
+    # The error is measured against the recorded actions: the same policy with its output moved
+    # by one action range (same noise, same plans) errs by exactly one range more on average.
+    shifted = tmp_path / "shifted"
+    import shutil
+
+    shutil.copytree(out, shifted)
+    tensors = load_file(str(shifted / "model.safetensors"))
+    scale = tensors["normalizer.params_dict.action.scale"]
+    tensors["normalizer.params_dict.action.offset"] = tensors["normalizer.params_dict.action.offset"] - 2.0
+    from safetensors.torch import save_file
+
+    save_file(tensors, str(shifted / "model.safetensors"))
+    far = evaluate(shifted, demos, [6, 7])
+    assert bool((scale != 0).all())
+    assert far.per_step["mean_of_range"] == pytest.approx(r["per_step"]["mean_of_range"] + 1.0, abs=1e-4)
+    assert far.per_step["rmse_of_range"] >= 1.0 - r["per_step"]["rmse_of_range"]
+
+    assert parse_episodes("-2:", 8) == [6, 7] and parse_episodes("1,3:5", 8) == [1, 3, 4]
+    with pytest.raises(ValueError, match="out of range"):
+        parse_episodes("9", 8)
+    with pytest.raises(SystemExit) as e:
+        main(["evaluate", "--bundle", str(out), "--demos", str(demos_file), "--episodes", "12"])
+    assert e.value.code == 2
+    with pytest.raises(ValueError, match="leaves no training episode"):
+        train(tiny(holdout=8), demos_file, tmp_path / "none")
+
+
+def test_shifted_offline_evaluation_covers_every_position(demos_file: Path, tmp_path: Path) -> None:
+    from sfp_train.demos import load_demos
+    from sfp_train.offline import evaluate, report
+
+    out = tmp_path / "sfp"
+    train(tiny(steps=4), demos_file, out)
+    r = evaluate(out, load_demos(demos_file), [0])
+    assert r.sampler == "shifted" and len(r.per_position) == 8 and "0: " in report(r)
+    # Position 0 is the executed action: its error is the per-step error.
+    assert r.per_position[0]["rmse_of_range"] == pytest.approx(r.per_step["rmse_of_range"], rel=1e-6)
+
+
+def test_threads_and_wait_policy_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    from sfp_train.train import _cpu_cores, default_threads
+
+    assert os.environ.get("OMP_WAIT_POLICY")  # set by sfp_train before torch loaded (PASSIVE unless exported)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert default_threads() == 3
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert default_threads() == _cpu_cores() and default_threads(world_size=64) == 1
