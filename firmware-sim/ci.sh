@@ -3,6 +3,9 @@
 # run-golden on each, then the link robustness check; fails on any mismatch with the host
 # library or any error.
 # Reports and outputs go to $SFP_FIRMWARE_CI_OUT (default target/firmware-sim-ci).
+#
+#   firmware-sim/ci.sh
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(dirname "$here")"

@@ -8,6 +8,7 @@
 #
 # NAME is any board under firmware-sim/boards (mps2-an386, mps2-an500, mps2-an505,
 # mps3-an547, netduinoplus2).
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/.."
 board=mps2-an386

@@ -7,6 +7,7 @@
 #   scripts/execute-sweep.sh TASK [EPISODES [EXECUTE...]]    # default 50 episodes, execute 8 4 2 1
 #
 # Writes docs/results/execute-sweep.json (one record per task and execute) and prints the table.
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/.."
 task=$1

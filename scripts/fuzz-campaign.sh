@@ -7,6 +7,7 @@
 #
 # Extra libFuzzer flags go in FUZZ_ARGS, e.g. FUZZ_ARGS=-max_len=1024 caps the input size
 # (the link target's inputs otherwise grow to 4 KiB of valid frames and its rate falls ~4x).
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/../fuzz"
 runs=${1:-10000000}

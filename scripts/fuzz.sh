@@ -6,6 +6,7 @@
 # is safe Rust (docs/reliability.md), and the plain build runs several times as many inputs per second.
 #
 #   scripts/fuzz.sh [SECONDS] [TARGET ...]
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/../fuzz"
 seconds=${1:-60}

@@ -15,6 +15,7 @@
 # "expert sfp chunked dp sdp" to run; default all five), SFP_RESULTS_MCU=0 (host rows only, e.g. to
 # retake host latencies on an idle machine; the MCU rows in the JSON are kept),
 # SFP_RESULTS_ABLATION=0 (skip scripts/window-ablation.sh, which runs last).
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/.."
 episodes=${1:-50}

@@ -2,6 +2,9 @@
 # Installs everything the build, the tests and the demo need on a fresh Debian machine with
 # rustup's host toolchain: the Cortex-M toolchain and QEMU from Debian, and the Python venv
 # (PyTorch reference) in .venv. Safe to run again; it only adds what is missing.
+#
+#   scripts/setup.sh
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -33,17 +36,27 @@ if ! cargo fuzz --version >/dev/null 2>&1; then
     cargo install -q cargo-fuzz --locked
 fi
 
-if [ ! -x .venv/bin/python ]; then
-    python3 -m venv .venv
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "" 2>/dev/null; then
+    python3 -m venv --clear .venv
+fi
+# A moved or copied checkout: the venv's editable install of sfp_train still points at the old
+# tree (which may not even exist any more). pip is run as `python -m pip` throughout, because
+# .venv/bin/pip's first line names the venv's old path.
+here="$(pwd -P)"
+installed="$(.venv/bin/python -c "import os, sfp_train; print(os.path.realpath(os.path.dirname(sfp_train.__file__)))" 2>/dev/null || true)"
+if [ -n "$installed" ] && [ "$installed" != "$here/training/sfp_train" ]; then
+    echo "setup: .venv's sfp_train is installed from $installed, not from this checkout: reinstalling"
+    .venv/bin/python -m pip install -q --no-deps --force-reinstall -e 'training[test]'
 fi
 if ! .venv/bin/python -c "import sfp_train, torch, safetensors, pytest, tqdm, pyarrow, zarr" 2>/dev/null; then
     echo "setup: installing the Python reference (torch, large download) into .venv"
-    .venv/bin/pip install -q -e 'training[test]'
+    .venv/bin/python -m pip install -q -e 'training[test]'
 fi
 # The runtime's Python binding (sfp-py, PyO3): `import sfp` in the venv (docs/python.md).
-# Rebuilt on every run, like the rest of the Rust code (cargo skips it when nothing changed).
+# Rebuilt on every run, like the rest of the Rust code (cargo skips it when nothing changed),
+# so a moved checkout gets it from its own tree too.
 if ! .venv/bin/python -c "import maturin" 2>/dev/null; then
-    .venv/bin/pip install -q maturin==1.16.0
+    .venv/bin/python -m pip install -q maturin==1.16.0
 fi
 scripts/build-python-package.sh
 echo "setup: done"

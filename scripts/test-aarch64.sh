@@ -11,6 +11,7 @@
 # them), and either a rustup toolchain with the aarch64-unknown-linux-gnu target or Debian's
 # rustc-web + rust-web-src, which build the standard library from source (-Zbuild-std).
 # Output in target/aarch64. Emulated, so it checks results, not speed.
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/.."
 target=aarch64-unknown-linux-gnu

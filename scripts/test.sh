@@ -1,5 +1,8 @@
 #!/usr/bin/env bash
 # Every check the project has, in the order CI runs them. Run scripts/setup.sh once first.
+#
+#   scripts/test.sh
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/.."
 step() { printf '\n=== %s\n' "$*"; }

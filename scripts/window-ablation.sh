@@ -10,6 +10,7 @@
 # `sfp-tasks demos --task pusht -n 200 --seed 0`):
 #   python -m sfp_train.train --demos out/train/pusht-demos.safetensors --out policies/window-ablation/pusht-wW \
 #       --window W --steps 1000 --batch 128 --threads 1
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 cd "$(dirname "$0")/.."
 episodes=${1:-50}

@@ -11,7 +11,8 @@ use sfp_tasks::TaskKind;
 
 /// Reads a blob into aligned storage and checks that it loads.
 pub fn read_blob(path: &Path) -> Result<AlignedBytes> {
-    let bytes = AlignedBytes::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    // The error names the file already.
+    let bytes = AlignedBytes::read(path)?;
     Model::from_blob(bytes.as_bytes()).with_context(|| format!("{} is not a loadable blob", path.display()))?;
     Ok(bytes)
 }

@@ -56,7 +56,7 @@ enum DeviceKind {
 /// First evaluation seed by default: above the seeds of every bundled policy's demonstrations.
 const EVAL_SEED: u64 = 1000;
 
-/// Where `run-golden` and `ci-smoke.sh` build the firmware, relative to the repository root.
+/// Where `firmware-sim/build-firmware mps2-an386` builds the firmware, relative to the repository root.
 const DEFAULT_FIRMWARE: &str = "firmware-sim/target/mps2-an386/thumbv7em-none-eabihf/release/mps2-an386";
 
 /// How to reach the device for `--target mcu`.
@@ -98,7 +98,7 @@ impl DeviceArgs {
             DeviceKind::Qemu => {
                 if !firmware.exists() {
                     bail!(
-                        "no firmware ELF at {} (build it with firmware-sim/run-golden or sfp-eval/ci-smoke.sh, or pass --firmware)",
+                        "no firmware ELF at {} (build it with `firmware-sim/build-firmware mps2-an386`, or pass --firmware)",
                         firmware.display()
                     );
                 }

@@ -21,7 +21,7 @@ pub const KEYS: [&str; 10] = [
 ];
 
 /// Keys written after [`KEYS`]: measurements beyond the list (optional when read).
-pub const EXTRA_KEYS: [&str; 2] = ["mcu_peak_instructions_per_step", "per_episode"];
+pub const EXTRA_KEYS: [&str; 4] = ["mcu_peak_instructions_per_step", "board", "precision", "per_episode"];
 
 /// One episode of an evaluation, so that two runs (host and MCU, before and after a change) can
 /// be compared episode by episode.
@@ -71,6 +71,16 @@ pub struct Record {
     /// [`KEYS`]: written after them, and absent in older files reads as `None`.
     #[serde(default)]
     pub mcu_peak_instructions_per_step: Option<f64>,
+    /// The board that ran the policy (its name in the firmware's description, `in-process`
+    /// for the device loop on the host, `serial` for a board whose ELF was not given); `None`
+    /// on the host target. Part of the record's identity, so runs of one label on two boards
+    /// are two records. Absent in older files: read as `None`.
+    #[serde(default)]
+    pub board: Option<String>,
+    /// The blob's precision (`f32`, `int8x16`, `int8x8`); `None` for the expert. Absent in
+    /// older files: read as `None`.
+    #[serde(default)]
+    pub precision: Option<String>,
     /// Every episode, in order (absent in older files: read as empty).
     #[serde(default)]
     pub per_episode: Vec<EpisodeRecord>,
@@ -88,9 +98,9 @@ impl Record {
         serde_path_to_error::deserialize(value).map_err(|e| anyhow::anyhow!("record: {e}"))
     }
 
-    /// What identifies a record in a file: one record per (task, policy, target).
-    pub fn key(&self) -> (&str, &str, &str) {
-        (&self.task, &self.policy, &self.target)
+    /// What identifies a record in a file: one record per (task, policy, target, board).
+    pub fn key(&self) -> (&str, &str, &str, Option<&str>) {
+        (&self.task, &self.policy, &self.target, self.board.as_deref())
     }
 }
 
@@ -112,7 +122,7 @@ pub fn read_records(path: &Path) -> Result<Vec<Record>> {
 }
 
 /// Writes `record` into the JSON array at `path`: a record with the same (task, policy,
-/// target) is replaced, others are kept, so one file can collect several runs. A missing
+/// target, board) is replaced, others are kept, so one file can collect several runs. A missing
 /// file is created; a file that is not a list of records is an error (it is never
 /// overwritten).
 pub fn merge_into_file(path: &Path, record: &Record) -> Result<()> {
@@ -158,7 +168,10 @@ pub fn table_row(r: &Record) -> String {
         "| {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.3} | {} | {} | {} | {} |",
         r.task,
         r.policy,
-        r.target,
+        match &r.board {
+            Some(board) => format!("{} ({board})", r.target),
+            None => r.target.clone(),
+        },
         r.episodes,
         r.success_rate,
         r.ci95.0,
@@ -209,6 +222,8 @@ mod tests {
             host_us_per_action: None,
             mcu_instructions_per_action: Some(14_555_680.0),
             mcu_peak_instructions_per_step: Some(14_555_000.0),
+            board: Some("netduinoplus2".into()),
+            precision: Some("int8x16".into()),
             per_episode: vec![EpisodeRecord {
                 seed: 1000,
                 success: true,
@@ -231,6 +246,28 @@ mod tests {
         assert_eq!(keys, expected);
         assert_eq!(Record::from_json(&v).unwrap(), r);
         assert_eq!(parse_records(&serde_json::to_string(&v).unwrap()).unwrap(), vec![r]);
+    }
+
+    /// Runs of one label on two boards are two records; a rerun on the same board replaces its own.
+    #[test]
+    fn records_of_two_boards_do_not_overwrite_each_other() {
+        let dir = std::env::temp_dir().join(format!("sfp-eval-merge-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("r.json");
+        let on = |board: &str, rate: f64| Record { board: Some(board.into()), success_rate: rate, ..sample() };
+        merge_into_file(&path, &on("netduinoplus2", 0.5)).unwrap();
+        merge_into_file(&path, &on("mps2-an386", 0.6)).unwrap();
+        merge_into_file(&path, &on("netduinoplus2", 0.7)).unwrap();
+        let records = read_records(&path).unwrap();
+        let rates: Vec<(Option<&str>, f64)> = records.iter().map(|r| (r.board.as_deref(), r.success_rate)).collect();
+        assert_eq!(rates, [(Some("netduinoplus2"), 0.7), (Some("mps2-an386"), 0.6)]);
+        assert!(table_row(&records[1]).contains("| mcu (mps2-an386) |"));
+        // An older record without board or precision still reads.
+        let mut old = sample().to_json();
+        old.as_object_mut().unwrap().remove("board");
+        old.as_object_mut().unwrap().remove("precision");
+        assert_eq!(Record::from_json(&old).unwrap().board, None);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -82,6 +82,8 @@ fn record(summary: &EvalSummary, label: &str, target: &str) -> Record {
         host_us_per_action: None,
         mcu_instructions_per_action: None,
         mcu_peak_instructions_per_step: None,
+        board: None,
+        precision: None,
         per_episode: summary
             .per_episode
             .iter()
@@ -158,6 +160,7 @@ pub fn eval_host(
     let summary = evaluate_reporting(task, &mut host, episodes, seed, &mut |r| progress.episode_done(r))?;
     let actions: u64 = host.costs.iter().map(|c| c.actions).sum();
     let mut record = record(&summary, label, "host");
+    record.precision = Some(model.precision().name().to_string());
     record.evals_per_action = evals_per_action(&host.costs);
     add_costs(&mut record, &host.costs, false);
     record.host_us_per_action = (actions > 0).then(|| host.step_time.as_secs_f64() * 1e6 / actions as f64);
@@ -219,6 +222,18 @@ pub struct McuSetup {
     pub jobs: usize,
 }
 
+/// The board a device runs on, for the record: the name in its firmware's description.
+fn board_name(device: &Device) -> String {
+    let from_elf = |elf: &Path| sfp_harness::elf::Firmware::read(elf).ok().and_then(|f| f.board).map(|b| b.name);
+    match device {
+        Device::InProcess => "in-process".to_string(),
+        Device::Qemu { firmware, .. } => from_elf(firmware).unwrap_or_else(|| "qemu".to_string()),
+        Device::Serial { firmware, .. } => {
+            firmware.as_deref().and_then(from_elf).unwrap_or_else(|| "serial".to_string())
+        }
+    }
+}
+
 /// Runs `episodes` episodes of `kind` from `seed` with the blob on the device (each of
 /// `setup.jobs` devices started once with the blob at `blob_path`, whose aligned bytes are
 /// `blob`).
@@ -278,6 +293,8 @@ pub fn eval_mcu(
     let summary = summarise(kind.make().name(), per_episode);
     let target = if matches!(setup.device, Device::InProcess) { "mcu-in-process" } else { "mcu" };
     let mut record = record(&summary, label, target);
+    record.precision = Some(model.precision().name().to_string());
+    record.board = Some(board_name(&setup.device));
     if costs.iter().all(|c| c.evaluations == 0) {
         for c in &mut costs {
             c.evaluations = expected_evaluations(model.sampler(), config.window, c.actions);

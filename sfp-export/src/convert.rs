@@ -7,7 +7,7 @@ use sfp_core::blob::Precision;
 use sfp_core::program::Site;
 
 use crate::quantize::{quantize_bundle, Calibration};
-use crate::{convert_f32, Bundle, Result};
+use crate::{convert_f32, Bundle, ExportError, Result};
 
 /// Where a quantised blob's activation ranges came from.
 #[derive(Clone, Debug, PartialEq)]
@@ -53,7 +53,11 @@ pub fn convert_bundle(dir: &Path, precision: Precision, calib: Option<&Path>) ->
     let f32_blob = bundle.f32_blob()?;
     let model = f32_blob.model()?;
     let (calibration, source) = match calib {
-        Some(path) => (Calibration::from_file(&model, path)?, CalibrationSource::File),
+        Some(path) => {
+            let calibration = Calibration::from_file(&model, path)
+                .map_err(|e| ExportError::Calib { path: path.to_path_buf(), error: Box::new(e) })?;
+            (calibration, CalibrationSource::File)
+        }
         None => {
             let (episodes, steps) = (8, 2 * bundle.config.window as usize);
             let calibration = Calibration::from_sampler(&model, episodes, steps, CALIBRATION_SEED)?;

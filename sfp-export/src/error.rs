@@ -7,12 +7,14 @@ use std::path::PathBuf;
 #[non_exhaustive]
 pub enum ExportError {
     /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    // The OS error is part of the message, not a `source`: an error chain (`{:#}`) would
+    // print it twice.
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// `config.json` is not valid JSON or not an object.
     #[error("config.json: {0}")]
@@ -60,9 +62,30 @@ pub enum ExportError {
     /// A golden I/O file is unusable for another reason.
     #[error("io file: {0}")]
     IoFile(String),
+    /// The calibration file (`--calib`) is unusable: unreadable, or not network inputs of
+    /// this policy's shapes.
+    #[error("--calib {}: {}", path.display(), calib_cause(error))]
+    Calib {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it (part of the message, not a `source`).
+        error: Box<ExportError>,
+    },
     /// The runtime rejected the blob or an input.
     #[error(transparent)]
     Core(#[from] sfp_core::Error),
+}
+
+/// A calibration error without the file name it already carries (an I/O error names it).
+fn calib_cause(error: &ExportError) -> String {
+    match error {
+        ExportError::Io { error, .. } => error.to_string(),
+        ExportError::IoShape { name, expected, found } => {
+            format!("{name} has shape {found:?}, this policy's network inputs are {expected:?}")
+        }
+        ExportError::IoFile(message) => message.clone(),
+        other => other.to_string(),
+    }
 }
 
 /// Result alias for the exporter.
@@ -70,10 +93,10 @@ pub type Result<T> = std::result::Result<T, ExportError>;
 
 /// Reads a whole file, naming it on failure.
 pub fn read_file(path: &std::path::Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|source| ExportError::Io { path: path.to_path_buf(), source })
+    std::fs::read(path).map_err(|error| ExportError::Io { path: path.to_path_buf(), error })
 }
 
 /// Writes a whole file, naming it on failure.
 pub fn write_file(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    std::fs::write(path, bytes).map_err(|source| ExportError::Io { path: path.to_path_buf(), source })
+    std::fs::write(path, bytes).map_err(|error| ExportError::Io { path: path.to_path_buf(), error })
 }

@@ -120,3 +120,35 @@ fn eval_and_compare_judge_the_error() {
     assert!(text.contains("not the same policy"), "{text}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Error messages name what is at fault once: a missing file's OS error is not repeated, a
+/// calibration file of another policy's shape names --calib, an unknown config key is named.
+#[test]
+fn error_messages_name_the_fault_once() {
+    let dir = std::env::temp_dir().join(format!("sfp-export-msg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (code, text) = run(sfp_export().args(["inspect"]).arg(dir.join("missing.sfp")));
+    assert_eq!(code, Some(2), "{text}");
+    assert_eq!(text.matches("os error 2").count(), 1, "{text}");
+
+    let (code, text) = run(sfp_export()
+        .arg("convert")
+        .arg(fixture("default"))
+        .arg("-o")
+        .arg(dir.join("q.sfp"))
+        .args(["--quantize", "int8", "--calib"])
+        .arg(fixture("deep_h1").join("calib.safetensors")));
+    assert_eq!(code, Some(2), "{text}");
+    assert!(text.starts_with("error: --calib ") && text.contains("net.sample has shape"), "{text}");
+
+    let typo = dir.join("typo");
+    std::fs::create_dir_all(&typo).unwrap();
+    let config = std::fs::read_to_string(fixture("default").join("config.json")).unwrap();
+    let config = config.replacen('{', "{\"samplr\": \"chunked\", ", 1);
+    std::fs::write(typo.join("config.json"), config).unwrap();
+    std::fs::copy(fixture("default").join("model.safetensors"), typo.join("model.safetensors")).unwrap();
+    let (code, text) = run(sfp_export().arg("convert").arg(&typo).arg("-o").arg(dir.join("t.sfp")));
+    assert_eq!(code, Some(2), "{text}");
+    assert!(text.contains("field `samplr` is unknown"), "{text}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

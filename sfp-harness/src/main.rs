@@ -58,9 +58,6 @@ enum Command {
         #[command(flatten)]
         device: DeviceArgs,
     },
-    /// Check a board image's arena (`SFP_ARENA`) against the policies the board is meant for,
-    /// in every precision the image runs (`SFP_BUILD`); exits with status 1 if one does not
-    /// fit. `firmware-sim/build-firmware` runs it on every build.
     /// Run a board's on-target kernel check: its `kernel-check` binary (beside the firmware)
     /// in QEMU on the board's machine; exits with status 1 on any mismatch.
     KernelCheck {
@@ -71,6 +68,9 @@ enum Command {
         #[arg(long, default_value = "qemu-system-arm")]
         qemu: PathBuf,
     },
+    /// Check a board image's arena (`SFP_ARENA`) against the policies the board is meant for,
+    /// in every precision the image runs (`SFP_BUILD`); exits with status 1 if one does not
+    /// fit. `firmware-sim/build-firmware` runs it on every build.
     CheckBuild {
         /// The firmware ELF.
         #[arg(long)]

@@ -180,11 +180,12 @@ pub(crate) fn checked_action(action: &[f32], lo: &[f32], hi: &[f32]) -> Result<V
 /// The tasks this crate knows by name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum TaskKind {
-    /// [`reach::Reach`].
+    // Plain text, no rustdoc links: clap prints these lines as the --task help.
+    /// A multimodal point reach around an obstacle (the `reach` module).
     Reach,
-    /// [`pusht::PushT`].
+    /// diffusion_policy's Push-T: push a T block onto its target pose (the `pusht` module).
     Pusht,
-    /// [`pushbox::PushBox`].
+    /// Push a square block to a goal position, orientation free (the `pushbox` module).
     Pushbox,
 }
 
