@@ -4,6 +4,7 @@
 # network exported to ONNX) and PyTorch eager. Run from the repository root on an idle
 # machine: benches/run.sh (it installs onnxruntime, onnx and tract into .venv on first use).
 # Writes target/bench/{rust,pytorch,peers}.json and target/bench/table.md, and prints it.
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 
 if [[ ! -f Cargo.toml || ! -d benches ]]; then

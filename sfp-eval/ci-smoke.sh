@@ -16,6 +16,7 @@
 # Needs what run-golden needs: qemu-system-arm, gcc-arm-none-eabi, and rustup's
 # thumbv7em-none-eabihf target or Debian's rustc-web + rust-web-src + cargo-web.
 # Exits 0 on success, 1 if the device and the host disagree, 2 on any other error.
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(dirname "$here")"
