@@ -131,6 +131,10 @@ fn the_device_loop_runs_the_same_episodes_as_the_host() {
             assert_eq!(mcu.record.host_us_per_action, None);
             assert_eq!(mcu.record.mcu_instructions_per_action, None, "the in-process loop measures nothing");
             assert_eq!(mcu.record.mcu_peak_instructions_per_step, None);
+            // The record says where and in which precision it ran (the host record: no board).
+            assert_eq!(mcu.record.board.as_deref(), Some("in-process"));
+            assert_eq!(mcu.record.precision.as_deref(), Some("f32"));
+            assert_eq!((host.record.board.as_deref(), host.record.precision.as_deref()), (None, Some("f32")));
         }
     }
     let setup = McuSetup { device: Device::InProcess, timeout: Duration::from_secs(5), jobs: 0 };
