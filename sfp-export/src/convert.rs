@@ -7,14 +7,14 @@ use sfp_core::blob::Precision;
 use sfp_core::program::Site;
 
 use crate::quantize::{quantize_bundle, Calibration};
-use crate::{convert_f32, Bundle, Result};
+use crate::{convert_f32, Bundle, ExportError, Result};
 
 /// Where a quantised blob's activation ranges came from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum CalibrationSource {
     /// Not quantised.
     None,
-    /// A SPEC §6 file of network inputs (`--calib`).
+    /// A docs/spec.md §6 file of network inputs (`--calib`).
     File,
     /// The float sampler's own path: `episodes` × `steps` over observations inside the
     /// normaliser's range (no `--calib`).
@@ -43,7 +43,7 @@ pub struct Converted {
 const CALIBRATION_SEED: u64 = 0x5fb;
 
 /// Converts the bundle at `dir` to a blob of `precision`, calibrating a quantised one on
-/// `calib` (a SPEC §6 file) or, without it, on the float sampler's own path.
+/// `calib` (a docs/spec.md §6 file) or, without it, on the float sampler's own path.
 pub fn convert_bundle(dir: &Path, precision: Precision, calib: Option<&Path>) -> Result<Converted> {
     let bundle = Bundle::load(dir)?;
     if precision == Precision::F32 {
@@ -53,7 +53,11 @@ pub fn convert_bundle(dir: &Path, precision: Precision, calib: Option<&Path>) ->
     let f32_blob = bundle.f32_blob()?;
     let model = f32_blob.model()?;
     let (calibration, source) = match calib {
-        Some(path) => (Calibration::from_file(&model, path)?, CalibrationSource::File),
+        Some(path) => {
+            let calibration = Calibration::from_file(&model, path)
+                .map_err(|e| ExportError::Calib { path: path.to_path_buf(), error: Box::new(e) })?;
+            (calibration, CalibrationSource::File)
+        }
         None => {
             let (episodes, steps) = (8, 2 * bundle.config.window as usize);
             let calibration = Calibration::from_sampler(&model, episodes, steps, CALIBRATION_SEED)?;

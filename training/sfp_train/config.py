@@ -1,7 +1,7 @@
-"""`config.json` of a checkpoint bundle (SPEC §5), parsed strictly so errors name the field.
+"""`config.json` of a checkpoint bundle (docs/spec.md §5), parsed strictly so errors name the field.
 
 `SfpConfig` is the one description of a policy's shape on the Python side: the network
-(`ConditionalUnet1D`), the policy and the bundle writer all take it, and it checks SPEC §4
+(`ConditionalUnet1D`), the policy and the bundle writer all take it, and it checks docs/spec.md §4
 "Valid shapes" when it is made.
 """
 
@@ -16,6 +16,10 @@ FINAL_CONV_GROUPS = 8
 
 FORMAT = "sfp-policy"
 VERSION = 1
+#: The optional sampler fields training adds to `config.json` (`sfp_train.chunked`, `.dp`, `.sdp`).
+SAMPLER_FIELDS = ("sampler", "execute", "euler_steps", "ddim_steps")
+#: Fields only the exporter reads (docs/reliability.md): accepted, not used by the network.
+EXPORT_FIELDS = ("obs_limit",)
 _INT_FIELDS = ("action_dim", "obs_dim", "n_obs_steps", "window", "kernel_size", "n_groups",
                "diffusion_step_embed_dim")
 
@@ -42,7 +46,7 @@ class SfpConfig:
         return self.diffusion_step_embed_dim + self.n_obs_steps * self.obs_dim
 
     def validate(self) -> None:
-        """Raise ValueError for any shape SPEC §4 "Valid shapes" rules out."""
+        """Raise ValueError for any shape docs/spec.md §4 "Valid shapes" rules out."""
         for name in _INT_FIELDS:
             value = getattr(self, name)
             if _not_int(value) or value < 1:
@@ -73,7 +77,7 @@ class SfpConfig:
             raise ValueError(f"time_embed_scale must be finite, got {self.time_embed_scale!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The exact `config.json` object, keys in SPEC order."""
+        """The exact `config.json` object, keys in docs/spec.md §5 order."""
         return {
             "format": FORMAT,
             "version": VERSION,
@@ -93,8 +97,15 @@ class SfpConfig:
         """Parse a `config.json` object; a missing or ill-typed field raises ValueError naming it.
 
         With `strict=False`, `format` and `version` may be omitted (so a plain
-        hyper-parameter dict works), but must still be right when present.
+        hyper-parameter dict works), but must still be right when present. A key that is
+        neither a docs/spec.md §5 field nor a sampler field (a typo such as `"samplr"`) raises,
+        naming it, as `sfp-export` does.
         """
+        known = ("format", "version", *_INT_FIELDS, "down_dims", "time_embed_scale", *SAMPLER_FIELDS,
+                 *EXPORT_FIELDS)
+        for name in d:
+            if name not in known:
+                raise ValueError(f"config field {name!r} is unknown (expected one of {', '.join(known)})")
         if strict:
             for name in ("format", "version"):
                 if name not in d:
