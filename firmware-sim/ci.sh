@@ -27,6 +27,11 @@ config = json.load(open(sys.argv[1]))
 config.update({"sampler": "chunked", "execute": 5, "euler_steps": 4})
 json.dump(config, open(sys.argv[2], "w"), indent=2)
 PY
+# A user's own shape, which no board was built for: a 14-d observation / 7-d action arm policy
+# of the default width (random weights, seeded; its golden file holds the host's f32 rollout).
+# Its arena (6 306 words in int8x16) is larger than the fixed arena netduinoplus2 once had.
+user="$out/bundles/user-o14-a7"
+(cd "$root" && cargo run --release --quiet -p sfp-export --example random_bundle -- "$user" 14 7 16 20 >&2)
 int8="--quantize int8 --calib $fixtures/default/calib.safetensors"
 runs=(
     "default-f32|default||"
@@ -43,6 +48,8 @@ runs=(
     "mps3-an547-int8x16|default|$int8|--board mps3-an547"
     "mps3-an547-small_w8_k5-f32|small_w8_k5||--board mps3-an547"
     "netduinoplus2-int8x16|default|$int8|--board netduinoplus2"
+    # The user's shape on the real part's board, calibrated on its own sampler path.
+    "netduinoplus2-user-o14-a7-int8x16|$user|--quantize int8|--board netduinoplus2"
     # The very binary firmware-sim/flash puts on a real STM32F405 (SysTick counting cycles).
     "netduinoplus2-silicon-int8x16|default|$int8|--board netduinoplus2 --silicon"
     # The chunked (FMP) sampler, f32 and int8x16 (calibrated on its own sampler path).
@@ -95,6 +102,15 @@ for board_dir in "$here"/boards/*/; do
         failed=$((failed + 1))
     fi
 done
+# The silicon build's clock tree (168 MHz from HSE + PLL, flash wait states), vector table and
+# layout, decoded from its ELF (no part is attached here).
+echo "=== silicon ELF check (netduinoplus2 --silicon)" >&2
+if "$harness" check-silicon --firmware "$("$here/build-firmware" --board netduinoplus2 --silicon)" >&2; then
+    passed=$((passed + 1))
+else
+    echo "FAILED: silicon ELF check" >&2
+    failed=$((failed + 1))
+fi
 # The link contract on the real firmware: bad frames get Error replies, the device keeps
 # serving, and a corrupted blob is reported to every request.
 echo "=== firmware link check (QEMU)" >&2

@@ -2,6 +2,7 @@
 //! (SPEC §5), checks it with the device's own loader, writes the flash blob, summarises blobs
 //! and evaluates them on SPEC §6 golden files.
 
+pub mod boards;
 pub mod bundle;
 pub mod convert;
 mod error;

@@ -120,7 +120,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect { blob, tensors } => {
             let bytes = AlignedBytes::read(&blob)?;
             let summary = BlobSummary::new(bytes.as_bytes())?;
-            let mut text = format!("{summary}\n");
+            let mut text = format!("{summary}\n{}\n", sfp_export::boards::table(&summary));
             if tensors {
                 for (path, shape, dtype) in &summary.tensors {
                     text.push_str(&format!("  {path} {shape} {dtype:?}\n"));

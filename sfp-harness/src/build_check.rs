@@ -1,7 +1,8 @@
-//! The build check `firmware-sim/build-firmware` runs on every board image: the arena the
-//! board declares (`SFP_ARENA`) must hold every policy the board is meant for (its
-//! `sized-for` list) in every precision the build runs (`SFP_BUILD`), so a board is never
-//! flashed with an arena its own policies overflow.
+//! The build check `firmware-sim/build-firmware` runs on every board image: the arena region
+//! of the board's `memory.x` (`ARENA`) must hold the policies of its `sized-for` list (the
+//! default test fixture: a guard against shrinking the region) in every precision the build
+//! runs (`SFP_BUILD`). Users' own policies are not checked here: any blob that fits runs, and
+//! one that does not is refused when it is run ([`crate::fit`]).
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -59,7 +60,9 @@ impl fmt::Display for BuildCheck {
 /// Checks the image at `firmware` against the policies in `sized_for`.
 pub fn check_build(firmware: &Path, sized_for: &[PathBuf]) -> Result<BuildCheck> {
     let image = Firmware::read(firmware)?;
-    let arena_words = image.arena_words.context("the image has no SFP_ARENA (see sfp_firmware::Arena)")? as usize;
+    let arena_words =
+        image.arena_words.context("the image has no _sfp_arena_start/_sfp_arena_end (the ARENA region of memory.x)")?
+            as usize;
     let precisions = image.precisions.context("the image has no SFP_BUILD (built without sfp-firmware?)")?;
     if sized_for.is_empty() {
         bail!("no policy to size the arena for");

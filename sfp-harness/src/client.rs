@@ -36,6 +36,11 @@ pub struct Client<T> {
 pub fn describe(code: ErrorCode, detail: u32) -> String {
     match code {
         ErrorCode::NoModel => match ModelFault::from_code(detail) {
+            Some(ModelFault::ArenaTooSmall) => "the device has no usable model: ArenaTooSmall (the policy's arena \
+                 needs more RAM than the firmware's arena region has; `sfp-export inspect BLOB` prints the blob's \
+                 need and each board's room; fix: int8 instead of f32, smaller down_dims or window, or a board \
+                 with more RAM)"
+                .to_string(),
             Some(fault) => format!("the device has no usable model: {fault:?}"),
             None => format!("the device has no usable model (fault {detail})"),
         },

@@ -66,15 +66,12 @@ fn open_transport(device: &Device, blob_path: &Path, blob: &[u8]) -> Result<(Box
         Device::InProcess => bail!("the in-process device loop runs only inside with_device"),
         Device::Qemu { qemu, firmware } => {
             let image = Firmware::read(firmware)?;
-            let (start, end) = image.partition.context("the firmware ELF has no _model_start/_model_end symbols")?;
-            let board = image.board.context("the firmware ELF has no board description (SFP_BOARD)")?;
+            let (start, _) = image.partition.context("the firmware ELF has no _model_start/_model_end symbols")?;
+            let board = image.board.clone().context("the firmware ELF has no board description (SFP_BOARD)")?;
             if board.qemu_machine == "none" {
                 bail!("board {} is not emulated by QEMU; run it with --device serial", board.name);
             }
-            let len = blob.len() as u64;
-            if len > (end - start) as u64 {
-                bail!("the blob ({len} bytes) does not fit the model partition ({} bytes at {start:#x})", end - start);
-            }
+            crate::fit::check(&image, blob)?;
             let options = QemuOptions {
                 qemu: qemu.clone(),
                 machine: board.qemu_machine.clone(),
@@ -89,6 +86,9 @@ fn open_transport(device: &Device, blob_path: &Path, blob: &[u8]) -> Result<(Box
         }
         Device::Serial { path, baud, firmware } => {
             let image = firmware.as_deref().map(Firmware::read).transpose()?;
+            if let (Some(image), false) = (&image, blob.is_empty()) {
+                crate::fit::check(image, blob)?;
+            }
             let transport = SerialPort::open(path, *baud)?;
             let (sizes, board) = image.map_or((None, None), |i| (Some(i.sizes), i.board));
             let description = format!("serial port {}", path.display());

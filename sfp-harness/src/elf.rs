@@ -1,8 +1,9 @@
 //! What the host reads from a firmware ELF (with the `object` crate): section sizes, the model
 //! partition (`_model_start`/`_model_end` from the board's `memory.x`), the board's own
-//! description (`SFP_BOARD`, see `sfp_firmware::board_info!`), its arena (`SFP_ARENA`) and
-//! what the build runs (`SFP_BUILD`). So the partition address, the QEMU machine and the arena
-//! size each have one source: the board crate.
+//! description (`SFP_BOARD`, see `sfp_firmware::board_info!`), its arena (the `ARENA` region of
+//! `memory.x`: `_sfp_arena_start`/`_sfp_arena_end`) and what the build runs (`SFP_BUILD`). So
+//! the partition address, the QEMU machine and the arena size each have one source: the board
+//! crate.
 
 use std::path::Path;
 
@@ -80,9 +81,12 @@ pub struct Firmware {
     pub partition: Option<(u32, u32)>,
     /// The board description, when the image has one.
     pub board: Option<BoardInfo>,
-    /// The policy arena's capacity in f32 words (from the size of `SFP_ARENA`, a `repr(C)`
-    /// `sfp_firmware::Arena`: `4·words + 4` bytes), when the image has one.
+    /// The policy arena's capacity in f32 words (the `ARENA` region of the board's
+    /// `memory.x`, between `_sfp_arena_start` and `_sfp_arena_end`), when the image has one.
     pub arena_words: Option<u32>,
+    /// The `RAM` region of `memory.x` (statics and stack) `(start, end)`, from
+    /// `_sfp_ram_start` / `_sfp_ram_end`, when the image has them.
+    pub ram: Option<(u32, u32)>,
     /// The blob precisions the image runs (`precisions=` of `SFP_BUILD`), when it says.
     pub precisions: Option<Vec<Precision>>,
 }
@@ -131,8 +135,15 @@ impl Firmware {
         };
         let board = text("SFP_BOARD")?.map(BoardInfo::parse).transpose()?;
         let precisions = text("SFP_BUILD")?.map(parse_precisions).transpose()?;
-        let arena_words = symbol("SFP_ARENA").map(|s| (s.size().saturating_sub(4) / 4) as u32);
-        Ok(Self { sizes, partition, board, arena_words, precisions })
+        let arena_words = match (address("_sfp_arena_start"), address("_sfp_arena_end")) {
+            (Some(start), Some(end)) if end >= start => Some((end - start) / 4),
+            _ => None,
+        };
+        let ram = match (address("_sfp_ram_start"), address("_sfp_ram_end")) {
+            (Some(start), Some(end)) if end > start => Some((start, end)),
+            _ => None,
+        };
+        Ok(Self { sizes, partition, board, arena_words, ram, precisions })
     }
 
     /// Reads the ELF at `path`.
@@ -163,7 +174,7 @@ mod tests {
         let data = w.add_section(vec![], b".data".to_vec(), SectionKind::Data);
         w.append_section_data(data, &[0u8; 8], 4);
         let bss = w.add_section(vec![], b".bss".to_vec(), SectionKind::UninitializedData);
-        let arena_at = w.append_section_bss(bss, 4096, 4);
+        w.append_section_bss(bss, 4096, 4);
         let mut symbol = |name: &str, value: u64, size: u64, section: SymbolSection| {
             w.add_symbol(Symbol {
                 name: name.as_bytes().to_vec(),
@@ -180,8 +191,11 @@ mod tests {
         symbol("_model_end", 0x80000, 0, SymbolSection::Absolute);
         symbol("SFP_BOARD", offset, board.len() as u64, SymbolSection::Section(rodata));
         symbol("SFP_BUILD", build_at, build.len() as u64, SymbolSection::Section(rodata));
-        // An arena of 1000 words: 4·1000 + 4 bytes.
-        symbol("SFP_ARENA", arena_at, 4004, SymbolSection::Section(bss));
+        // An arena region of 1000 words, above a 32 KiB RAM region.
+        symbol("_sfp_arena_start", 0x2000_8000, 0, SymbolSection::Absolute);
+        symbol("_sfp_arena_end", 0x2000_8000 + 4000, 0, SymbolSection::Absolute);
+        symbol("_sfp_ram_start", 0x2000_0000, 0, SymbolSection::Absolute);
+        symbol("_sfp_ram_end", 0x2000_8000, 0, SymbolSection::Absolute);
         w.write().unwrap()
     }
 
@@ -192,6 +206,7 @@ mod tests {
         let build_len = "precisions=int8x16 int8x8\n".len() as u64;
         assert_eq!(fw.sizes, Sizes { text: 100, rodata: 20 + board.len() as u64 + build_len, data: 8, bss: 4096 });
         assert_eq!(fw.arena_words, Some(1000));
+        assert_eq!(fw.ram, Some((0x2000_0000, 0x2000_8000)));
         assert_eq!(fw.precisions, Some(vec![Precision::Int8x16, Precision::Int8x8]));
         assert_eq!(fw.sizes.ram(), 4104);
         assert_eq!(fw.partition, Some((0x40000, 0x80000)));

@@ -12,19 +12,22 @@
 //! noise injected, compares the actions with the host library's rollout of the same blob, and
 //! builds the [`report::Report`] (instructions per step and per MAC, flash, RAM, stack).
 //! Every wait has a deadline, so a silent or crashed device is an error, never a hang.
-//! [`build_check::check_build`] checks a board image's arena against the policies it is
-//! meant for.
+//! [`fit::check`] refuses a blob a firmware image cannot hold (flash partition, arena region,
+//! precision) before the device starts, naming need, room and fix; [`build_check::check_build`]
+//! checks a board image's arena region against the default fixture.
 
 pub mod build_check;
 pub mod client;
 pub mod device;
 pub mod elf;
+pub mod fit;
 pub mod golden;
 pub mod in_process;
 pub mod kernel_check;
 pub mod link_check;
 pub mod qemu;
 pub mod report;
+pub mod silicon;
 pub mod transport;
 
 pub use client::{Client, Step};

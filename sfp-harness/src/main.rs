@@ -58,9 +58,6 @@ enum Command {
         #[command(flatten)]
         device: DeviceArgs,
     },
-    /// Check a board image's arena (`SFP_ARENA`) against the policies the board is meant for,
-    /// in every precision the image runs (`SFP_BUILD`); exits with status 1 if one does not
-    /// fit. `firmware-sim/build-firmware` runs it on every build.
     /// Run a board's on-target kernel check: its `kernel-check` binary (beside the firmware)
     /// in QEMU on the board's machine; exits with status 1 on any mismatch.
     KernelCheck {
@@ -71,6 +68,17 @@ enum Command {
         #[arg(long, default_value = "qemu-system-arm")]
         qemu: PathBuf,
     },
+    /// Check a silicon build of an STM32F405 board from its ELF: the clock tree it programs
+    /// (168 MHz from the crystal through the PLL, flash wait states, bus clocks), its vector
+    /// table and that the image lies below the model partition; prints the flash addresses.
+    CheckSilicon {
+        /// The silicon firmware ELF (`build-firmware --board netduinoplus2 --silicon`).
+        #[arg(long)]
+        firmware: PathBuf,
+    },
+    /// Check a board image's arena region (ARENA in its memory.x) against policies, in every
+    /// precision the image runs (`SFP_BUILD`); exits with status 1 if one does not fit.
+    /// `firmware-sim/build-firmware` runs it with the default fixture on every build.
     CheckBuild {
         /// The firmware ELF.
         #[arg(long)]
@@ -135,6 +143,10 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
         }
         Command::KernelCheck { firmware, qemu } => {
             sfp_export::outln!("{}", sfp_harness::kernel_check::run_kernel_check(&qemu, &firmware)?);
+            return Ok(true);
+        }
+        Command::CheckSilicon { firmware } => {
+            sfp_export::outln!("{}", sfp_harness::silicon::check_silicon(&firmware, 168_000_000)?);
             return Ok(true);
         }
         Command::CheckBuild { firmware, sized_for } => {

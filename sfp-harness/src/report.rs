@@ -123,7 +123,10 @@ impl Report {
         let stack_use = rollout.stats.stack;
         let stack = (stack_use.capacity > 0).then_some(stack_use.peak as u64);
         let flash = sizes.map(|s| s.flash() + blob_bytes);
-        let ram = sizes.map(|s| s.ram());
+        // The statics plus the part of the arena region the policy uses (the region is the rest
+        // of the board's RAM, see memory.x; `arena_capacity_words` says how much).
+        let arena_bytes = 4 * info.arena_words as u64;
+        let ram = sizes.map(|s| s.ram() + arena_bytes);
         let ram_with_stack = ram.zip(stack).map(|(r, s)| r + s);
         let precision = match sfp_core::blob::Precision::from_code(info.precision) {
             Ok(p) => p.name().to_string(),
@@ -164,7 +167,7 @@ impl Report {
                 "text": s.text, "rodata": s.rodata, "data_initialisers": s.data, "blob": blob_bytes,
             })),
             "ram_bytes": ram,
-            "ram_bytes_breakdown": sizes.map(|s| json!({ "data": s.data, "bss": s.bss })),
+            "ram_bytes_breakdown": sizes.map(|s| json!({ "data": s.data, "bss": s.bss, "arena": arena_bytes })),
             "stack_bytes": stack,
             "stack_bytes_statistic": "painted-stack high-water mark since reset, boot (blob check, model build) included",
             "stack_bytes_serving": (stack_use.capacity > 0).then_some(stack_use.serving),

@@ -8,15 +8,32 @@
  *        In QEMU it runs to the end of the 4 MiB ZBT SSRAM1 that mps2-an500 maps at 0, so
  *        f32 blobs of up to 3.75 MiB load; on a 1 MiB part it would be the 768 KiB after the
  *        code (e.g. STM32F4 sectors 6-11 at 0x08040000).
- * RAM    128 KiB, the budget of a real part, although QEMU has 4 MiB here: static arena,
- *        link buffers and the stack (at the top, growing down) must all fit, and do.
+ *
+ * The RAM is split in two (the same 32 KiB for statics and stack on every board):
+ * RAM    32 KiB at 0x20000000: .data, .bss and the stack (cortex-m-rt puts it at the top of this
+ *        region, growing down; `paint-stack` measures its high-water mark). The statics are
+ *        a few dozen bytes; the deepest stack measured is about 18 KiB (boot: blob check and
+ *        model build).
+ * ARENA  0x20008000, 4064K: the rest of the 4 MiB SRAM QEMU maps at 0x2000_0000 (the FPGA image has as much). Nothing is linked here: the whole region is
+ *        the policy's working memory (sfp_firmware::arena), so any blob whose arena fits runs
+ *        without a rebuild; the host reads the room from `_sfp_arena_start`/`_sfp_arena_end`
+ *        (sfp-harness refuses a blob that does not fit, naming the need and the room, before
+ *        QEMU starts) and `sfp-export inspect` prints it per board.
  */
 MEMORY
 {
   FLASH : ORIGIN = 0x00000000, LENGTH = 256K
   MODEL : ORIGIN = 0x00040000, LENGTH = 3840K
-  RAM   : ORIGIN = 0x20000000, LENGTH = 128K
+  RAM   : ORIGIN = 0x20000000, LENGTH = 32K
+  ARENA : ORIGIN = 0x20008000, LENGTH = 4064K
 }
 
 _model_start = ORIGIN(MODEL);
 _model_end = ORIGIN(MODEL) + LENGTH(MODEL);
+
+_sfp_ram_start = ORIGIN(RAM);
+_sfp_ram_end = ORIGIN(RAM) + LENGTH(RAM);
+_sfp_arena_start = ORIGIN(ARENA);
+_sfp_arena_end = ORIGIN(ARENA) + LENGTH(ARENA);
+ASSERT(_sfp_arena_start % 8 == 0, "the ARENA region must be 8-byte aligned");
+ASSERT(ORIGIN(ARENA) >= ORIGIN(RAM) + LENGTH(RAM), "the ARENA region overlaps RAM");

@@ -20,21 +20,19 @@ pub const SEED: u64 = 0x5f9_c0de;
 /// Words of memory [`run`] needs.
 pub const MEMORY_WORDS: usize = sfp_core::backend::self_check::MEMORY_BYTES / 8;
 
-/// The whole of a board's `kernel-check` binary (`src/bin/kernel-check.rs`): its memory in
-/// `.bss` and an entry point that runs [`run`]. The board crate depends on `cortex-m-rt`.
+/// The whole of a board's `kernel-check` binary (`src/bin/kernel-check.rs`): an entry point
+/// that runs [`run`] in the board's arena region (the memory the firmware gives a policy, see
+/// [`crate::arena`]). The board crate depends on `cortex-m-rt`.
 #[macro_export]
 macro_rules! kernel_check_main {
     () => {
-        /// The check's working memory.
-        static mut SFP_KERNEL_CHECK_MEMORY: [u64; $crate::kernel_check::MEMORY_WORDS] =
-            [0; $crate::kernel_check::MEMORY_WORDS];
-
         #[cortex_m_rt::entry]
         fn main() -> ! {
-            // SAFETY: the one reference ever made to the memory, taken once at entry; no
-            // interrupt handler touches it.
-            let memory = unsafe { &mut *core::ptr::addr_of_mut!(SFP_KERNEL_CHECK_MEMORY) };
-            $crate::kernel_check::run(memory)
+            let Some(memory) = $crate::arena::take_u64() else { $crate::fatal::fatal("arena taken twice") };
+            if memory.len() < $crate::kernel_check::MEMORY_WORDS {
+                $crate::fatal::fatal("the board's arena is smaller than the kernel check's memory")
+            }
+            $crate::kernel_check::run(&mut memory[..$crate::kernel_check::MEMORY_WORDS])
         }
     };
 }
@@ -42,8 +40,9 @@ macro_rules! kernel_check_main {
 /// Runs the check in `memory` (at least `self_check::MEMORY_BYTES`) and ends the run: exit
 /// status 0 with the number of outputs compared, or a fatal error naming the first mismatch.
 pub fn run(memory: &mut [u64]) -> ! {
-    let checks = check_integer_kernels::<DefaultKernels>(SEED, CASES, memory)
-        .and_then(|outputs| Ok((outputs, check_elementwise_passes::<DefaultKernels>(SEED, ELEMENTWISE_CASES, memory)?)));
+    let checks = check_integer_kernels::<DefaultKernels>(SEED, CASES, memory).and_then(|outputs| {
+        Ok((outputs, check_elementwise_passes::<DefaultKernels>(SEED, ELEMENTWISE_CASES, memory)?))
+    });
     match checks {
         Ok((outputs, values)) => finish(format_args!(
             "kernel check passed: {CASES} cases, {outputs} outputs equal to the reference; \

@@ -3,7 +3,7 @@
 //!
 //! A board supplies only what differs between parts: its memory map (`memory.x`), a serial
 //! link implementing `embedded_io::{Read, Write}`, the rate of its SysTick clock, and a
-//! static [`Arena`]. [`run`] does the rest: starts the instruction counter, finds and checks
+//! `ARENA` region in its `memory.x` ([`arena`]). [`run`] does the rest: starts the instruction counter, finds and checks
 //! the blob in the model partition (magic, version, length, CRC-32, shapes), lays the policy
 //! out in the arena, and answers requests forever with the shared, host-tested
 //! `sfp_link::Server`. A blob that does not load is not fatal: every request is answered with
@@ -22,6 +22,7 @@ mod log;
 mod partition;
 mod platform;
 pub mod stack;
+pub mod stm32f4_clock;
 pub mod uart;
 
 // The RTT transport defmt logs through (linked for its side effect).
@@ -29,28 +30,23 @@ pub mod uart;
 use defmt_rtt as _;
 use sfp_link::{Handler, Server};
 
-pub use arena::Arena;
 pub use board::BoardInfo;
 pub use clock::TickRate;
 
-/// The parts of a board's `main.rs` that every board shares: the arena (`SFP_ARENA`, the name
-/// the host's build check reads) and the entry point, which takes the core peripherals and the
-/// arena, builds the link with `uart` (an expression, evaluated first thing) and calls [`run`]
-/// with the board's `SFP_BOARD` ([`board_info!`]) and SysTick `tick_rate`. The board crate
-/// depends on `cortex-m` and `cortex-m-rt`.
+/// The entry point every board's `main.rs` shares: takes the core peripherals and the arena
+/// (the `ARENA` region of the board's `memory.x`, see [`arena`]), builds the link with `uart`
+/// (an expression, evaluated first thing) and calls [`run`] with the board's `SFP_BOARD`
+/// ([`board_info!`]) and SysTick `tick_rate`. The board crate depends on `cortex-m` and
+/// `cortex-m-rt`.
 #[macro_export]
 macro_rules! firmware_main {
-    (arena_words = $words:expr, tick_rate = $rate:expr, uart = $uart:expr $(,)?) => {
-        /// The arena, under the name the host's build check reads.
-        #[no_mangle]
-        static SFP_ARENA: $crate::Arena<{ $words }> = $crate::Arena::new();
-
+    (tick_rate = $rate:expr, uart = $uart:expr $(,)?) => {
         #[cortex_m_rt::entry]
         fn main() -> ! {
             let Some(core) = cortex_m::Peripherals::take() else {
                 $crate::fatal::fatal("core peripherals taken twice")
             };
-            let Some(arena) = SFP_ARENA.take() else { $crate::fatal::fatal("arena taken twice") };
+            let Some(arena) = $crate::arena::take() else { $crate::fatal::fatal("arena taken twice") };
             let link = $uart;
             $crate::run(&SFP_BOARD, core.SYST, $rate, link, arena)
         }

@@ -21,19 +21,7 @@ const UART0: usize = 0x4000_4000;
 /// instruction per ns.
 const TICK_RATE: TickRate = TickRate::per_tick(40);
 
-/// Working memory for the policy, in f32 words: exactly what the largest policy this board is
-/// meant for needs (`sized-for` in Cargo.toml: the bundled default policy and the default test
-/// fixture), in the largest format this build runs. `build-firmware` checks the figure against
-/// those policies and fails if it is short; a bigger blob is refused at boot with
-/// `Error{NoModel, ArenaTooSmall}`.
-#[cfg(feature = "f32")]
-pub const ARENA_WORDS: usize = 8296;
-/// Without f32 the largest format is int8x16.
-#[cfg(not(feature = "f32"))]
-pub const ARENA_WORDS: usize = 6188;
-
 sfp_firmware::firmware_main! {
-    arena_words = ARENA_WORDS,
     tick_rate = TICK_RATE,
     // SAFETY: UART0 of the MPS2 FPGA images is the CMSDK UART at 0x4000_4000 (QEMU's serial0),
     // and nothing else in this firmware touches it.

@@ -23,18 +23,7 @@ const UART0: usize = 0x5930_3000;
 /// QEMU's `-icount shift=0` runs one instruction per ns.
 const TICK_RATE: TickRate = TickRate::ratio(125, 4);
 
-/// Working memory for the policy, in f32 words: exactly what the largest policy this board is
-/// meant for needs (`sized-for` in Cargo.toml), in the largest format this build runs.
-/// `build-firmware` checks the figure against those policies and fails if it is short; a
-/// bigger blob is refused at boot with `Error{NoModel, ArenaTooSmall}`.
-#[cfg(feature = "f32")]
-pub const ARENA_WORDS: usize = 8296;
-/// Without f32 the largest format is int8x16.
-#[cfg(not(feature = "f32"))]
-pub const ARENA_WORDS: usize = 6188;
-
 sfp_firmware::firmware_main! {
-    arena_words = ARENA_WORDS,
     tick_rate = TICK_RATE,
     // SAFETY: UART0 of the SSE-300 image is the CMSDK UART at Secure 0x5930_3000 (QEMU's
     // serial0), and nothing else in this firmware touches it.

@@ -2,8 +2,9 @@
 //!
 //! Polled like the CMSDK driver. [`Stm32Usart::usart1_pa9_pa10`] also does what a real part
 //! needs and QEMU does not model: the peripheral clocks (RCC), the pins (PA9 TX, PA10 RX,
-//! alternate function 7) and the baud rate for the reset clock (16 MHz HSI, APB2 undivided).
-//! QEMU ignores the RCC and GPIO writes (unimplemented devices) and the rate.
+//! alternate function 7) and the baud rate for APB2's clock (16 MHz at reset, 84 MHz with the
+//! silicon build's clock tree, see `stm32f4_clock`). QEMU ignores the RCC and GPIO writes
+//! (unimplemented devices) and the rate.
 
 use core::ptr::{read_volatile, write_volatile};
 
@@ -26,8 +27,8 @@ const GPIOA_MODER: usize = 0x4002_0000;
 const GPIOA_AFRH: usize = 0x4002_0024;
 const RCC_AHB1ENR_GPIOAEN: u32 = 1 << 0;
 const RCC_APB2ENR_USART1EN: u32 = 1 << 4;
-/// The reset clock (HSI) and the link's rate: `BRR = f / baud` (oversampling by 16).
-const RESET_CLOCK_HZ: u32 = 16_000_000;
+/// APB2's clock after reset (the 16 MHz HSI, undivided).
+pub const RESET_CLOCK_HZ: u32 = 16_000_000;
 /// The link's baud rate on a real board.
 pub const BAUD: u32 = 115_200;
 
@@ -50,20 +51,21 @@ fn write(addr: usize, value: u32) {
 }
 
 impl Stm32Usart {
-    /// USART1 on PA9 (TX) and PA10 (RX), 115 200 baud 8N1 at the reset clock: clocks on, pins
-    /// to alternate function 7, then transmit and receive enabled. QEMU drops bytes that
+    /// USART1 on PA9 (TX) and PA10 (RX), 115 200 baud 8N1 with APB2 at `pclk2_hz`
+    /// (`BRR = pclk2_hz / baud`, oversampling by 16): clocks on, pins to alternate function 7,
+    /// then transmit and receive enabled. QEMU drops bytes that
     /// arrive before RE is set, so this runs before the host is answered anything.
     ///
     /// # Safety
     /// Nothing else in the firmware may use USART1, GPIOA pins 9 and 10, or those clock bits.
-    pub unsafe fn usart1_pa9_pa10() -> Self {
+    pub unsafe fn usart1_pa9_pa10(pclk2_hz: u32) -> Self {
         write(RCC_AHB1ENR, read(RCC_AHB1ENR) | RCC_AHB1ENR_GPIOAEN);
         write(RCC_APB2ENR, read(RCC_APB2ENR) | RCC_APB2ENR_USART1EN);
         // MODER: 2 bits per pin, 0b10 = alternate function; AFRH: 4 bits per pin 8-15.
         write(GPIOA_MODER, (read(GPIOA_MODER) & !(0b1111 << 18)) | (0b1010 << 18));
         write(GPIOA_AFRH, (read(GPIOA_AFRH) & !(0xff << 4)) | (0x77 << 4));
         let usart = Self { base: USART1 };
-        write(usart.base + BRR, (RESET_CLOCK_HZ + BAUD / 2) / BAUD);
+        write(usart.base + BRR, (pclk2_hz + BAUD / 2) / BAUD);
         write(usart.base + CR1, CR1_UE | CR1_TE | CR1_RE);
         usart
     }
