@@ -73,11 +73,15 @@ pub fn check(image: &Firmware, blob: &[u8]) -> Result<()> {
             bail!(
                 "the policy does not fit {board}'s RAM: its arena needs {} words ({} bytes), the firmware's arena \
                  region has {room} words ({} bytes; ARENA in firmware-sim/boards/{board}/memory.x{ram}); fix: \
-                 int8 instead of f32 (a smaller arena), smaller down_dims or window, or a board with more RAM \
-                 (sfp-export inspect lists each board's room)",
+                 {}smaller down_dims or window, or a board with more RAM (sfp-export inspect lists each board's room)",
                 need.arena_words,
                 4 * need.arena_words,
-                4 * room
+                4 * room,
+                match need.precision {
+                    Precision::F32 => "int8 (sfp-export convert --quantize int8: a smaller arena), ",
+                    Precision::Int8x16 => "8-bit activations (sfp-export convert --quantize int8 --activations 8), ",
+                    _ => "",
+                }
             );
         }
     }

@@ -6,8 +6,8 @@
  * MODEL  the model partition: one blob, flashed on its own at ORIGIN(MODEL) (QEMU:
  *        `-device loader,file=<blob>,addr=0x00040000,force-raw=on`). Nothing is linked here.
  *        In QEMU it runs to the end of the 4 MiB ZBT SSRAM1 that mps2-an386 maps at 0, so
- *        f32 blobs of up to 3.75 MiB load; on a 1 MiB part it would be the 768 KiB after the
- *        code (e.g. STM32F4 sectors 6-11 at 0x08040000).
+ *        f32 blobs of up to 3.75 MiB load; on the STM32F405 it is the 896 KiB after 128 KiB of
+ *        code (sectors 5-11 at 0x0802_0000, boards/netduinoplus2/memory.x).
  *
  * The RAM is split in two (the same 32 KiB for statics and stack on every board):
  * RAM    32 KiB at 0x20000000: .data, .bss and the stack (cortex-m-rt puts it at the top of this
