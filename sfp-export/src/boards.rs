@@ -25,8 +25,11 @@ pub struct Board {
     pub arena_bytes: u64,
     /// Whether its default build runs f32 blobs (`netduinoplus2` is int8 only).
     pub runs_f32: bool,
-    /// Instructions per MAC of a steady step measured on the default policy by
-    /// `firmware-sim/ci.sh` (int8x16, f32): the estimate's factor.
+    /// Instructions per MAC of a steady step on the default policy (`firmware-sim/ci.sh`,
+    /// 2026-12-22): (int8x16 on this board, f32 on `mps2-an386`, the only board whose CI runs
+    /// the default f32 policy); the estimate's factor. Small policies cost more per MAC (the
+    /// fixed per-layer work weighs more: 5.94 for `small_w8_k5` f32), so the estimate is low
+    /// for them.
     pub instructions_per_mac: (f64, f64),
     /// The real part's core clock in Hz, where the board is one (for a time estimate).
     pub clock_hz: Option<u64>,
@@ -114,7 +117,7 @@ pub fn verdict(board: &Board, summary: &BlobSummary) -> Result<(), String> {
 pub fn table(summary: &BlobSummary) -> String {
     let f32 = summary.precision == Precision::F32 as u8;
     let mut out = String::from(
-        "boards            (flash: blob / model partition; RAM: arena / room; steady step: MACs x instructions per MAC measured on the default policy)\n",
+        "boards            (flash: blob / model partition; RAM: arena / room; steady step: MACs x instructions per MAC of the default policy, an estimate)\n",
     );
     for board in &BOARDS {
         let flash = format!("flash {}/{} KiB", summary.blob_bytes.div_ceil(1024), board.partition_bytes >> 10);
