@@ -13,8 +13,7 @@ use sfp_export::{convert_f32, AlignedBytes, Bundle};
 use sfp_tasks::TaskKind;
 
 /// Every bundle under `policies/`: its directories with a `config.json`, and those one level
-/// down in a group directory (`policies/window-ablation/`: host-only policies that no board's
-/// arena is sized for).
+/// down in a group directory (`policies/window-ablation/`).
 fn bundled() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../policies");
     let subdirs = |dir: &Path| -> Vec<PathBuf> {
@@ -80,6 +79,14 @@ fn every_bundled_policy_exports_and_its_int8_blob_follows_the_f32_one() {
         };
         assert_eq!(sampler, expected, "{name}: sampler {:?}", f32_model.sampler());
         assert_eq!(int8_model.sampler(), f32_model.sampler(), "{name}");
+        // Every bundled policy's int8 blob runs on every board, W = 32 included (the arena is
+        // the RAM each board's memory.x leaves; `sfp-export inspect` prints the same verdict).
+        let summary = sfp_export::BlobSummary::new(int8_bytes.as_bytes()).unwrap();
+        for board in &sfp_export::boards::BOARDS {
+            if let Err(why) = sfp_export::boards::verdict(board, &summary) {
+                panic!("{name} int8x16 does not fit {}: {why}", board.name);
+            }
+        }
 
         let (lo, hi) = kind.make().action_bounds();
         let (a, q) = (first_action(&f32_model, kind, 1000), first_action(&int8_model, kind, 1000));
