@@ -3,6 +3,7 @@
 //! and evaluates them on docs/spec.md §6 golden files.
 
 pub mod act_check;
+pub mod boards;
 pub mod bundle;
 pub mod convert;
 mod error;
