@@ -419,3 +419,27 @@ fn noise_is_checked_before_the_observations_values() {
     h.handle(&rows(&[f32::NAN, 0.5]));
     assert_eq!(err(h.handle(&Request::Observation { k: 1, values: nan })), (ErrorCode::NoiseOutOfRange, 0));
 }
+
+/// The device follows the blob's observation limit as the host library does: a value just
+/// inside it acts, one just beyond it (and within the old ±1e4) is refused with its index, and
+/// the episode goes on.
+#[test]
+fn the_device_refuses_observations_beyond_the_blobs_limit() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let normalizer = loaded.model.normalizer();
+    let limit = normalizer.obs_limit();
+    assert_eq!(limit, sfp_core::normalizer::DEFAULT_OBS_LIMIT);
+    let raw = |v: [f32; 3]| -> HVec<f32, MAX_OBS_VALUES> {
+        let mut out = [0.0; 3];
+        normalizer.unnormalize_obs(&v, &mut out);
+        HVec::from_slice(&out).unwrap()
+    };
+    let mut arena = vec![0.0; ARENA];
+    let mut h = Handler::new(Ok(&loaded), &mut arena, Unmeasured);
+    h.handle(&Request::Reset { seed: 4 });
+    action(h.handle(&Request::Observation { k: 0, values: raw([0.98 * limit, -0.98 * limit, 0.0]) }));
+    let beyond = raw([0.0, 0.5, -1.05 * limit]);
+    assert_eq!(err(h.handle(&Request::Observation { k: 1, values: beyond })), (ErrorCode::ObservationOutOfRange, 2));
+    action(h.handle(&Request::Observation { k: 1, values: raw([0.1, 0.2, 0.3]) }));
+}

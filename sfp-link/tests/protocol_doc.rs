@@ -91,3 +91,25 @@ fn print_examples() {
         println!("{name}: payload {} | frame {}", hex(&p), hex(&f));
     }
 }
+
+/// The document names every sampler code the runtime decodes (it listed 0 and 1 while 2 DDIM
+/// and 3 streaming existed), and says an `Observation` carries `obs_dim` values, not the
+/// whole history.
+#[test]
+fn the_document_names_every_sampler_code_and_the_observation_length() {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/protocol.md")).unwrap();
+    let sampler = doc.split("`sampler: u8` (").nth(1).and_then(|s| s.split(')').next()).unwrap();
+    for (code, kind) in [
+        (0, sfp_core::SamplerKind::Shifted),
+        (1, sfp_core::SamplerKind::Chunked { execute: 4, euler_steps: 2 }),
+        (2, sfp_core::SamplerKind::Ddim { execute: 4, steps: 2 }),
+        (3, sfp_core::SamplerKind::streaming(8, 4)),
+    ] {
+        assert_eq!(kind.to_code().0, code);
+        let named = ["shifted", "chunked", "DDIM", "streaming"][code as usize];
+        assert!(sampler.contains(&format!("{code} {named}")), "protocol.md's sampler codes: {sampler}");
+    }
+    assert!(sfp_core::SamplerKind::from_code(4, 0, 0).is_err(), "a fifth code needs the document too");
+    assert!(doc.contains("`O = obs_dim` values"), "the Observation row must say obs_dim values");
+    assert!(!doc.contains("n_obs_steps · obs_dim"));
+}
