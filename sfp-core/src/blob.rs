@@ -18,7 +18,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::tensor::{Element, Shape, TensorPath, TensorSource};
+// The element types and the alignment are facts of a tensor, kept in `tensor.rs` (which the
+// blob's reader builds on) and re-exported here, where the format documents them.
+use crate::source::TensorSource;
+pub use crate::tensor::{DType, DATA_ALIGN};
+use crate::tensor::{Element, Shape, TensorPath};
 use crate::{Error, ModelConfig};
 
 /// First four bytes of every blob.
@@ -27,8 +31,6 @@ pub const MAGIC: [u8; 4] = *b"SFPB";
 pub const FORMAT_VERSION: u16 = 1;
 /// Bytes of the fixed prefix before the postcard header.
 pub const PREFIX_LEN: usize = 16;
-/// Alignment of the data section and of every tensor in it.
-pub const DATA_ALIGN: usize = 16;
 /// The CRC used over the blob and the serial link's frames (CRC-32/ISO-HDLC, as zlib computes
 /// it). A `static`, so its lookup table exists once in flash.
 pub static CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
@@ -75,28 +77,6 @@ impl Precision {
             Precision::F32 => "f32",
             Precision::Int8x16 => "int8x16",
             Precision::Int8x8 => "int8x8",
-        }
-    }
-}
-
-/// Element type of a tensor in the data section.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u8)]
-pub enum DType {
-    /// Little-endian IEEE-754 f32.
-    F32 = 0,
-    /// Signed 8-bit integer.
-    I8 = 1,
-    /// Little-endian signed 32-bit integer.
-    I32 = 2,
-}
-
-impl DType {
-    /// Bytes per element.
-    pub fn size(self) -> usize {
-        match self {
-            DType::F32 | DType::I32 => 4,
-            DType::I8 => 1,
         }
     }
 }

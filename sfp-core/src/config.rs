@@ -57,7 +57,7 @@ impl ModelConfig {
         time_embed_scale: f32,
     ) -> Result<Self, Error> {
         if down_dims.is_empty() || down_dims.len() > MAX_LEVELS {
-            return Err(ConfigError::Levels { found: down_dims.len() as u32 }.into());
+            return Err(ConfigError::Levels { found: down_dims.len() as u32, max: MAX_LEVELS as u32 }.into());
         }
         let mut dims = [0; MAX_LEVELS];
         dims[..down_dims.len()].copy_from_slice(down_dims);
@@ -81,7 +81,7 @@ impl ModelConfig {
     pub fn validate(&self) -> Result<(), Error> {
         let levels = self.levels as usize;
         if levels == 0 || levels > MAX_LEVELS {
-            return Err(ConfigError::Levels { found: self.levels }.into());
+            return Err(ConfigError::Levels { found: self.levels, max: MAX_LEVELS as u32 }.into());
         }
         let sizes = [
             ("action_dim", self.action_dim),
@@ -102,7 +102,7 @@ impl ModelConfig {
         }
         for (level, &dim) in self.down_dims().iter().enumerate() {
             if dim == 0 || dim > MAX_DIM {
-                return Err(ConfigError::Channels { level: level as u32, channels: dim }.into());
+                return Err(ConfigError::Channels { level: level as u32, channels: dim, max: MAX_DIM }.into());
             }
             if dim % self.n_groups != 0 {
                 let (groups, channels) = (self.n_groups, dim);
@@ -110,7 +110,7 @@ impl ModelConfig {
             }
         }
         if self.down_dims.iter().skip(levels).any(|&d| d != 0) {
-            return Err(ConfigError::Levels { found: self.levels }.into());
+            return Err(ConfigError::Levels { found: self.levels, max: MAX_LEVELS as u32 }.into());
         }
         if self.down_dims[0] % FINAL_GROUPS != 0 {
             let channels = self.down_dims[0];

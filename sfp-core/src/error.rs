@@ -5,6 +5,19 @@ use core::fmt;
 
 use crate::tensor::{Shape, TensorPath};
 
+/// Largest magnitude a normalised observation value may have; beyond it a step is refused
+/// ([`Error::ObservationOutOfRange`]). Training data normalises to `[-1, 1]`: ±10 000 is four
+/// orders of magnitude past anything the policy has seen, i.e. a faulty sensor, and keeps every
+/// sum the FiLM Linears form far from f32 overflow. Values in between pass unchanged (not
+/// clamped): closed-loop observations slightly outside the training range are normal, and a
+/// clamped observation would be one the sensor never reported. See `docs/reliability.md`; re-exported as `normalizer::OBSERVATION_LIMIT`.
+pub const OBSERVATION_LIMIT: f32 = 1.0e4;
+
+/// Largest magnitude a noise value may have; a step that draws anything beyond it (or NaN or
+/// infinity) is refused ([`Error::NoiseOutOfRange`]). A standard normal exceeds 64 with
+/// probability below 1e-890; [`crate::GaussianNoise`] never exceeds 5.8. Re-exported as `noise::NOISE_LIMIT`.
+pub const NOISE_LIMIT: f32 = 64.0;
+
 /// A configuration that breaks SPEC §4 "Valid shapes" or this runtime's maxima.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[non_exhaustive]
@@ -14,6 +27,8 @@ pub enum ConfigError {
     Levels {
         /// Number of levels given.
         found: u32,
+        /// The most levels this runtime supports ([`crate::MAX_LEVELS`]).
+        max: u32,
     },
     /// A size field is zero or above its maximum.
     OutOfRange {
@@ -30,6 +45,8 @@ pub enum ConfigError {
         level: u32,
         /// Its channel count.
         channels: u32,
+        /// The largest accepted count ([`crate::config::MAX_DIM`]).
+        max: u32,
     },
     /// A group count does not divide a channel count.
     GroupsDivide {
@@ -235,12 +252,12 @@ pub enum Error {
         index: u32,
     },
     /// A normalised observation value is non-finite or beyond
-    /// [`crate::normalizer::OBSERVATION_LIMIT`]; the step was not taken.
+    /// [`OBSERVATION_LIMIT`]; the step was not taken.
     ObservationOutOfRange {
         /// Index of the offending value within the observation.
         index: u32,
     },
-    /// A noise value is NaN, infinite or beyond [`crate::noise::NOISE_LIMIT`]; the step was
+    /// A noise value is NaN, infinite or beyond [`NOISE_LIMIT`]; the step was
     /// not taken.
     NoiseOutOfRange {
         /// Index of the offending value within the values drawn for the step.
@@ -254,9 +271,9 @@ pub enum Error {
     /// packed model on the plain kernels, or the reverse).
     WeightLayout {
         /// The model's layout.
-        model: crate::backend::WeightLayout,
+        model: crate::tensor::WeightLayout,
         /// The layout the backend reads.
-        kernels: crate::backend::WeightLayout,
+        kernels: crate::tensor::WeightLayout,
     },
 }
 
@@ -269,14 +286,12 @@ impl From<ConfigError> for Error {
 impl fmt::Display for ConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
-            ConfigError::Levels { found } => {
-                write!(f, "down_dims has {found} levels; 1 to {} are supported", crate::MAX_LEVELS)
-            }
+            ConfigError::Levels { found, max } => write!(f, "down_dims has {found} levels; 1 to {max} are supported"),
             ConfigError::OutOfRange { field, value, max } => {
                 write!(f, "{field} = {value} is outside 1..={max}")
             }
-            ConfigError::Channels { level, channels } => {
-                write!(f, "down_dims[{level}] = {channels} is outside 1..={}", crate::config::MAX_DIM)
+            ConfigError::Channels { level, channels, max } => {
+                write!(f, "down_dims[{level}] = {channels} is outside 1..={max}")
             }
             ConfigError::GroupsDivide { groups, channels } => {
                 write!(f, "{groups} GroupNorm groups do not divide {channels} channels")
@@ -359,10 +374,10 @@ impl fmt::Display for Error {
             Error::ObservationOutOfRange { index } => write!(
                 f,
                 "observation value {index} normalises outside ±{}; step rejected",
-                crate::normalizer::OBSERVATION_LIMIT
+                OBSERVATION_LIMIT
             ),
             Error::NoiseOutOfRange { index } => {
-                write!(f, "noise value {index} is NaN, infinite or beyond ±{}; step rejected", crate::noise::NOISE_LIMIT)
+                write!(f, "noise value {index} is NaN, infinite or beyond ±{}; step rejected", NOISE_LIMIT)
             }
             Error::NonFiniteOutput => {
                 f.write_str("the network produced a non-finite velocity or action; the policy restarts its window")

@@ -1,8 +1,8 @@
 //! The executor: one walk over the [`Program`], for every numeric format and every kernel
 //! backend.
 //!
-//! A numeric format ([`Format`]: f32 in [`crate::float`], int8 weights with int16 or int8
-//! activations in [`crate::quant`]) says what each layer's tensors are and how each op is
+//! A numeric format ([`Format`]: f32 in [`crate::format::Float`], int8 weights with int16 or
+//! int8 activations in [`crate::format::Quant`]) says what each layer's tensors are and how each op is
 //! computed in that format; a backend ([`Kernels`]) supplies the convolution and dot-product
 //! kernels the format's ops call. The executor owns what is common: binding every layer's
 //! tensors in program order, the activation buffers and their ping-pong, the skip store, and
@@ -10,8 +10,9 @@
 
 use crate::backend::Kernels;
 use crate::error::Buffer;
-use crate::program::{Layer, Op, Program, Site};
-use crate::tensor::{BlockId, TensorSource};
+use crate::program::{Layer, Op, Program, Segment, Site};
+use crate::source::TensorSource;
+use crate::tensor::BlockId;
 use crate::window::RingView;
 use crate::{Error, ModelConfig};
 
@@ -364,7 +365,9 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
     let cx = BindContext { config: cfg, time_rows };
     let g = &F::bind_globals(cx, source)?;
 
-    for (index, layer) in program.layers().iter().enumerate() {
+    // One walk over the denoiser's layers (the whole program until an observation encoder,
+    // `Segment::Encoder`, is built before it).
+    for (index, layer) in program.segment(Segment::Denoiser).iter().enumerate() {
         let (n_in, n_out) = (layer.input_len(), layer.output_len());
         let bound = bind_layer::<F>(cx, layer, source)?;
         match (layer.op, &bound) {

@@ -25,8 +25,11 @@
 //! # Ok::<(), sfp_core::Error>(())
 //! ```
 #![no_std]
-// `unsafe` is denied everywhere but the Cortex-M DSP kernels' inline assembly
-// (`backend/cortex_m_dsp.rs`, one `// SAFETY:` note per block).
+// `unsafe` is denied everywhere but the instruction-set backends, where `backend/mod.rs` and
+// `backend/cortex_m/mod.rs` allow it module by module: the Cortex-M inline assembly
+// (`backend/cortex_m/`: `dsp.rs`, `fpu.rs`, `fpu_elementwise.rs`, `helium.rs`,
+// `helium_elementwise.rs`), the x86-64 AVX2 intrinsics (`backend/x86_64/`, five files) and the
+// aarch64 NEON intrinsics (`backend/aarch64/mod.rs`); one `// SAFETY:` note per block.
 #![deny(unsafe_code)]
 
 #[cfg(target_endian = "big")]
@@ -37,15 +40,15 @@ pub mod blob;
 pub mod config;
 mod error;
 pub mod exec;
-pub mod float;
+pub mod format;
 pub mod model;
 pub mod noise;
 pub mod normalizer;
-pub mod ops;
+mod policy;
 pub mod program;
 pub mod quant;
-mod sampler;
 pub mod schedule;
+pub mod source;
 pub mod tensor;
 #[cfg(test)]
 mod testing;
@@ -56,7 +59,9 @@ extern crate std;
 
 pub use config::{ModelConfig, MAX_LEVELS};
 pub use error::{Buffer, ConfigError, Error};
+pub use model::ArenaPlan;
 pub use model::Model;
 pub use noise::{GaussianNoise, NoiseSource, StreamNoise};
 pub use normalizer::Normalizer;
-pub use sampler::{alphas_cumprod, ArenaPlan, Policy, SamplerKind, DDPM_STEPS};
+pub use policy::Policy;
+pub use schedule::{alphas_cumprod, SamplerKind, DDPM_STEPS};

@@ -12,17 +12,16 @@
 
 use crate::backend::layout::{pack_blocked8, pack_transposed_blocked8};
 use crate::backend::{DefaultKernels, Kernels, PackedKernels, WeightLayout};
-use crate::blob::DType;
-use crate::blob::{Blob, Precision};
+use crate::blob::{Blob, DType, Precision};
 use crate::exec::{bind_all, Format, NoObserver, Observer, ScratchPlan, Time};
 #[cfg(feature = "f32")]
-use crate::float::Float;
+use crate::format::Float;
+use crate::format::Quant;
 use crate::normalizer::Normalizer;
 use crate::program::Program;
-use crate::quant::Quant;
-use crate::sampler::ArenaPlan;
 use crate::schedule::tau;
-use crate::tensor::{Element, LoadChecks, Sequential, TensorPath, TensorSource};
+use crate::source::{LoadChecks, Sequential, TensorSource};
+use crate::tensor::{Element, TensorPath};
 use crate::window::RingView;
 use crate::{Error, ModelConfig, SamplerKind};
 
@@ -48,6 +47,43 @@ macro_rules! with_format {
             }
         }
     };
+}
+
+/// How a policy's working memory is divided, in f32 words.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ArenaPlan {
+    /// The action window, `W·D` (a ring buffer).
+    pub window: usize,
+    /// The normalised observation history, `H·O` (a ring buffer).
+    pub history: usize,
+    /// Network output, `W·D`; also stages the incoming noise row.
+    pub velocity: usize,
+    /// The time vector handed to the network, `W`.
+    pub timestep: usize,
+    /// The flattened history handed to the network, `H·O`.
+    pub global_cond: usize,
+    /// Network scratch.
+    pub scratch: usize,
+}
+
+impl ArenaPlan {
+    /// The plan for a policy of `config` whose network needs `scratch` words.
+    pub fn with_scratch(config: &ModelConfig, scratch: usize) -> Self {
+        let history = config.global_cond_dim() as usize;
+        Self {
+            window: config.window_len(),
+            history,
+            velocity: config.window_len(),
+            timestep: config.window as usize,
+            global_cond: history,
+            scratch,
+        }
+    }
+
+    /// Total words.
+    pub fn total(&self) -> usize {
+        self.window + self.history + self.velocity + self.timestep + self.global_cond + self.scratch
+    }
 }
 
 /// A policy ready to run: nothing here owns memory beyond the program and slice headers.
@@ -346,7 +382,7 @@ impl<'a> Model<'a> {
         with_kernels!(self.layout, K => Float::time_feature::<K>(&w, self.config().time_embed_scale, timestep, &mut ws));
         let feature = &Float::conditioning(&ws)[..out.len()];
         for (o, &v) in out.iter_mut().zip(feature) {
-            *o = crate::ops::mish(v);
+            *o = crate::backend::reference::mish(v);
         }
         Ok(())
     }

@@ -3,10 +3,9 @@
 
 use crate::Error;
 
-/// Largest magnitude a noise value may have; a step that draws anything beyond it (or NaN or
-/// infinity) is refused ([`Error::NoiseOutOfRange`]). A standard normal exceeds 64 with
-/// probability below 1e-890; [`GaussianNoise`] never exceeds 5.8.
-pub const NOISE_LIMIT: f32 = 64.0;
+/// Largest magnitude a noise value may have (defined beside the error that reports it,
+/// `error.rs`, so that the error imports nothing above it).
+pub use crate::error::NOISE_LIMIT;
 
 /// SplitMix32's finaliser: a bijection of `u32` (xor-shifts and odd multipliers invert).
 fn mix32(mut z: u32) -> u32 {

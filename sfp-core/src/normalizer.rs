@@ -1,15 +1,12 @@
 //! diffusion_policy's `LinearNormalizer`: `x_norm = x ⊙ scale + offset`.
 
-use crate::tensor::{NormParam, Shape, TensorPath, TensorSource};
+use crate::source::TensorSource;
+use crate::tensor::{NormParam, Shape, TensorPath};
 use crate::{Error, ModelConfig};
 
-/// Largest magnitude a normalised observation value may have; beyond it a step is refused
-/// ([`Error::ObservationOutOfRange`]). Training data normalises to `[-1, 1]`: ±10 000 is four
-/// orders of magnitude past anything the policy has seen, i.e. a faulty sensor, and keeps every
-/// sum the FiLM Linears form far from f32 overflow. Values in between pass unchanged (not
-/// clamped): closed-loop observations slightly outside the training range are normal, and a
-/// clamped observation would be one the sensor never reported. See `docs/reliability.md`.
-pub const OBSERVATION_LIMIT: f32 = 1.0e4;
+/// Largest magnitude a normalised observation value may have (defined beside the error that
+/// reports it, `error.rs`, so that the error imports nothing above it).
+pub use crate::error::OBSERVATION_LIMIT;
 
 /// Per-dimension affine maps for observations and actions.
 #[derive(Clone, Copy, Debug)]

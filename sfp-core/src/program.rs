@@ -12,8 +12,8 @@
 
 use heapless::Vec;
 
+use crate::backend::Conv1dShape;
 use crate::config::{ModelConfig, FINAL_GROUPS, MAX_LEVELS};
-use crate::ops::Conv1dShape;
 use crate::tensor::{BlockId, Stage};
 
 /// Most layers a program can hold: condition and input; per down level two blocks, a stored
@@ -239,11 +239,28 @@ impl core::fmt::Display for Layer {
     }
 }
 
+/// A part of the program that runs as one walk of the executor.
+///
+/// Today every layer is the denoiser's (the SPEC §4 UNet, one walk per network evaluation).
+/// The observation encoder of a camera policy (2-D layers that turn pixels into the features
+/// the UNet is conditioned on) is the segment before it: its layers come first in
+/// [`Program::layers`] and in the blob, and it runs once per observation, writing the
+/// `global_cond` the denoiser's [`Op::Condition`] reads (`docs/architecture.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Segment {
+    /// The observation encoder: none in the programs this runtime builds yet.
+    Encoder,
+    /// The denoising network, evaluated by every sampler step.
+    Denoiser,
+}
+
 /// The network of one config as a list of layers.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Program {
     config: ModelConfig,
     layers: Vec<Layer, MAX_LAYERS>,
+    /// Layers of [`Segment::Encoder`] at the front of `layers` (0 for every config today).
+    encoder_layers: usize,
     skip_len: usize,
     max_activation: usize,
 }
@@ -330,7 +347,7 @@ impl Program {
         b.push(Op::FinalBlock, config.dim(1), b.len);
         b.push(Op::Output, d, b.len);
         let max_activation = b.layers.iter().map(|l| l.input_len().max(l.output_len())).max().unwrap_or(0);
-        Ok(Self { config: *config, layers: b.layers, skip_len: b.skip_len as usize, max_activation })
+        Ok(Self { config: *config, layers: b.layers, encoder_layers: 0, skip_len: b.skip_len as usize, max_activation })
     }
 
     /// The configuration the program was built from.
@@ -338,9 +355,19 @@ impl Program {
         &self.config
     }
 
-    /// The layers, in execution order.
+    /// The layers, in execution order (and blob order): every segment, the encoder first.
     pub fn layers(&self) -> &[Layer] {
         &self.layers
+    }
+
+    /// The layers of one segment, in execution order: what one walk of
+    /// [`crate::exec::forward`] runs.
+    pub fn segment(&self, segment: Segment) -> &[Layer] {
+        let (encoder, denoiser) = self.layers.split_at(self.encoder_layers.min(self.layers.len()));
+        match segment {
+            Segment::Encoder => encoder,
+            Segment::Denoiser => denoiser,
+        }
     }
 
     /// Elements of the skip store (every [`Op::SaveSkip`] together).
@@ -406,6 +433,14 @@ mod tests {
         }
         let final_block = p.layers().iter().find(|l| l.op == Op::FinalBlock).unwrap();
         assert_eq!((final_block.groups, final_block.cin), (FINAL_GROUPS, 16));
+    }
+
+    #[test]
+    fn every_layer_of_a_program_without_an_encoder_is_the_denoisers() {
+        let p = Program::new(&config(&[16, 32, 64], 16)).unwrap();
+        assert!(p.segment(Segment::Encoder).is_empty());
+        assert_eq!(p.segment(Segment::Denoiser), p.layers());
+        assert_eq!(p.segment(Segment::Denoiser).first().map(|l| l.op), Some(Op::Condition));
     }
 
     #[test]

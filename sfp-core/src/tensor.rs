@@ -4,6 +4,74 @@
 
 use core::fmt;
 
+/// Alignment of the data section and of every tensor in it.
+pub const DATA_ALIGN: usize = 16;
+
+/// Element type of a tensor in the data section.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum DType {
+    /// Little-endian IEEE-754 f32.
+    F32 = 0,
+    /// Signed 8-bit integer.
+    I8 = 1,
+    /// Little-endian signed 32-bit integer.
+    I32 = 2,
+}
+
+impl DType {
+    /// Bytes per element.
+    pub fn size(self) -> usize {
+        match self {
+            DType::F32 | DType::I32 => 4,
+            DType::I8 => 1,
+        }
+    }
+}
+
+/// Geometry of a 1-D convolution (shared by the plain and the transposed kernel).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv1dShape {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Kernel taps.
+    pub kernel: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on each side.
+    pub padding: usize,
+}
+
+impl Conv1dShape {
+    /// Output length of `Conv1d` for an input of `len` (PyTorch's formula).
+    pub fn conv_out_len(&self, len: usize) -> usize {
+        (len + 2 * self.padding - self.kernel) / self.stride + 1
+    }
+
+    /// Output length of `ConvTranspose1d` for an input of `len` (PyTorch's formula).
+    pub fn transpose_out_len(&self, len: usize) -> usize {
+        (len - 1) * self.stride + self.kernel - 2 * self.padding
+    }
+}
+
+/// The element order of the f32 convolution (`[cout, cin, k]`), transposed convolution
+/// (`[cin, cout, k]`) and Linear (`[out, in]`) weights. Every non-f32 tensor stays in
+/// PyTorch's order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum WeightLayout {
+    /// PyTorch's row-major order: what a blob holds and what every backend reads.
+    Torch,
+    /// Rows in blocks of 8: element `(r, m)` of a full block (rows `8b .. 8b + 8`) at
+    /// `8b·n + m·8 + r % 8`; the last `rows % 8` rows row-major after the blocks, as in
+    /// [`WeightLayout::Torch`]. A block occupies the same range as its rows did, so only the
+    /// order inside a block changes. A transposed convolution's `[cin, cout, k]` weight is
+    /// stored as the blocked form of its `[cout, cin·k]` transpose ([`crate::backend::layout::pack_transposed_blocked8`]).
+    Blocked8,
+}
+
 /// Shape of a weight tensor, rank 1 to 3.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -47,7 +115,7 @@ impl Shape {
 impl Shape {
     /// The weight shape of a convolution: `[cout, cin, k]`, or PyTorch's `[cin, cout, k]` for a
     /// transposed one.
-    pub fn conv_weight(s: &crate::ops::Conv1dShape, transposed: bool) -> Self {
+    pub fn conv_weight(s: &Conv1dShape, transposed: bool) -> Self {
         let (cin, cout, k) = (s.cin as u32, s.cout as u32, s.kernel as u32);
         if transposed {
             Self::d3(cin, cout, k)
@@ -271,104 +339,21 @@ impl fmt::Display for TensorPath {
 
 /// An element type a blob tensor can have.
 pub trait Element: bytemuck::Pod {
-    /// Its [`crate::blob::DType`] code.
-    const DTYPE: crate::blob::DType;
+    /// Its [`DType`] code.
+    const DTYPE: DType;
 }
 
 impl Element for f32 {
-    const DTYPE: crate::blob::DType = crate::blob::DType::F32;
+    const DTYPE: DType = DType::F32;
 }
 
 impl Element for i8 {
-    const DTYPE: crate::blob::DType = crate::blob::DType::I8;
+    const DTYPE: DType = DType::I8;
 }
 
 impl Element for i32 {
-    const DTYPE: crate::blob::DType = crate::blob::DType::I32;
-}
-
-/// Supplies the weights of a network in program order; implemented by the blob reader
-/// (borrowing from flash) and by the exporter (borrowing from a checkpoint).
-pub trait TensorSource<'a> {
-    /// Returns the tensor at `path`, which must have `shape` and element type `T`.
-    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error>;
-}
-
-impl<'a, S: TensorSource<'a> + ?Sized> TensorSource<'a> for &mut S {
-    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error> {
-        (**self).take(path, shape)
-    }
+    const DTYPE: DType = DType::I32;
 }
 
 /// The smallest magnitude a non-zero Mish table entry may have: 2^-60.
 pub const MISH_TABLE_FLOOR: f32 = 8.673_617e-19;
-
-/// Passes tensors through from `S` with the value checks of loading a blob: no f32 tensor may
-/// hold a NaN or an infinity ([`crate::Error::NonFiniteTensor`], naming it), every
-/// fixed-point requantisation pair must be in range and every non-zero Mish table entry at
-/// least [`MISH_TABLE_FLOOR`] in magnitude ([`crate::Error::QuantParam`]). Every
-/// model's tensors pass through it once, when it is loaded; the formats' binders only check
-/// shapes, so binding again at every evaluation costs nothing more.
-pub struct LoadChecks<S>(pub S);
-
-impl<'a, S: TensorSource<'a>> TensorSource<'a> for LoadChecks<S> {
-    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error> {
-        let values = self.0.take::<T>(path, shape)?;
-        match T::DTYPE {
-            crate::blob::DType::F32 => {
-                let floats: &[f32] = bytemuck::cast_slice(values);
-                if let Some(index) = floats.iter().position(|v| !v.is_finite()) {
-                    return Err(crate::Error::NonFiniteTensor { path, index: index as u32 });
-                }
-                // Mish on the table's range is 0 only at 0 and above 10^-6 in magnitude
-                // elsewhere; the Helium kernels' bit-exactness relies on no entry lying
-                // between 0 and 2^-60 (they flush subnormals: `helium_elementwise`).
-                if path == TensorPath::MishTable && floats.iter().any(|v| *v != 0.0 && v.abs() < MISH_TABLE_FLOOR) {
-                    return Err(crate::Error::QuantParam { path });
-                }
-            }
-            crate::blob::DType::I32 if path.is_requant() => {
-                let pairs: &[i32] = bytemuck::cast_slice(values);
-                let (m, s) = (0..=crate::quant::MAX_MULTIPLIER, 1..=crate::quant::MAX_SHIFT);
-                if !pairs.chunks_exact(2).all(|p| m.contains(&p[0]) && s.contains(&p[1])) {
-                    return Err(crate::Error::QuantParam { path });
-                }
-            }
-            _ => {}
-        }
-        Ok(values)
-    }
-}
-
-/// The tensors of a checked blob's data section, taken in order: each starts at the next
-/// 16-byte boundary after the one before, as the writer lays them out and the loader verified
-/// (`Blob::parse` refuses any other layout). So a tensor's place follows from the shapes alone:
-/// binding a layer at evaluation time needs no table.
-#[derive(Clone, Copy, Debug)]
-pub struct Sequential<'a> {
-    data: &'a [u8],
-    at: usize,
-}
-
-impl<'a> Sequential<'a> {
-    /// Tensors from `at` bytes into `data` (a data section).
-    pub fn new(data: &'a [u8], at: usize) -> Self {
-        Self { data, at }
-    }
-
-    /// Where the next tensor starts.
-    pub fn position(&self) -> usize {
-        self.at.next_multiple_of(crate::blob::DATA_ALIGN)
-    }
-}
-
-impl<'a> TensorSource<'a> for Sequential<'a> {
-    fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], crate::Error> {
-        let start = self.position();
-        let len = shape.numel().checked_mul(core::mem::size_of::<T>()).ok_or(crate::Error::TensorBounds { path })?;
-        let end = start.checked_add(len).ok_or(crate::Error::TensorBounds { path })?;
-        let bytes = self.data.get(start..end).ok_or(crate::Error::TensorBounds { path })?;
-        self.at = end;
-        bytemuck::try_cast_slice(bytes).map_err(|_| crate::Error::Misaligned)
-    }
-}

@@ -5,7 +5,7 @@ use std::vec::Vec;
 
 use proptest::prelude::*;
 
-use crate::ops::Conv1dShape;
+use crate::backend::Conv1dShape;
 use crate::quant::Activation;
 
 /// A convolution shape and input length with at least one output: kernels 1, 3, 5, 7 and

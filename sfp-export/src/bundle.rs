@@ -6,7 +6,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use sfp_core::blob::DType;
 use sfp_core::blob::Precision;
-use sfp_core::tensor::{Element, Shape, TensorPath, TensorSource};
+use sfp_core::source::TensorSource;
+use sfp_core::tensor::{Element, Shape, TensorPath};
 use sfp_core::{Model, ModelConfig, SamplerKind};
 
 use crate::error::{read_file, ExportError, Result};

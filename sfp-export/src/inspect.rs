@@ -4,7 +4,8 @@ use std::fmt;
 
 use sfp_core::blob::Blob;
 use sfp_core::blob::DType;
-use sfp_core::tensor::{Element, Param, ResPart, Shape, TensorPath, TensorSource};
+use sfp_core::source::TensorSource;
+use sfp_core::tensor::{Element, Param, ResPart, Shape, TensorPath};
 use sfp_core::{Model, ModelConfig};
 
 use crate::error::Result;

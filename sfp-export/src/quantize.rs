@@ -8,7 +8,8 @@ use sfp_core::blob::{DType, Precision};
 use sfp_core::exec::Observer;
 use sfp_core::program::{Layer, Op, Program, Site};
 use sfp_core::quant::{fixed_point, MishTable};
-use sfp_core::tensor::{BlockId, Element, NormParam, Param, ResPart, Shape, TensorPath, TensorSource};
+use sfp_core::source::TensorSource;
+use sfp_core::tensor::{BlockId, Element, NormParam, Param, ResPart, Shape, TensorPath};
 use sfp_core::{GaussianNoise, Model, ModelConfig, Policy};
 
 use crate::bundle::Bundle;
@@ -204,7 +205,7 @@ impl Quantizer<'_> {
     fn conv_f(
         &mut self,
         path: impl Fn(Param) -> TensorPath,
-        conv: &sfp_core::ops::Conv1dShape,
+        conv: &sfp_core::backend::Conv1dShape,
         s_in: f32,
     ) -> Result<()> {
         let (cout, cin, k) = (conv.cout, conv.cin, conv.kernel);

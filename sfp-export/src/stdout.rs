@@ -13,7 +13,7 @@ pub fn print(text: &str) -> std::io::Result<()> {
     }
 }
 
-/// `println!` through [`print`], for functions returning a `Result` with `From<io::Error>`.
+/// `println!` through [`print()`], for functions returning a `Result` with `From<io::Error>`.
 #[macro_export]
 macro_rules! outln {
     ($($arg:tt)*) => {

@@ -4,7 +4,8 @@
 
 use std::collections::BTreeMap;
 
-use sfp_core::tensor::{Element, Param, Shape, TensorPath, TensorSource};
+use sfp_core::source::TensorSource;
+use sfp_core::tensor::{Element, Param, Shape, TensorPath};
 use sfp_core::{Model, ModelConfig};
 
 use crate::bundle::{Bundle, HostTensor};

@@ -198,3 +198,24 @@ fn unexpected(response: Response) -> String {
         other => format!("unexpected reply {other:?}"),
     }
 }
+
+/// Everything the device said during one rollout.
+#[derive(Clone, Debug)]
+pub struct DeviceRollout {
+    /// The `Ready` of the episode.
+    pub info: BlobInfo,
+    /// One entry per control step.
+    pub steps: Vec<Step>,
+    /// Resource use after the rollout.
+    pub stats: DeviceStats,
+    /// Instructions per program layer of the last step (a steady-state step when the
+    /// rollout has more than one).
+    pub layers: Vec<u64>,
+}
+
+impl DeviceRollout {
+    /// The actions, `[T, D]` row-major.
+    pub fn actions(&self) -> Vec<f32> {
+        self.steps.iter().flat_map(|s| s.action.iter().copied()).collect()
+    }
+}

@@ -8,9 +8,10 @@ use anyhow::{bail, Context, Result};
 use sfp_core::{Model, ModelConfig};
 use sfp_export::golden::{eval_rollout, GoldenOutputs, RollInputs};
 use sfp_export::{AlignedBytes, GoldenFile};
-use sfp_link::protocol::{noise_values_for_step, BlobInfo, DeviceStats};
+use sfp_link::protocol::noise_values_for_step;
 
-use crate::client::{Client, Step};
+use crate::client::Client;
+pub use crate::client::DeviceRollout;
 use crate::device::{with_device, Device};
 use crate::report::{compare, Comparison, Report};
 use crate::transport::Transport;
@@ -26,27 +27,6 @@ pub struct GoldenOptions {
     pub device: Device,
     /// Longest wait for any one reply (a warm-up under emulation is the slowest).
     pub timeout: Duration,
-}
-
-/// Everything the device said during one rollout.
-#[derive(Clone, Debug)]
-pub struct DeviceRollout {
-    /// The `Ready` of the episode.
-    pub info: BlobInfo,
-    /// One entry per control step.
-    pub steps: Vec<Step>,
-    /// Resource use after the rollout.
-    pub stats: DeviceStats,
-    /// Instructions per program layer of the last step (a steady-state step when the
-    /// rollout has more than one).
-    pub layers: Vec<u64>,
-}
-
-impl DeviceRollout {
-    /// The actions, `[T, D]` row-major.
-    pub fn actions(&self) -> Vec<f32> {
-        self.steps.iter().flat_map(|s| s.action.iter().copied()).collect()
-    }
 }
 
 /// The outcome of a golden run.

@@ -5,8 +5,8 @@ use std::path::Path;
 
 use serde_json::{json, Value};
 
+use crate::client::DeviceRollout;
 use crate::elf::{BoardInfo, Sizes};
-use crate::golden::DeviceRollout;
 
 /// Tolerance for f32 blobs: `|device − host| ≤ F32_TOLERANCE · max(1, |host|)` per value.
 /// (libm is software, so the device should match the host exactly; this only allows for a

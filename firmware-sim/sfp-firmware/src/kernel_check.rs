@@ -1,11 +1,11 @@
 //! The on-target kernel check: the integer kernels of the backend this build runs
 //! (`sfp_core::backend::DefaultKernels`, the Cortex-M DSP kernels on a DSP core) against the
 //! scalar reference on pseudo-random shapes, and its quantised element-wise passes (the
-//! Helium ones on the M55) against their definitions (`sfp_core::backend::self_check`). A board's
+//! Helium ones on the M55) against their definitions (`sfp_core::backend::kernel_check`). A board's
 //! `kernel-check` binary calls [`run`]; `firmware-sim/ci.sh` runs it in QEMU, so the inline
 //! assembly is checked output for output in CI, not only on the default policy's shapes.
 
-use sfp_core::backend::self_check::{check_elementwise_passes, check_integer_kernels};
+use sfp_core::backend::kernel_check::{check_elementwise_passes, check_integer_kernels};
 use sfp_core::backend::DefaultKernels;
 
 use crate::fatal::{fail, finish};
@@ -18,7 +18,7 @@ pub const ELEMENTWISE_CASES: u32 = 3_000;
 pub const SEED: u64 = 0x5f9_c0de;
 
 /// Words of memory [`run`] needs.
-pub const MEMORY_WORDS: usize = sfp_core::backend::self_check::MEMORY_BYTES / 8;
+pub const MEMORY_WORDS: usize = sfp_core::backend::kernel_check::MEMORY_BYTES / 8;
 
 /// The whole of a board's `kernel-check` binary (`src/bin/kernel-check.rs`): its memory in
 /// `.bss` and an entry point that runs [`run`]. The board crate depends on `cortex-m-rt`.
@@ -39,7 +39,7 @@ macro_rules! kernel_check_main {
     };
 }
 
-/// Runs the check in `memory` (at least `self_check::MEMORY_BYTES`) and ends the run: exit
+/// Runs the check in `memory` (at least `kernel_check::MEMORY_BYTES`) and ends the run: exit
 /// status 0 with the number of outputs compared, or a fatal error naming the first mismatch.
 pub fn run(memory: &mut [u64]) -> ! {
     let checks = check_integer_kernels::<DefaultKernels>(SEED, CASES, memory)

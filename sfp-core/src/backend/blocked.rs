@@ -7,10 +7,10 @@
 #[cfg(any(target_arch = "x86_64", test))]
 use super::columns::f32_columns;
 use super::layout::blocked8_index;
-use crate::ops::conv_fast::{margin, padded_row_len, padded_rows, COLS};
-use crate::ops::Conv1dShape;
+use crate::backend::portable::{margin, padded_row_len, padded_rows, COLS};
+use crate::backend::Conv1dShape;
 
-/// `ops::conv1d` over Blocked8 weights: each output its bias plus its products in the
+/// `reference::conv1d` over Blocked8 weights: each output its bias plus its products in the
 /// reference's order. (On aarch64 every core has NEON, so only x86-64 falls back to it.)
 #[cfg(any(target_arch = "x86_64", test))]
 pub(super) fn conv1d_blocked(
@@ -35,7 +35,7 @@ pub(super) fn conv1d_blocked(
     }
 }
 
-/// `ops::linear` over Blocked8 weights.
+/// `reference::linear` over Blocked8 weights.
 #[cfg(any(target_arch = "x86_64", test))]
 pub(super) fn linear_blocked(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
     let (rows, n) = (out.len(), input.len());
@@ -101,7 +101,7 @@ impl TransposeTiles for ScalarTiles {
 }
 
 /// `ConvTranspose1d` over Blocked8 weights (the blocked `[cout, cin·k]` transpose), in the
-/// order `ops::conv_transpose1d_fast` adds (bias, then per input channel the taps in
+/// order `crate::backend::portable::conv_transpose1d_fast` adds (bias, then per input channel the taps in
 /// increasing input position), through its zero-padded input rows in `scratch`: `T`'s vector
 /// tiles for the leading channels, the others one at a time.
 pub(super) fn conv_transpose1d_blocked<T: TransposeTiles>(
@@ -179,7 +179,7 @@ mod tests {
 
     use super::*;
     use crate::backend::layout::{pack_blocked8, pack_transposed_blocked8};
-    use crate::ops;
+    use crate::backend::reference;
     use crate::testing::{conv_shape, values};
 
     proptest! {
@@ -194,10 +194,10 @@ mod tests {
         })) {
             let out_len = s.conv_out_len(len);
             let mut want = vec![0.0; s.cout * out_len];
-            ops::conv1d(&s, &x, len, &w, &b, &mut want);
+            reference::conv1d(&s, &x, len, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             pack_blocked8(&w, s.cout, s.cin * s.kernel, &mut packed);
-            let mut cols = vec![7.0; ops::conv1d_scratch_len(&s, len)];
+            let mut cols = vec![7.0; crate::backend::portable::conv1d_scratch_len(&s, len)];
             let mut got = vec![7.0; s.cout * out_len];
             conv1d_blocked(&s, &x, len, &packed, &b, &mut got, &mut cols);
             prop_assert!(got == want, "{s:?} len {len}");
@@ -210,10 +210,10 @@ mod tests {
         })) {
             let out_len = s.transpose_out_len(len);
             let mut want = vec![0.0; s.cout * out_len];
-            ops::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
+            reference::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             pack_transposed_blocked8(&w, (s.cin, s.cout, s.kernel), &mut packed);
-            let mut scratch = vec![7.0; ops::conv_transpose1d_scratch_len(&s, len)];
+            let mut scratch = vec![7.0; crate::backend::portable::conv_transpose1d_scratch_len(&s, len)];
             let mut got = vec![7.0; s.cout * out_len];
             conv_transpose1d_blocked::<ScalarTiles>(&s, &x, len, &packed, &b, &mut got, &mut scratch);
             prop_assert!(got == want, "{s:?} len {len}");
@@ -224,7 +224,7 @@ mod tests {
             (Just(rows), values(n), values(rows * n), values(rows))
         })) {
             let mut want = vec![0.0; rows];
-            ops::linear(&x, &w, &b, &mut want);
+            reference::linear(&x, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             pack_blocked8(&w, rows, x.len(), &mut packed);
             let mut got = vec![7.0; rows];

@@ -2,7 +2,7 @@
 //! position's `cin·k` inputs side by side, so a kernel reads one tap of one position as one
 //! value. Plain Rust, shared by the x86-64 and aarch64 kernels (f32 and integer).
 
-use crate::ops::Conv1dShape;
+use crate::backend::Conv1dShape;
 
 /// The f32 columns of every output position of a convolution (position-major: `cols[p·cin·k + i·k + j] = x[i, p·stride + j − padding]`).
 #[inline(always)]

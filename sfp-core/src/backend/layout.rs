@@ -7,21 +7,9 @@
 //! [`WeightLayout::Blocked8`] stores each full block of 8 rows column by column, so one
 //! vector load gives one tap of 8 channels and no transpose is needed.
 
-/// The element order of the f32 convolution (`[cout, cin, k]`), transposed convolution
-/// (`[cin, cout, k]`) and Linear (`[out, in]`) weights. Every non-f32 tensor stays in
-/// PyTorch's order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum WeightLayout {
-    /// PyTorch's row-major order: what a blob holds and what every backend reads.
-    Torch,
-    /// Rows in blocks of 8: element `(r, m)` of a full block (rows `8b .. 8b + 8`) at
-    /// `8b·n + m·8 + r % 8`; the last `rows % 8` rows row-major after the blocks, as in
-    /// [`WeightLayout::Torch`]. A block occupies the same range as its rows did, so only the
-    /// order inside a block changes. A transposed convolution's `[cin, cout, k]` weight is
-    /// stored as the blocked form of its `[cout, cin·k]` transpose ([`pack_transposed_blocked8`]).
-    Blocked8,
-}
+// The layout itself is a fact of the tensors (`tensor.rs`, where `Error::WeightLayout`
+// finds it); this file packs between its values.
+pub use crate::tensor::WeightLayout;
 
 /// Rows per block of [`WeightLayout::Blocked8`].
 pub const BLOCK_ROWS: usize = 8;

@@ -8,8 +8,8 @@
 //!
 //! | backend | f32 kernels | integer kernels |
 //! | --- | --- | --- |
-//! | [`Reference`] | `ops::conv1d`, `ops::conv_transpose1d` | `quant::conv1d_acc`, … (i64 sums) |
-//! | [`Portable`] | tiled `ops::conv1d_fast` (LLVM vectorises it) | 4-position tiles with i32 runs |
+//! | [`Reference`] | `reference::conv1d`, `reference::conv_transpose1d` | `crate::backend::reference::conv1d_acc`, … (i64 sums) |
+//! | [`Portable`] | tiled [`portable::conv1d_fast`] (LLVM vectorises it) | 4-position tiles with i32 runs |
 //! | [`CortexMDsp`] | as `Portable`; the residual blocks' Mish/FiLM/quantise passes in hand-scheduled FPU loops | dual 16-bit MACs (`smlad`) on the Arm DSP extension; its portable twin elsewhere |
 //! | [`CortexMHelium`] | as `Portable` | eight 16-bit MACs per `vmladava` (Helium/MVE, `--cfg sfp_helium`) for convolutions, the residual blocks' Mish/FiLM/quantise passes on MVE floating point, else as `CortexMDsp` |
 //! | `X86Avx2` (x86-64) | AVX2 conv, Linear, GroupNorm sums, Mish, 8 channels per vector; `Portable` without AVX2 | as `Portable` |
@@ -27,57 +27,58 @@
 // The NEON intrinsics are safe to call from Rust 1.87 on (NEON is in aarch64's base ISA);
 // the blocks around them keep 1.85, the minimum supported version, building.
 #[allow(unused_unsafe)]
-mod aarch64_neon;
+mod aarch64;
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 mod blocked;
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 mod columns;
-#[allow(unsafe_code)]
-mod cortex_m_dsp;
-#[allow(unsafe_code)]
-mod cortex_m_fpu;
-#[allow(unsafe_code)]
-mod cortex_m_helium;
-#[allow(unsafe_code)]
-mod fpu_elementwise;
-#[allow(unsafe_code)]
-mod helium_elementwise;
+mod cortex_m;
+pub mod kernel_check;
 pub mod layout;
-mod portable;
-mod reference;
-mod requant_tiles;
-pub mod self_check;
+pub mod portable;
+pub mod reference;
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
-mod x86_avx2;
+mod x86_64;
 
 #[cfg(target_arch = "aarch64")]
-pub use aarch64_neon::Aarch64Neon;
-pub use cortex_m_dsp::CortexMDsp;
-pub use cortex_m_helium::CortexMHelium;
+pub use aarch64::Aarch64Neon;
+pub use cortex_m::{CortexMDsp, CortexMHelium};
 pub use layout::WeightLayout;
 pub use portable::Portable;
-pub use reference::Reference;
+pub use reference::{Conv1dShape, Reference};
 #[cfg(target_arch = "x86_64")]
-pub use x86_avx2::{avx2_available, X86Avx2, X86Avx2Packed};
+pub use x86_64::{avx2_available, X86Avx2, X86Avx2Packed};
 
-use crate::ops::{self, Conv1dShape};
 use crate::quant::{self, Activation, MishTable};
 
 /// The primitive kernels of one instruction set. Layouts are PyTorch's: activations
 /// `[channels, length]`, conv weights `[cout, cin, k]`, transposed conv weights
 /// `[cin, cout, k]`, Linear weights `[out, in]`; the f32 convolution and Linear weights in
 /// [`Kernels::WEIGHT_LAYOUT`]'s order.
+///
+/// A backend writes only what it accelerates: every primitive kernel it does not override is
+/// its [`Kernels::Fallback`]'s (the portable kernels, or the backend it extends), and the fused
+/// kernels (`conv1d_dequant`, `conv_requant`, `linear_dequant`) are composed from the
+/// backend's own accumulator kernels unless it overrides them too. [`Reference`] defines every
+/// method (its fallback is itself, so it must).
 pub trait Kernels {
+    /// The backend whose kernels this one uses where it has none of its own: [`Portable`] for
+    /// a new instruction set, the backend it extends otherwise (Helium extends the DSP kernels,
+    /// the packed AVX2 kernels the plain ones), [`Reference`] for [`Portable`].
+    type Fallback: Kernels;
+
     /// The order this backend reads f32 convolution and Linear weights in: PyTorch's unless it
     /// runs on a model repacked for it ([`crate::Model::packed`]).
     const WEIGHT_LAYOUT: WeightLayout = WeightLayout::Torch;
 
-    /// `Conv1d` with bias (f32), as `ops::conv1d`; `cols` is column scratch of
+    /// `Conv1d` with bias (f32), as `reference::conv1d`; `cols` is column scratch of
     /// [`ConvScratch::f32_words`] words.
-    fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]);
+    fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
+        Self::Fallback::conv1d(s, x, len, weight, bias, out, cols)
+    }
 
-    /// `ConvTranspose1d` with bias (f32), as `ops::conv_transpose1d`.
+    /// `ConvTranspose1d` with bias (f32), as `reference::conv_transpose1d`.
     fn conv_transpose1d(
         s: &Conv1dShape,
         x: &[f32],
@@ -86,23 +87,27 @@ pub trait Kernels {
         bias: &[f32],
         out: &mut [f32],
         cols: &mut [f32],
-    );
-
-    /// `Linear` (f32), as `ops::linear`.
-    fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]);
-
-    /// GroupNorm in place (f32, every format), as `ops::group_norm_in_place`.
-    fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
-        ops::group_norm_in_place(x, channels, groups, gamma, beta)
+    ) {
+        Self::Fallback::conv_transpose1d(s, x, len, weight, bias, out, cols)
     }
 
-    /// Mish of every element (f32), as `ops::mish_in_place`.
+    /// `Linear` (f32), as `reference::linear`.
+    fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+        Self::Fallback::linear(input, weight, bias, out)
+    }
+
+    /// GroupNorm in place (f32, every format), as `reference::group_norm_in_place`.
+    fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
+        Self::Fallback::group_norm_in_place(x, channels, groups, gamma, beta)
+    }
+
+    /// Mish of every element (f32), as `reference::mish_in_place`.
     fn mish_in_place(values: &mut [f32]) {
-        ops::mish_in_place(values)
+        Self::Fallback::mish_in_place(values)
     }
 
     /// Integer `Conv1d` accumulators, handed to `emit(o, p, acc)` exactly once per output, as
-    /// `quant::conv1d_acc`. `cols` is column scratch of [`ConvScratch::columns`] 16-bit
+    /// `crate::backend::reference::conv1d_acc`. `cols` is column scratch of [`ConvScratch::columns`] 16-bit
     /// elements (whatever the activation type).
     fn conv1d_acc<A: Activation>(
         s: &Conv1dShape,
@@ -111,7 +116,9 @@ pub trait Kernels {
         weight: &[i8],
         cols: &mut [i16],
         emit: impl FnMut(usize, usize, i64),
-    );
+    ) {
+        Self::Fallback::conv1d_acc(s, x, len, weight, cols, emit)
+    }
 
     /// Integer `Conv1d` with its f32 output stage fused: `out[o, p] = quant::dequantize(acc,
     /// dequant[o], bias[o])` for the accumulator `acc` of [`Kernels::conv1d_acc`] (`out` is
@@ -134,7 +141,7 @@ pub trait Kernels {
         });
     }
 
-    /// Integer `ConvTranspose1d` accumulators, as `quant::conv_transpose1d_acc`; scratch is
+    /// Integer `ConvTranspose1d` accumulators, as `crate::backend::reference::conv_transpose1d_acc`; scratch is
     /// `(columns, gathered weights)`.
     fn conv_transpose1d_acc<A: Activation>(
         s: &Conv1dShape,
@@ -143,7 +150,9 @@ pub trait Kernels {
         weight: &[i8],
         scratch: (&mut [i16], &mut [i8]),
         emit: impl FnMut(usize, usize, i64),
-    );
+    ) {
+        Self::Fallback::conv_transpose1d_acc(s, x, len, weight, scratch, emit)
+    }
 
     /// An integer convolution (transposed where `transposed`) with its fixed-point output
     /// stage fused, the UNet's down- and upsampling: `out[o, p] =
@@ -167,9 +176,7 @@ pub trait Kernels {
     /// `v = quant::requantize_activation(v, multiplier, shift)` for every value: the
     /// requantisation of both halves of a skip concatenation to the common scale.
     fn requantize_activations<A: Activation>(values: &mut [A], multiplier: i32, shift: i32) {
-        for v in values {
-            *v = quant::requantize_activation(*v, multiplier, shift);
-        }
+        Self::Fallback::requantize_activations(values, multiplier, shift)
     }
 
     /// The FiLM stage of a quantised residual block: `out[i] = quantize(scale[c] · mish(e[i]) +
@@ -182,11 +189,7 @@ pub trait Kernels {
         inv_scale: f32,
         out: &mut [A],
     ) {
-        for (((q_row, e_row), &s), &b) in out.chunks_exact_mut(len).zip(e.chunks_exact(len)).zip(scale).zip(bias) {
-            for (q, &v) in q_row.iter_mut().zip(e_row) {
-                *q = quant::quantize(s * mish.eval(v) + b, inv_scale);
-            }
-        }
+        Self::Fallback::mish_film_quantize(mish, e, len, (scale, bias), inv_scale, out)
     }
 
     /// The output stage of a quantised residual block with a 1×1 residual convolution:
@@ -198,9 +201,7 @@ pub trait Kernels {
         inv_scale: f32,
         out: &mut [A],
     ) {
-        for ((q, &v), &r) in out.iter_mut().zip(e).zip(residual) {
-            *q = quant::quantize(mish.eval(v) + r, inv_scale);
-        }
+        Self::Fallback::mish_residual_quantize(mish, e, residual, inv_scale, out)
     }
 
     /// The output stage of a quantised residual block with the identity residual, dequantised
@@ -212,15 +213,15 @@ pub trait Kernels {
         inv_scale: f32,
         out: &mut [A],
     ) {
-        for ((q, &v), r) in out.iter_mut().zip(e).zip(x) {
-            *q = quant::quantize(mish.eval(v) + r.widen() as f32 * in_scale, inv_scale);
-        }
+        Self::Fallback::mish_identity_quantize(mish, e, (x, in_scale), inv_scale, out)
     }
 
     /// An integer Linear without bias: `emit(o, Σ_i w[o, i]·x[i])` exactly for every row `o` of
-    /// `weight` (`[rows, x.len()]`), as `quant::dot_acc` per row. `scratch` holds at least
+    /// `weight` (`[rows, x.len()]`), as `crate::backend::reference::dot_acc` per row. `scratch` holds at least
     /// `x.len()` elements.
-    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64));
+    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
+        Self::Fallback::linear_acc(weight, x, scratch, emit)
+    }
 
     /// The integer FiLM projection with its f32 output stage fused: `out[o] =
     /// quant::film_dequantize(acc, dequant[o], scale, bias[o])` for the
@@ -345,6 +346,6 @@ pub(crate) fn conv_requant_by_outputs<K: Kernels + ?Sized, A: Activation>(
 pub fn conv_scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
     // The references need none.
     portable::scratch(s, len, transposed)
-        .max(cortex_m_dsp::scratch(s, len, transposed))
-        .max(cortex_m_helium::scratch(s, len, transposed))
+        .max(cortex_m::dsp::scratch(s, len, transposed))
+        .max(cortex_m::helium::scratch(s, len, transposed))
 }

@@ -22,18 +22,14 @@
 //!   default policy, more than the weights it replaces for narrow networks, so the issue's
 //!   flash budget could not hold); keeping it in the int8 Linear costs about 2 % more MACs.
 
-pub(crate) mod fast;
-mod format;
-mod kernels;
+//!
+//! This module is the fixed-point maths only (the activation types, requantisation, the output
+//! stages, the Mish table); the integer kernels are in [`crate::backend`] (the scalar references
+//! in [`crate::backend::reference`]) and the quantised network format in [`crate::format`].
 
-#[cfg(target_arch = "x86_64")]
-pub(crate) use fast::phase_taps;
-pub use fast::{
-    conv1d_acc_fast, conv1d_fast_scratch_len, conv_transpose1d_acc_fast, conv_transpose1d_fast_scratch_len,
-    dot_acc_fast,
-};
-pub use format::{QConvF, QConvQ, QFilm, QFinal, QGlobals, QResBlock, Quant, Workspace};
-pub use kernels::{acc_to_f32, conv1d_acc, conv_transpose1d_acc, dequantize, dot_acc, film_dequantize, MishTable};
+mod output;
+
+pub use output::{acc_to_f32, dequantize, film_dequantize, MishTable};
 
 /// Storage type of quantised activations: `i16` (16x8) or `i8`.
 pub trait Activation: bytemuck::Pod + Default + core::fmt::Debug {

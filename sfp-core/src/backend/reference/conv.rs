@@ -1,31 +1,6 @@
 //! 1-D convolution and transposed convolution, PyTorch semantics and weight layouts.
 
-/// Geometry of a 1-D convolution (shared by the plain and the transposed kernel).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Conv1dShape {
-    /// Input channels.
-    pub cin: usize,
-    /// Output channels.
-    pub cout: usize,
-    /// Kernel taps.
-    pub kernel: usize,
-    /// Stride.
-    pub stride: usize,
-    /// Zero padding on each side.
-    pub padding: usize,
-}
-
-impl Conv1dShape {
-    /// Output length of `Conv1d` for an input of `len` (PyTorch's formula).
-    pub fn conv_out_len(&self, len: usize) -> usize {
-        (len + 2 * self.padding - self.kernel) / self.stride + 1
-    }
-
-    /// Output length of `ConvTranspose1d` for an input of `len` (PyTorch's formula).
-    pub fn transpose_out_len(&self, len: usize) -> usize {
-        (len - 1) * self.stride + self.kernel - 2 * self.padding
-    }
-}
+use crate::tensor::Conv1dShape;
 
 /// `Conv1d`: `out[o, p] = bias[o] + Σ_i Σ_j weight[o, i, j] · x[i, p·stride + j − padding]`,
 /// zero outside the input. `x` is `[cin, len]`, `weight` `[cout, cin, kernel]`,

@@ -1,4 +1,4 @@
-//! Faster integer kernels, bit-exact to the scalar references in `kernels.rs`.
+//! Faster integer kernels, bit-exact to the scalar references in `reference/integer.rs`.
 //!
 //! Integer sums do not depend on their order, so these only have to avoid overflow to be
 //! exact: they accumulate in `i32` over runs short enough that `128 · A::MAX · run < 2^31`,
@@ -6,8 +6,8 @@
 //! positions (`cols[t·4 + q]`, `t = i·k + j`), so one int8 weight load feeds four
 //! multiply-accumulates and the inner loop has no bounds logic.
 
-use super::Activation;
-use crate::ops::Conv1dShape;
+use crate::backend::Conv1dShape;
+use crate::quant::Activation;
 
 /// Output positions computed together.
 const TILE: usize = 4;
@@ -23,7 +23,7 @@ pub fn conv1d_fast_scratch_len(s: &Conv1dShape) -> usize {
     s.cin * s.kernel * TILE
 }
 
-/// [`super::conv1d_acc`], faster; `cols` needs [`conv1d_fast_scratch_len`] elements.
+/// [`crate::backend::reference::conv1d_acc`], faster; `cols` needs [`conv1d_fast_scratch_len`] elements.
 pub fn conv1d_acc_fast<A: Activation>(
     s: &Conv1dShape,
     x: &[A],
@@ -106,7 +106,7 @@ pub fn conv_transpose1d_fast_scratch_len(s: &Conv1dShape, len: usize) -> (usize,
     (s.cin * taps * per_phase, s.cin * taps)
 }
 
-/// [`super::conv_transpose1d_acc`], faster. Outputs of one phase (`p mod stride`) all use the
+/// [`crate::backend::reference::conv_transpose1d_acc`], faster. Outputs of one phase (`p mod stride`) all use the
 /// same taps, so each phase is a stride-1 correlation: its inputs are unrolled into columns
 /// once, each output channel's weights for those taps gathered once, and the four-position
 /// tiles run the same inner loop as [`conv1d_acc_fast`].
@@ -170,7 +170,7 @@ pub fn conv_transpose1d_acc_fast<A: Activation>(
     }
 }
 
-/// [`super::dot_acc`], faster (i32 runs).
+/// [`crate::backend::reference::dot_acc`], faster (i32 runs).
 pub fn dot_acc_fast(weight: &[i8], x: &[i16]) -> i64 {
     let run = safe_run::<i16>().max(1);
     weight
@@ -186,8 +186,8 @@ mod tests {
     use std::vec;
     use std::vec::Vec;
 
-    use super::super::kernels::{conv1d_acc, conv_transpose1d_acc, dot_acc};
     use super::*;
+    use crate::backend::reference::{conv1d_acc, conv_transpose1d_acc, dot_acc};
     use crate::testing::{activations, conv_shape, weights};
 
     /// A shape with its activations and weights (extremes drawn often).

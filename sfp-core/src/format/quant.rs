@@ -4,14 +4,14 @@
 
 use core::marker::PhantomData;
 
-use super::kernels::MishTable;
-use super::{quantize, Activation};
+use super::float::{norm_weights, resample_path, Norm};
+use crate::backend::reference::{self, Conv1dShape};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
-use crate::float::{norm_weights, resample_path, Norm};
-use crate::ops::{self, Conv1dShape};
 use crate::program::{Layer, Program, Site};
-use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath, TensorSource};
+use crate::quant::{quantize, Activation, MishTable};
+use crate::source::TensorSource;
+use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath};
 use crate::Error;
 
 /// A convolution feeding a GroupNorm: int8 weights, f32 epilogue `acc · dequant[o] + bias[o]`.
@@ -266,7 +266,7 @@ impl<A: Activation> Format for Quant<A> {
         let (time_part, obs_part) = ws.cond.split_at_mut(dsed);
         time_part.copy_from_slice(row);
         for (m, &g) in obs_part.iter_mut().zip(global_cond) {
-            *m = ops::mish(g);
+            *m = reference::mish(g);
         }
         let max_abs = ws.cond.iter().fold(0.0f32, |m, v| m.max(v.abs()));
         ws.cond_scale = if max_abs > 0.0 { max_abs / i16::MAX as f32 } else { 1.0 };

@@ -22,10 +22,10 @@
 //! neither reassociates nor fuses f32 arithmetic. (The one visible difference: a sum of
 //! exactly zero may come out as `+0.0` where the reference has `-0.0`.)
 //!
-//! [`conv1d`]: super::conv1d
-//! [`conv_transpose1d`]: super::conv_transpose1d
+//! [`conv1d`]: crate::backend::reference::conv1d
+//! [`conv_transpose1d`]: crate::backend::reference::conv_transpose1d
 
-use super::Conv1dShape;
+use crate::backend::Conv1dShape;
 
 /// Output positions per tile (the SIMD width the tile is written for).
 pub(crate) const COLS: usize = 4;
@@ -47,7 +47,7 @@ pub fn conv_transpose1d_scratch_len(s: &Conv1dShape, len: usize) -> usize {
     s.cin * padded_row_len(s, len)
 }
 
-/// `Conv1d` exactly as [`conv1d`](super::conv1d) computes it (same arguments), through a
+/// `Conv1d` exactly as [`conv1d`](crate::backend::reference::conv1d) computes it (same arguments), through a
 /// column buffer: `scratch` needs at least [`conv1d_scratch_len`] words; its contents on
 /// entry do not matter and on return are unspecified.
 pub fn conv1d_fast(
@@ -182,7 +182,7 @@ pub(crate) fn padded_rows<'s>(s: &Conv1dShape, x: &[f32], len: usize, scratch: &
     xp
 }
 
-/// `ConvTranspose1d` exactly as [`conv_transpose1d`](super::conv_transpose1d) computes it
+/// `ConvTranspose1d` exactly as [`conv_transpose1d`](crate::backend::reference::conv_transpose1d) computes it
 /// (same arguments), through a zero-padded copy of the input in `scratch`, which needs at
 /// least [`conv_transpose1d_scratch_len`] words; its contents on entry do not matter and on
 /// return are unspecified.
@@ -292,8 +292,8 @@ impl TransposeTile<'_> {
 mod tests {
     use proptest::prelude::*;
 
-    use super::super::conv::{conv1d, conv_transpose1d};
     use super::*;
+    use crate::backend::reference::{conv1d, conv_transpose1d};
     use crate::testing::{conv_shape, values};
     use std::vec;
     use std::vec::Vec;

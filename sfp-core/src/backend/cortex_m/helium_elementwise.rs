@@ -14,7 +14,7 @@
 //! Subnormals: MVE floating-point instructions flush subnormal inputs and results to zero
 //! (the "standard" FPSCR behaviour, which QEMU models), where the scalar FPU keeps them. That
 //! changes no output integer, given what is checked: every non-zero Mish table entry is at
-//! least 2^−60 in magnitude (`tensor::LoadChecks`; the exporter's are above 10^−6), and every
+//! least 2^−60 in magnitude (`source::LoadChecks`; the exporter's are above 10^−6), and every
 //! scale and FiLM coefficient the vector path sees is 0 or in `[2^−60, 2^60]` in magnitude
 //! (checked per call, and per row; otherwise the scalar path runs). Then `t`, `frac`, the
 //! table entries, their difference and its product with `frac`, the interpolated Mish (0 or

@@ -14,7 +14,7 @@
 
 use core::arch::x86_64::*;
 
-use crate::ops;
+use crate::backend::reference;
 
 /// The vector Mish is exact for `|x| ≤` this (see the module docs).
 pub(super) const MISH_DOMAIN: f32 = 16.0;
@@ -180,7 +180,7 @@ unsafe fn unit_with_sign_of<const N: usize>(x: F<N>) -> I<N> {
     ior(I::splat(1), as_i(lt(x, F::zero())))
 }
 
-/// `ops::mish` of every element: blocks of `8·N` where all lie in [`MISH_DOMAIN`], else
+/// `reference::mish` of every element: blocks of `8·N` where all lie in [`MISH_DOMAIN`], else
 /// vector by vector, then the scalar path for the last `len % 8`.
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn mish_in_place(values: &mut [f32]) {
@@ -192,7 +192,7 @@ pub(super) unsafe fn mish_in_place(values: &mut [f32]) {
     for v in &mut narrow {
         mish_vector(v);
     }
-    ops::mish_in_place(narrow.into_remainder());
+    reference::mish_in_place(narrow.into_remainder());
 }
 
 /// Whether all 8 values of `v` lie in [`MISH_DOMAIN`] (false for NaN).
@@ -212,7 +212,7 @@ unsafe fn mish_vector(v: &mut [f32]) {
     // SAFETY: `v` holds 8 floats.
     let x = unsafe { _mm256_loadu_ps(v.as_ptr()) };
     if !inside(x) {
-        ops::mish_in_place(v);
+        reference::mish_in_place(v);
         return;
     }
     let x = F::<1>([x]);

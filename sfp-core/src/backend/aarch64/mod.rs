@@ -19,9 +19,8 @@ use super::blocked::{self, PhaseTile, TransposeTiles};
 use super::columns::f32_columns;
 use super::layout::{WeightLayout, BLOCK_ROWS};
 use super::{Kernels, Portable};
-use crate::ops::conv_fast::COLS;
-use crate::ops::{self, Conv1dShape};
-use crate::quant::Activation;
+use crate::backend::portable::COLS;
+use crate::backend::reference::{self, Conv1dShape};
 
 /// NEON f32 kernels over [`WeightLayout::Blocked8`] weights; everything else [`Portable`]'s.
 #[derive(Clone, Copy, Debug, Default)]
@@ -33,6 +32,8 @@ const LANES: usize = 4;
 const HALVES: usize = BLOCK_ROWS / LANES;
 
 impl Kernels for Aarch64Neon {
+    type Fallback = Portable;
+
     const WEIGHT_LAYOUT: WeightLayout = WeightLayout::Blocked8;
 
     fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
@@ -54,36 +55,10 @@ impl Kernels for Aarch64Neon {
 
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
         if input.is_empty() {
-            return ops::linear(input, weight, bias, out);
+            return reference::linear(input, weight, bias, out);
         }
         // SAFETY: NEON is in every aarch64 core's base ISA.
         unsafe { linear(input, weight, bias, out) }
-    }
-
-    fn conv1d_acc<A: Activation>(
-        s: &Conv1dShape,
-        x: &[A],
-        len: usize,
-        weight: &[i8],
-        cols: &mut [i16],
-        emit: impl FnMut(usize, usize, i64),
-    ) {
-        Portable::conv1d_acc(s, x, len, weight, cols, emit)
-    }
-
-    fn conv_transpose1d_acc<A: Activation>(
-        s: &Conv1dShape,
-        x: &[A],
-        len: usize,
-        weight: &[i8],
-        scratch: (&mut [i16], &mut [i8]),
-        emit: impl FnMut(usize, usize, i64),
-    ) {
-        Portable::conv_transpose1d_acc(s, x, len, weight, scratch, emit)
-    }
-
-    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
-        Portable::linear_acc(weight, x, scratch, emit)
     }
 }
 
@@ -119,7 +94,7 @@ fn store8(v: &[float32x4_t; HALVES], out: &mut [f32], o: usize, out_len: usize, 
     }
 }
 
-/// `Conv1d` as `ops::conv1d` (bit-identical for finite values; zero sums may differ in sign)
+/// `Conv1d` as `reference::conv1d` (bit-identical for finite values; zero sums may differ in sign)
 /// through position-major columns, Blocked8 weights: tiles of 2 blocks × 4 positions or
 /// 1 block × 8, one tap at a time.
 #[target_feature(enable = "neon")]
@@ -226,7 +201,7 @@ fn zero() -> float32x4_t {
     unsafe { vdupq_n_f32(0.0) }
 }
 
-/// `Linear` as `ops::linear`: each output is its bias plus the sum of its products, added in
+/// `Linear` as `reference::linear`: each output is its bias plus the sum of its products, added in
 /// input order (the sum starting from the first product, as `Iterator::sum` does); up to 4
 /// Blocked8 blocks of rows at a time, the last `rows mod 8` rows by the reference.
 #[target_feature(enable = "neon")]
@@ -241,7 +216,7 @@ unsafe fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
             _ => linear_rows::<1>(input, weight, bias, out, o),
         };
     }
-    ops::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
+    reference::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
 }
 
 /// Rows `o .. o + 8·R` of [`linear`]; returns `8·R`.
@@ -369,10 +344,10 @@ mod tests {
         })) {
             let out_len = s.conv_out_len(len);
             let mut want = vec![0.0; s.cout * out_len];
-            ops::conv1d(&s, &x, len, &w, &b, &mut want);
+            reference::conv1d(&s, &x, len, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             pack_blocked8(&w, s.cout, s.cin * s.kernel, &mut packed);
-            let mut cols = vec![7.0; ops::conv1d_scratch_len(&s, len)];
+            let mut cols = vec![7.0; crate::backend::portable::conv1d_scratch_len(&s, len)];
             let mut got = vec![7.0; s.cout * out_len];
             Aarch64Neon::conv1d(&s, &x, len, &packed, &b, &mut got, &mut cols);
             prop_assert!(got == want, "{s:?} len {len}");
@@ -385,10 +360,10 @@ mod tests {
         })) {
             let out_len = s.transpose_out_len(len);
             let mut want = vec![0.0; s.cout * out_len];
-            ops::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
+            reference::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             pack_transposed_blocked8(&w, (s.cin, s.cout, s.kernel), &mut packed);
-            let mut scratch = vec![7.0; ops::conv_transpose1d_scratch_len(&s, len)];
+            let mut scratch = vec![7.0; crate::backend::portable::conv_transpose1d_scratch_len(&s, len)];
             let mut got = vec![7.0; s.cout * out_len];
             Aarch64Neon::conv_transpose1d(&s, &x, len, &packed, &b, &mut got, &mut scratch);
             prop_assert!(got == want, "{s:?} len {len}");
@@ -399,7 +374,7 @@ mod tests {
             (Just(rows), values(n), values(rows * n), values(rows))
         })) {
             let mut want = vec![0.0; rows];
-            ops::linear(&x, &w, &b, &mut want);
+            reference::linear(&x, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             pack_blocked8(&w, rows, x.len(), &mut packed);
             let mut got = vec![7.0; rows];

@@ -9,7 +9,7 @@
 
 use core::arch::x86_64::*;
 
-use crate::ops::Conv1dShape;
+use crate::backend::Conv1dShape;
 use crate::quant::Activation;
 
 /// Positions per tile (the scratch every backend reserves holds `cin·k` taps for 4).
@@ -26,7 +26,7 @@ const GATHER_BYTES: usize = 4096;
 /// products of `|w| ≤ 128` and `|x| ≤ 32768`.
 const SAFE_STEPS: usize = (i32::MAX as usize) / (2 * 128 * 32768);
 
-/// `quant::conv1d_acc` exactly: `emit(o, p, Σ w·x)` once per output.
+/// `crate::backend::reference::conv1d_acc` exactly: `emit(o, p, Σ w·x)` once per output.
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn conv1d_acc<A: Activation>(
     s: &Conv1dShape,
@@ -134,7 +134,7 @@ unsafe fn sums4(v: [__m256i; 4]) -> [i64; 4] {
     out
 }
 
-/// `quant::conv_transpose1d_acc` exactly. Outputs of one phase (`p ≡ r mod stride`) use the
+/// `crate::backend::reference::conv_transpose1d_acc` exactly. Outputs of one phase (`p ≡ r mod stride`) use the
 /// same taps, so each phase is a stride-1 correlation: its inputs are unrolled into
 /// position-major columns once, each output channel's weights for those taps gathered once
 /// (`scratch.1`), and the 4-position tiles run [`tile_dot`].
@@ -149,7 +149,7 @@ pub(super) unsafe fn conv_transpose1d_acc<A: Activation>(
 ) {
     let out_len = s.transpose_out_len(len);
     for r in 0..s.stride.min(out_len) {
-        let (j0, taps) = crate::quant::phase_taps(s, r);
+        let (j0, taps) = crate::backend::portable::phase_taps(s, r);
         let outputs = (out_len - r).div_ceil(s.stride);
         let width = s.cin * taps;
         if width == 0 {
@@ -240,7 +240,7 @@ fn gather<const T: usize>(s: &Conv1dShape, p: PhaseTaps, weight: &[i8], o0: usiz
     }
 }
 
-/// `quant::dot_acc` of every row: `emit(o, Σ_i weight[o, i] · x[i])`.
+/// `crate::backend::reference::dot_acc` of every row: `emit(o, Σ_i weight[o, i] · x[i])`.
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn linear_acc(weight: &[i8], x: &[i16], mut emit: impl FnMut(usize, i64)) {
     let n = x.len();

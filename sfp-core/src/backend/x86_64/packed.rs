@@ -10,10 +10,9 @@ use core::arch::x86_64::*;
 use super::{avx2_available, conv1d, linear, X86Avx2, LANES};
 use crate::backend::blocked::{self, PhaseTile, TransposeTiles};
 use crate::backend::layout::WeightLayout;
+use crate::backend::portable::COLS;
+use crate::backend::Conv1dShape;
 use crate::backend::Kernels;
-use crate::ops::conv_fast::COLS;
-use crate::ops::Conv1dShape;
-use crate::quant::{Activation, MishTable};
 
 /// [`X86Avx2`] reading [`WeightLayout::Blocked8`] f32 convolution and Linear weights; on a
 /// CPU without AVX2, scalar loops over the same layout in the references' order.
@@ -21,6 +20,8 @@ use crate::quant::{Activation, MishTable};
 pub struct X86Avx2Packed;
 
 impl Kernels for X86Avx2Packed {
+    type Fallback = X86Avx2;
+
     const WEIGHT_LAYOUT: WeightLayout = WeightLayout::Blocked8;
 
     fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
@@ -51,83 +52,6 @@ impl Kernels for X86Avx2Packed {
         } else {
             blocked::linear_blocked(input, weight, bias, out)
         }
-    }
-
-    fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
-        X86Avx2::group_norm_in_place(x, channels, groups, gamma, beta)
-    }
-
-    fn mish_in_place(values: &mut [f32]) {
-        X86Avx2::mish_in_place(values)
-    }
-
-    fn conv1d_acc<A: Activation>(
-        s: &Conv1dShape,
-        x: &[A],
-        len: usize,
-        weight: &[i8],
-        cols: &mut [i16],
-        emit: impl FnMut(usize, usize, i64),
-    ) {
-        X86Avx2::conv1d_acc(s, x, len, weight, cols, emit)
-    }
-
-    fn conv1d_dequant<A: Activation>(
-        s: &Conv1dShape,
-        x: &[A],
-        len: usize,
-        weight: &[i8],
-        params: (&[f32], &[f32]),
-        out: &mut [f32],
-        cols: &mut [i16],
-    ) {
-        X86Avx2::conv1d_dequant(s, x, len, weight, params, out, cols)
-    }
-
-    fn conv_transpose1d_acc<A: Activation>(
-        s: &Conv1dShape,
-        x: &[A],
-        len: usize,
-        weight: &[i8],
-        scratch: (&mut [i16], &mut [i8]),
-        emit: impl FnMut(usize, usize, i64),
-    ) {
-        X86Avx2::conv_transpose1d_acc(s, x, len, weight, scratch, emit)
-    }
-
-    fn mish_film_quantize<A: Activation>(
-        mish: &MishTable<'_>,
-        e: &[f32],
-        len: usize,
-        film: (&[f32], &[f32]),
-        inv_scale: f32,
-        out: &mut [A],
-    ) {
-        X86Avx2::mish_film_quantize(mish, e, len, film, inv_scale, out)
-    }
-
-    fn mish_residual_quantize<A: Activation>(
-        mish: &MishTable<'_>,
-        e: &[f32],
-        residual: &[f32],
-        inv_scale: f32,
-        out: &mut [A],
-    ) {
-        X86Avx2::mish_residual_quantize(mish, e, residual, inv_scale, out)
-    }
-
-    fn mish_identity_quantize<A: Activation>(
-        mish: &MishTable<'_>,
-        e: &[f32],
-        x: (&[A], f32),
-        inv_scale: f32,
-        out: &mut [A],
-    ) {
-        X86Avx2::mish_identity_quantize(mish, e, x, inv_scale, out)
-    }
-
-    fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
-        X86Avx2::linear_acc(weight, x, scratch, emit)
     }
 }
 

@@ -27,9 +27,9 @@
 
 use super::fpu_elementwise::{self, Term};
 use super::requant_tiles::{requantize_sum, RequantTiles};
-use super::{ConvScratch, Kernels, Portable};
-use crate::ops::Conv1dShape;
-use crate::quant::fast::phase_taps;
+use crate::backend::portable::phase_taps;
+use crate::backend::Conv1dShape;
+use crate::backend::{ConvScratch, Kernels, Portable};
 use crate::quant::{self, Activation, MishTable};
 
 /// Cortex-M DSP kernels (the f32 kernels are [`Portable`]'s).
@@ -47,9 +47,9 @@ const RUN_GROUPS: usize = 127;
 
 /// Scratch of these kernels for one convolution (the same as the portable kernels': one
 /// tile's columns, or a transposed phase's).
-pub(super) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
+pub(crate) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
     if transposed {
-        let (columns, gathered_bytes) = crate::quant::conv_transpose1d_fast_scratch_len(s, len);
+        let (columns, gathered_bytes) = crate::backend::portable::conv_transpose1d_fast_scratch_len(s, len);
         ConvScratch { f32_words: 0, columns, gathered_bytes }
     } else {
         ConvScratch { f32_words: 0, columns: s.cin * s.kernel * TILE, gathered_bytes: 0 }
@@ -874,29 +874,11 @@ fn pair_loop(w: &[i8], stride: usize, cols: &[i16], cin: usize, odd: bool) -> [i
 }
 
 impl Kernels for CortexMDsp {
-    fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
-        Portable::conv1d(s, x, len, weight, bias, out, cols);
-    }
-
-    fn conv_transpose1d(
-        s: &Conv1dShape,
-        x: &[f32],
-        len: usize,
-        weight: &[f32],
-        bias: &[f32],
-        out: &mut [f32],
-        cols: &mut [f32],
-    ) {
-        Portable::conv_transpose1d(s, x, len, weight, bias, out, cols);
-    }
-
-    fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
-        Portable::linear(input, weight, bias, out);
-    }
+    type Fallback = Portable;
 
     /// GroupNorm's passes with `vldmia`/`vstmia` (bit-identical to the reference).
     fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
-        super::cortex_m_fpu::group_norm_in_place(x, channels, groups, gamma, beta);
+        super::fpu::group_norm_in_place(x, channels, groups, gamma, beta);
     }
 
     /// The residual blocks' element-wise passes in hand-scheduled FPU loops

@@ -29,12 +29,13 @@
 //! Elsewhere the same layout and loop run in Rust (the portable twin), which the host tests
 //! check; the firmware's kernel check and golden runs check the assembly in QEMU.
 
-use super::cortex_m_dsp::gather;
+use super::dsp::gather;
 use super::helium_elementwise::{self as elementwise, Term};
 use super::requant_tiles::RequantTiles;
-use super::{ConvScratch, CortexMDsp, Kernels};
-use crate::ops::Conv1dShape;
-use crate::quant::fast::phase_taps;
+use super::CortexMDsp;
+use crate::backend::portable::phase_taps;
+use crate::backend::Conv1dShape;
+use crate::backend::{ConvScratch, Kernels};
 use crate::quant::{self, Activation, MishTable};
 
 /// Cortex-M Helium kernels: [`CortexMDsp`] with MVE convolutions.
@@ -53,8 +54,8 @@ const RUN_BLOCKS: usize = 64;
 /// Scratch of these kernels: the DSP kernels' (the same `cin·k·4` columns, laid out
 /// otherwise), and one whole block per position for a convolution of fewer than eight taps
 /// ([`short_conv_dequant`]'s layout).
-pub(super) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
-    let dsp = super::cortex_m_dsp::scratch(s, len, transposed);
+pub(crate) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
+    let dsp = super::dsp::scratch(s, len, transposed);
     let short = !transposed && s.cin * s.kernel < BLOCK;
     ConvScratch { columns: if short { dsp.columns.max(BLOCK_VALUES) } else { dsp.columns }, ..dsp }
 }
@@ -1207,30 +1208,7 @@ fn dequantize_sums(total: [i64; TILE], (d, b): (f32, f32), vector: bool, dst: &m
 }
 
 impl Kernels for CortexMHelium {
-    fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
-        CortexMDsp::conv1d(s, x, len, weight, bias, out, cols);
-    }
-
-    fn conv_transpose1d(
-        s: &Conv1dShape,
-        x: &[f32],
-        len: usize,
-        weight: &[f32],
-        bias: &[f32],
-        out: &mut [f32],
-        cols: &mut [f32],
-    ) {
-        CortexMDsp::conv_transpose1d(s, x, len, weight, bias, out, cols);
-    }
-
-    fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
-        CortexMDsp::linear(input, weight, bias, out);
-    }
-
-    /// GroupNorm's passes with `vldmia`/`vstmia` (bit-identical to the reference).
-    fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
-        super::cortex_m_fpu::group_norm_in_place(x, channels, groups, gamma, beta);
-    }
+    type Fallback = CortexMDsp;
 
     fn conv1d_acc<A: Activation>(
         s: &Conv1dShape,
@@ -1343,7 +1321,7 @@ impl Kernels for CortexMHelium {
         };
         let Some(rq) = RequantTiles::new(s.cout, taps, (bias, requant)).filter(|_| in_blocks) else {
             let scratch = (cols, gathered);
-            return super::conv_requant_by_outputs::<Self, A>(
+            return crate::backend::conv_requant_by_outputs::<Self, A>(
                 s,
                 transposed,
                 (x, len),
@@ -1417,7 +1395,7 @@ impl Kernels for CortexMHelium {
             && elementwise::dequant_ok(&dequant[..rows], &bias[..rows])
             && elementwise::dequant_ok(&[scale], &[]);
         if !vector {
-            return super::linear_dequant_by_rows::<Self>(weight, x, scratch, (dequant, bias), scale, out);
+            return crate::backend::linear_dequant_by_rows::<Self>(weight, x, scratch, (dequant, bias), scale, out);
         }
         let row = |o: usize| &weight[o * n..(o + 1) * n];
         let mut o = 0;

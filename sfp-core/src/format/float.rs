@@ -1,11 +1,12 @@
 //! The f32 format: the SPEC §4 network in f32 over borrowed f32 weights, as a [`Format`] for
 //! the executor. This is the arithmetic the PyTorch goldens check.
 
+use crate::backend::Conv1dShape;
 use crate::backend::Kernels;
 use crate::exec::{carve, channels_to_rows, BindContext, Bound, Format, Observer, Time};
-use crate::ops::{self, Conv1dShape};
 use crate::program::{Layer, Program, Site};
-use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath, TensorSource};
+use crate::source::TensorSource;
+use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath};
 use crate::Error;
 
 /// A convolution's weights: `[cout, cin, k]` (`[cin, cout, k]` when transposed) and `[cout]`.
@@ -167,7 +168,7 @@ impl Float {
         ws: &mut Workspace<'_>,
     ) {
         let dsed = ws.hidden.len() / 4;
-        ops::sinusoidal_embeddings(timestep.iter().map(|&t| t * time_embed_scale), dsed, ws.embedding);
+        super::embed::sinusoidal_embeddings(timestep.iter().map(|&t| t * time_embed_scale), dsed, ws.embedding);
         K::linear(ws.embedding, w.hidden.weight, w.hidden.bias, ws.hidden);
         K::mish_in_place(ws.hidden);
         K::linear(ws.hidden, w.out.weight, w.out.bias, &mut ws.cond[..dsed]);

@@ -1,5 +1,5 @@
 //! GroupNorm for Cortex-M cores with a single-precision FPU (M4F, M7, M33, M55): the same
-//! operations in the same order as `ops::group_norm_in_place`, so bit-identical results, with
+//! operations in the same order as `reference::group_norm_in_place`, so bit-identical results, with
 //! the values moved by `vldmia`/`vstmia` (eight or four floats per instruction) instead of one
 //! `vldr`/`vstr` each, and the square root by `vsqrt.f32` instead of libm's `sqrtf`, which the
 //! reference calls and which is software on Arm: both are correctly rounded, so they agree on
@@ -7,16 +7,16 @@
 //! multiply-add: that would round differently.
 //!
 //! Each pass has a portable twin (plain Rust, the same sums in the same order) that the host
-//! tests compare with `ops::group_norm_in_place` bit for bit; the firmware golden runs check
+//! tests compare with `reference::group_norm_in_place` bit for bit; the firmware golden runs check
 //! the assembly the same way on every GroupNorm of the network.
 
-use crate::ops::GROUP_NORM_EPS;
+use crate::backend::reference::GROUP_NORM_EPS;
 
-/// `ops::group_norm_in_place`, pass by pass.
+/// `reference::group_norm_in_place`, pass by pass.
 pub(super) fn group_norm_in_place(x: &mut [f32], channels: usize, groups: usize, gamma: &[f32], beta: &[f32]) {
     if channels == 0 || groups == 0 || channels % groups != 0 || x.len() % channels != 0 {
         // Not a shape the executor gives; the reference says what it means.
-        return crate::ops::group_norm_in_place(x, channels, groups, gamma, beta);
+        return crate::backend::reference::group_norm_in_place(x, channels, groups, gamma, beta);
     }
     let length = x.len() / channels;
     let per_group = channels / groups;
@@ -277,7 +277,7 @@ mod tests {
         #[test]
         fn group_norm_is_bit_identical_to_the_reference((groups, channels, x, gamma, beta) in case()) {
             let mut want = x.clone();
-            crate::ops::group_norm_in_place(&mut want, channels, groups, &gamma, &beta);
+            crate::backend::reference::group_norm_in_place(&mut want, channels, groups, &gamma, &beta);
             let mut got = x;
             super::group_norm_in_place(&mut got, channels, groups, &gamma, &beta);
             let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();

@@ -14,8 +14,8 @@
 use core::fmt;
 
 use super::{conv_scratch, Kernels, Reference};
+use crate::backend::Conv1dShape;
 use crate::noise::GaussianNoise;
-use crate::ops::Conv1dShape;
 use crate::quant::Activation;
 
 /// Bytes of memory [`check_integer_kernels`] needs for any case it draws.
@@ -36,7 +36,7 @@ pub enum KernelKind {
 
 /// Why a check failed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SelfCheckError {
+pub enum KernelCheckError {
     /// An output differs from the reference's.
     Mismatch {
         /// The case number.
@@ -126,39 +126,39 @@ pub enum SelfCheckError {
     },
 }
 
-impl fmt::Display for SelfCheckError {
+impl fmt::Display for KernelCheckError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            SelfCheckError::Mismatch { case, kernel, shape, len, at, expected, found } => write!(
+            KernelCheckError::Mismatch { case, kernel, shape, len, at, expected, found } => write!(
                 f,
                 "case {case} ({kernel:?}, {shape:?}, len {len}): output {at:?} is {found}, the reference gives {expected}"
             ),
-            SelfCheckError::OutputStage { case, kernel, shape, len, at, expected, found } => write!(
+            KernelCheckError::OutputStage { case, kernel, shape, len, at, expected, found } => write!(
                 f,
                 "case {case} ({} output stage, {shape:?}, len {len}): output {at:?} is {:e}, the reference gives {:e}",
                 if *kernel == KernelKind::Linear { "linear_dequant" } else { "conv1d_dequant" },
                 f32::from_bits(*found),
                 f32::from_bits(*expected)
             ),
-            SelfCheckError::Requant { case, kernel, shape, len, at, expected, found } => write!(
+            KernelCheckError::Requant { case, kernel, shape, len, at, expected, found } => write!(
                 f,
                 "case {case} (conv_requant, {kernel:?}, {shape:?}, len {len}): output {at:?} is {found}, the reference gives {expected}"
             ),
-            SelfCheckError::Emitted { case, kernel, at, times } => {
+            KernelCheckError::Emitted { case, kernel, at, times } => {
                 write!(f, "case {case} ({kernel:?}): output {at:?} emitted {times} times")
             }
-            SelfCheckError::Elementwise { case, pass, index, expected, found } => write!(
+            KernelCheckError::Elementwise { case, pass, index, expected, found } => write!(
                 f,
                 "case {case} ({pass:?}): output {index} is {found}, the definition gives {expected}"
             ),
-            SelfCheckError::Memory { case, needed } => write!(f, "case {case} needs {needed} bytes of memory"),
+            KernelCheckError::Memory { case, needed } => write!(f, "case {case} needs {needed} bytes of memory"),
         }
     }
 }
 
 /// Runs `cases` cases drawn from `seed` on backend `K`, each against [`Reference`]; `memory`
 /// holds at least [`MEMORY_BYTES`] bytes. Returns the number of outputs compared.
-pub fn check_integer_kernels<K: Kernels>(seed: u64, cases: u32, memory: &mut [u64]) -> Result<u64, SelfCheckError> {
+pub fn check_integer_kernels<K: Kernels>(seed: u64, cases: u32, memory: &mut [u64]) -> Result<u64, KernelCheckError> {
     let mut rng = GaussianNoise::new(seed);
     let mut compared = 0;
     for case in 0..cases {
@@ -199,7 +199,7 @@ pub fn check_elementwise_passes<K: Kernels>(
     seed: u64,
     cases: u32,
     mut memory: &mut [u64],
-) -> Result<u64, SelfCheckError> {
+) -> Result<u64, KernelCheckError> {
     use crate::quant::MishTable;
     let n = MAX_PASS_VALUES;
     let memory = &mut memory;
@@ -209,7 +209,7 @@ pub fn check_elementwise_passes<K: Kernels>(
         carve::<f32>(memory, n),
         carve::<f32>(memory, n),
     ) else {
-        return Err(SelfCheckError::Memory { case: 0, needed: MEMORY_BYTES });
+        return Err(KernelCheckError::Memory { case: 0, needed: MEMORY_BYTES });
     };
     let (Some(x16), Some(got16), Some(want16), Some(x8), Some(got8), Some(want8)) = (
         carve::<i16>(memory, n),
@@ -219,13 +219,13 @@ pub fn check_elementwise_passes<K: Kernels>(
         carve::<i8>(memory, n),
         carve::<i8>(memory, n),
     ) else {
-        return Err(SelfCheckError::Memory { case: 0, needed: MEMORY_BYTES });
+        return Err(KernelCheckError::Memory { case: 0, needed: MEMORY_BYTES });
     };
     for (j, v) in table.iter_mut().enumerate() {
         *v = MishTable::entry(j);
     }
     let Ok(table) = <&[f32; MishTable::LEN]>::try_from(&*table) else {
-        return Err(SelfCheckError::Memory { case: 0, needed: MEMORY_BYTES });
+        return Err(KernelCheckError::Memory { case: 0, needed: MEMORY_BYTES });
     };
     let mish = MishTable::new(table);
     let mut rng = GaussianNoise::new(seed);
@@ -257,7 +257,7 @@ pub fn check_elementwise_passes<K: Kernels>(
             run_pass::<K, super::Portable, i8>(&mish, pass, (e, len, film, r, (&x8[..count], in_scale)), inv, outs)
         };
         if let Some((index, expected, found)) = mismatch {
-            return Err(SelfCheckError::Elementwise { case, pass, index, expected, found });
+            return Err(KernelCheckError::Elementwise { case, pass, index, expected, found });
         }
         // The same activations requantised, as a skip concatenation does.
         let pair = requant_pair(&mut rng);
@@ -271,7 +271,7 @@ pub fn check_elementwise_passes<K: Kernels>(
             requantize_case::<K, i8>(&x8[..count], pair, &mut got8[..count])
         };
         if let Some((index, expected, found)) = mismatch {
-            return Err(SelfCheckError::Elementwise { case, pass: Pass::Requantize, index, expected, found });
+            return Err(KernelCheckError::Elementwise { case, pass: Pass::Requantize, index, expected, found });
         }
         compared += 2 * count as u64;
     }
@@ -460,7 +460,7 @@ fn run_case<K: Kernels, A: Activation>(
     s: &Conv1dShape,
     len: usize,
     memory: &mut [u64],
-) -> Result<u64, SelfCheckError> {
+) -> Result<u64, KernelCheckError> {
     let (inputs, weights, out_len, scratch) = match kernel {
         KernelKind::Conv => (s.cin * len, s.cout * s.cin * s.kernel, s.conv_out_len(len), conv_scratch(s, len, false)),
         KernelKind::Transposed => {
@@ -483,7 +483,7 @@ fn run_case<K: Kernels, A: Activation>(
     ];
     let needed = sizes.iter().map(|b| b.div_ceil(8) * 8).sum();
     let available = 8 * memory.len();
-    let too_small = SelfCheckError::Memory { case, needed };
+    let too_small = KernelCheckError::Memory { case, needed };
     if needed > available {
         return Err(too_small);
     }
@@ -530,7 +530,7 @@ fn run_case<K: Kernels, A: Activation>(
         if let (Some(e), Some(n)) = (expected.get(at), seen.get_mut(at)) {
             *n = n.saturating_add(1);
             if *e != acc && mismatch.is_none() {
-                mismatch = Some(SelfCheckError::Mismatch {
+                mismatch = Some(KernelCheckError::Mismatch {
                     case,
                     kernel,
                     shape: *s,
@@ -551,7 +551,7 @@ fn run_case<K: Kernels, A: Activation>(
         return Err(e);
     }
     if let Some(at) = seen.iter().position(|&n| n != 1) {
-        return Err(SelfCheckError::Emitted { case, kernel, at: (at / out_len, at % out_len), times: seen[at] });
+        return Err(KernelCheckError::Emitted { case, kernel, at: (at / out_len, at % out_len), times: seen[at] });
     }
     if kernel == KernelKind::Linear {
         check_film::<K>(rng, (case, s), (w, wide), (expected, dequantized), cols)?;
@@ -577,11 +577,11 @@ fn check_requant<K: Kernels, A: Activation>(
     (x, w): (&[A], &[i8]),
     (accs, out): (&[i64], &mut [A]),
     scratch: (&mut [i16], &mut [i8]),
-) -> Result<(), SelfCheckError> {
+) -> Result<(), KernelCheckError> {
     let (mut bias, mut requant) = ([0i32; MAX_CONV_COUT], [0i32; 2 * MAX_CONV_COUT]);
     let cout = s.cout;
     if cout > MAX_CONV_COUT {
-        return Err(SelfCheckError::Memory { case, needed: 12 * cout });
+        return Err(KernelCheckError::Memory { case, needed: 12 * cout });
     }
     for (b, pair) in bias.iter_mut().zip(requant.chunks_exact_mut(2)).take(cout) {
         *b = value(rng, 1 << 20);
@@ -609,7 +609,7 @@ fn check_requant<K: Kernels, A: Activation>(
         let (expected, found) = (expected.widen(), found.widen());
         if expected != found {
             let at = (o, at % out_len.max(1));
-            return Err(SelfCheckError::Requant { case, kernel, shape: *s, len, at, expected, found });
+            return Err(KernelCheckError::Requant { case, kernel, shape: *s, len, at, expected, found });
         }
     }
     Ok(())
@@ -645,11 +645,11 @@ fn check_dequant<K: Kernels, A: Activation>(
     (x, w): (&[A], &[i8]),
     (accs, out): (&[i64], &mut [f32]),
     cols: &mut [i16],
-) -> Result<(), SelfCheckError> {
+) -> Result<(), KernelCheckError> {
     let (mut dequant, mut bias) = ([0f32; MAX_CONV_COUT], [0f32; MAX_CONV_COUT]);
     let cout = s.cout;
     if cout > MAX_CONV_COUT {
-        return Err(SelfCheckError::Memory { case, needed: 8 * cout });
+        return Err(KernelCheckError::Memory { case, needed: 8 * cout });
     }
     draw_row_coefficients(rng, case % 4 == 3, (&mut dequant[..cout], &mut bias[..cout]));
     out.fill(f32::NAN);
@@ -661,7 +661,7 @@ fn check_dequant<K: Kernels, A: Activation>(
         if expected.to_bits() != found.to_bits() {
             let at = (o, at % out_len.max(1));
             let (expected, found) = (expected.to_bits(), found.to_bits());
-            return Err(SelfCheckError::OutputStage {
+            return Err(KernelCheckError::OutputStage {
                 case,
                 kernel: KernelKind::Conv,
                 shape: *s,
@@ -687,11 +687,11 @@ fn check_film<K: Kernels>(
     (w, x): (&[i8], &[i16]),
     (accs, out): (&[i64], &mut [f32]),
     scratch: &mut [i16],
-) -> Result<(), SelfCheckError> {
+) -> Result<(), KernelCheckError> {
     let (mut dequant, mut bias) = ([0f32; MAX_LINEAR_ROWS], [0f32; MAX_LINEAR_ROWS]);
     let rows = s.cout;
     if rows > MAX_LINEAR_ROWS {
-        return Err(SelfCheckError::Memory { case, needed: 8 * rows });
+        return Err(KernelCheckError::Memory { case, needed: 8 * rows });
     }
     let extremes = case % 4 == 3;
     draw_row_coefficients(rng, extremes, (&mut dequant[..rows], &mut bias[..rows]));
@@ -707,7 +707,7 @@ fn check_film<K: Kernels>(
         if expected.to_bits() != found.to_bits() {
             let (expected, found) = (expected.to_bits(), found.to_bits());
             let (kernel, at) = (KernelKind::Linear, (o, 0));
-            return Err(SelfCheckError::OutputStage { case, kernel, shape: *s, len: 1, at, expected, found });
+            return Err(KernelCheckError::OutputStage { case, kernel, shape: *s, len: 1, at, expected, found });
         }
     }
     Ok(())
@@ -748,23 +748,8 @@ mod tests {
     struct OffByOne<const WHERE: u8>;
 
     impl<const WHERE: u8> Kernels for OffByOne<WHERE> {
-        fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, w: &[f32], b: &[f32], out: &mut [f32], cols: &mut [f32]) {
-            Reference::conv1d(s, x, len, w, b, out, cols);
-        }
-        fn conv_transpose1d(
-            s: &Conv1dShape,
-            x: &[f32],
-            len: usize,
-            w: &[f32],
-            b: &[f32],
-            out: &mut [f32],
-            cols: &mut [f32],
-        ) {
-            Reference::conv_transpose1d(s, x, len, w, b, out, cols);
-        }
-        fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
-            Reference::linear(input, weight, bias, out);
-        }
+        type Fallback = Reference;
+
         fn conv1d_acc<A: Activation>(
             s: &Conv1dShape,
             x: &[A],
@@ -790,19 +775,6 @@ mod tests {
                 *v = f32::from_bits(v.to_bits() ^ 1);
             }
         }
-        fn conv_transpose1d_acc<A: Activation>(
-            s: &Conv1dShape,
-            x: &[A],
-            len: usize,
-            weight: &[i8],
-            scratch: (&mut [i16], &mut [i8]),
-            emit: impl FnMut(usize, usize, i64),
-        ) {
-            Reference::conv_transpose1d_acc(s, x, len, weight, scratch, emit);
-        }
-        fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
-            Reference::linear_acc(weight, x, scratch, emit);
-        }
         fn linear_dequant(
             weight: &[i8],
             x: &[i16],
@@ -821,12 +793,12 @@ mod tests {
     #[test]
     fn a_wrong_backend_is_caught_and_named() {
         let err = check_integer_kernels::<OffByOne<ACCUMULATOR>>(1, 50, &mut memory()).unwrap_err();
-        assert!(matches!(err, SelfCheckError::Mismatch { kernel: KernelKind::Conv, .. }), "{err}");
+        assert!(matches!(err, KernelCheckError::Mismatch { kernel: KernelKind::Conv, .. }), "{err}");
         assert!(err.to_string().contains("the reference gives"), "{err}");
         let err = check_integer_kernels::<OffByOne<CONV_STAGE>>(1, 50, &mut memory()).unwrap_err();
-        assert!(matches!(err, SelfCheckError::OutputStage { kernel: KernelKind::Conv, .. }), "{err}");
+        assert!(matches!(err, KernelCheckError::OutputStage { kernel: KernelKind::Conv, .. }), "{err}");
         let err = check_integer_kernels::<OffByOne<FILM_STAGE>>(1, 50, &mut memory()).unwrap_err();
-        assert!(matches!(err, SelfCheckError::OutputStage { kernel: KernelKind::Linear, .. }), "{err}");
+        assert!(matches!(err, KernelCheckError::OutputStage { kernel: KernelKind::Linear, .. }), "{err}");
         assert!(err.to_string().contains("linear_dequant"), "{err}");
     }
 
@@ -845,46 +817,8 @@ mod tests {
     struct FilmOffByOne;
 
     impl Kernels for FilmOffByOne {
-        fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, w: &[f32], b: &[f32], out: &mut [f32], cols: &mut [f32]) {
-            Reference::conv1d(s, x, len, w, b, out, cols);
-        }
-        fn conv_transpose1d(
-            s: &Conv1dShape,
-            x: &[f32],
-            len: usize,
-            w: &[f32],
-            b: &[f32],
-            out: &mut [f32],
-            cols: &mut [f32],
-        ) {
-            Reference::conv_transpose1d(s, x, len, w, b, out, cols);
-        }
-        fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
-            Reference::linear(input, weight, bias, out);
-        }
-        fn conv1d_acc<A: Activation>(
-            s: &Conv1dShape,
-            x: &[A],
-            len: usize,
-            weight: &[i8],
-            cols: &mut [i16],
-            emit: impl FnMut(usize, usize, i64),
-        ) {
-            Reference::conv1d_acc(s, x, len, weight, cols, emit);
-        }
-        fn conv_transpose1d_acc<A: Activation>(
-            s: &Conv1dShape,
-            x: &[A],
-            len: usize,
-            weight: &[i8],
-            scratch: (&mut [i16], &mut [i8]),
-            emit: impl FnMut(usize, usize, i64),
-        ) {
-            Reference::conv_transpose1d_acc(s, x, len, weight, scratch, emit);
-        }
-        fn linear_acc(weight: &[i8], x: &[i16], scratch: &mut [i16], emit: impl FnMut(usize, i64)) {
-            Reference::linear_acc(weight, x, scratch, emit);
-        }
+        type Fallback = Reference;
+
         fn mish_film_quantize<A: Activation>(
             mish: &crate::quant::MishTable<'_>,
             e: &[f32],
@@ -903,14 +837,14 @@ mod tests {
     #[test]
     fn a_wrong_elementwise_pass_is_caught_and_named() {
         let err = check_elementwise_passes::<FilmOffByOne>(3, 30, &mut memory()).unwrap_err();
-        assert!(matches!(err, SelfCheckError::Elementwise { pass: Pass::Film, .. }), "{err}");
+        assert!(matches!(err, KernelCheckError::Elementwise { pass: Pass::Film, .. }), "{err}");
         assert!(err.to_string().contains("the definition gives"), "{err}");
     }
 
     #[test]
     fn too_little_memory_is_an_error_not_a_panic() {
         let mut small = vec![0u64; 16];
-        assert!(matches!(check_integer_kernels::<Portable>(0, 4, &mut small), Err(SelfCheckError::Memory { .. })));
-        assert!(matches!(check_elementwise_passes::<Portable>(0, 4, &mut small), Err(SelfCheckError::Memory { .. })));
+        assert!(matches!(check_integer_kernels::<Portable>(0, 4, &mut small), Err(KernelCheckError::Memory { .. })));
+        assert!(matches!(check_elementwise_passes::<Portable>(0, 4, &mut small), Err(KernelCheckError::Memory { .. })));
     }
 }

@@ -38,7 +38,7 @@ pub use packed::X86Avx2Packed;
 
 use super::columns::{f32_columns, im2col};
 use super::{Kernels, Portable};
-use crate::ops::{self, Conv1dShape};
+use crate::backend::reference::{self, Conv1dShape};
 use crate::quant::{Activation, MishTable};
 
 /// AVX2 kernels where the CPU has AVX2, [`Portable`] elsewhere; bit-identical / bit-exact to
@@ -79,6 +79,8 @@ fn detect_avx2() -> bool {
 }
 
 impl Kernels for X86Avx2 {
+    type Fallback = Portable;
+
     fn conv1d(s: &Conv1dShape, x: &[f32], len: usize, weight: &[f32], bias: &[f32], out: &mut [f32], cols: &mut [f32]) {
         if avx2_available() {
             // SAFETY: the CPU has AVX2 (checked above).
@@ -114,7 +116,7 @@ impl Kernels for X86Avx2 {
             // SAFETY: the CPU has AVX2 (checked above).
             unsafe { group_norm_in_place(x, channels, gamma, beta) }
         } else {
-            ops::group_norm_in_place(x, channels, groups, gamma, beta)
+            reference::group_norm_in_place(x, channels, groups, gamma, beta)
         }
     }
 
@@ -123,7 +125,7 @@ impl Kernels for X86Avx2 {
             // SAFETY: the CPU has AVX2 (checked above).
             unsafe { mish::mish_in_place(values) }
         } else {
-            ops::mish_in_place(values)
+            reference::mish_in_place(values)
         }
     }
 
@@ -325,7 +327,7 @@ unsafe fn tap<const PACKED: bool>(w: &[f32], n: usize, m: usize) -> __m256 {
     }
 }
 
-/// `Conv1d` as `ops::conv1d` (bit-identical for finite values; zero sums may differ in sign),
+/// `Conv1d` as `reference::conv1d` (bit-identical for finite values; zero sums may differ in sign),
 /// through position-major columns `cols[p·cin·k + i·k + j] = x[i, p·stride + j − padding]`;
 /// `weight` in [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) when `PACKED`, else PyTorch's order.
 #[target_feature(enable = "avx2")]
@@ -467,7 +469,7 @@ impl<const PACKED: bool> Tile<'_, PACKED> {
     }
 }
 
-/// `Linear` as `ops::linear`: each output is its bias plus the sum of its products, added in
+/// `Linear` as `reference::linear`: each output is its bias plus the sum of its products, added in
 /// input order; 8 rows at a time.
 #[target_feature(enable = "avx2")]
 unsafe fn linear<const PACKED: bool>(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
@@ -482,7 +484,7 @@ unsafe fn linear<const PACKED: bool>(input: &[f32], weight: &[f32], bias: &[f32]
             _ => linear_rows::<1, PACKED>(input, weight, bias, out, o),
         };
     }
-    ops::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
+    reference::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
 }
 
 /// Rows `o .. o + 8·R` of [`linear`]; returns `8·R`.
@@ -568,7 +570,7 @@ unsafe fn group_sums(x: &[f32], gl: usize, mean: Option<__m256>) -> __m256 {
     sum
 }
 
-/// `ops::group_norm_in_place` with 8 groups: both passes' sums one lane per group.
+/// `reference::group_norm_in_place` with 8 groups: both passes' sums one lane per group.
 #[target_feature(enable = "avx2")]
 unsafe fn group_norm_in_place(x: &mut [f32], channels: usize, gamma: &[f32], beta: &[f32]) {
     let length = x.len() / channels;
@@ -580,7 +582,7 @@ unsafe fn group_norm_in_place(x: &mut [f32], channels: usize, gamma: &[f32], bet
     let n = _mm256_set1_ps(gl as f32);
     let mean = _mm256_div_ps(group_sums(x, gl, None), n);
     let var = _mm256_div_ps(group_sums(x, gl, Some(mean)), n);
-    let eps = _mm256_set1_ps(crate::ops::GROUP_NORM_EPS);
+    let eps = _mm256_set1_ps(crate::backend::reference::GROUP_NORM_EPS);
     let inv_std = _mm256_div_ps(_mm256_set1_ps(1.0), _mm256_sqrt_ps(_mm256_add_ps(var, eps)));
     let (mut means, mut inv_stds) = ([0.0f32; LANES], [0.0f32; LANES]);
     // SAFETY: both arrays hold 8 floats.
@@ -622,9 +624,9 @@ mod tests {
         })) {
             let out_len = s.conv_out_len(len);
             let mut want = vec![0.0; s.cout * out_len];
-            ops::conv1d(&s, &x, len, &w, &b, &mut want);
+            reference::conv1d(&s, &x, len, &w, &b, &mut want);
             let mut got = vec![7.0; s.cout * out_len];
-            let mut cols = vec![7.0; ops::conv1d_scratch_len(&s, len)];
+            let mut cols = vec![7.0; crate::backend::portable::conv1d_scratch_len(&s, len)];
             X86Avx2::conv1d(&s, &x, len, &w, &b, &mut got, &mut cols);
             prop_assert!(got == want, "{s:?} len {len}");
         }
@@ -638,10 +640,10 @@ mod tests {
         })) {
             let out_len = s.conv_out_len(len);
             let mut want = vec![0.0; s.cout * out_len];
-            ops::conv1d(&s, &x, len, &w, &b, &mut want);
+            reference::conv1d(&s, &x, len, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             crate::backend::layout::pack_blocked8(&w, s.cout, s.cin * s.kernel, &mut packed);
-            let mut cols = vec![7.0; ops::conv1d_scratch_len(&s, len)];
+            let mut cols = vec![7.0; crate::backend::portable::conv1d_scratch_len(&s, len)];
             let mut got = vec![7.0; s.cout * out_len];
             X86Avx2Packed::conv1d(&s, &x, len, &packed, &b, &mut got, &mut cols);
             prop_assert!(got == want, "{s:?} len {len}");
@@ -656,10 +658,10 @@ mod tests {
         })) {
             let out_len = s.transpose_out_len(len);
             let mut want = vec![0.0; s.cout * out_len];
-            ops::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
+            reference::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             crate::backend::layout::pack_transposed_blocked8(&w, (s.cin, s.cout, s.kernel), &mut packed);
-            let mut scratch = vec![7.0; ops::conv_transpose1d_scratch_len(&s, len)];
+            let mut scratch = vec![7.0; crate::backend::portable::conv_transpose1d_scratch_len(&s, len)];
             let mut got = vec![7.0; s.cout * out_len];
             X86Avx2Packed::conv_transpose1d(&s, &x, len, &packed, &b, &mut got, &mut scratch);
             prop_assert!(got == want, "{s:?} len {len}");
@@ -670,7 +672,7 @@ mod tests {
             (Just(rows), values(n), values(rows * n), values(rows))
         })) {
             let mut want = vec![0.0; rows];
-            ops::linear(&x, &w, &b, &mut want);
+            reference::linear(&x, &w, &b, &mut want);
             let mut packed = vec![f32::NAN; w.len()];
             crate::backend::layout::pack_blocked8(&w, rows, x.len(), &mut packed);
             let mut got = vec![7.0; rows];
@@ -683,7 +685,7 @@ mod tests {
             (Just(rows), values(n), values(rows * n), values(rows))
         })) {
             let mut want = vec![0.0; rows];
-            ops::linear(&x, &w, &b, &mut want);
+            reference::linear(&x, &w, &b, &mut want);
             let mut got = vec![7.0; rows];
             X86Avx2::linear(&x, &w, &b, &mut got);
             prop_assert!(got == want);
@@ -695,7 +697,7 @@ mod tests {
             (Just(channels), values(channels * len), values(channels), values(channels))
         })) {
             let mut want = x.clone();
-            ops::group_norm_in_place(&mut want, channels, 8, &gamma, &beta);
+            reference::group_norm_in_place(&mut want, channels, 8, &gamma, &beta);
             let mut got = x;
             X86Avx2::group_norm_in_place(&mut got, channels, 8, &gamma, &beta);
             prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
@@ -708,18 +710,18 @@ mod tests {
         for n in 0..xs.len() {
             let mut got = xs[..n].to_vec();
             X86Avx2::mish_in_place(&mut got);
-            assert!(got.iter().zip(&xs).all(|(g, &x)| g.to_bits() == ops::mish(x).to_bits()));
+            assert!(got.iter().zip(&xs).all(|(g, &x)| g.to_bits() == reference::mish(x).to_bits()));
         }
     }
 
-    /// Compares the vector Mish with `ops::mish` on `xs` (multiples of 8 long), bit for bit.
+    /// Compares the vector Mish with `reference::mish` on `xs` (multiples of 8 long), bit for bit.
     fn check_mish(xs: &[f32]) {
         assert!(avx2_available(), "these tests need AVX2");
         let mut got = xs.to_vec();
         // SAFETY: AVX2 is available (asserted above).
         unsafe { mish_in_place(&mut got) };
         for (x, g) in xs.iter().zip(&got) {
-            let want = ops::mish(*x);
+            let want = reference::mish(*x);
             assert!(g.to_bits() == want.to_bits(), "mish({x:e} = {:#x}): {g:e} vs libm {want:e}", x.to_bits());
         }
     }
