@@ -34,5 +34,5 @@ else
     exit 2
 fi
 common=(--release --target "$target" --target-dir target/aarch64)
-"${cargo_[@]}" "${common[@]}" -p sfp-core --lib "$@" -- backend::aarch64 backend::blocked
+"${cargo_[@]}" "${common[@]}" -p sfp-core --lib "$@" -- backend::conformance::aarch64_neon backend::blocked
 "${cargo_[@]}" "${common[@]}" -p sfp-tests --test backends "$@"

@@ -48,3 +48,114 @@ pub fn activations<A: Activation + 'static>(n: usize) -> impl Strategy<Value = V
     let value = prop_oneof![Just(max), Just(-max), -max..=max];
     prop::collection::vec(value.prop_map(A::saturate), n)
 }
+
+/// The f32 conformance suite of one backend: its convolution, transposed convolution, Linear,
+/// GroupNorm and Mish against the references on random shapes (every `cout` and `cin·k`
+/// remainder of 8, strides, paddings), the weights in the backend's
+/// [`crate::backend::Kernels::WEIGHT_LAYOUT`] (packed for it as [`crate::Model::packed`] packs
+/// them), garbage in the outputs and scratch beforehand. Convolutions and Linears equal the
+/// references' values (a zero sum may differ in sign), GroupNorm and Mish bit for bit.
+/// Instantiated once per backend in `backend/mod.rs` (the integer kernels' suite is
+/// `backend::kernel_check`, which the boards run too).
+macro_rules! f32_kernel_conformance {
+    ($name:ident, $backend:ty, $cases:expr) => {
+        mod $name {
+            use proptest::prelude::*;
+            use std::vec;
+            use std::vec::Vec;
+
+            use crate::backend::layout::{pack_blocked8, pack_transposed_blocked8};
+            use crate::backend::{reference, Kernels, WeightLayout};
+            use crate::testing::{conv_shape, values};
+
+            type K = $backend;
+
+            /// A `[rows, n]` weight in `K`'s layout.
+            fn in_layout(w: &[f32], rows: usize, n: usize) -> Vec<f32> {
+                match K::WEIGHT_LAYOUT {
+                    WeightLayout::Torch => w.to_vec(),
+                    WeightLayout::Blocked8 => {
+                        let mut packed = vec![f32::NAN; w.len()];
+                        pack_blocked8(w, rows, n, &mut packed);
+                        packed
+                    }
+                }
+            }
+
+            proptest! {
+                #![proptest_config(ProptestConfig::with_cases($cases))]
+
+                #[test]
+                fn conv1d_equals_reference((s, len, [x, w, b]) in conv_shape(false, 40, 20).prop_flat_map(|(s, len)| {
+                    let parts = [s.cin * len, s.cout * s.cin * s.kernel, s.cout];
+                    (Just(s), Just(len), parts.map(values))
+                })) {
+                    let out_len = s.conv_out_len(len);
+                    let mut want = vec![0.0; s.cout * out_len];
+                    reference::conv1d(&s, &x, len, &w, &b, &mut want);
+                    let w = in_layout(&w, s.cout, s.cin * s.kernel);
+                    let mut cols = vec![7.0; crate::backend::conv_scratch(&s, len, false).f32_words];
+                    let mut got = vec![7.0; s.cout * out_len];
+                    K::conv1d(&s, &x, len, &w, &b, &mut got, &mut cols);
+                    prop_assert!(got == want, "{s:?} len {len}");
+                }
+
+                #[test]
+                fn conv_transpose1d_equals_reference((s, len, [x, w, b]) in conv_shape(true, 40, 20).prop_flat_map(|(s, len)| {
+                    let parts = [s.cin * len, s.cin * s.cout * s.kernel, s.cout];
+                    (Just(s), Just(len), parts.map(values))
+                })) {
+                    let out_len = s.transpose_out_len(len);
+                    let mut want = vec![0.0; s.cout * out_len];
+                    reference::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
+                    let w = match K::WEIGHT_LAYOUT {
+                        WeightLayout::Torch => w,
+                        WeightLayout::Blocked8 => {
+                            let mut packed = vec![f32::NAN; w.len()];
+                            pack_transposed_blocked8(&w, (s.cin, s.cout, s.kernel), &mut packed);
+                            packed
+                        }
+                    };
+                    let mut scratch = vec![7.0; crate::backend::conv_scratch(&s, len, true).f32_words];
+                    let mut got = vec![7.0; s.cout * out_len];
+                    K::conv_transpose1d(&s, &x, len, &w, &b, &mut got, &mut scratch);
+                    prop_assert!(got == want, "{s:?} len {len}");
+                }
+
+                #[test]
+                fn linear_equals_reference((rows, x, w, b) in (1usize..40, 1usize..70).prop_flat_map(|(rows, n)| {
+                    (Just(rows), values(n), values(rows * n), values(rows))
+                })) {
+                    let mut want = vec![0.0; rows];
+                    reference::linear(&x, &w, &b, &mut want);
+                    let w = in_layout(&w, rows, x.len());
+                    let mut got = vec![7.0; rows];
+                    K::linear(&x, &w, &b, &mut got);
+                    prop_assert!(got == want);
+                }
+
+                #[test]
+                fn group_norm_equals_reference((channels, x, gamma, beta) in (1usize..9, 1usize..20).prop_flat_map(|(per, len)| {
+                    let channels = 8 * per;
+                    (Just(channels), values(channels * len), values(channels), values(channels))
+                })) {
+                    let mut want = x.clone();
+                    reference::group_norm_in_place(&mut want, channels, 8, &gamma, &beta);
+                    let mut got = x;
+                    K::group_norm_in_place(&mut got, channels, 8, &gamma, &beta);
+                    prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
+                }
+
+                #[test]
+                fn mish_equals_reference(x in prop::collection::vec(-20.0f32..20.0, 0..70)) {
+                    let mut want = x.clone();
+                    reference::mish_in_place(&mut want);
+                    let mut got = x;
+                    K::mish_in_place(&mut got);
+                    prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
+                }
+            }
+        }
+    };
+}
+pub(crate) use f32_kernel_conformance;

@@ -349,3 +349,20 @@ pub fn conv_scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratc
         .max(cortex_m::dsp::scratch(s, len, transposed))
         .max(cortex_m::helium::scratch(s, len, transposed))
 }
+
+/// One f32 conformance suite (`testing::f32_kernel_conformance!`), instantiated for every
+/// backend this target builds.
+#[cfg(test)]
+mod conformance {
+    use crate::testing::f32_kernel_conformance;
+
+    f32_kernel_conformance!(portable, crate::backend::Portable, 300);
+    f32_kernel_conformance!(cortex_m_dsp, crate::backend::CortexMDsp, 300);
+    f32_kernel_conformance!(cortex_m_helium, crate::backend::CortexMHelium, 300);
+    #[cfg(target_arch = "x86_64")]
+    f32_kernel_conformance!(x86_avx2, crate::backend::X86Avx2, 500);
+    #[cfg(target_arch = "x86_64")]
+    f32_kernel_conformance!(x86_avx2_packed, crate::backend::X86Avx2Packed, 500);
+    #[cfg(target_arch = "aarch64")]
+    f32_kernel_conformance!(aarch64_neon, crate::backend::Aarch64Neon, 300);
+}

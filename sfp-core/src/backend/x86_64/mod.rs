@@ -604,105 +604,11 @@ unsafe fn group_norm_in_place(x: &mut [f32], channels: usize, gamma: &[f32], bet
 
 #[cfg(test)]
 mod tests {
-    use proptest::prelude::*;
-
     use super::mish::{mish_in_place, MISH_DOMAIN};
     use super::*;
-    use crate::testing::{conv_shape, values};
-    use std::vec;
     use std::vec::Vec;
 
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(500))]
-
-        /// Every shape (cout and cin·k remainders of 8, strides, paddings): equal to the
-        /// reference convolution; garbage in the output and scratch does not matter.
-        #[test]
-        fn conv1d_equals_reference((s, len, [x, w, b]) in conv_shape(false, 40, 20).prop_flat_map(|(s, len)| {
-            let parts = [s.cin * len, s.cout * s.cin * s.kernel, s.cout];
-            (Just(s), Just(len), parts.map(values))
-        })) {
-            let out_len = s.conv_out_len(len);
-            let mut want = vec![0.0; s.cout * out_len];
-            reference::conv1d(&s, &x, len, &w, &b, &mut want);
-            let mut got = vec![7.0; s.cout * out_len];
-            let mut cols = vec![7.0; crate::backend::portable::conv1d_scratch_len(&s, len)];
-            X86Avx2::conv1d(&s, &x, len, &w, &b, &mut got, &mut cols);
-            prop_assert!(got == want, "{s:?} len {len}");
-        }
-
-        /// The packed kernels (AVX2 where the CPU has it; `blocked`'s tests cover the scalar
-        /// fallback) over Blocked8 weights: equal to the reference over PyTorch's.
-        #[test]
-        fn packed_conv1d_equals_reference((s, len, [x, w, b]) in conv_shape(false, 40, 20).prop_flat_map(|(s, len)| {
-            let parts = [s.cin * len, s.cout * s.cin * s.kernel, s.cout];
-            (Just(s), Just(len), parts.map(values))
-        })) {
-            let out_len = s.conv_out_len(len);
-            let mut want = vec![0.0; s.cout * out_len];
-            reference::conv1d(&s, &x, len, &w, &b, &mut want);
-            let mut packed = vec![f32::NAN; w.len()];
-            crate::backend::layout::pack_blocked8(&w, s.cout, s.cin * s.kernel, &mut packed);
-            let mut cols = vec![7.0; crate::backend::portable::conv1d_scratch_len(&s, len)];
-            let mut got = vec![7.0; s.cout * out_len];
-            X86Avx2Packed::conv1d(&s, &x, len, &packed, &b, &mut got, &mut cols);
-            prop_assert!(got == want, "{s:?} len {len}");
-        }
-
-        /// Transposed convolutions over their packed transpose (AVX2 tiles of 16 and 8
-        /// channels, the remainder channels scalar): equal to the reference.
-        #[test]
-        fn packed_conv_transpose1d_equals_reference((s, len, [x, w, b]) in conv_shape(true, 40, 20).prop_flat_map(|(s, len)| {
-            let parts = [s.cin * len, s.cin * s.cout * s.kernel, s.cout];
-            (Just(s), Just(len), parts.map(values))
-        })) {
-            let out_len = s.transpose_out_len(len);
-            let mut want = vec![0.0; s.cout * out_len];
-            reference::conv_transpose1d(&s, &x, len, &w, &b, &mut want);
-            let mut packed = vec![f32::NAN; w.len()];
-            crate::backend::layout::pack_transposed_blocked8(&w, (s.cin, s.cout, s.kernel), &mut packed);
-            let mut scratch = vec![7.0; crate::backend::portable::conv_transpose1d_scratch_len(&s, len)];
-            let mut got = vec![7.0; s.cout * out_len];
-            X86Avx2Packed::conv_transpose1d(&s, &x, len, &packed, &b, &mut got, &mut scratch);
-            prop_assert!(got == want, "{s:?} len {len}");
-        }
-
-        #[test]
-        fn packed_linear_equals_reference((rows, x, w, b) in (1usize..40, 1usize..70).prop_flat_map(|(rows, n)| {
-            (Just(rows), values(n), values(rows * n), values(rows))
-        })) {
-            let mut want = vec![0.0; rows];
-            reference::linear(&x, &w, &b, &mut want);
-            let mut packed = vec![f32::NAN; w.len()];
-            crate::backend::layout::pack_blocked8(&w, rows, x.len(), &mut packed);
-            let mut got = vec![7.0; rows];
-            X86Avx2Packed::linear(&x, &packed, &b, &mut got);
-            prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
-        }
-
-        #[test]
-        fn linear_equals_reference((rows, x, w, b) in (1usize..40, 1usize..70).prop_flat_map(|(rows, n)| {
-            (Just(rows), values(n), values(rows * n), values(rows))
-        })) {
-            let mut want = vec![0.0; rows];
-            reference::linear(&x, &w, &b, &mut want);
-            let mut got = vec![7.0; rows];
-            X86Avx2::linear(&x, &w, &b, &mut got);
-            prop_assert!(got == want);
-        }
-
-        #[test]
-        fn group_norm_equals_reference((channels, x, gamma, beta) in (1usize..9, 1usize..20).prop_flat_map(|(per, len)| {
-            let channels = 8 * per;
-            (Just(channels), values(channels * len), values(channels), values(channels))
-        })) {
-            let mut want = x.clone();
-            reference::group_norm_in_place(&mut want, channels, 8, &gamma, &beta);
-            let mut got = x;
-            X86Avx2::group_norm_in_place(&mut got, channels, 8, &gamma, &beta);
-            prop_assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
-        }
-    }
+    // The f32 kernels' equality with the references: the conformance suite (`backend/mod.rs`).
 
     #[test]
     fn mish_of_any_length_equals_reference() {
