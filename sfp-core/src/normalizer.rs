@@ -1,12 +1,13 @@
 //! diffusion_policy's `LinearNormalizer`: `x_norm = x ⊙ scale + offset`.
 
-use crate::tensor::{NormParam, Shape, TensorPath, TensorSource};
+use crate::source::TensorSource;
+use crate::tensor::{NormParam, Shape, TensorPath};
 use crate::{Error, ModelConfig};
 
-/// The largest observation limit a blob may state, and the one version-1 blobs run with:
-/// ±10 000 is four orders of magnitude past anything the policy has seen and keeps every sum
-/// the FiLM Linears form far from f32 overflow. See `docs/reliability.md`.
-pub const OBSERVATION_LIMIT: f32 = 1.0e4;
+/// The largest observation limit a blob may state, and the one version-1 blobs run with
+/// (defined beside the error that reports it, `error.rs`, so that the error imports nothing
+/// above it).
+pub use crate::error::OBSERVATION_LIMIT;
 
 /// The observation limit `sfp-export` writes when the bundle states none: training data
 /// normalises to `[-1, 1]`, so ±4 admits values up to one and a half training ranges beyond
