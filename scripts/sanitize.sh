@@ -52,10 +52,11 @@ miri() {
         rustup component add miri rust-src --toolchain nightly
     export RUSTFLAGS="--cfg sfp_portable_kernels" MIRIFLAGS="-Zmiri-disable-isolation" PROPTEST_CASES=2
     local start=$SECONDS
-    # sfp-core's unit tests of the kernels, the formats' fixed-point maths, the window and the
-    # noise sources; the exhaustive and the long property tests are filtered out by name.
+    # sfp-core's unit tests of the reference and portable kernels, the fixed-point maths, the
+    # window and the noise sources (libtest filters, OR-ed); the exhaustive test over every f32
+    # is ignored as in CI.
     cargo +nightly miri test --target-dir target/miri -p sfp-core --lib -- \
-        --skip exhaustive --skip every_f32 --skip fast_path --skip mish_table_error \
+        backend::reference backend::portable quant:: window:: noise:: \
         2>&1 | tee "$logs/miri-sfp-core.log" | grep -E "^test result|FAILED|Undefined Behavior" >&2
     # The blob reader and loader on hand-made and corrupted blobs, and the link's decoder.
     cargo +nightly miri test --target-dir target/miri -p sfp-link --lib 2>&1 |
