@@ -33,7 +33,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut noise = GaussianNoise::new(7);
     let cfg = *model.config();
     let mut action = vec![0.0f32; cfg.action_dim as usize];
-    let observation = vec![0.1f32; cfg.obs_dim as usize];
+    // An observation in the middle of the demonstrations (normalised 0): one far outside
+    // them — beyond the blob's observation limit — is refused, not acted on.
+    let mut observation = vec![0.0f32; cfg.obs_dim as usize];
+    model.normalizer().unnormalize_obs(&vec![0.0; cfg.obs_dim as usize], &mut observation);
     for k in 0..3 {
         let evaluations = policy.evaluations_next_step();
         policy.step(&observation, &mut noise, &mut action)?; // warm-up on the first call
