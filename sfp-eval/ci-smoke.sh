@@ -70,7 +70,7 @@ echo "$table"
 # score | evals | host µs | MCU instructions | MCU peak instructions per step.
 rows="$(echo "$table" | sed -n 's/^| \(.*\) |$/\1/p')"
 host_row="$(echo "$rows" | awk -F' [|] ' '$3 == "host"')"
-mcu_row="$(echo "$rows" | awk -F' [|] ' '$3 == "mcu"')"
+mcu_row="$(echo "$rows" | awk -F' [|] ' '$3 ~ /^mcu( |$)/')"
 field() { echo "$1" | awk -F' [|] ' -v n="$2" '{print $n}'; }
 [ -n "$host_row" ] && [ -n "$mcu_row" ] || fail "the table lacks the host or the MCU row"
 passed=0
