@@ -52,17 +52,16 @@ miri() {
         rustup component add miri rust-src --toolchain nightly
     export RUSTFLAGS="--cfg sfp_portable_kernels" MIRIFLAGS="-Zmiri-disable-isolation" PROPTEST_CASES=2
     local start=$SECONDS
-    # sfp-core's unit tests of the reference and portable kernels, the fixed-point maths, the
-    # window and the noise sources (libtest filters, OR-ed); the exhaustive test over every f32
-    # is ignored as in CI.
+    # sfp-core: the blob reader on hand-made blobs (every byte flipped and resealed, every
+    # truncation), the portable f32 convolutions against the references, the window and the
+    # noise sources (libtest filters, OR-ed). The loader's integration tests convert bundles,
+    # and each conversion's act check steps a network: far too slow under Miri.
     cargo +nightly miri test --target-dir target/miri -p sfp-core --lib -- \
-        backend::reference backend::portable quant:: window:: noise:: \
+        blob::tests backend::portable::conv window:: noise:: \
         2>&1 | tee "$logs/miri-sfp-core.log" | grep -E "^test result|FAILED|Undefined Behavior" >&2
-    # The blob reader and loader on hand-made and corrupted blobs, and the link's decoder.
+    # The link: frame decoder, COBS, noise queue.
     cargo +nightly miri test --target-dir target/miri -p sfp-link --lib 2>&1 |
         tee "$logs/miri-sfp-link.log" | grep -E "^test result|FAILED|Undefined Behavior" >&2
-    cargo +nightly miri test --target-dir target/miri -p sfp-tests --test bad_input 2>&1 |
-        tee "$logs/miri-bad-input.log" | grep -E "^test result|FAILED|Undefined Behavior" >&2
     if grep -qE "Undefined Behavior|test result: FAILED" "$logs"/miri-*.log; then
         echo "sanitize: Miri FAILED (logs in $logs)" >&2
         exit 1

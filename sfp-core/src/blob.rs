@@ -375,3 +375,98 @@ impl<'a> TensorSource<'a> for BlobTensors<'a> {
         bytemuck::try_cast_slice(bytes).map_err(|_| Error::Misaligned)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The reader on hand-made blobs, with no exporter in the loop: small enough for Miri
+    //! (`scripts/sanitize.sh miri`), which checks every index and pointer the parser forms.
+
+    use super::*;
+
+    /// A blob of `tensors` (f32 values) laid out as the writer lays them, in `out`.
+    fn write(tensors: &[&[f32]], out: &mut [u8]) -> usize {
+        let config = ModelConfig::new(2, 3, 1, 4, &[8], 3, 2, 8, 10.0).unwrap();
+        let header = BlobHeader {
+            precision: 0,
+            sampler: 0,
+            execute: 0,
+            euler_steps: 0,
+            config,
+            arena_words: 0,
+            tensor_count: tensors.len() as u32,
+            obs_limit: 4.0,
+        };
+        let mut at = PREFIX_LEN + postcard::to_slice(&header, &mut out[PREFIX_LEN..]).unwrap().len();
+        let mut offset = 0u32;
+        for t in tensors {
+            let entry =
+                TensorEntry { dtype: 0, rank: 1, dims: [t.len() as u32, 1, 1], offset, byte_len: 4 * t.len() as u32 };
+            at += postcard::to_slice(&entry, &mut out[at..]).unwrap().len();
+            offset = (offset + entry.byte_len).next_multiple_of(DATA_ALIGN as u32);
+        }
+        let header_len = at - PREFIX_LEN;
+        let data_start = at.next_multiple_of(DATA_ALIGN);
+        out[at..data_start].fill(0);
+        let mut end = data_start;
+        for t in tensors {
+            end = end.next_multiple_of(DATA_ALIGN);
+            for v in *t {
+                out[end..end + 4].copy_from_slice(&v.to_le_bytes());
+                end += 4;
+            }
+        }
+        let padded = end.next_multiple_of(DATA_ALIGN);
+        out[end..padded].fill(0);
+        let total = padded + 4;
+        out[..4].copy_from_slice(&MAGIC);
+        out[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out[6..8].fill(0);
+        out[8..12].copy_from_slice(&(total as u32).to_le_bytes());
+        out[12..16].copy_from_slice(&(header_len as u32).to_le_bytes());
+        let crc = CRC.checksum(&out[..padded]);
+        out[padded..total].copy_from_slice(&crc.to_le_bytes());
+        total
+    }
+
+    fn reseal(blob: &mut [u8]) {
+        let n = blob.len();
+        let crc = CRC.checksum(&blob[..n - 4]);
+        blob[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    }
+
+    /// Words, so the blob is 4-byte aligned as flash is.
+    fn aligned(words: &mut [u32; 64]) -> &mut [u8] {
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut words[..]);
+        bytes
+    }
+
+    #[test]
+    fn a_hand_made_blob_parses_and_every_resealed_byte_flip_is_an_error_or_a_blob() {
+        let mut words = [0u32; 64];
+        let buf = aligned(&mut words);
+        let n = write(&[&[1.0, 2.0, 3.0], &[0.5]], buf);
+        let blob = Blob::parse(&buf[..n]).unwrap();
+        assert_eq!((blob.header().tensor_count, blob.version(), blob.data().len()), (2, FORMAT_VERSION, 32));
+        let mut tensors = blob.tensors();
+        assert_eq!(tensors.next_entry().unwrap().unwrap().dims, [3, 1, 1]);
+        // Every byte but the CRC, flipped and resealed: a typed error or a parse, never a panic
+        // or an out-of-bounds read.
+        for at in 0..n - 4 {
+            let mut bad = [0u32; 64];
+            let copy = aligned(&mut bad);
+            copy[..n].copy_from_slice(&buf[..n]);
+            copy[at] ^= 0x5a;
+            reseal(&mut copy[..n]);
+            if let Ok(b) = Blob::parse(&copy[..n]) {
+                let mut t = b.tensors();
+                while let Some(entry) = t.next_entry() {
+                    let _ = entry;
+                }
+            }
+        }
+        // Short of every length.
+        for len in 0..n {
+            assert!(Blob::parse(&buf[..len]).is_err(), "{len}");
+        }
+    }
+}
