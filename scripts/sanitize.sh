@@ -59,8 +59,8 @@ miri() {
     cargo +nightly miri test --target-dir target/miri -p sfp-core --lib -- \
         blob::tests backend::portable::conv window:: noise:: \
         2>&1 | tee "$logs/miri-sfp-core.log" | grep -E "^test result|FAILED|Undefined Behavior" >&2
-    # The link: frame decoder, COBS, noise queue.
-    cargo +nightly miri test --target-dir target/miri -p sfp-link --lib 2>&1 |
+    # The link: the COBS encoder (library tests) and the frame decoder (tests/framing.rs).
+    cargo +nightly miri test --target-dir target/miri -p sfp-link --lib --test framing 2>&1 |
         tee "$logs/miri-sfp-link.log" | grep -E "^test result|FAILED|Undefined Behavior" >&2
     if grep -qE "Undefined Behavior|test result: FAILED" "$logs"/miri-*.log; then
         echo "sanitize: Miri FAILED (logs in $logs)" >&2
