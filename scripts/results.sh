@@ -8,7 +8,12 @@
 # Every run merges its record into docs/results/results.json; the table is rendered to
 # docs/results/results.md. Run scripts/setup.sh once first.
 #
-#   scripts/results.sh [EPISODES [TASK...]]     # default: 50 episodes of reach, pusht, pushbox
+#   scripts/results.sh [EPISODES [TASK...]]     # default: 50 episodes of every task
+#
+# Tasks: reach, pusht, pushbox (sfp-tasks, run by sfp-eval) and the arm tasks lift, stack,
+# square, pickplacecan (robosuite in Python, run by `python -m sfp_train.arm eval`: the
+# simulator on the host, the policy on the host runtime or in QEMU over the serial link). Both
+# write the same records into the same JSON.
 #
 # Environment: SFP_RESULTS_JOBS (QEMU instances at once; default: the number of cores),
 # SFP_RESULTS_JSON (default docs/results/results.json), SFP_RESULTS_POLICIES (which of
@@ -21,7 +26,7 @@ cd "$(dirname "$0")/.."
 episodes=${1:-50}
 shift || true
 tasks=("$@")
-[ ${#tasks[@]} -gt 0 ] || tasks=(reach pusht pushbox)
+[ ${#tasks[@]} -gt 0 ] || tasks=(reach pusht pushbox lift stack square pickplacecan)
 jobs=${SFP_RESULTS_JOBS:-$(nproc)}
 json=${SFP_RESULTS_JSON:-docs/results/results.json}
 out=out/results
@@ -29,7 +34,7 @@ mkdir -p "$out" "$(dirname "$json")"
 cargo build --release -q -p sfp-export -p sfp-eval
 [ "${SFP_RESULTS_MCU:-1}" = 0 ] || elf="$(firmware-sim/build-firmware)"
 export_=target/release/sfp-export
-eval_=target/release/sfp-eval
+eval_bin=target/release/sfp-eval
 
 timed() {
     local start=$SECONDS
@@ -42,11 +47,19 @@ bundle_of() {
     if [ "$1" = reach ] && [ "$2" = sfp ]; then echo policies/default; else echo "policies/$1-$2"; fi
 }
 
+is_arm() { case "$1" in lift | stack | square | pickplacecan) return 0 ;; *) return 1 ;; esac; }
+
 for task in "${tasks[@]}"; do
     run=(run --task "$task" -n "$episodes" --seed 1000 --json "$json")
+    if is_arm "$task"; then
+        eval_() { OMP_NUM_THREADS=1 .venv/bin/python -m sfp_train.arm "$@"; }
+        run=(eval --task "$task" -n "$episodes" --seed 1000 --json "$json" --no-progress)
+    else
+        eval_() { "$eval_bin" "$@"; }
+    fi
     for kind in ${SFP_RESULTS_POLICIES:-expert sfp chunked dp sdp}; do
         if [ "$kind" = expert ]; then
-            timed "$eval_" "${run[@]}" --policy expert
+            timed eval_ "${run[@]}" --policy expert
             continue
         fi
         bundle="$(bundle_of "$task" "$kind")"
@@ -58,14 +71,14 @@ for task in "${tasks[@]}"; do
         int8="$out/$task-$kind-int8.sfp"
         "$export_" convert "$bundle" -o "$f32" >/dev/null
         "$export_" convert "$bundle" -o "$int8" --quantize int8 --calib "$bundle/calib.safetensors" >/dev/null
-        timed "$eval_" "${run[@]}" --blob "$f32" --label "$kind f32"
-        timed "$eval_" "${run[@]}" --blob "$int8" --label "$kind int8x16"
+        timed eval_ "${run[@]}" --blob "$f32" --label "$kind f32"
+        timed eval_ "${run[@]}" --blob "$int8" --label "$kind int8x16"
         if [ "${SFP_RESULTS_MCU:-1}" != 0 ]; then
-            timed "$eval_" "${run[@]}" --blob "$int8" --label "$kind int8x16" --target mcu --firmware "$elf" --jobs "$jobs"
+            timed eval_ "${run[@]}" --blob "$int8" --label "$kind int8x16" --target mcu --firmware "$elf" --jobs "$jobs"
         fi
     done
 done
-"$eval_" table "$json" -o "${json%.json}.md"
+"$eval_bin" table "$json" -o "${json%.json}.md"
 # The window-size ablation (Push-T SFP at W = 4, 8, 16, 32) belongs to the same table set.
 if [ "${SFP_RESULTS_ABLATION:-1}" != 0 ]; then
     scripts/window-ablation.sh "$episodes"

@@ -52,6 +52,12 @@ if ! .venv/bin/python -c "import sfp_train, torch, safetensors, pytest, tqdm, py
     echo "setup: installing the Python reference (torch, large download) into .venv"
     .venv/bin/python -m pip install -q -e 'training[test]'
 fi
+# The arm tasks (sfp_train.arm, issue #31): robosuite with its mujoco pinned below 3.10,
+# without the numpy<2 pin of its humanoid-IK dependency (training/requirements-arm.txt says why).
+if ! .venv/bin/python -c "import robosuite, mujoco" 2>/dev/null; then
+    echo "setup: installing robosuite and mujoco (the arm tasks) into .venv"
+    .venv/bin/python -m pip install -q --no-deps -r training/requirements-arm.txt
+fi
 # The runtime's Python binding (sfp-py, PyO3): `import sfp` in the venv (docs/python.md).
 # Rebuilt on every run, like the rest of the Rust code (cargo skips it when nothing changed),
 # so a moved checkout gets it from its own tree too.

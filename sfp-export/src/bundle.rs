@@ -64,6 +64,7 @@ impl Bundle {
     pub fn from_parts(config_json: &str, safetensors_bytes: &[u8]) -> Result<Self> {
         let file = ConfigFile::parse(config_json)?;
         let (config, sampler, obs_limit) = (file.model_config()?, file.sampler()?, file.obs_limit()?);
+        file.input_features()?;
         let st = parse_safetensors("model.safetensors", safetensors_bytes)?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
@@ -191,6 +192,12 @@ pub struct ConfigFile {
     /// spans ±1); absent: [`sfp_core::normalizer::DEFAULT_OBS_LIMIT`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub obs_limit: Option<f32>,
+    /// The observation's parts in the order the vector concatenates them, LeRobot's
+    /// `input_features` convention (`{key: {"type": "STATE", "shape": [n]}, ...}`): for clients
+    /// that build the observation from a simulator's or a dataset's dict. Not in the blob; checked
+    /// against `obs_dim` ([`ConfigFile::input_features`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_features: Option<serde_json::Map<String, serde_json::Value>>,
 }
 
 /// The `format` every bundle's `config.json` carries.
@@ -299,6 +306,35 @@ impl ConfigFile {
         Ok(limit)
     }
 
+    /// `input_features`, when present: each entry a `type` string and a `shape` of positive
+    /// integers, the STATE entries' sizes adding up to `obs_dim`.
+    pub fn input_features(&self) -> Result<()> {
+        let Some(features) = &self.input_features else { return Ok(()) };
+        let mut state = 0u64;
+        for (key, feature) in features {
+            let field = format!("input_features.{key}");
+            let kind = feature.get("type").and_then(|t| t.as_str());
+            let shape: Option<Vec<u64>> =
+                feature.get("shape").and_then(|s| s.as_array()).and_then(|s| s.iter().map(|d| d.as_u64()).collect());
+            let (Some(kind), Some(shape)) = (kind, shape) else {
+                return Err(field_error(field, "needs a \"type\" string and a \"shape\" list of integers"));
+            };
+            if shape.is_empty() || shape.contains(&0) {
+                return Err(field_error(field, format!("has shape {shape:?}; every dimension must be at least 1")));
+            }
+            if kind == "STATE" {
+                state += shape.iter().product::<u64>();
+            }
+        }
+        if state != u64::from(self.obs_dim) {
+            return Err(field_error(
+                "input_features",
+                format!("STATE features add up to {state} values, but obs_dim is {}", self.obs_dim),
+            ));
+        }
+        Ok(())
+    }
+
     /// DP and SDP networks embed the raw diffusion step: `time_embed_scale` must be 1.
     fn raw_diffusion_steps(&self, sampler: &str) -> Result<()> {
         if self.time_embed_scale == 1.0 {
@@ -336,6 +372,7 @@ impl ConfigFile {
             euler_steps,
             ddim_steps,
             obs_limit: None,
+            input_features: None,
         }
     }
 }
@@ -363,6 +400,34 @@ mod tests {
     }
 
     /// A typo'd key is refused naming it; every config.json the repository ships still parses.
+    #[test]
+    fn input_features_must_describe_the_observation() {
+        let config = ModelConfig::new(7, 19, 2, 16, &[32, 64, 128], 3, 8, 32, 100.0).unwrap();
+        let base = serde_json::to_value(ConfigFile::new(&config, SamplerKind::Shifted)).unwrap();
+        let with = |features: serde_json::Value| {
+            let mut value = base.clone();
+            value.as_object_mut().unwrap().insert("input_features".into(), features);
+            ConfigFile::parse(&value.to_string()).and_then(|f| f.input_features())
+        };
+        let state = |n: u64| serde_json::json!({"type": "STATE", "shape": [n]});
+        with(serde_json::json!({"robot0_eef_pos": state(3), "robot0_eef_quat": state(4), "object-state": state(12)}))
+            .unwrap();
+        let refusals = [
+            (serde_json::json!({"robot0_eef_pos": state(3)}), "input_features", "add up to 3"),
+            (serde_json::json!({"a": {"type": "STATE"}}), "input_features.a", "shape"),
+            (serde_json::json!({"a": {"type": "STATE", "shape": [0]}}), "input_features.a", "at least 1"),
+        ];
+        for (features, want_field, want_problem) in refusals {
+            match with(features) {
+                Err(ExportError::ConfigField { field, problem }) => {
+                    assert_eq!(field, want_field);
+                    assert!(problem.contains(want_problem), "{problem}");
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+
     #[test]
     fn an_unknown_key_is_refused_naming_it() {
         let config = ModelConfig::new(2, 20, 2, 16, &[32, 64, 128], 3, 8, 32, 100.0).unwrap();

@@ -18,8 +18,10 @@ FORMAT = "sfp-policy"
 VERSION = 1
 #: The optional sampler fields training adds to `config.json` (`sfp_train.chunked`, `.dp`, `.sdp`).
 SAMPLER_FIELDS = ("sampler", "execute", "euler_steps", "ddim_steps")
-#: Fields only the exporter reads (docs/reliability.md): accepted, not used by the network.
-EXPORT_FIELDS = ("obs_limit",)
+#: Fields only the exporter or a client reads (docs/reliability.md, docs/spec.md §5): accepted,
+#: not used by the network. `input_features` names the observation's parts in order (LeRobot's
+#: convention: `{key: {"type": ..., "shape": [...]}}`), so a client can build the vector.
+EXPORT_FIELDS = ("obs_limit", "input_features")
 _INT_FIELDS = ("action_dim", "obs_dim", "n_obs_steps", "window", "kernel_size", "n_groups",
                "diffusion_step_embed_dim")
 

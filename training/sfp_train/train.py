@@ -139,7 +139,7 @@ class TrainConfig:
 
 # Names a --config file may use besides the TrainConfig fields: a bundle's config.json works too.
 _ALIASES = {"diffusion_step_embed_dim": "dsed"}
-_IGNORED = ("format", "version", "sampler", "obs_limit")
+_IGNORED = ("format", "version", "sampler", "obs_limit", "input_features")
 #: Fields a --config may state that the demos decide: checked against them, never ignored.
 DEMO_DIMS = ("action_dim", "obs_dim")
 
@@ -350,6 +350,8 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
         config.update({"sampler": "streaming", "execute": cfg.execute})
     else:
         config.update({"sampler": "chunked", "execute": cfg.execute, "euler_steps": cfg.euler_steps})
+    if "input_features" in demos.metadata:  # the demos name the observation's parts: so does the bundle
+        config["input_features"] = json.loads(demos.metadata["input_features"])
     config_path.write_text(json.dumps(config, indent=2) + "\n")
     obs = calib_observations(demos, cfg.calib_episodes, cfg.calib_steps or 2 * cfg.window)
     threads = torch.get_num_threads()

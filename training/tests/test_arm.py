@@ -1,0 +1,116 @@
+"""The arm tasks over robosuite: seeding, observations, experts, demos and the closed loop."""
+
+from __future__ import annotations
+
+import json
+from argparse import Namespace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from sfp_train.arm import evaluate as arm_eval  # noqa: E402
+from sfp_train.arm.demos import input_features, record  # noqa: E402
+from sfp_train.arm.experts import expert  # noqa: E402
+from sfp_train.arm.tasks import TASKS, ArmEnv, observation, task  # noqa: E402
+from sfp_train.demos import load_demos, save_demos  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def lift() -> ArmEnv:
+    return ArmEnv(task("lift"))
+
+
+def test_a_seed_gives_the_same_start_whatever_ran_before(lift):
+    first = lift.reset(5)
+    lift.reset(6)
+    for _ in range(10):
+        lift.step(np.full(7, 0.5))
+    again = lift.reset(5)
+    other = lift.reset(6)
+    assert np.array_equal(first, again)
+    assert not np.array_equal(first, other)
+
+
+def test_the_observation_is_the_named_keys_in_order(lift):
+    lift.reset(1)
+    vector = lift.observe()
+    spec = task("lift")
+    assert vector.shape == (spec.obs_dim,) and vector.dtype == np.float32
+    at = 0
+    for key, n in spec.obs_keys:
+        np.testing.assert_array_equal(vector[at:at + n], np.asarray(lift.raw[key], dtype=np.float32))
+        at += n
+    features = input_features(spec)
+    assert list(features) == [k for k, _ in spec.obs_keys]
+    assert sum(f["shape"][0] for f in features.values()) == spec.obs_dim
+    broken = dict(lift.raw, **{"object-state": np.zeros(3)})
+    with pytest.raises(ValueError, match="object-state"):
+        observation(spec, broken)
+
+
+def test_every_task_observes_what_robosuite_gives():
+    for spec in TASKS.values():
+        env = ArmEnv(spec)
+        assert env.reset(0).shape == (spec.obs_dim,), spec.name
+
+
+def test_the_lift_expert_lifts(lift):
+    for seed in (100, 101):
+        lift.reset(seed)
+        ex = expert(lift)
+        for _ in range(task("lift").horizon):
+            lift.step(ex.act())
+            if lift.success():
+                break
+        assert lift.success(), seed
+
+
+def test_demos_round_trip_with_their_features(tmp_path):
+    demos, summary = record(task("lift"), 2, first_seed=200)
+    assert summary["successes"] == 2 and summary["dropped_seeds"] == []
+    path = save_demos(demos, tmp_path / "lift.safetensors")
+    back = load_demos(path)
+    assert back.obs.shape == (int(back.episode_ends[-1]), task("lift").obs_dim)
+    assert back.action.shape[1] == 7 and float(back.action.abs().max()) <= 1.0
+    assert json.loads(back.metadata["input_features"]) == input_features(task("lift"))
+
+
+def test_the_expert_evaluation_writes_an_sfp_eval_record(tmp_path):
+    out = tmp_path / "results.json"
+    args = Namespace(task="lift", policy="expert", blob=None, label=None, target="host", firmware=None, jobs=1,
+                     episodes=2, seed=1000, json=str(out), no_progress=True)
+    record_ = arm_eval.main(args)
+    written = json.loads(out.read_text())
+    assert written == [record_]
+    keys = ["task", "policy", "target", "episodes", "success_rate", "ci95", "mean_score", "evals_per_action",
+            "host_us_per_action", "mcu_instructions_per_action", "mcu_peak_instructions_per_step", "board",
+            "precision", "per_episode"]
+    assert list(record_) == keys
+    assert [e["seed"] for e in record_["per_episode"]] == [1000, 1001]
+    # A second run of the same record replaces it.
+    arm_eval.main(args)
+    assert len(json.loads(out.read_text())) == 1
+
+
+def test_a_bundled_arm_policy_runs_a_host_episode(tmp_path):
+    sfp = pytest.importorskip("sfp")
+    bundle = ROOT / "policies" / "lift-sfp"
+    if not (bundle / "config.json").exists():
+        pytest.skip("no bundled lift policy")
+    blob = sfp.Blob.convert(str(bundle), quantize="int8", calib=str(bundle / "calib.safetensors"))
+    blob.save(str(tmp_path / "lift.sfp"))
+    args = Namespace(task="lift", policy=None, blob=str(tmp_path / "lift.sfp"), label="sfp int8x16", target="host",
+                     firmware=None, jobs=1, episodes=1, seed=1000, json=None, no_progress=True)
+    rec = arm_eval.main(args)
+    episode = rec["per_episode"][0]
+    assert episode["steps"] >= 1
+    # One evaluation per action after the warm-up: W - 1 extra in the first step.
+    assert episode["evals"] == episode["steps"] + blob.config["window"] - 1
+    assert rec["host_us_per_action"] > 0
+    config = json.loads((bundle / "config.json").read_text())
+    assert list(config["input_features"]) == [k for k, _ in task("lift").obs_keys]
