@@ -55,6 +55,9 @@ runs=(
     "netduinoplus2-user-o14-a7-int8x16|$user|--quantize int8|--board netduinoplus2"
     # The very binary firmware-sim/flash puts on a real STM32F405 (SysTick counting cycles).
     "netduinoplus2-silicon-int8x16|default|$int8|--board netduinoplus2 --silicon"
+    # An arm policy (issue #31): the bundled Lift SFP (19-d observation, 7-d action) on the
+    # real part's board, its golden file a rollout over the first Lift demonstration.
+    "netduinoplus2-lift-sfp-int8x16|$root/policies/lift-sfp|--quantize int8 --calib $root/policies/lift-sfp/calib.safetensors|--board netduinoplus2|golden_io.safetensors"
     # The chunked (FMP) sampler, f32 and int8x16 (calibrated on its own sampler path).
     "small_w8_k5-chunked-f32|$chunked|||chunked_io.safetensors"
     "small_w8_k5-chunked-int8x16|$chunked|--quantize int8||chunked_io.safetensors"

@@ -103,9 +103,12 @@ class TrainConfig:
     device: str | None = None
     threads: int | None = None
     progress: bool = True
+    # config.json's `obs_limit` (the device's refusal bound on normalised observations); None:
+    # the runtime's default. Not used by training.
+    obs_limit: float | None = None
 
     RUN_FIELDS = ("steps", "ckpt_every", "log_every", "stop_after", "device", "threads", "progress",
-                  "execute", "euler_steps", "calib_episodes", "calib_steps")
+                  "execute", "euler_steps", "calib_episodes", "calib_steps", "obs_limit")
 
     def __post_init__(self) -> None:
         self.down_dims = tuple(int(d) for d in self.down_dims)
@@ -120,6 +123,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr}")
+        if self.obs_limit is not None and not 1.0 <= self.obs_limit <= 10000.0:
+            raise ValueError(f"obs_limit must be between 1 and 10000 (the runtime's bounds), got {self.obs_limit}")
 
     @property
     def warmup_steps(self) -> int:
@@ -139,7 +144,7 @@ class TrainConfig:
 
 # Names a --config file may use besides the TrainConfig fields: a bundle's config.json works too.
 _ALIASES = {"diffusion_step_embed_dim": "dsed"}
-_IGNORED = ("format", "version", "sampler", "obs_limit", "input_features")
+_IGNORED = ("format", "version", "sampler", "input_features")
 #: Fields a --config may state that the demos decide: checked against them, never ignored.
 DEMO_DIMS = ("action_dim", "obs_dim")
 
@@ -350,6 +355,8 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
         config.update({"sampler": "streaming", "execute": cfg.execute})
     else:
         config.update({"sampler": "chunked", "execute": cfg.execute, "euler_steps": cfg.euler_steps})
+    if cfg.obs_limit is not None:
+        config["obs_limit"] = cfg.obs_limit
     if "input_features" in demos.metadata:  # the demos name the observation's parts: so does the bundle
         config["input_features"] = json.loads(demos.metadata["input_features"])
     config_path.write_text(json.dumps(config, indent=2) + "\n")
@@ -533,6 +540,8 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
         ("log_every", int, f"log.jsonl period in steps (default {d.log_every})"),
         ("stop_after", int, "end this run after this step (checkpoint, no bundle); continue with --resume"),
         ("device", str, "cpu or cuda (default cuda when available)"),
+        ("obs_limit", float, "config.json's obs_limit: how far (in the normalised units where the demos span "
+                             "±1) an observation may lie before the device refuses it (default: the runtime's, 4)"),
         ("threads", int, "CPU threads (default: OMP_NUM_THREADS if set, else every core; OMP_WAIT_POLICY "
                          "defaults to PASSIVE)"),
     ]

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
+import queue
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -63,7 +65,21 @@ def _episode(env: ArmEnv, seed: int, actor) -> dict:
     }
 
 
-def _expert_episodes(name: str, seeds: list[int]) -> list[dict]:
+def _bar(total: int, desc: str, enabled: bool):
+    """A tqdm bar on stderr over episodes (`None` when disabled)."""
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="episode", dynamic_ncols=True)
+
+
+def _tick(progress) -> None:
+    if progress is not None:
+        progress.put(1) if hasattr(progress, "put") else progress.update(1)
+
+
+def _expert_episodes(name: str, seeds: list[int], progress=None) -> list[dict]:
     from .experts import expert
 
     env = ArmEnv(task(name))
@@ -77,10 +93,11 @@ def _expert_episodes(name: str, seeds: list[int]) -> list[dict]:
             return holder["x"].act(), 0, 0
 
         out.append(_episode(env, seed, actor))
+        _tick(progress)
     return out
 
 
-def _host_episodes(name: str, blob_path: str, seeds: list[int]) -> tuple[list[dict], float, int]:
+def _host_episodes(name: str, blob_path: str, seeds: list[int], progress=None) -> tuple[list[dict], float, int]:
     import sfp
 
     env = ArmEnv(task(name))
@@ -90,7 +107,7 @@ def _host_episodes(name: str, blob_path: str, seeds: list[int]) -> tuple[list[di
 
     def actor(obs, k):
         nonlocal spent, actions
-        e = policy.evaluations_next_step()
+        e = policy.evaluations_next_step
         t = time.perf_counter()
         a = policy.step(obs)
         spent += time.perf_counter() - t
@@ -101,10 +118,11 @@ def _host_episodes(name: str, blob_path: str, seeds: list[int]) -> tuple[list[di
     for seed in seeds:
         policy.reset(seed)
         out.append(_episode(env, seed, actor))
+        _tick(progress)
     return out, spent, actions
 
 
-def _mcu_episodes(name: str, blob_path: str, firmware: str, seeds: list[int]) -> tuple[list[dict], str]:
+def _mcu_episodes(name: str, blob_path: str, firmware: str, seeds: list[int], progress=None) -> tuple[list[dict], str]:
     import sfp
 
     env = ArmEnv(task(name))
@@ -119,15 +137,16 @@ def _mcu_episodes(name: str, blob_path: str, firmware: str, seeds: list[int]) ->
         for seed in seeds:
             device.reset(seed)
             out.append(_episode(env, seed, actor))
+            _tick(progress)
         board = device.description
     return out, board
 
 
 def _board_name(description: str) -> str:
-    try:
-        return json.loads(description).get("board", description)
-    except (ValueError, AttributeError):
-        return description
+    """The board's name as `sfp-eval` records it (`mps2-an386`), from the device's description
+    (`QEMU mps2-an386 (cortex-m4), -icount shift=0`)."""
+    words = description.split()
+    return words[1] if len(words) > 1 and words[0] == "QEMU" else description
 
 
 def main(args: argparse.Namespace) -> dict:
@@ -136,8 +155,10 @@ def main(args: argparse.Namespace) -> dict:
     record: dict = {"task": spec.name}
     host_us = mcu_per_action = mcu_peak = board = precision = None
     t0 = time.perf_counter()
+    bar = _bar(len(seeds), f"{spec.name} {args.label or args.policy or Path(args.blob).stem} {args.target}",
+               not args.no_progress)
     if args.policy == "expert":
-        episodes = _expert_episodes(spec.name, seeds)
+        episodes = _expert_episodes(spec.name, seeds, bar)
         label, target = "expert", "host"
     else:
         import sfp
@@ -146,14 +167,23 @@ def main(args: argparse.Namespace) -> dict:
         label = args.label or Path(args.blob).stem
         target = args.target
         if target == "host":
-            episodes, spent, actions = _host_episodes(spec.name, args.blob, seeds)
+            episodes, spent, actions = _host_episodes(spec.name, args.blob, seeds, bar)
             host_us = spent * 1e6 / max(1, actions)
         else:
             jobs = max(1, min(args.jobs, len(seeds)))
             shares = [seeds[i::jobs] for i in range(jobs)]
-            with ProcessPoolExecutor(jobs) as pool:
-                parts = list(pool.map(_mcu_episodes, [spec.name] * jobs, [args.blob] * jobs,
-                                      [args.firmware] * jobs, shares))
+            with multiprocessing.Manager() as manager, ProcessPoolExecutor(jobs) as pool:
+                ticks = manager.Queue() if bar is not None else None
+                futures = [pool.submit(_mcu_episodes, spec.name, args.blob, args.firmware, share, ticks)
+                           for share in shares]
+                done = 0
+                while bar is not None and done < len(seeds) and not all(f.done() for f in futures):
+                    try:
+                        done += ticks.get(timeout=1.0)
+                        bar.update(1)
+                    except queue.Empty:
+                        pass
+                parts = [f.result() for f in futures]
             by_seed = {e["seed"]: e for part, _ in parts for e in part}
             episodes = [by_seed[s] for s in seeds]
             board = _board_name(parts[0][1])
@@ -161,6 +191,8 @@ def main(args: argparse.Namespace) -> dict:
             total = sum(e["mcu_instructions"] for e in episodes)
             mcu_per_action = total / actions if actions else None
             mcu_peak = float(max(e["peak"] for e in episodes)) or None
+    if bar is not None:
+        bar.close()
     successes = sum(e["success"] for e in episodes)
     n = len(episodes)
     ratios = [e["evals"] / e["steps"] for e in episodes if e["steps"] > 0]
