@@ -272,3 +272,25 @@ def test_threads_and_wait_policy_defaults(monkeypatch: pytest.MonkeyPatch) -> No
     assert default_threads() == 3
     monkeypatch.delenv("OMP_NUM_THREADS")
     assert default_threads() == _cpu_cores() and default_threads(world_size=64) == 1
+
+
+def test_the_bundle_carries_the_obs_limit_and_the_demos_input_features(tmp_path: Path) -> None:
+    demos = expert_demos(4, seed=1)
+    features = {"agent": {"type": "STATE", "shape": [demos.obs_dim - 1]}, "goal": {"type": "STATE", "shape": [1]}}
+    named = save_demos(type(demos)(demos.obs, demos.action, demos.episode_ends,
+                                   {**demos.metadata, "input_features": json.dumps(features)}),
+                       tmp_path / "named.safetensors")
+    train(tiny(steps=2, obs_limit=50.0), named, tmp_path / "b")
+    config = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert config["obs_limit"] == 50.0
+    assert config["input_features"] == features and list(config["input_features"]) == ["agent", "goal"]
+    # A bundle's config.json used as --config carries its obs_limit into the next run.
+    cfg, _ = parse_args(["--demos", str(named), "--out", str(tmp_path / "c"), "--config",
+                         str(tmp_path / "b" / "config.json")])
+    assert cfg.obs_limit == 50.0
+    train(tiny(steps=2), save_demos(demos, tmp_path / "plain.safetensors"), tmp_path / "p")
+    plain = json.loads((tmp_path / "p" / "config.json").read_text())
+    assert "obs_limit" not in plain and "input_features" not in plain
+    for bad in (0.5, 1e5, float("nan")):
+        with pytest.raises(ValueError, match="obs_limit"):
+            tiny(obs_limit=bad)
