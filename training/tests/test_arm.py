@@ -114,3 +114,15 @@ def test_a_bundled_arm_policy_runs_a_host_episode(tmp_path):
     assert rec["host_us_per_action"] > 0
     config = json.loads((bundle / "config.json").read_text())
     assert list(config["input_features"]) == [k for k, _ in task("lift").obs_keys]
+
+
+def test_the_mcu_run_is_compared_with_the_host_run_episode_for_episode():
+    def rec(target, steps):
+        return {"task": "lift", "policy": "sfp int8x16", "target": target,
+                "per_episode": [{"seed": 1000 + i, "success": True, "steps": s, "evals": s + 15}
+                                for i, s in enumerate(steps)]}
+
+    host = rec("host", [40, 41])
+    assert "equals host" in arm_eval.compare_with_host(rec("mcu", [40, 41]), [host])
+    assert "DIFFERS" in arm_eval.compare_with_host(rec("mcu", [40, 42]), [host])
+    assert "no host record" in arm_eval.compare_with_host(rec("mcu", [40]), [])

@@ -225,8 +225,26 @@ def main(args: argparse.Namespace) -> dict:
                                                               f"(first: seed {refused[0]['seed']}: {refused[0]['refused']})"
                                                               if refused else ""))
     if args.json:
-        merge_into_file(Path(args.json), record)
+        path = Path(args.json)
+        if target == "mcu" and path.exists():
+            print(compare_with_host(record, json.loads(path.read_text())))
+        merge_into_file(path, record)
     return record
+
+
+def compare_with_host(mcu: dict, records: list[dict]) -> str:
+    """Whether an MCU record equals the host record of the same task and label episode for
+    episode (seed, success, steps, evaluations): the int8 runtime is bit-exact across them, so
+    any difference is a bug, not noise."""
+    host = [r for r in records if (r["task"], r["policy"], r["target"]) == (mcu["task"], mcu["policy"], "host")]
+    if not host:
+        return f"{mcu['task']} {mcu['policy']}: no host record to compare the MCU run with"
+    key = lambda e: (e["seed"], e["success"], e["steps"], e["evals"])  # noqa: E731
+    a, b = [key(e) for e in host[0]["per_episode"]], [key(e) for e in mcu["per_episode"]]
+    if a == b:
+        return f"{mcu['task']} {mcu['policy']}: MCU equals host episode for episode ({len(a)} episodes)"
+    first = next((x for x, y in zip(a, b) if x != y), None)
+    return f"{mcu['task']} {mcu['policy']}: MCU DIFFERS from host (first: host {first}; {len(a)} vs {len(b)} episodes)"
 
 
 def merge_into_file(path: Path, record: dict) -> None:
