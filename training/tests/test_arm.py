@@ -14,7 +14,7 @@ pytest.importorskip("robosuite")
 from sfp_train.arm import evaluate as arm_eval  # noqa: E402
 from sfp_train.arm.demos import input_features, record  # noqa: E402
 from sfp_train.arm.experts import expert  # noqa: E402
-from sfp_train.arm.tasks import TASKS, ArmEnv, observation, task  # noqa: E402
+from sfp_train.arm.tasks import TASKS, ArmEnv, observation, physical_obs_limit, task  # noqa: E402
 from sfp_train.demos import load_demos, save_demos  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,15 +48,38 @@ def test_the_observation_is_the_named_keys_in_order(lift):
     features = input_features(spec)
     assert list(features) == [k for k, _ in spec.obs_keys]
     assert sum(f["shape"][0] for f in features.values()) == spec.obs_dim
-    broken = dict(lift.raw, **{"object-state": np.zeros(3)})
-    with pytest.raises(ValueError, match="object-state"):
+    broken = dict(lift.raw, cube_quat=np.zeros(3))
+    with pytest.raises(ValueError, match="cube_quat"):
         observation(spec, broken)
 
 
-def test_every_task_observes_what_robosuite_gives():
+def test_every_task_observes_robosuites_proprioception_and_object_state_in_order():
     for spec in TASKS.values():
         env = ArmEnv(spec)
-        assert env.reset(0).shape == (spec.obs_dim,), spec.name
+        vector = env.reset(0)
+        robot = np.concatenate([np.asarray(env.raw[k], dtype=np.float32) for k, _ in spec.obs_keys[:3]])
+        np.testing.assert_array_equal(vector, np.concatenate([robot, env.raw["object-state"].astype(np.float32)]))
+        assert spec.object_dim == env.raw["object-state"].shape[0], spec.name
+        assert all(spec.obs_keys[0:3][i][0].startswith("robot0_") for i in range(3))
+
+
+def test_the_physical_obs_limit_admits_every_quaternion(tmp_path):
+    import torch
+    from safetensors.torch import save_file
+
+    spec = task("lift")
+    scale = torch.ones(spec.obs_dim)
+    offset = torch.zeros(spec.obs_dim)
+    scale[12], offset[12] = 224.3, 0.17  # a cube quaternion component the demos held at ±0.0045
+    scale[2], offset[2] = 900.0, 0.0  # a position: not a quaternion, not counted
+    save_file({"normalizer.params_dict.obs.scale": scale, "normalizer.params_dict.obs.offset": offset},
+              str(tmp_path / "model.safetensors"))
+    assert 12 in spec.quaternion_dims() and 2 not in spec.quaternion_dims()
+    assert physical_obs_limit(spec, tmp_path) == 225.0
+    scale[12] = 0.5
+    save_file({"normalizer.params_dict.obs.scale": scale, "normalizer.params_dict.obs.offset": offset},
+              str(tmp_path / "model.safetensors"))
+    assert physical_obs_limit(spec, tmp_path) == 4.0  # never below the runtime's default
 
 
 def test_the_lift_expert_lifts(lift):

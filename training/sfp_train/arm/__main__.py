@@ -1,6 +1,7 @@
 """`python -m sfp_train.arm`: the arm tasks (robosuite, Panda) from the command line.
 
     python -m sfp_train.arm demos --task lift -n 100 -o out/train/lift-demos.safetensors
+    python -m sfp_train.arm bundle-fields --task lift policies/lift-sfp   # after training
     python -m sfp_train.arm eval --task lift --policy expert -n 50 --seed 1000 --json FILE
     python -m sfp_train.arm eval --task lift --blob lift-sfp-int8.sfp --label "sfp int8x16" \\
         [--target mcu --firmware ELF --jobs 2] -n 50 --seed 1000 --json FILE
@@ -38,6 +39,25 @@ def _demos(args: argparse.Namespace) -> None:
         Path(args.summary).write_text(text + "\n")
 
 
+def _bundle_fields(args: argparse.Namespace) -> None:
+    from .demos import input_features
+    from .tasks import physical_obs_limit
+
+    spec = task(args.task)
+    for bundle in args.bundles:
+        path = Path(bundle) / "config.json"
+        config = json.loads(path.read_text())
+        limit = physical_obs_limit(spec, bundle)
+        if config.get("obs_dim") != spec.obs_dim:
+            raise ValueError(f"{bundle}: obs_dim {config.get('obs_dim')} is not {spec.name}'s {spec.obs_dim}")
+        # obs_limit sits before input_features, as the trainer writes them.
+        config.pop("input_features", None)
+        config["obs_limit"] = limit
+        config["input_features"] = input_features(spec)
+        path.write_text(json.dumps(config, indent=2) + "\n")
+        print(f"{bundle}: obs_limit {limit}, input_features {', '.join(config['input_features'])}")
+
+
 def _eval(args: argparse.Namespace) -> None:
     from .evaluate import main as evaluate
 
@@ -57,6 +77,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     d.add_argument("--summary", help="write the generation summary (successes, time) as JSON here")
     d.add_argument("--no-progress", action="store_true")
     d.set_defaults(run=_demos)
+    o = sub.add_parser("bundle-fields", help="set a trained bundle's arm fields in config.json: obs_limit admitting "
+                                             "every quaternion (tasks.physical_obs_limit) and the task's input_features")
+    o.add_argument("--task", required=True, choices=sorted(TASKS))
+    o.add_argument("bundles", nargs="+", help="bundle directories whose config.json to update")
+    o.set_defaults(run=_bundle_fields)
     e = sub.add_parser("eval", help="closed-loop evaluation; merges a record into a results JSON")
     e.add_argument("--task", required=True, choices=sorted(TASKS))
     e.add_argument("--policy", choices=["expert"], help="the scripted expert instead of a blob")

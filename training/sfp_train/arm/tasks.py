@@ -41,8 +41,9 @@ class ArmTask:
     name: str
     #: The robosuite environment.
     env_name: str
-    #: Length of robosuite's `object-state` for this task.
-    object_dim: int
+    #: robosuite's object observables, `(key, length)` in the order its `object-state`
+    #: concatenates them (so the vector is the same as robot keys + `object-state`).
+    object_keys: tuple[tuple[str, int], ...]
     #: Control steps before an episode is a failure (robomimic / MimicGen's horizons).
     horizon: int
     #: Extra `robosuite.make` arguments (start distributions where MimicGen's D0 differs).
@@ -53,7 +54,22 @@ class ArmTask:
     @property
     def obs_keys(self) -> tuple[tuple[str, int], ...]:
         """The observation's parts in order, `(robosuite key, length)`."""
-        return ROBOT_KEYS + (("object-state", self.object_dim),)
+        return ROBOT_KEYS + self.object_keys
+
+    @property
+    def object_dim(self) -> int:
+        """Length of robosuite's `object-state`."""
+        return sum(n for _, n in self.object_keys)
+
+    def quaternion_dims(self) -> list[int]:
+        """Indices of the observation that are quaternion components (keys ending in `quat`):
+        physically bounded by ±1 whatever the demonstrations spanned."""
+        out, at = [], 0
+        for key, n in self.obs_keys:
+            if key.endswith("quat"):
+                out.extend(range(at, at + n))
+            at += n
+        return out
 
     @property
     def obs_dim(self) -> int:
@@ -63,19 +79,33 @@ class ArmTask:
 TASKS: dict[str, ArmTask] = {
     t.name: t
     for t in (
-        ArmTask("lift", "Lift", 10, 400, note="robosuite Lift (the smoke task; not in Table I)"),
-        ArmTask("stack", "Stack", 23, 400, note="robosuite Stack = MimicGen Stack_D0 (±0.08 m, any yaw)"),
+        ArmTask(
+            "lift",
+            "Lift",
+            (("cube_pos", 3), ("cube_quat", 4), ("gripper_to_cube_pos", 3)),
+            400,
+            note="robosuite Lift (the smoke task; not in Table I)",
+        ),
+        ArmTask(
+            "stack",
+            "Stack",
+            (("cubeA_pos", 3), ("cubeA_quat", 4), ("cubeB_pos", 3), ("cubeB_quat", 4), ("cubeA_to_cubeB", 3),
+             ("gripper_to_cubeA", 3), ("gripper_to_cubeB", 3)),
+            400,
+            note="robosuite Stack = MimicGen Stack_D0 (±0.08 m, any yaw)",
+        ),
         ArmTask(
             "square",
             "NutAssemblySquare",
-            14,
+            (("SquareNut_to_robot0_eef_pos", 3), ("SquareNut_to_robot0_eef_quat", 4), ("SquareNut_pos", 3),
+             ("SquareNut_quat", 4)),
             400,
             note="robosuite NutAssemblySquare = MimicGen Square_D0 (nut x∈[−0.115,−0.11], y∈[0.11,0.225], any yaw)",
         ),
         ArmTask(
             "pickplacecan",
             "PickPlaceCan",
-            14,
+            (("Can_to_robot0_eef_pos", 3), ("Can_to_robot0_eef_quat", 4), ("Can_pos", 3), ("Can_quat", 4)),
             400,
             # MimicGen's PickPlace_D0 draws the objects' yaw in [0, π/2]; robosuite draws any yaw.
             {"z_rotation": (0.0, math.pi / 2)},
@@ -150,6 +180,25 @@ class ArmEnv:
 
     def success(self) -> bool:
         return bool(self.env._check_success())
+
+
+def physical_obs_limit(spec: ArmTask, bundle) -> float:
+    """The smallest `obs_limit` that admits every physically valid observation of the
+    quaternion dimensions (components in [−1, 1]) under `bundle`'s normaliser, rounded up, at
+    least the runtime's default 4 and at most its 10 000.
+
+    The demonstrations hold some quaternions nearly constant (a cube lying flat: a range of
+    0.009), so the default limit (±4 where the demos span ±1) refuses a cube tipped by a few
+    degrees; this limit admits any orientation and still refuses positions in millimetres."""
+    from pathlib import Path
+
+    from safetensors.numpy import load_file
+
+    t = load_file(str(Path(bundle) / "model.safetensors"))
+    scale, offset = t["normalizer.params_dict.obs.scale"], t["normalizer.params_dict.obs.offset"]
+    dims = spec.quaternion_dims()
+    worst = max(float(max(abs(scale[i] + offset[i]), abs(-scale[i] + offset[i]))) for i in dims)
+    return float(min(10000.0, max(4.0, math.ceil(worst))))
 
 
 def observation(spec: ArmTask, raw: dict[str, np.ndarray]) -> np.ndarray:
