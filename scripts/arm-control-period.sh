@@ -7,7 +7,8 @@
 # docs/results/arm-control-period.json (sfp-eval records) and renders
 # docs/results/arm-control-period.md: the worst step in ms at the M4's 168 MHz (STM32F405) and
 # at 160 MHz / 400 MHz for the M55 (Alif Ensemble's high-efficiency / high-performance cores),
-# and whether it meets 50 ms. Run scripts/setup.sh once first.
+# and whether it meets 50 ms, taking one cycle per instruction (QEMU counts instructions; a
+# core with wait states or multi-cycle instructions takes longer). Run scripts/setup.sh once first.
 #
 #   scripts/arm-control-period.sh [EPISODES [TASK...]]   # default: 5 episodes of every arm task
 case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
@@ -45,7 +46,7 @@ lines = ["| task | policy | evals/action | board | worst step (instructions) | c
 for r in records:
     peak = r["mcu_peak_instructions_per_step"]
     for name, hz in clocks.get(r["board"], []):
-        ms = peak / hz * 1e3  # instructions ≈ cycles on these in-order cores (QEMU -icount counts instructions)
+        ms = peak / hz * 1e3  # one cycle per instruction: QEMU -icount counts instructions, not cycles
         lines.append(f"| {r['task']} | {r['policy']} | {r['evals_per_action']:.3f} | {r['board']} | {peak:,.0f} | {name} | "
                      f"{ms:.1f} | {'yes' if ms <= 50 else 'no'} |".replace(",", " "))
 open(sys.argv[1].replace(".json", ".md"), "w").write("\n".join(lines) + "\n")

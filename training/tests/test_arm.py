@@ -149,3 +149,30 @@ def test_the_mcu_run_is_compared_with_the_host_run_episode_for_episode():
     assert "equals host" in arm_eval.compare_with_host(rec("mcu", [40, 41]), [host])
     assert "DIFFERS" in arm_eval.compare_with_host(rec("mcu", [40, 42]), [host])
     assert "no host record" in arm_eval.compare_with_host(rec("mcu", [40]), [])
+
+
+def test_the_arm_tables_render_from_the_records_and_rerender_in_place(tmp_path):
+    from sfp_train.arm.tables import render
+
+    (tmp_path / "docs/results").mkdir(parents=True)
+    bundle = tmp_path / "policies/lift-sfp"
+    bundle.mkdir(parents=True)
+    (bundle / "config.json").write_text(json.dumps({"sampler": "shifted", "obs_limit": 225.0}))
+    (bundle / "train.json").write_text(json.dumps({"train_config": {"steps": 2000, "batch": 128}, "params": 802151,
+                                                   "episodes": 100, "threads": 1,
+                                                   "this_run": {"seconds": 1260.0, "steps_per_s": 1.6}}))
+    record = {"task": "lift", "policy": "sfp int8x16", "target": "mcu", "board": "mps2-an386", "episodes": 50,
+              "success_rate": 0.98, "ci95": [0.9, 1.0], "evals_per_action": 1.35, "host_us_per_action": None,
+              "mcu_instructions_per_action": 4999858.0, "mcu_peak_instructions_per_step": 3714080.0}
+    (tmp_path / "docs/results/results.json").write_text(json.dumps([record, dict(record, task="reach")]))
+    doc = tmp_path / "docs/arm.md"
+    doc.write_text("".join(f"<!-- arm:{n} -->\nold\n<!-- /arm:{n} -->\n" for n in ("policies", "results", "control",
+                                                                                    "seed")))
+    render(tmp_path, doc)
+    render(tmp_path, doc)
+    text = doc.read_text()
+    assert "old" not in text and text.count("<!-- arm:results -->") == 1
+    assert "| `policies/lift-sfp` | shifted | 2000 × 128 | 802 151 | 100 | 21 min" in text
+    assert "| lift | sfp int8x16 | mcu (mps2-an386) | 50 | 0.980 [0.900, 1.000] | 1.350 | — | 4 999 858 | 3 714 080 |" in text
+    assert "| reach |" not in text  # only the arm tasks
+    assert "| lift | not in Table I |  |  |  | — | — | — | 98 |" in text

@@ -58,6 +58,13 @@ def _bundle_fields(args: argparse.Namespace) -> None:
         print(f"{bundle}: obs_limit {limit}, input_features {', '.join(config['input_features'])}")
 
 
+def _tables(args: argparse.Namespace) -> None:
+    from .tables import render
+
+    render(Path(args.root), Path(args.root) / "docs" / "arm.md")
+    print(f"rendered {Path(args.root) / 'docs' / 'arm.md'}")
+
+
 def _eval(args: argparse.Namespace) -> None:
     from .evaluate import main as evaluate
 
@@ -82,6 +89,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     o.add_argument("--task", required=True, choices=sorted(TASKS))
     o.add_argument("bundles", nargs="+", help="bundle directories whose config.json to update")
     o.set_defaults(run=_bundle_fields)
+    t = sub.add_parser("tables", help="re-render docs/arm.md's tables from train.json files and the result records")
+    t.add_argument("--root", default=".", help="the repository root (default: .)")
+    t.set_defaults(run=_tables)
     e = sub.add_parser("eval", help="closed-loop evaluation; merges a record into a results JSON")
     e.add_argument("--task", required=True, choices=sorted(TASKS))
     e.add_argument("--policy", choices=["expert"], help="the scripted expert instead of a blob")
