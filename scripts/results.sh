@@ -79,6 +79,10 @@ for task in "${tasks[@]}"; do
     done
 done
 "$eval_bin" table "$json" -o "${json%.json}.md"
+# The arm tables of docs/arm.md (budgets, rows, control period, beside Table I) from the records.
+for task in "${tasks[@]}"; do
+    if is_arm "$task"; then .venv/bin/python -m sfp_train.arm tables; break; fi
+done
 # The window-size ablation (Push-T SFP at W = 4, 8, 16, 32) belongs to the same table set.
 if [ "${SFP_RESULTS_ABLATION:-1}" != 0 ]; then
     scripts/window-ablation.sh "$episodes"

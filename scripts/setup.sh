@@ -11,6 +11,8 @@ cd "$(dirname "$0")/.."
 # The Cortex-M toolchain and QEMU; the aarch64 cross linker, its C library and qemu-user for
 # scripts/test-aarch64.sh (the NEON kernels under emulation).
 apt_packages=(gcc-arm-none-eabi qemu-system-arm qemu-user gcc-aarch64-linux-gnu libc6-dev-arm64-cross)
+# The GL libraries robosuite's mujoco and glfw load (the arm tasks; headless EGL for cameras).
+apt_packages+=(libgl1 libegl1 libegl-mesa0)
 # Debian's Rust (with the standard library's source) builds `core` for thumbv7em, and `std`
 # for aarch64, when rustup has not those targets; a rustup set-up with both installed does not
 # need it.
