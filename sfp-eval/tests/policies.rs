@@ -1,4 +1,5 @@
-//! The bundled policies (`policies/*`, `policies/window-ablation/*`): each loads, fits its task,
+//! The bundled policies (`policies/*`, `policies/window-ablation/*`): each loads, fits its task
+//! (an arm task's bundle: the arm's 7-d action; its observation is checked by Python's tests),
 //! carries the sampler its name says, exports to f32 and int8 (calibrated on its own
 //! `calib.safetensors`), and the int8 blob's first action of the first results episode stays
 //! close to the f32 one.
@@ -38,9 +39,42 @@ fn int8_blob(bundle: &Bundle, dir: &Path) -> Vec<u8> {
     quantize_bundle(bundle, &calibration, sfp_core::blob::Precision::Int8x16).unwrap()
 }
 
+/// The arm tasks (robosuite, `training/sfp_train/arm`): simulated in Python, not by sfp-tasks.
+const ARM_TASKS: [&str; 4] = ["lift", "stack", "square", "pickplacecan"];
+
+/// What a bundle's `TASK` names: an sfp-tasks task, or an arm task (whose first observation
+/// here is the middle of its demonstrations: normalised 0, unnormalised by the model).
+#[derive(Clone, Copy)]
+enum Task {
+    Sim(TaskKind),
+    Arm,
+}
+
+impl Task {
+    fn start(self, model: &Model<'_>, seed: u64) -> Vec<f32> {
+        match self {
+            Task::Sim(kind) => kind.make().reset(seed),
+            Task::Arm => {
+                let zero = vec![0.0; model.config().obs_dim as usize];
+                let mut obs = zero.clone();
+                model.normalizer().unnormalize_obs(&zero, &mut obs);
+                obs
+            }
+        }
+    }
+
+    /// Each action dimension's range: the task's, or the arm controller's [-1, 1].
+    fn action_bounds(self, action_dim: usize) -> (Vec<f32>, Vec<f32>) {
+        match self {
+            Task::Sim(kind) => kind.make().action_bounds(),
+            Task::Arm => (vec![-1.0; action_dim], vec![1.0; action_dim]),
+        }
+    }
+}
+
 /// The first action from `seed`'s start (the warm-up included).
-fn first_action(model: &Model<'_>, kind: TaskKind, seed: u64) -> Vec<f32> {
-    let obs = kind.make().reset(seed);
+fn first_action(model: &Model<'_>, task: Task, seed: u64) -> Vec<f32> {
+    let obs = task.start(model, seed);
     let mut arena = vec![0.0f32; model.arena_len()];
     let mut policy = Policy::new(model, &mut arena).unwrap();
     let mut action = vec![0.0; model.config().action_dim as usize];
@@ -56,13 +90,21 @@ fn every_bundled_policy_exports_and_its_int8_blob_follows_the_f32_one() {
     for dir in dirs {
         let name = dir.file_name().unwrap().to_string_lossy().into_owned();
         let task = std::fs::read_to_string(dir.join("TASK")).unwrap();
-        let kind = TaskKind::from_str(task.trim(), true).unwrap_or_else(|e| panic!("{name}: TASK: {e}"));
+        let task = match TaskKind::from_str(task.trim(), true) {
+            Ok(kind) => Task::Sim(kind),
+            Err(_) if ARM_TASKS.contains(&task.trim()) => Task::Arm,
+            Err(e) => panic!("{name}: TASK: {e}"),
+        };
         let bundle = Bundle::load(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
         let f32_bytes = AlignedBytes::new(&convert_f32(&bundle).unwrap());
         let int8_bytes = AlignedBytes::new(&int8_blob(&bundle, &dir));
         let (f32_model, int8_model) =
             (Model::from_blob(f32_bytes.as_bytes()).unwrap(), Model::from_blob(int8_bytes.as_bytes()).unwrap());
-        check_shapes(&f32_model, kind).unwrap();
+        if let Task::Sim(kind) = task {
+            check_shapes(&f32_model, kind).unwrap();
+        } else {
+            assert_eq!(f32_model.config().action_dim, 7, "{name}: the arm's OSC_POSE + gripper action");
+        }
         // The name's suffix says the method: -chunked (FMP), -dp (DDIM), -sdp (streaming), else SFP.
         let suffix = name.rsplit('-').next().unwrap_or_default();
         let expected = match suffix {
@@ -88,8 +130,8 @@ fn every_bundled_policy_exports_and_its_int8_blob_follows_the_f32_one() {
             }
         }
 
-        let (lo, hi) = kind.make().action_bounds();
-        let (a, q) = (first_action(&f32_model, kind, 1000), first_action(&int8_model, kind, 1000));
+        let (lo, hi) = task.action_bounds(f32_model.config().action_dim as usize);
+        let (a, q) = (first_action(&f32_model, task, 1000), first_action(&int8_model, task, 1000));
         for (i, ((a, q), (lo, hi))) in a.iter().zip(&q).zip(lo.iter().zip(&hi)).enumerate() {
             let rel = (a - q).abs() / (hi - lo);
             assert!(rel <= 0.02, "{name}: action[{i}] f32 {a} int8 {q}: {:.2} % of the range", 100.0 * rel);
