@@ -4,8 +4,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use sfp_link::frame::{decode, write_frame, EncodeBuffer, FrameDecoder, CRC_LEN};
+use sfp_link::camera::{frame_chunks, frame_info, FrameShape};
 use sfp_link::protocol::{
-    BlobInfo, DeviceStats, ErrorCode, ModelFault, Request, Response, MAX_NOISE_VALUES, MAX_PAYLOAD,
+    BlobInfo, DeviceStats, ErrorCode, FrameInfo, ModelFault, Request, Response, MAX_CHUNK_BYTES, MAX_NOISE_VALUES,
+    MAX_PAYLOAD,
 };
 
 use crate::transport::Transport;
@@ -46,6 +48,15 @@ pub fn describe(code: ErrorCode, detail: u32) -> String {
         },
         ErrorCode::OutOfOrder => format!("observation out of order: the device expected k = {detail}"),
         ErrorCode::ObservationLength => format!("observation length wrong: the device expects {detail} values"),
+        ErrorCode::FrameTooLarge => format!(
+            "frame too large: the device's frame buffer has {detail} bytes for it (the arena the policy leaves \
+             free, less the frames other cameras hold)"
+        ),
+        ErrorCode::FrameShape => format!("frame size wrong: width × height × bytes per pixel is {detail}"),
+        ErrorCode::FrameCamera => format!("wrong camera (detail {detail}: the number of cameras, or the open frame's)"),
+        ErrorCode::FrameSequence => format!("frame chunk out of order: the device expected chunk {detail}"),
+        ErrorCode::FrameChunkSize => format!("frame chunk empty or too long: the frame expects {detail} more bytes"),
+        ErrorCode::FrameChecksum => format!("frame CRC mismatch: the device computed {detail:#010x}"),
         code => format!("device error {code:?} (detail {detail})"),
     }
 }
@@ -178,6 +189,42 @@ impl<T: Transport> Client<T> {
         }
     }
 
+    /// Sends `pixels` as camera `camera`'s frame of step `k` (the `k` of the next observation):
+    /// a `FrameBegin`, then chunks of [`MAX_CHUNK_BYTES`], each reply checked; returns the frame
+    /// the device then holds, which is the one sent (its length and CRC).
+    pub fn send_frame(&mut self, camera: u8, k: u32, shape: FrameShape, pixels: &[u8]) -> Result<FrameInfo> {
+        self.send_frame_in_chunks(camera, k, shape, pixels, MAX_CHUNK_BYTES)
+    }
+
+    /// [`Client::send_frame`] in chunks of `chunk` bytes (1 to [`MAX_CHUNK_BYTES`]).
+    pub fn send_frame_in_chunks(
+        &mut self,
+        camera: u8,
+        k: u32,
+        shape: FrameShape,
+        pixels: &[u8],
+        chunk: usize,
+    ) -> Result<FrameInfo> {
+        if shape.bytes() != pixels.len() as u64 {
+            bail!("a {}×{} {:?} frame is {} bytes, not {}", shape.width, shape.height, shape.format, shape.bytes(), pixels.len());
+        }
+        let info = frame_info(camera, k, shape, pixels);
+        match self.request(&Request::FrameBegin(info))? {
+            Response::FrameAwaiting { camera: c, seq: 0, remaining } if c == camera && remaining == info.bytes => {}
+            other => bail!("frame begin (camera {camera}, k {k}): {}", unexpected(other)),
+        }
+        let chunks = pixels.len().div_ceil(chunk.clamp(1, MAX_CHUNK_BYTES));
+        for (i, request) in frame_chunks(camera, pixels, chunk).enumerate() {
+            let last = i + 1 == chunks;
+            match self.request(&request)? {
+                Response::FrameAwaiting { camera: c, seq, .. } if !last && c == camera && seq as usize == i + 1 => {}
+                Response::FrameHeld(held) if last && held == info => return Ok(held),
+                other => bail!("frame chunk {i} of {chunks} (camera {camera}, k {k}): {}", unexpected(other)),
+            }
+        }
+        bail!("frame of {} bytes: no chunk completed it", pixels.len())
+    }
+
     /// Instructions per program layer of the device's last control step.
     pub fn profile(&mut self) -> Result<Vec<u64>> {
         match self.request(&Request::Profile)? {
@@ -194,6 +241,8 @@ fn name(request: &Request) -> &'static str {
         Request::Noise { .. } => "Noise",
         Request::Stats => "Stats",
         Request::Profile => "Profile",
+        Request::FrameBegin(_) => "FrameBegin",
+        Request::FrameChunk { .. } => "FrameChunk",
     }
 }
 

@@ -34,6 +34,10 @@ pub enum Device {
     },
 }
 
+/// Bytes of the in-process device's frame buffer (beside the policy's arena, which is exactly
+/// what the blob needs): room for nine 96 × 96 RGB888 frames.
+pub const IN_PROCESS_FRAME_BYTES: usize = 256 * 1024;
+
 /// A client over whichever transport the device uses.
 pub type AnyClient<'a> = Client<&'a mut dyn Transport>;
 
@@ -110,6 +114,8 @@ pub fn with_device<R>(
     match device {
         Device::InProcess => {
             let words = sfp_core::Model::from_blob(blob).map(|m| m.arena_len()).unwrap_or(0);
+            // The policy's arena and, after it, the frame buffer (as on a board).
+            let words = words + IN_PROCESS_FRAME_BYTES / 4;
             let loaded = sfp_link::load(blob, words);
             let mut arena = vec![0.0f32; words];
             let mut transport = InProcess::new(loaded.as_ref().map_err(|f| *f), &mut arena);

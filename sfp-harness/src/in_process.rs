@@ -17,7 +17,8 @@ pub struct InProcess<'m, 'w> {
 }
 
 impl<'m, 'w> InProcess<'m, 'w> {
-    /// Serves `loaded` (or reports its fault) with `arena` as working memory.
+    /// Serves `loaded` (or reports its fault) with `arena` as working memory: the policy's,
+    /// then the frame buffer ([`sfp_link::Handler::new`]).
     pub fn new(
         loaded: std::result::Result<&'m sfp_link::LoadedModel<'m>, sfp_link::ModelFault>,
         arena: &'w mut [f32],

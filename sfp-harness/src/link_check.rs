@@ -4,8 +4,11 @@
 
 use anyhow::{bail, ensure, Result};
 use sfp_core::ModelConfig;
+use sfp_link::camera::{frame_chunks, frame_info, FrameShape};
 use sfp_link::frame::{write_frame, CRC_LEN, MAX_FRAME};
-use sfp_link::protocol::{ErrorCode, ModelFault, Request, Response, MAX_PAYLOAD};
+use sfp_link::protocol::{
+    BlobInfo, ErrorCode, FrameInfo, ModelFault, PixelFormat, Request, Response, MAX_CAMERAS, MAX_PAYLOAD,
+};
 
 use crate::client::Client;
 use crate::transport::Transport;
@@ -39,6 +42,9 @@ pub fn link_check<T: Transport>(client: &mut Client<T>, config: &ModelConfig) ->
 
     let r = client.request(&observation(&good_obs, 0))?;
     log.push(expect_error(r, &[ErrorCode::NotReset], "observation before reset")?);
+    let gray = FrameShape { width: 4, height: 4, format: PixelFormat::Gray8 };
+    let r = client.request(&Request::FrameBegin(frame_info(0, 0, gray, &[7; 16])))?;
+    log.push(expect_error(r, &[ErrorCode::NotReset], "frame before reset")?);
 
     // A flood with no delimiter, three receive buffers long, then the delimiter.
     let mut flood: Vec<u8> = (0..MAX_FRAME * 3).map(|i| (i % 251 + 1) as u8).collect();
@@ -75,6 +81,7 @@ pub fn link_check<T: Transport>(client: &mut Client<T>, config: &ModelConfig) ->
         let r = client.request(&Request::Noise { rows: [0.5f32].into_iter().collect() })?;
         log.push(expect_error(r, &[ErrorCode::NoiseShape], "partial noise row")?);
     }
+    log.extend(frame_check(client, &info, 0)?);
 
     // The episode is intact: warm-up and one more step on the device's PRNG.
     for k in 0..2 {
@@ -82,8 +89,97 @@ pub fn link_check<T: Transport>(client: &mut Client<T>, config: &ModelConfig) ->
         ensure!(step.action.iter().all(|v| v.is_finite()), "non-finite action");
         log.push(format!("step {k}: {} evaluations, action {:?}", step.evaluations, step.action));
     }
+    // A frame for the step now due (k = 2), through the client's own chunking.
+    let shape = FrameShape { width: 96, height: 96, format: PixelFormat::Gray8 };
+    let held = client.send_frame(1, 2, shape, &pattern(shape.bytes() as usize, 5))?;
+    log.push(format!("frame: camera 1, k 2, 96x96 gray held ({} bytes, crc {:#010x})", held.bytes, held.crc));
     let stats = client.stats()?;
     log.push(format!("stats: {} steps, stack peak {} bytes", stats.steps, stats.stack.peak));
+    Ok(log)
+}
+
+/// Deterministic frame bytes.
+fn pattern(len: usize, seed: u32) -> Vec<u8> {
+    (0..len as u32).map(|i| (i.wrapping_mul(2_654_435_761).wrapping_add(seed) >> 13) as u8).collect()
+}
+
+fn expect_awaiting(reply: Response, camera: u8, seq: u32, what: &str) -> Result<()> {
+    match reply {
+        Response::FrameAwaiting { camera: c, seq: s, .. } if (c, s) == (camera, seq) => Ok(()),
+        other => bail!("{what}: expected FrameAwaiting {{ camera {camera}, seq {seq} }}, got {other:?}"),
+    }
+}
+
+/// Camera frames over the link, with the episode's next step `k` due: every bad frame header
+/// and chunk is refused with its own code (and leaves the open frame as it was: the right chunk
+/// is taken after each refusal), a frame as large as a 96 × 96 RGB image is assembled and held,
+/// and one that does not fit names the room the device has.
+pub fn frame_check<T: Transport>(client: &mut Client<T>, info: &BlobInfo, k: u32) -> Result<Vec<String>> {
+    let mut log = Vec::new();
+    let capacity = info.frame_capacity_bytes;
+    log.push(format!("frame buffer: {capacity} bytes"));
+    let gray = FrameShape { width: 4, height: 4, format: PixelFormat::Gray8 };
+    let small = frame_info(0, k, gray, &[7; 16]);
+    let cases: [(FrameInfo, ErrorCode, &str); 5] = [
+        (FrameInfo { k: k + 1, ..small }, ErrorCode::OutOfOrder, "frame for a later step"),
+        (FrameInfo { camera: MAX_CAMERAS as u8, ..small }, ErrorCode::FrameCamera, "frame of an unknown camera"),
+        (FrameInfo { format: 9, ..small }, ErrorCode::FrameFormat, "frame of an unknown pixel format"),
+        (FrameInfo { bytes: 15, ..small }, ErrorCode::FrameShape, "frame bytes not width x height"),
+        (
+            FrameInfo { width: u16::MAX, height: u16::MAX, bytes: u16::MAX as u32 * u16::MAX as u32, ..small },
+            ErrorCode::FrameTooLarge,
+            "frame larger than the frame buffer",
+        ),
+    ];
+    for (bad, code, what) in cases {
+        let r = client.request(&Request::FrameBegin(bad))?;
+        if code == ErrorCode::FrameTooLarge {
+            ensure!(
+                r == Response::Error { code, detail: capacity },
+                "{what}: expected Error {{ FrameTooLarge, {capacity} }}, got {r:?}"
+            );
+        }
+        log.push(expect_error(r, &[code], what)?);
+    }
+    let r = client.request(&Request::FrameChunk { camera: 0, seq: 0, bytes: [1u8].into_iter().collect() })?;
+    log.push(expect_error(r, &[ErrorCode::NoFrameOpen], "chunk with no frame open")?);
+
+    // An RGB888 frame (the size of a 96 x 96 camera image where the buffer has room for it,
+    // else a smaller one), its chunks sent with refusals in between.
+    let side = if capacity >= 96 * 96 * 3 { 96 } else { 32 };
+    let rgb = FrameShape { width: side, height: side, format: PixelFormat::Rgb888 };
+    let pixels = pattern(rgb.bytes() as usize, 1);
+    let header = frame_info(0, k, rgb, &pixels);
+    let chunks: Vec<Request> = frame_chunks(0, &pixels, sfp_link::protocol::MAX_CHUNK_BYTES).collect();
+    expect_awaiting(client.request(&Request::FrameBegin(header))?, 0, 0, "frame begin")?;
+    let r = client.request(&chunks[1])?;
+    log.push(expect_error(r, &[ErrorCode::FrameSequence], "chunk 1 before chunk 0")?);
+    let r = client.request(&Request::FrameChunk { camera: 1, seq: 0, bytes: [1u8].into_iter().collect() })?;
+    log.push(expect_error(r, &[ErrorCode::FrameCamera], "chunk of another camera")?);
+    let r = client.request(&Request::FrameChunk { camera: 0, seq: 0, bytes: Default::default() })?;
+    log.push(expect_error(r, &[ErrorCode::FrameChunkSize], "empty chunk")?);
+    let n = chunks.len();
+    for (i, chunk) in chunks.iter().enumerate().take(n - 1) {
+        expect_awaiting(client.request(chunk)?, 0, i as u32 + 1, "frame chunk")?;
+    }
+    let r = client.request(&chunks[0])?;
+    log.push(expect_error(r, &[ErrorCode::FrameSequence], "chunk 0 again")?);
+    let Request::FrameChunk { bytes: last, .. } = &chunks[n - 1] else { bail!("not a chunk") };
+    let mut longer = last.clone();
+    let _ = longer.push(0);
+    let r = client.request(&Request::FrameChunk { camera: 0, seq: n as u32 - 1, bytes: longer })?;
+    log.push(expect_error(r, &[ErrorCode::FrameChunkSize], "last chunk one byte too long")?);
+    let mut flipped = last.clone();
+    flipped[0] ^= 0x01;
+    let r = client.request(&Request::FrameChunk { camera: 0, seq: n as u32 - 1, bytes: flipped })?;
+    log.push(expect_error(r, &[ErrorCode::FrameChecksum], "frame with one bit flipped")?);
+    match client.request(&chunks[n - 1])? {
+        Response::FrameHeld(held) if held == header => log.push(format!(
+            "frame: camera 0, k {k}, {side}x{side} RGB888 held after the refusals ({} bytes in {n} chunks)",
+            held.bytes
+        )),
+        other => bail!("frame's last chunk: expected FrameHeld({header:?}), got {other:?}"),
+    }
     Ok(log)
 }
 

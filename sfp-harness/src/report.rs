@@ -175,6 +175,7 @@ impl Report {
             "ram_bytes_with_stack": ram_with_stack,
             "arena_words": info.arena_words,
             "arena_capacity_words": info.arena_capacity_words,
+            "frame_capacity_bytes": info.frame_capacity_bytes,
             "blob_bytes": blob_bytes,
             "budget": {
                 "flash_bytes": BUDGET_FLASH_BYTES,

@@ -11,11 +11,13 @@ use heapless::Vec;
 use sfp_core::program::MAX_LAYERS;
 use sfp_core::{GaussianNoise, NoiseSource, Policy, SamplerKind};
 
+use crate::camera::{FrameStore, LinkCamera};
 use crate::frame::{FrameError, MAX_FRAME};
 use crate::noise_queue::NoiseQueue;
 use crate::partition::LoadedModel;
 use crate::protocol::{
-    noise_values_for_step, BlobInfo, DeviceStats, ErrorCode, ModelFault, Request, Response, StackUse, MAX_ACTION_VALUES,
+    noise_values_for_step, BlobInfo, DeviceStats, ErrorCode, FrameInfo, ModelFault, Request, Response, StackUse,
+    MAX_ACTION_VALUES,
 };
 
 /// What the handler needs from the machine it runs on.
@@ -50,6 +52,8 @@ struct Episode<'m, 'w> {
     injected: bool,
     /// The `k` the next observation must carry; `None` until the first `Reset`.
     next_k: Option<u32>,
+    /// The camera frames: the arena the policy leaves free.
+    frames: FrameStore<'w>,
 }
 
 // No allocator on the device: the episode lives inline, whatever the size difference.
@@ -109,23 +113,30 @@ fn error(code: ErrorCode, detail: u32) -> Refusal {
 }
 
 impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
-    /// A handler over `loaded` (the result of [`crate::partition::load`]) with `arena` as the
-    /// policy's working memory.
+    /// A handler over `loaded` (the result of [`crate::partition::load`]) with `arena` as its
+    /// working memory: the policy takes the first `arena_words` of it, the camera frames
+    /// ([`FrameStore`]) the rest, whose size `Ready` reports (`frame_capacity_bytes`).
     pub fn new(loaded: Result<&'m LoadedModel<'m>, ModelFault>, arena: &'w mut [f32], platform: P) -> Self {
         let state = match loaded {
             Err(fault) => State::NoModel(fault),
-            Ok(loaded) => match Policy::new(&loaded.model, arena) {
-                Err(e) => State::NoModel(ModelFault::of(&e)),
-                Ok(policy) => State::Loaded(Episode {
-                    info: loaded.info,
-                    sampler: loaded.model.sampler(),
-                    policy,
-                    rng: GaussianNoise::new(0),
-                    queue: NoiseQueue::new(),
-                    injected: false,
-                    next_k: None,
-                }),
-            },
+            Ok(loaded) => {
+                let words = loaded.model.arena_len().min(arena.len());
+                let (arena, rest) = arena.split_at_mut(words);
+                let frames = FrameStore::new(bytemuck::cast_slice_mut(rest));
+                match Policy::new(&loaded.model, arena) {
+                    Err(e) => State::NoModel(ModelFault::of(&e)),
+                    Ok(policy) => State::Loaded(Episode {
+                        info: BlobInfo { frame_capacity_bytes: frames.capacity() as u32, ..loaded.info },
+                        sampler: loaded.model.sampler(),
+                        policy,
+                        rng: GaussianNoise::new(0),
+                        queue: NoiseQueue::new(),
+                        injected: false,
+                        next_k: None,
+                        frames,
+                    }),
+                }
+            }
         };
         Self { state, platform, steps: 0, profile: Vec::new() }
     }
@@ -136,6 +147,20 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             State::Loaded(e) => Some(&e.info),
             State::NoModel(_) => None,
         }
+    }
+
+    /// The frames the device holds (`None` without a model).
+    pub fn frames(&self) -> Option<&FrameStore<'w>> {
+        match &self.state {
+            State::Loaded(e) => Some(&e.frames),
+            State::NoModel(_) => None,
+        }
+    }
+
+    /// Camera `camera` as the link feeds it: the [`crate::camera::CameraSource`] of the frames
+    /// the host sends (`None` without a model).
+    pub fn camera(&self, camera: u8) -> Option<LinkCamera<'_, 'w>> {
+        self.frames().map(|f| LinkCamera::new(f, camera))
     }
 
     /// The platform (e.g. to read its counters).
@@ -151,6 +176,8 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             Request::Noise { rows } => self.noise(rows),
             Request::Observation { k, values } => self.observe(*k, values),
             Request::Profile => Ok(Response::Profile { layers: self.profile.clone() }),
+            Request::FrameBegin(info) => self.frame_begin(info),
+            Request::FrameChunk { camera, seq, bytes } => self.frame_chunk(*camera, *seq, bytes),
         };
         result.unwrap_or_else(|r| Response::Error { code: r.code, detail: r.detail })
     }
@@ -174,7 +201,29 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         episode.queue.clear();
         episode.injected = false;
         episode.next_k = Some(0);
+        episode.frames.clear();
         Ok(Response::Ready(episode.info))
+    }
+
+    // Not inlined: cold next to the step, and the frame code is then in the image once
+    // (`netduinoplus2` has little flash to spare).
+    #[inline(never)]
+    fn frame_begin(&mut self, info: &FrameInfo) -> Result<Response, Refusal> {
+        let (episode, _) = self.parts()?;
+        let expected = episode.next_k.ok_or(error(ErrorCode::NotReset, 0))?;
+        if info.k != expected {
+            return Err(error(ErrorCode::OutOfOrder, expected));
+        }
+        episode.frames.begin(info).map_err(|(code, detail)| error(code, detail))
+    }
+
+    #[inline(never)]
+    fn frame_chunk(&mut self, camera: u8, seq: u32, bytes: &[u8]) -> Result<Response, Refusal> {
+        let (episode, _) = self.parts()?;
+        if episode.next_k.is_none() {
+            return Err(error(ErrorCode::NotReset, 0));
+        }
+        episode.frames.chunk(camera, seq, bytes).map_err(|(code, detail)| error(code, detail))
     }
 
     fn noise(&mut self, rows: &[f32]) -> Result<Response, Refusal> {

@@ -4,9 +4,13 @@
 //! One crate holds everything both ends must agree on, so they cannot drift apart:
 //!
 //! - [`protocol`]: the messages. Host → device [`Request`]: `Reset{seed}`, `Observation{k,
-//!   values}`, `Noise{rows}` (injected noise for golden runs), `Stats`. Device → host
+//!   values}`, `Noise{rows}` (injected noise for golden runs), `Stats`, `Profile`,
+//!   `FrameBegin` / `FrameChunk` (a camera frame in numbered chunks). Device → host
 //!   [`Response`]: `Ready{blob info}`, `Queued`, `Action{k, values, evaluations,
-//!   instructions}`, `Stats`, `Error{code, detail}`. Strictly one reply per request.
+//!   instructions}`, `Stats`, `Profile`, `FrameAwaiting`, `FrameHeld`, `Error{code, detail}`.
+//!   Strictly one reply per request.
+//! - [`camera`]: the device's frame buffer ([`camera::FrameStore`]) and the
+//!   [`camera::CameraSource`] trait a camera (the link, a board's DCMI port) implements.
 //! - [`frame`]: `COBS(postcard(message) ‖ CRC-32) ‖ 0x00` framing with a bounded receiver.
 //! - [`partition`]: finding and checking the blob in the device's model partition.
 //! - [`handler`] and [`server`]: the device loop itself, as plain `no_std` code, so the same
@@ -37,6 +41,7 @@
 #![no_std]
 #![forbid(unsafe_code)]
 
+pub mod camera;
 pub mod cobs_encode;
 pub mod frame;
 pub mod handler;
@@ -48,5 +53,7 @@ pub mod server;
 pub use frame::{FrameDecoder, FrameError};
 pub use handler::{Handler, Platform, Unmeasured};
 pub use partition::{load, LoadedModel};
-pub use protocol::{BlobInfo, DeviceStats, ErrorCode, ModelFault, Request, Response, StackUse};
+pub use protocol::{
+    BlobInfo, DeviceStats, ErrorCode, FrameInfo, ModelFault, PixelFormat, Request, Response, StackUse,
+};
 pub use server::Server;

@@ -70,6 +70,8 @@ pub fn load(partition: &[u8], arena_capacity_words: usize) -> Result<LoadedModel
         arena_capacity_words: arena_capacity_words as u32,
         blob_bytes: n as u32,
         blob_crc: u32::from_le_bytes([bytes[n - 4], bytes[n - 3], bytes[n - 2], bytes[n - 1]]),
+        // The handler sets it: what of its arena the policy leaves free.
+        frame_capacity_bytes: 0,
     };
     Ok(LoadedModel { model, info })
 }

@@ -13,7 +13,9 @@ use serde::{Deserialize, Serialize};
 use sfp_core::{ModelConfig, SamplerKind};
 
 /// Version of this protocol, sent in [`BlobInfo`]; bumped on any change to the wire format.
-pub const PROTOCOL_VERSION: u16 = 2;
+/// Version 3 added camera frames ([`Request::FrameBegin`], [`Request::FrameChunk`], their
+/// replies and error codes) and [`BlobInfo::frame_capacity_bytes`].
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Most values in one [`Request::Observation`] (`O`; Push-T uses 20).
 pub const MAX_OBS_VALUES: usize = 64;
@@ -29,6 +31,78 @@ pub const NOISE_QUEUE_VALUES: usize = 512;
 /// Largest postcard encoding of any message (checked by the tests): the largest `Noise`
 /// request is 1 tag + 2 length + 4·[`MAX_NOISE_VALUES`] bytes.
 pub const MAX_PAYLOAD: usize = 1040;
+
+/// Cameras a device tells apart (ids `0..MAX_CAMERAS`); it holds the latest complete frame of
+/// each.
+pub const MAX_CAMERAS: usize = 4;
+/// Most frame bytes in one [`Request::FrameChunk`]: the largest chunk is 1 tag + 1 camera +
+/// 5 sequence + 2 length + 1024 bytes = 1033 bytes, within [`MAX_PAYLOAD`].
+pub const MAX_CHUNK_BYTES: usize = 1024;
+
+/// How a frame's pixels are stored: row-major, rows top to bottom, no padding between rows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum PixelFormat {
+    /// One byte per pixel, 0 black to 255 white (a DCMI's 8-bit monochrome, or the Y byte of
+    /// YCbCr).
+    Gray8 = 0,
+    /// Three bytes per pixel: R, G, B (a uint8 height × width × 3 array, as numpy holds a
+    /// camera image).
+    Rgb888 = 1,
+    /// Two bytes per pixel: one little-endian `u16` with red in bits 15–11, green in 10–5,
+    /// blue in 4–0.
+    Rgb565 = 2,
+}
+
+impl PixelFormat {
+    /// The format of a wire code (`FrameInfo::format`), if it is one.
+    pub const fn from_code(code: u8) -> Option<Self> {
+        match code {
+            0 => Some(PixelFormat::Gray8),
+            1 => Some(PixelFormat::Rgb888),
+            2 => Some(PixelFormat::Rgb565),
+            _ => None,
+        }
+    }
+
+    /// Bytes per pixel.
+    pub const fn bytes_per_pixel(self) -> u32 {
+        match self {
+            PixelFormat::Gray8 => 1,
+            PixelFormat::Rgb888 => 3,
+            PixelFormat::Rgb565 => 2,
+        }
+    }
+}
+
+/// A camera frame: the fields of [`Request::FrameBegin`] and of the reply
+/// [`Response::FrameHeld`] that names the frame the device then holds. (Protocol version 3.)
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FrameInfo {
+    /// Which camera (`0..MAX_CAMERAS`).
+    pub camera: u8,
+    /// The control step the frame belongs to: the `k` of the next observation.
+    pub k: u32,
+    /// Pixels per row.
+    pub width: u16,
+    /// Rows.
+    pub height: u16,
+    /// The [`PixelFormat`] code.
+    pub format: u8,
+    /// Length of the whole frame in bytes: `width · height · bytes per pixel`.
+    pub bytes: u32,
+    /// CRC-32/ISO-HDLC (the link's CRC) of the whole frame's bytes.
+    pub crc: u32,
+}
+
+impl FrameInfo {
+    /// The pixel format, if `format` is a known code.
+    pub const fn pixel_format(&self) -> Option<PixelFormat> {
+        PixelFormat::from_code(self.format)
+    }
+}
 
 /// Host → device.
 ///
@@ -64,6 +138,22 @@ pub enum Request {
     /// Ask for the per-layer instruction counts of the last control step. Answered with
     /// [`Response::Profile`]. (Protocol version 2.)
     Profile,
+    /// Open a camera frame for step `k` (the `k` the next observation carries); its bytes
+    /// follow in [`Request::FrameChunk`]s numbered from 0. Releases the frame the device held
+    /// for this camera and abandons any frame still open. Answered with
+    /// [`Response::FrameAwaiting`] (chunk 0). (Protocol version 3.)
+    FrameBegin(FrameInfo),
+    /// The next piece of the open frame. Answered with [`Response::FrameAwaiting`] (the next
+    /// chunk), or, for the chunk that completes the frame and whose frame CRC matches,
+    /// [`Response::FrameHeld`]. (Protocol version 3.)
+    FrameChunk {
+        /// The open frame's camera.
+        camera: u8,
+        /// Chunk number: 0 for the first chunk after [`Request::FrameBegin`], then 1, 2, …
+        seq: u32,
+        /// The frame's next bytes (1 to [`MAX_CHUNK_BYTES`]).
+        bytes: Vec<u8, MAX_CHUNK_BYTES>,
+    },
 }
 
 /// What the device found in its model partition.
@@ -96,6 +186,10 @@ pub struct BlobInfo {
     pub blob_bytes: u32,
     /// The CRC-32 stored at the end of the blob: lets the host check it talks to the same blob.
     pub blob_crc: u32,
+    /// Bytes of the device's frame buffer: the working memory the policy leaves free
+    /// (`4 · (arena_capacity_words − arena_words)` on a board). The frames every camera holds
+    /// and the one being received share it. (Protocol version 3.)
+    pub frame_capacity_bytes: u32,
 }
 
 /// Stack use of the device, in bytes (painted-stack high-water marks); all 0 where unknown.
@@ -178,6 +272,20 @@ pub enum Response {
         /// Instructions per layer.
         layers: Vec<u64, { sfp_core::program::MAX_LAYERS }>,
     },
+    /// The reply to [`Request::FrameBegin`] and to every chunk but the last: the open frame
+    /// waits for chunk `seq`. (Protocol version 3.)
+    FrameAwaiting {
+        /// The open frame's camera.
+        camera: u8,
+        /// The chunk number the device expects next.
+        seq: u32,
+        /// Bytes of the frame still to come.
+        remaining: u32,
+    },
+    /// The reply to the chunk that completed a frame whose CRC matched: the frame the device
+    /// now holds for its camera (until the next [`Request::FrameBegin`] for that camera or a
+    /// [`Request::Reset`]). (Protocol version 3.)
+    FrameHeld(FrameInfo),
 }
 
 /// Why a request failed. The device keeps serving after every one of these.
@@ -223,6 +331,30 @@ pub enum ErrorCode {
     /// The network produced a non-finite value; the step was refused and the next one warms
     /// up again. (Protocol version 2.)
     NonFiniteOutput,
+    /// A frame names a camera the device does not have, or a chunk a camera other than the
+    /// open frame's. `detail`: [`MAX_CAMERAS`] (a `FrameBegin`), or the open frame's camera (a
+    /// `FrameChunk`). (Protocol version 3.)
+    FrameCamera,
+    /// A frame's pixel format code is none of [`PixelFormat`]'s. `detail`: the code.
+    /// (Protocol version 3.)
+    FrameFormat,
+    /// A frame's `bytes` is not `width · height · bytes per pixel`, or that is 0. `detail`:
+    /// the product (saturated at `u32::MAX`). (Protocol version 3.)
+    FrameShape,
+    /// A frame is larger than the frame buffer has room for. `detail`: the bytes it has for
+    /// this frame (the frame buffer less the frames other cameras hold). (Protocol version 3.)
+    FrameTooLarge,
+    /// A chunk came with no frame open. (Protocol version 3.)
+    NoFrameOpen,
+    /// A chunk's sequence number is not the next one (a chunk missing, repeated or out of
+    /// order). `detail`: the sequence number expected. (Protocol version 3.)
+    FrameSequence,
+    /// A chunk is empty or runs past the frame's declared `bytes`. `detail`: the bytes the
+    /// frame still expects. (Protocol version 3.)
+    FrameChunkSize,
+    /// The completed frame's CRC-32 does not match its `FrameBegin`'s. `detail`: the CRC
+    /// computed over the bytes received. (Protocol version 3.)
+    FrameChecksum,
 }
 
 /// Why the model partition could not be loaded (the `detail` of [`ErrorCode::NoModel`]).

@@ -443,3 +443,255 @@ fn the_device_refuses_observations_beyond_the_blobs_limit() {
     assert_eq!(err(h.handle(&Request::Observation { k: 1, values: beyond })), (ErrorCode::ObservationOutOfRange, 2));
     action(h.handle(&Request::Observation { k: 1, values: raw([0.1, 0.2, 0.3]) }));
 }
+
+// ---- camera frames ----
+
+use sfp_link::camera::{frame_chunks, frame_info, CameraError, CameraSource, FrameShape};
+
+fn pixels(len: usize, seed: u32) -> Vec<u8> {
+    (0..len as u32).map(|i| (i.wrapping_mul(2_654_435_761).wrapping_add(seed.wrapping_mul(40_503)) >> 11) as u8).collect()
+}
+
+fn chunk(camera: u8, seq: u32, bytes: &[u8]) -> Request {
+    Request::FrameChunk { camera, seq, bytes: HVec::from_slice(bytes).unwrap() }
+}
+
+const GRAY: fn(u16, u16) -> FrameShape = |width, height| FrameShape { width, height, format: PixelFormat::Gray8 };
+
+/// Sends a whole frame in `size`-byte chunks; returns the reply to the last chunk.
+fn send_frame(h: &mut Handler<'_, '_, Unmeasured>, camera: u8, k: u32, shape: FrameShape, bytes: &[u8], size: usize) -> Response {
+    let info = frame_info(camera, k, shape, bytes);
+    assert!(matches!(h.handle(&Request::FrameBegin(info)), Response::FrameAwaiting { seq: 0, .. }));
+    let mut last = None;
+    for c in frame_chunks(camera, bytes, size) {
+        last = Some(h.handle(&c));
+    }
+    last.unwrap()
+}
+
+#[test]
+fn a_frame_in_chunks_is_assembled_checked_and_held_per_camera() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let mut arena = vec![0.0; ARENA];
+    let mut h = Handler::new(Ok(&loaded), &mut arena, Unmeasured);
+    let capacity = (ARENA - loaded.model.arena_len()) * 4;
+    let info = match h.handle(&Request::Reset { seed: 1 }) {
+        Response::Ready(info) => info,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(info.frame_capacity_bytes as usize, capacity);
+    assert_eq!(info.protocol_version, 3);
+
+    // A 40 x 30 RGB888 frame (3600 bytes) in chunks of 1000: FrameAwaiting names each next
+    // chunk and what is left; the last one's reply is the frame held.
+    let rgb = FrameShape { width: 40, height: 30, format: PixelFormat::Rgb888 };
+    let a = pixels(3600, 1);
+    let header = frame_info(2, 0, rgb, &a);
+    assert_eq!(
+        h.handle(&Request::FrameBegin(header)),
+        Response::FrameAwaiting { camera: 2, seq: 0, remaining: 3600 }
+    );
+    for (seq, c) in frame_chunks(2, &a, 1000).enumerate() {
+        let reply = h.handle(&c);
+        if seq < 3 {
+            assert_eq!(reply, Response::FrameAwaiting { camera: 2, seq: seq as u32 + 1, remaining: 2600 - 1000 * seq as u32 });
+        } else {
+            assert_eq!(reply, Response::FrameHeld(header));
+        }
+    }
+    let (held, bytes) = h.frames().unwrap().held(2).unwrap();
+    assert_eq!((held, bytes), (header, &a[..]));
+
+    // A second camera beside it; both are held.
+    let b = pixels(64 * 48, 2);
+    let gray = GRAY(64, 48);
+    assert!(matches!(send_frame(&mut h, 0, 0, gray, &b, MAX_CHUNK_BYTES), Response::FrameHeld(_)));
+    assert_eq!(h.frames().unwrap().held(2).unwrap().1, &a[..]);
+    assert_eq!(h.frames().unwrap().held(0).unwrap().1, &b[..]);
+
+    // The link-fed camera hands the held frame out for its step only.
+    let mut camera = h.camera(2).unwrap();
+    assert_eq!(camera.shape(), Some(rgb));
+    let frame = camera.capture(0).unwrap();
+    assert_eq!((frame.camera, frame.k, frame.shape, frame.pixels), (2, 0, rgb, &a[..]));
+    assert_eq!(camera.capture(1), Err(CameraError::Stale { held_k: 0 }));
+    assert_eq!(h.camera(3).unwrap().capture(0), Err(CameraError::NoFrame));
+
+    // Frames do not touch the episode: step 0 acts, and the next frame must be for k = 1.
+    action(h.handle(&Request::Observation { k: 0, values: obs(0) }));
+    let next = frame_info(2, 0, rgb, &a);
+    assert_eq!(err(h.handle(&Request::FrameBegin(next))), (ErrorCode::OutOfOrder, 1));
+
+    // A new frame of camera 2 replaces its old one (released at FrameBegin), and camera 0's
+    // frame, packed after it, moves down intact.
+    let c = pixels(3600, 3);
+    assert!(matches!(send_frame(&mut h, 2, 1, rgb, &c, 700), Response::FrameHeld(i) if i.k == 1));
+    assert_eq!(h.frames().unwrap().held(0).unwrap().1, &b[..]);
+    assert_eq!(h.frames().unwrap().held(2).unwrap().1, &c[..]);
+    assert_eq!(h.camera(2).unwrap().capture(1).unwrap().pixels, &c[..]);
+
+    // Reset drops every frame.
+    h.handle(&Request::Reset { seed: 1 });
+    assert!(h.frames().unwrap().held(0).is_none() && h.frames().unwrap().held(2).is_none());
+}
+
+#[test]
+fn bad_frames_and_chunks_get_their_own_codes() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let mut arena = vec![0.0; ARENA];
+    let mut h = Handler::new(Ok(&loaded), &mut arena, Unmeasured);
+    let capacity = ((ARENA - loaded.model.arena_len()) * 4) as u32;
+    let shape = GRAY(4, 4);
+    let px = pixels(16, 4);
+    let good = frame_info(0, 0, shape, &px);
+    assert_eq!(err(h.handle(&Request::FrameBegin(good))), (ErrorCode::NotReset, 0));
+    assert_eq!(err(h.handle(&chunk(0, 0, &px))), (ErrorCode::NotReset, 0));
+    h.handle(&Request::Reset { seed: 0 });
+    let begin = |info: FrameInfo| Request::FrameBegin(info);
+    for (bad, want) in [
+        (FrameInfo { k: 3, ..good }, (ErrorCode::OutOfOrder, 0)),
+        (FrameInfo { camera: 4, ..good }, (ErrorCode::FrameCamera, MAX_CAMERAS as u32)),
+        (FrameInfo { format: 3, ..good }, (ErrorCode::FrameFormat, 3)),
+        (FrameInfo { bytes: 48, ..good }, (ErrorCode::FrameShape, 16)),
+        (FrameInfo { format: PixelFormat::Rgb565 as u8, ..good }, (ErrorCode::FrameShape, 32)),
+        (FrameInfo { width: 0, bytes: 0, ..good }, (ErrorCode::FrameShape, 0)),
+        (FrameInfo { width: 1000, height: 1000, bytes: 1_000_000, ..good }, (ErrorCode::FrameTooLarge, capacity)),
+    ] {
+        assert_eq!(err(h.handle(&begin(bad))), want, "{bad:?}");
+    }
+    assert_eq!(err(h.handle(&chunk(0, 0, &px))), (ErrorCode::NoFrameOpen, 0));
+    assert!(matches!(h.handle(&begin(good)), Response::FrameAwaiting { .. }));
+    assert_eq!(err(h.handle(&chunk(1, 0, &px[..8]))), (ErrorCode::FrameCamera, 0));
+    assert_eq!(err(h.handle(&chunk(0, 1, &px[..8]))), (ErrorCode::FrameSequence, 0));
+    assert_eq!(err(h.handle(&chunk(0, 0, &[]))), (ErrorCode::FrameChunkSize, 16));
+    assert_eq!(err(h.handle(&chunk(0, 0, &[0; 17]))), (ErrorCode::FrameChunkSize, 16));
+    assert!(matches!(h.handle(&chunk(0, 0, &px[..8])), Response::FrameAwaiting { seq: 1, remaining: 8, .. }));
+    assert_eq!(err(h.handle(&chunk(0, 0, &px[..8]))), (ErrorCode::FrameSequence, 1));
+    assert_eq!(err(h.handle(&chunk(0, 2, &px[8..]))), (ErrorCode::FrameSequence, 1));
+    assert_eq!(err(h.handle(&chunk(0, 1, &px[8..]).clone_with_extra())), (ErrorCode::FrameChunkSize, 8));
+    // A bad last chunk: the CRC computed over what arrived, and the frame still open at chunk 1.
+    let mut wrong = px.clone();
+    wrong[15] ^= 0x80;
+    let computed = sfp_core::blob::CRC.checksum(&wrong);
+    assert_eq!(err(h.handle(&chunk(0, 1, &wrong[8..]))), (ErrorCode::FrameChecksum, computed));
+    assert_eq!(h.frames().unwrap().open().map(|(_, seq, left)| (seq, left)), Some((1, 8)));
+    assert!(h.frames().unwrap().held(0).is_none());
+    assert_eq!(h.handle(&chunk(0, 1, &px[8..])), Response::FrameHeld(good));
+    assert_eq!(err(h.handle(&chunk(0, 2, &px[..1]))), (ErrorCode::NoFrameOpen, 0));
+
+    // The room a frame has is the buffer less the other cameras' frames, not its own.
+    let big = capacity as usize - 16;
+    let wide = GRAY(big as u16 / 4, 4);
+    let fill = pixels(wide.bytes() as usize, 5);
+    assert!(matches!(send_frame(&mut h, 1, 0, wide, &fill, MAX_CHUNK_BYTES), Response::FrameHeld(_)));
+    let left = capacity - 16 - wide.bytes() as u32;
+    let too_big = frame_info(2, 0, GRAY(4, 8), &pixels(32, 6));
+    assert_eq!(err(h.handle(&begin(too_big))), (ErrorCode::FrameTooLarge, left));
+    // Camera 1 again, as large: fits in place of its own frame.
+    assert!(matches!(send_frame(&mut h, 1, 0, wide, &fill, MAX_CHUNK_BYTES), Response::FrameHeld(_)));
+    assert_eq!(h.frames().unwrap().held(0).unwrap().1, &px[..]);
+}
+
+trait WithExtra {
+    fn clone_with_extra(&self) -> Request;
+}
+
+impl WithExtra for Request {
+    /// The chunk with one byte more.
+    fn clone_with_extra(&self) -> Request {
+        match self {
+            Request::FrameChunk { camera, seq, bytes } => {
+                let mut bytes = bytes.clone();
+                bytes.push(0).unwrap();
+                Request::FrameChunk { camera: *camera, seq: *seq, bytes }
+            }
+            other => other.clone(),
+        }
+    }
+}
+
+/// Everything of the device state that answers show, compared between twins: the rest of the
+/// episode's replies (actions bit for bit), the queue, the step counter, and the frames held
+/// and open.
+fn assert_twins(a: &mut Handler<'_, '_, Unmeasured>, b: &mut Handler<'_, '_, Unmeasured>, what: &str) {
+    assert_eq!(queued(a), queued(b), "{what}");
+    assert_eq!(format!("{:?}", a.handle(&Request::Stats)), format!("{:?}", b.handle(&Request::Stats)), "{what}");
+    let (fa, fb) = (a.frames().unwrap(), b.frames().unwrap());
+    assert_eq!(fa.open(), fb.open(), "{what}: open frame");
+    for camera in 0..MAX_CAMERAS as u8 {
+        assert_eq!(fa.held(camera), fb.held(camera), "{what}: camera {camera}");
+    }
+}
+
+/// A refused frame header or chunk leaves the whole device as it was, policy and frames: a
+/// twin that never saw it answers every later request the same, bit for bit.
+#[test]
+fn every_refused_frame_request_leaves_the_whole_device_state_as_before() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let noise = noise_stream(5);
+    let shape = FrameShape { width: 20, height: 20, format: PixelFormat::Rgb565 };
+    let px = pixels(800, 7);
+    let mut wrong_last = px.clone();
+    wrong_last[799] ^= 1;
+    let huge = FrameInfo { width: 2000, height: 2000, bytes: 4_000_000, ..frame_info(0, 2, GRAY(1, 1), &[0]) };
+    // (refused requests, sent at step 2 after chunk 0 of camera 1's frame, with their codes)
+    let cases: Vec<(Request, ErrorCode)> = vec![
+        (Request::FrameBegin(frame_info(1, 3, shape, &px)), ErrorCode::OutOfOrder),
+        (Request::FrameBegin(frame_info(9, 2, shape, &px)), ErrorCode::FrameCamera),
+        (Request::FrameBegin(FrameInfo { format: 200, ..frame_info(1, 2, shape, &px) }), ErrorCode::FrameFormat),
+        (Request::FrameBegin(FrameInfo { height: 21, ..frame_info(1, 2, shape, &px) }), ErrorCode::FrameShape),
+        (Request::FrameBegin(huge), ErrorCode::FrameTooLarge),
+        (chunk(2, 1, &px[300..600]), ErrorCode::FrameCamera),
+        (chunk(1, 0, &px[..300]), ErrorCode::FrameSequence),
+        (chunk(1, 2, &px[600..]), ErrorCode::FrameSequence),
+        (chunk(1, 1, &[]), ErrorCode::FrameChunkSize),
+        (chunk(1, 1, &pixels(501, 1)), ErrorCode::FrameChunkSize),
+        (chunk(1, 1, &wrong_last[300..]), ErrorCode::FrameChecksum),
+    ];
+    for (refused, code) in cases {
+        let (mut arena_a, mut arena_b) = (vec![0.0; ARENA], vec![0.0; ARENA]);
+        let mut a = Handler::new(Ok(&loaded), &mut arena_a, Unmeasured);
+        let mut b = Handler::new(Ok(&loaded), &mut arena_b, Unmeasured);
+        let mut fed = 0;
+        for k in 0..5usize {
+            let need = if k == 0 { 8 } else { 2 };
+            let mut requests = vec![];
+            if k == 0 {
+                requests.push((Request::Reset { seed: 9 }, true));
+            }
+            requests.push((rows(&noise[fed..fed + need]), true));
+            fed += need;
+            // Every step: camera 0's frame; at step 2 camera 1's too, with the refusal after its
+            // first chunk (for the checksum case, in place of the last chunk).
+            let frame0 = pixels(64, k as u32);
+            requests.push((Request::FrameBegin(frame_info(0, k as u32, GRAY(8, 8), &frame0)), true));
+            requests.push((chunk(0, 0, &frame0), true));
+            if k == 2 {
+                requests.push((Request::FrameBegin(frame_info(1, 2, shape, &px)), true));
+                requests.push((chunk(1, 0, &px[..300]), true));
+                requests.push((refused.clone(), false));
+                if code == ErrorCode::FrameChecksum {
+                    requests.push((chunk(1, 1, &px[300..]), true));
+                } else {
+                    requests.push((chunk(1, 1, &px[300..600]), true));
+                    requests.push((chunk(1, 2, &px[600..]), true));
+                }
+            }
+            requests.push((Request::Observation { k: k as u32, values: obs(k) }, true));
+            for (r, both) in &requests {
+                let got = a.handle(r);
+                if *both {
+                    let want = b.handle(r);
+                    assert_eq!(format!("{got:?}"), format!("{want:?}"), "{code:?}: step {k}, {r:?}");
+                } else {
+                    assert_eq!(err(got).0, code, "{code:?}: step {k}, {r:?}");
+                }
+            }
+            assert_twins(&mut a, &mut b, &format!("{code:?}: step {k}"));
+        }
+        assert_eq!(a.frames().unwrap().held(1).map(|(_, p)| p.to_vec()), Some(px.clone()), "{code:?}");
+    }
+}

@@ -29,7 +29,15 @@ fn requests() -> Vec<Request> {
         Request::Noise { rows: HVec::new() },
         Request::Noise { rows: full_noise },
         Request::Stats,
+        Request::Profile,
+        Request::FrameBegin(largest_frame()),
+        Request::FrameChunk { camera: u8::MAX, seq: u32::MAX, bytes: HVec::new() },
+        Request::FrameChunk { camera: u8::MAX, seq: u32::MAX, bytes: (0..MAX_CHUNK_BYTES).map(|i| i as u8).collect() },
     ]
+}
+
+fn largest_frame() -> FrameInfo {
+    FrameInfo { camera: u8::MAX, k: u32::MAX, width: u16::MAX, height: u16::MAX, format: u8::MAX, bytes: u32::MAX, crc: u32::MAX }
 }
 
 fn responses() -> Vec<Response> {
@@ -47,6 +55,7 @@ fn responses() -> Vec<Response> {
         arena_capacity_words: u32::MAX,
         blob_bytes: u32::MAX,
         blob_crc: u32::MAX,
+        frame_capacity_bytes: u32::MAX,
     };
     let full_action: HVec<f32, MAX_ACTION_VALUES> = (0..MAX_ACTION_VALUES).map(|i| i as f32).collect();
     vec![
@@ -55,6 +64,9 @@ fn responses() -> Vec<Response> {
         Response::Action { k: u32::MAX, values: full_action, evaluations: u32::MAX, instructions: u64::MAX },
         Response::Stats(DeviceStats { stack: StackUse { peak: 1, serving: u32::MAX, capacity: 7 }, steps: 3 }),
         Response::Error { code: ErrorCode::Runtime, detail: u32::MAX },
+        Response::Error { code: ErrorCode::FrameChecksum, detail: u32::MAX },
+        Response::FrameAwaiting { camera: u8::MAX, seq: u32::MAX, remaining: u32::MAX },
+        Response::FrameHeld(largest_frame()),
     ]
 }
 
@@ -166,4 +178,17 @@ fn intact_frames_with_bad_content_fail_to_decode() {
     // Shorter than a checksum.
     let got = receive(&mut rx, &[0x02, 0x05, 0x00]);
     assert_eq!(got, vec![Err(FrameError::Short)]);
+}
+
+#[test]
+fn a_chunk_longer_than_the_maximum_does_not_decode() {
+    // FrameChunk (tag 6), camera 0, seq 0, then 1025 bytes: one more than a chunk may hold.
+    let mut payload = vec![6u8, 0, 0];
+    let n = MAX_CHUNK_BYTES + 1;
+    payload.extend_from_slice(&[(n as u8 & 0x7f) | 0x80, (n >> 7) as u8]);
+    payload.extend(std::iter::repeat_n(0xabu8, n));
+    assert_eq!(decode::<Request>(&payload), Err(FrameError::Decode));
+    payload.truncate(payload.len() - 1);
+    payload[3..5].copy_from_slice(&[0x80, 0x08]);
+    assert!(matches!(decode::<Request>(&payload), Ok(Request::FrameChunk { ref bytes, .. }) if bytes.len() == MAX_CHUNK_BYTES));
 }

@@ -1,0 +1,292 @@
+//! Camera frames on the device: the frame buffer the link fills ([`FrameStore`]) and the
+//! [`CameraSource`] trait a camera implements.
+//!
+//! A frame larger than one link payload comes as a [`Request::FrameBegin`] (camera, step `k`,
+//! geometry, pixel format, total bytes, CRC-32 of the whole frame) followed by numbered
+//! [`Request::FrameChunk`]s. [`FrameStore`] assembles them in the device's frame buffer —
+//! on a board, the part of the arena the policy does not use — and checks the frame's CRC at
+//! the last chunk; it then holds the frame, the latest one per camera, until that camera's
+//! next `FrameBegin` or a `Reset`. Every refused request leaves the store as it was (the open
+//! frame keeps waiting for the same chunk), as it leaves the policy.
+//!
+//! Today no policy reads a frame (no blob has an image encoder yet): the device accepts,
+//! checks and holds frames, and [`LinkCamera`] hands the held one out through
+//! [`CameraSource`], the interface a future encoder step will take its frame from, whichever
+//! camera feeds it (the link in QEMU, a DCMI port on a board: `docs/camera.md`).
+//!
+
+use heapless::Vec;
+use sfp_core::blob::CRC;
+
+use crate::protocol::{ErrorCode, FrameInfo, PixelFormat, Request, Response, MAX_CAMERAS, MAX_CHUNK_BYTES};
+
+/// The geometry of a frame: what a camera delivers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameShape {
+    /// Pixels per row.
+    pub width: u16,
+    /// Rows.
+    pub height: u16,
+    /// How each pixel is stored.
+    pub format: PixelFormat,
+}
+
+impl FrameShape {
+    /// Bytes of one frame of this shape.
+    pub const fn bytes(&self) -> u64 {
+        self.width as u64 * self.height as u64 * self.format.bytes_per_pixel() as u64
+    }
+}
+
+/// The [`Request::FrameBegin`] header of `pixels` as camera `camera`'s frame of step `k` (the
+/// host's side: its length and CRC-32 computed here).
+pub fn frame_info(camera: u8, k: u32, shape: FrameShape, pixels: &[u8]) -> FrameInfo {
+    FrameInfo {
+        camera,
+        k,
+        width: shape.width,
+        height: shape.height,
+        format: shape.format as u8,
+        bytes: u32::try_from(pixels.len()).unwrap_or(u32::MAX),
+        crc: CRC.checksum(pixels),
+    }
+}
+
+/// The [`Request::FrameChunk`]s that carry `pixels` for `camera`, `chunk` bytes each (1 to
+/// [`MAX_CHUNK_BYTES`]; the last one shorter), numbered from 0 (the host's side).
+pub fn frame_chunks(camera: u8, pixels: &[u8], chunk: usize) -> impl Iterator<Item = Request> + '_ {
+    let chunk = chunk.clamp(1, MAX_CHUNK_BYTES);
+    pixels.chunks(chunk).enumerate().map(move |(seq, bytes)| Request::FrameChunk {
+        camera,
+        seq: seq as u32,
+        // Cannot fail: a chunk is at most MAX_CHUNK_BYTES long.
+        bytes: Vec::from_slice(bytes).unwrap_or_default(),
+    })
+}
+
+/// A frame a [`CameraSource`] delivered, in its frame buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Frame<'a> {
+    /// The camera.
+    pub camera: u8,
+    /// The control step it belongs to.
+    pub k: u32,
+    /// Its geometry.
+    pub shape: FrameShape,
+    /// Its pixels, row-major (`shape.bytes()` of them).
+    pub pixels: &'a [u8],
+}
+
+/// Why a [`CameraSource`] has no frame to give.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CameraError {
+    /// No complete frame (none sent or captured yet, or one still arriving).
+    NoFrame,
+    /// The frame held belongs to another control step.
+    Stale {
+        /// The step of the frame held.
+        held_k: u32,
+    },
+    /// The camera hardware failed (a driver's own code: DCMI overrun, DMA error, timeout).
+    Capture(u32),
+}
+
+/// A camera: where a policy with an image input takes the frame of each control step from.
+///
+/// A board with a camera port implements it over its hardware: on an STM32F4/F7/H7, the DCMI
+/// set to a crop window (e.g. 96 × 96) and a DMA stream into a frame buffer carved from the
+/// arena; `capture` starts a snapshot and waits for the frame-complete flag
+/// (`docs/camera.md`). In QEMU the frames come over the link: [`LinkCamera`].
+pub trait CameraSource {
+    /// The shape of the frames this camera delivers, where it is fixed (a DCMI window set at
+    /// start-up); `None` where it is not known before a frame arrives.
+    fn shape(&self) -> Option<FrameShape>;
+
+    /// The frame of control step `k`, borrowed from the camera's frame buffer until the next
+    /// call: captured now (a camera port) or the one the host sent (the link).
+    fn capture(&mut self, k: u32) -> Result<Frame<'_>, CameraError>;
+}
+
+/// A frame the store holds: its header and where its bytes start.
+#[derive(Clone, Copy, Debug)]
+struct Held {
+    info: FrameInfo,
+    offset: usize,
+}
+
+/// The frame being received.
+#[derive(Clone, Copy, Debug)]
+struct Open {
+    info: FrameInfo,
+    offset: usize,
+    received: usize,
+    next_seq: u32,
+}
+
+/// A refused frame request: its error code and detail.
+pub(crate) type Refused = (ErrorCode, u32);
+
+/// The frame buffer and what it holds: the latest complete frame of each camera, packed from
+/// its start in arrival order, and at most one frame being received, right after them.
+///
+/// Memory is the buffer it is given and a few dozen bytes of bookkeeping; a frame that does
+/// not fit beside the other cameras' frames is refused ([`ErrorCode::FrameTooLarge`]).
+#[derive(Debug)]
+pub struct FrameStore<'f> {
+    buf: &'f mut [u8],
+    held: Vec<Held, MAX_CAMERAS>,
+    open: Option<Open>,
+}
+
+fn saturate(v: u64) -> u32 {
+    u32::try_from(v).unwrap_or(u32::MAX)
+}
+
+impl<'f> FrameStore<'f> {
+    /// A store over `buf`, holding nothing.
+    pub fn new(buf: &'f mut [u8]) -> Self {
+        Self { buf, held: Vec::new(), open: None }
+    }
+
+    /// Bytes of the frame buffer.
+    pub fn capacity(&self) -> usize {
+        self.buf.len()
+    }
+
+    /// Drops every held frame and the open one (a `Reset`).
+    pub fn clear(&mut self) {
+        self.held.clear();
+        self.open = None;
+    }
+
+    /// Bytes the held frames take (the start of the open frame).
+    fn used(&self) -> usize {
+        self.held.last().map_or(0, |h| h.offset + h.info.bytes as usize)
+    }
+
+    fn held_index(&self, camera: u8) -> Option<usize> {
+        self.held.iter().position(|h| h.info.camera == camera)
+    }
+
+    /// The latest complete frame of `camera`: its header and bytes.
+    pub fn held(&self, camera: u8) -> Option<(FrameInfo, &[u8])> {
+        let h = self.held[self.held_index(camera)?];
+        let bytes = self.buf.get(h.offset..h.offset + h.info.bytes as usize)?;
+        Some((h.info, bytes))
+    }
+
+    /// The frame being received, if any: its header, the next chunk number and the bytes
+    /// still to come.
+    pub fn open(&self) -> Option<(FrameInfo, u32, u32)> {
+        self.open.map(|o| (o.info, o.next_seq, (o.info.bytes as usize - o.received) as u32))
+    }
+
+    /// Drops `camera`'s held frame, moving the frames after it down so the rest stay packed.
+    fn release(&mut self, camera: u8) {
+        let Some(i) = self.held_index(camera) else { return };
+        let Held { offset, info } = self.held.remove(i);
+        let len = info.bytes as usize;
+        let used = self.used().max(offset + len);
+        self.buf.copy_within(offset + len..used, offset);
+        for h in self.held.iter_mut().skip(i) {
+            h.offset -= len;
+        }
+    }
+
+    /// Opens a frame (the step `k` is the caller's to check): refused, with nothing changed,
+    /// if the camera, format, shape or size is wrong; otherwise `camera`'s held frame is
+    /// released, any open frame abandoned, and the reply asks for chunk 0.
+    pub(crate) fn begin(&mut self, info: &FrameInfo) -> Result<Response, Refused> {
+        if info.camera as usize >= MAX_CAMERAS {
+            return Err((ErrorCode::FrameCamera, MAX_CAMERAS as u32));
+        }
+        let format = info.pixel_format().ok_or((ErrorCode::FrameFormat, info.format as u32))?;
+        let implied = FrameShape { width: info.width, height: info.height, format }.bytes();
+        if implied == 0 || implied != info.bytes as u64 {
+            return Err((ErrorCode::FrameShape, saturate(implied)));
+        }
+        let own = self.held_index(info.camera).map_or(0, |i| self.held[i].info.bytes as usize);
+        let room = self.buf.len() - (self.used() - own);
+        if info.bytes as usize > room {
+            return Err((ErrorCode::FrameTooLarge, saturate(room as u64)));
+        }
+        self.release(info.camera);
+        self.open = Some(Open { info: *info, offset: self.used(), received: 0, next_seq: 0 });
+        Ok(Response::FrameAwaiting { camera: info.camera, seq: 0, remaining: info.bytes })
+    }
+
+    /// Takes the open frame's next chunk: refused, with nothing changed, if no frame is open
+    /// or the camera, sequence number or size is wrong, or (the last chunk) the frame's CRC
+    /// does not match; otherwise the frame moves on, or is complete and held.
+    pub(crate) fn chunk(&mut self, camera: u8, seq: u32, bytes: &[u8]) -> Result<Response, Refused> {
+        let mut open = self.open.ok_or((ErrorCode::NoFrameOpen, 0))?;
+        if camera != open.info.camera {
+            return Err((ErrorCode::FrameCamera, open.info.camera as u32));
+        }
+        if seq != open.next_seq {
+            return Err((ErrorCode::FrameSequence, open.next_seq));
+        }
+        let total = open.info.bytes as usize;
+        let remaining = total - open.received;
+        if bytes.is_empty() || bytes.len() > remaining {
+            return Err((ErrorCode::FrameChunkSize, remaining as u32));
+        }
+        let at = open.offset + open.received;
+        // In bounds: `begin` checked that the whole frame fits after the held ones.
+        let Some(dst) = self.buf.get_mut(at..at + bytes.len()) else {
+            return Err((ErrorCode::FrameTooLarge, self.buf.len() as u32));
+        };
+        // The bytes past `received` are no part of the store's state, so writing them before
+        // the CRC is checked leaves a refused last chunk's frame as it was.
+        dst.copy_from_slice(bytes);
+        open.received += bytes.len();
+        open.next_seq = seq.wrapping_add(1);
+        if open.received < total {
+            self.open = Some(open);
+            return Ok(Response::FrameAwaiting {
+                camera,
+                seq: open.next_seq,
+                remaining: (total - open.received) as u32,
+            });
+        }
+        let computed = CRC.checksum(&self.buf[open.offset..open.offset + total]);
+        if computed != open.info.crc {
+            return Err((ErrorCode::FrameChecksum, computed));
+        }
+        self.open = None;
+        // Cannot fail: `begin` released this camera's frame and there are MAX_CAMERAS ids.
+        let _ = self.held.push(Held { info: open.info, offset: open.offset });
+        Ok(Response::FrameHeld(open.info))
+    }
+}
+
+/// The link-fed camera: the frames the host sends ([`FrameStore`]) as a [`CameraSource`].
+#[derive(Clone, Copy, Debug)]
+pub struct LinkCamera<'s, 'f> {
+    store: &'s FrameStore<'f>,
+    camera: u8,
+}
+
+impl<'s, 'f> LinkCamera<'s, 'f> {
+    /// Camera `camera` of `store`.
+    pub fn new(store: &'s FrameStore<'f>, camera: u8) -> Self {
+        Self { store, camera }
+    }
+}
+
+impl CameraSource for LinkCamera<'_, '_> {
+    fn shape(&self) -> Option<FrameShape> {
+        let (info, _) = self.store.held(self.camera)?;
+        Some(FrameShape { width: info.width, height: info.height, format: info.pixel_format()? })
+    }
+
+    fn capture(&mut self, k: u32) -> Result<Frame<'_>, CameraError> {
+        let (info, pixels) = self.store.held(self.camera).ok_or(CameraError::NoFrame)?;
+        if info.k != k {
+            return Err(CameraError::Stale { held_k: info.k });
+        }
+        let format = info.pixel_format().ok_or(CameraError::NoFrame)?;
+        let shape = FrameShape { width: info.width, height: info.height, format };
+        Ok(Frame { camera: self.camera, k, shape, pixels })
+    }
+}
