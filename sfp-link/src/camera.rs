@@ -127,14 +127,17 @@ struct Open {
 pub(crate) type Refused = (ErrorCode, u32);
 
 /// The frame buffer and what it holds: the latest complete frame of each camera, packed from
-/// its start in arrival order, and at most one frame being received, right after them.
+/// its start, and at most one frame being received, right after them.
 ///
 /// Memory is the buffer it is given and a few dozen bytes of bookkeeping; a frame that does
 /// not fit beside the other cameras' frames is refused ([`ErrorCode::FrameTooLarge`]).
 #[derive(Debug)]
 pub struct FrameStore<'f> {
     buf: &'f mut [u8],
-    held: Vec<Held, MAX_CAMERAS>,
+    /// Per camera id.
+    held: [Option<Held>; MAX_CAMERAS],
+    /// Bytes the held frames take from the start of `buf` (where the open frame starts).
+    used: usize,
     open: Option<Open>,
 }
 
@@ -145,7 +148,7 @@ fn saturate(v: u64) -> u32 {
 impl<'f> FrameStore<'f> {
     /// A store over `buf`, holding nothing.
     pub fn new(buf: &'f mut [u8]) -> Self {
-        Self { buf, held: Vec::new(), open: None }
+        Self { buf, held: [None; MAX_CAMERAS], used: 0, open: None }
     }
 
     /// Bytes of the frame buffer.
@@ -155,22 +158,18 @@ impl<'f> FrameStore<'f> {
 
     /// Drops every held frame and the open one (a `Reset`).
     pub fn clear(&mut self) {
-        self.held.clear();
+        self.held = [None; MAX_CAMERAS];
+        self.used = 0;
         self.open = None;
     }
 
-    /// Bytes the held frames take (the start of the open frame).
-    fn used(&self) -> usize {
-        self.held.last().map_or(0, |h| h.offset + h.info.bytes as usize)
-    }
-
-    fn held_index(&self, camera: u8) -> Option<usize> {
-        self.held.iter().position(|h| h.info.camera == camera)
+    fn slot(&self, camera: u8) -> Option<Held> {
+        *self.held.get(camera as usize)?
     }
 
     /// The latest complete frame of `camera`: its header and bytes.
     pub fn held(&self, camera: u8) -> Option<(FrameInfo, &[u8])> {
-        let h = self.held[self.held_index(camera)?];
+        let h = self.slot(camera)?;
         let bytes = self.buf.get(h.offset..h.offset + h.info.bytes as usize)?;
         Some((h.info, bytes))
     }
@@ -183,13 +182,22 @@ impl<'f> FrameStore<'f> {
 
     /// Drops `camera`'s held frame, moving the frames after it down so the rest stay packed.
     fn release(&mut self, camera: u8) {
-        let Some(i) = self.held_index(camera) else { return };
-        let Held { offset, info } = self.held.remove(i);
+        let Some(Held { offset, info }) = self.held.get_mut(camera as usize).and_then(Option::take) else { return };
         let len = info.bytes as usize;
-        let used = self.used().max(offset + len);
-        self.buf.copy_within(offset + len..used, offset);
-        for h in self.held.iter_mut().skip(i) {
-            h.offset -= len;
+        // Moved in pieces no longer than the gap, so each copy's source and destination are
+        // disjoint (a plain memcpy: `copy_within` would link memmove, 0.8 KB of flash).
+        let mut from = offset + len;
+        while from < self.used {
+            let n = len.min(self.used - from);
+            let (dst, src) = self.buf.split_at_mut(from);
+            dst[from - len..from - len + n].copy_from_slice(&src[..n]);
+            from += n;
+        }
+        self.used -= len;
+        for h in self.held.iter_mut().flatten() {
+            if h.offset > offset {
+                h.offset -= len;
+            }
         }
     }
 
@@ -205,13 +213,13 @@ impl<'f> FrameStore<'f> {
         if implied == 0 || implied != info.bytes as u64 {
             return Err((ErrorCode::FrameShape, saturate(implied)));
         }
-        let own = self.held_index(info.camera).map_or(0, |i| self.held[i].info.bytes as usize);
-        let room = self.buf.len() - (self.used() - own);
+        let own = self.slot(info.camera).map_or(0, |h| h.info.bytes as usize);
+        let room = self.buf.len() - (self.used - own);
         if info.bytes as usize > room {
             return Err((ErrorCode::FrameTooLarge, saturate(room as u64)));
         }
         self.release(info.camera);
-        self.open = Some(Open { info: *info, offset: self.used(), received: 0, next_seq: 0 });
+        self.open = Some(Open { info: *info, offset: self.used, received: 0, next_seq: 0 });
         Ok(Response::FrameAwaiting { camera: info.camera, seq: 0, remaining: info.bytes })
     }
 
@@ -254,8 +262,10 @@ impl<'f> FrameStore<'f> {
             return Err((ErrorCode::FrameChecksum, computed));
         }
         self.open = None;
-        // Cannot fail: `begin` released this camera's frame and there are MAX_CAMERAS ids.
-        let _ = self.held.push(Held { info: open.info, offset: open.offset });
+        if let Some(slot) = self.held.get_mut(camera as usize) {
+            *slot = Some(Held { info: open.info, offset: open.offset });
+            self.used += total;
+        }
         Ok(Response::FrameHeld(open.info))
     }
 }

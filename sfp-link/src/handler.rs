@@ -205,8 +205,9 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         Ok(Response::Ready(episode.info))
     }
 
-    // Not inlined: cold next to the step, and the frame code is then in the image once
-    // (`netduinoplus2` has little flash to spare).
+    // Cold: kept out of line, so the frame code is in the image once (`netduinoplus2` has little
+    // flash to spare), and so the optimiser weighs the control step's path as before.
+    #[cold]
     #[inline(never)]
     fn frame_begin(&mut self, info: &FrameInfo) -> Result<Response, Refusal> {
         let (episode, _) = self.parts()?;
@@ -217,6 +218,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         episode.frames.begin(info).map_err(|(code, detail)| error(code, detail))
     }
 
+    #[cold]
     #[inline(never)]
     fn frame_chunk(&mut self, camera: u8, seq: u32, bytes: &[u8]) -> Result<Response, Refusal> {
         let (episode, _) = self.parts()?;
