@@ -9,7 +9,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 use crate::cobs_encode;
-use crate::protocol::MAX_PAYLOAD;
+use crate::protocol::{Response, MAX_PAYLOAD};
 
 /// The CRC of a frame: the blob's own (CRC-32/ISO-HDLC, as zlib computes it).
 pub use sfp_core::blob::CRC;
@@ -53,11 +53,29 @@ pub fn write_frame<T: Serialize>(
     mut sink: impl FnMut(u8),
 ) -> Result<(), FrameError> {
     let len = postcard::to_slice(message, &mut scratch[..MAX_PAYLOAD]).map_err(|_| FrameError::Encode)?.len();
+    seal(scratch, len, &mut sink);
+    Ok(())
+}
+
+/// Encodes a reply as one frame, as [`write_frame`] does (the same bytes), with the device's
+/// small reply encoder ([`crate::reply`]) instead of serde's.
+pub fn write_response(
+    response: &Response,
+    scratch: &mut EncodeBuffer,
+    mut sink: impl FnMut(u8),
+) -> Result<(), FrameError> {
+    let len = crate::reply::encode_response(response, &mut scratch[..MAX_PAYLOAD]).ok_or(FrameError::Encode)?;
+    seal(scratch, len, &mut sink);
+    Ok(())
+}
+
+/// Appends the CRC to the `len`-byte payload in `scratch` and streams the COBS block and the
+/// delimiter to `sink`.
+fn seal(scratch: &mut EncodeBuffer, len: usize, sink: &mut impl FnMut(u8)) {
     let crc = CRC.checksum(&scratch[..len]);
     scratch[len..len + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
-    cobs_encode::encode(&scratch[..len + CRC_LEN], &mut sink);
+    cobs_encode::encode(&scratch[..len + CRC_LEN], &mut *sink);
     sink(DELIMITER);
-    Ok(())
 }
 
 /// Decodes a complete message from a frame's payload (as returned by [`FrameDecoder::push`]).

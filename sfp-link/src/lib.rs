@@ -48,6 +48,7 @@ pub mod handler;
 pub mod noise_queue;
 pub mod partition;
 pub mod protocol;
+pub mod reply;
 pub mod server;
 
 pub use frame::{FrameDecoder, FrameError};

@@ -1,6 +1,6 @@
 //! The device loop: bytes in from the link, bytes out to it.
 
-use crate::frame::{decode, write_frame, EncodeBuffer, FrameDecoder, CRC_LEN};
+use crate::frame::{decode, write_response, EncodeBuffer, FrameDecoder, CRC_LEN};
 use crate::handler::{Handler, Platform};
 use crate::protocol::{ErrorCode, Request, Response, MAX_PAYLOAD};
 
@@ -36,10 +36,10 @@ impl<'m, 'w, P: Platform> Server<'m, 'w, P> {
                 Err(e) => self.handler.frame_error(e),
             },
         };
-        if write_frame(&reply, &mut self.scratch, &mut tx).is_err() {
+        if write_response(&reply, &mut self.scratch, &mut tx).is_err() {
             // Every reply fits MAX_PAYLOAD (tested); should one ever not, the host still gets
             // a reply rather than silence. This small frame always encodes.
-            let _ = write_frame(&Response::Error { code: ErrorCode::Decode, detail: 0 }, &mut self.scratch, tx);
+            let _ = write_response(&Response::Error { code: ErrorCode::Decode, detail: 0 }, &mut self.scratch, tx);
         }
         true
     }

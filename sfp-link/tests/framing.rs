@@ -192,3 +192,106 @@ fn a_chunk_longer_than_the_maximum_does_not_decode() {
     payload[3..5].copy_from_slice(&[0x80, 0x08]);
     assert!(matches!(decode::<Request>(&payload), Ok(Request::FrameChunk { ref bytes, .. }) if bytes.len() == MAX_CHUNK_BYTES));
 }
+
+/// Every `ErrorCode`, in declaration order (a new code must be added here).
+const ERROR_CODES: [ErrorCode; 24] = {
+    use ErrorCode::*;
+    [
+        Oversized, Framing, Checksum, Decode, NoModel, NotReset, OutOfOrder, ObservationLength,
+        NonFiniteObservation, NoiseShape, NoiseOverflow, NoiseExhausted, Runtime, ObservationOutOfRange,
+        NoiseOutOfRange, NonFiniteOutput, FrameCamera, FrameFormat, FrameShape, FrameTooLarge, NoFrameOpen,
+        FrameSequence, FrameChunkSize, FrameChecksum,
+    ]
+};
+
+/// The device's hand-written reply encoder writes exactly postcard's bytes: every variant,
+/// every error code, at zero, at the maxima and at pseudo-random values (each varint length).
+#[test]
+fn the_reply_encoder_writes_postcards_bytes() {
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        // Values of every varint length: shift a random word right by a random amount.
+        state >> (state % 64)
+    };
+    let mut all = responses();
+    for (i, &code) in ERROR_CODES.iter().enumerate() {
+        assert_eq!(code as usize, i, "ERROR_CODES in declaration order");
+        all.push(Response::Error { code, detail: i as u32 * 977 });
+    }
+    all.push(Response::Profile { layers: HVec::new() });
+    all.push(Response::Profile { layers: (0..sfp_core::program::MAX_LAYERS as u64).map(|i| u64::MAX - i).collect() });
+    all.push(Response::Action { k: 0, values: HVec::new(), evaluations: 0, instructions: 0 });
+    for _ in 0..300 {
+        // Any field values (the encoder does not validate); the fields are public.
+        let config = ModelConfig {
+            action_dim: next() as u32,
+            obs_dim: next() as u32,
+            n_obs_steps: next() as u32,
+            window: next() as u32,
+            levels: next() as u32,
+            down_dims: [next() as u32, next() as u32, next() as u32, next() as u32, next() as u32, next() as u32],
+            kernel_size: next() as u32,
+            n_groups: next() as u32,
+            diffusion_step_embed_dim: next() as u32,
+            time_embed_scale: f32::from_bits(next() as u32),
+        };
+        let u = |v: u64| v as u32;
+        all.push(Response::Ready(BlobInfo {
+            protocol_version: next() as u16,
+            format_version: next() as u16,
+            precision: next() as u8,
+            config,
+            sampler: next() as u8,
+            execute: u(next()),
+            euler_steps: u(next()),
+            macs_per_step: next(),
+            arena_words: u(next()),
+            arena_capacity_words: u(next()),
+            blob_bytes: u(next()),
+            blob_crc: u(next()),
+            frame_capacity_bytes: u(next()),
+        }));
+        let n = next() as usize % (MAX_ACTION_VALUES + 1);
+        all.push(Response::Action {
+            k: u(next()),
+            values: (0..n).map(|_| f32::from_bits(next() as u32)).collect(),
+            evaluations: u(next()),
+            instructions: next(),
+        });
+        all.push(Response::Queued { values: u(next()) });
+        all.push(Response::Stats(DeviceStats {
+            stack: StackUse { peak: u(next()), serving: u(next()), capacity: u(next()) },
+            steps: u(next()),
+        }));
+        let n = next() as usize % (sfp_core::program::MAX_LAYERS + 1);
+        all.push(Response::Profile { layers: (0..n).map(|_| next()).collect() });
+        all.push(Response::FrameAwaiting { camera: next() as u8, seq: u(next()), remaining: u(next()) });
+        all.push(Response::FrameHeld(FrameInfo {
+            camera: next() as u8,
+            k: u(next()),
+            width: next() as u16,
+            height: next() as u16,
+            format: next() as u8,
+            bytes: u(next()),
+            crc: u(next()),
+        }));
+    }
+    let (mut a, mut b) = ([0u8; MAX_PAYLOAD], [0u8; MAX_PAYLOAD]);
+    for response in &all {
+        let want = postcard::to_slice(response, &mut a).unwrap();
+        let n = sfp_link::reply::encode_response(response, &mut b).unwrap();
+        assert_eq!(&b[..n], &want[..], "{response:?}");
+        // And into a buffer one byte short: refused, never cut.
+        assert_eq!(sfp_link::reply::encode_response(response, &mut b[..n - 1]), None);
+    }
+    // The frame around it is write_frame's.
+    let reply = Response::Action { k: 3, values: HVec::from_slice(&[0.5, -1.0]).unwrap(), evaluations: 1, instructions: 99 };
+    let (mut s1, mut s2) = ([0u8; MAX_PAYLOAD + CRC_LEN], [0u8; MAX_PAYLOAD + CRC_LEN]);
+    let (mut f1, mut f2) = (Vec::new(), Vec::new());
+    write_frame(&reply, &mut s1, |x| f1.push(x)).unwrap();
+    sfp_link::frame::write_response(&reply, &mut s2, |x| f2.push(x)).unwrap();
+    assert_eq!(f1, f2);
+}
