@@ -118,13 +118,24 @@ else
     failed=$((failed + 1))
 fi
 # The link contract on the real firmware: bad frames get Error replies, the device keeps
-# serving, and a corrupted blob is reported to every request.
+# serving, camera frames arrive in chunks (every bad header and chunk refused with its code, a
+# 96 x 96 RGB888 frame held), and a corrupted blob is reported to every request. On the
+# reference board and on the real part's (netduinoplus2: the frame buffer is what its 96 KiB
+# arena leaves beside the default int8 policy).
 echo "=== firmware link check (QEMU)" >&2
 if "$harness" link-check "$out/small_w8_k5-f32.sfp" --device qemu \
     --firmware "$("$here/build-firmware")" >&2; then
     passed=$((passed + 1))
 else
     echo "FAILED: link check" >&2
+    failed=$((failed + 1))
+fi
+echo "=== firmware link check on netduinoplus2 (QEMU)" >&2
+if "$harness" link-check "$out/default-int8x16.sfp" --device qemu \
+    --firmware "$("$here/build-firmware" --board netduinoplus2)" >&2; then
+    passed=$((passed + 1))
+else
+    echo "FAILED: link check on netduinoplus2" >&2
     failed=$((failed + 1))
 fi
 # The serial-port path a real board uses (--device serial, the port opened and set up by the

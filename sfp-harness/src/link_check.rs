@@ -33,11 +33,13 @@ fn observation(values: &[f32], k: u32) -> Request {
     Request::Observation { k, values: values.iter().copied().collect() }
 }
 
-/// Sends bad frames and bad requests, checking each reply, then takes two good steps.
+/// Sends bad frames and bad requests, checking each reply, then takes two good steps with
+/// `good_obs` (a raw observation the policy accepts, `obs_dim` values; [`good_observation`]).
 /// Returns one line per check.
-pub fn link_check<T: Transport>(client: &mut Client<T>, config: &ModelConfig) -> Result<Vec<String>> {
+pub fn link_check<T: Transport>(client: &mut Client<T>, config: &ModelConfig, good_obs: &[f32]) -> Result<Vec<String>> {
     let o = config.obs_dim as usize;
-    let good_obs: Vec<f32> = (0..o).map(|i| (i as f32 * 0.1).sin()).collect();
+    ensure!(good_obs.len() == o, "the good observation has {} values, the policy takes {o}", good_obs.len());
+    let good_obs = good_obs.to_vec();
     let mut log = Vec::new();
 
     let r = client.request(&observation(&good_obs, 0))?;
@@ -150,7 +152,8 @@ pub fn frame_check<T: Transport>(client: &mut Client<T>, info: &BlobInfo, k: u32
     let rgb = FrameShape { width: side, height: side, format: PixelFormat::Rgb888 };
     let pixels = pattern(rgb.bytes() as usize, 1);
     let header = frame_info(0, k, rgb, &pixels);
-    let chunks: Vec<Request> = frame_chunks(0, &pixels, sfp_link::protocol::MAX_CHUNK_BYTES).collect();
+    // Chunks of 1000 bytes: the last one is short, so one byte more still fits a chunk.
+    let chunks: Vec<Request> = frame_chunks(0, &pixels, 1000).collect();
     expect_awaiting(client.request(&Request::FrameBegin(header))?, 0, 0, "frame begin")?;
     let r = client.request(&chunks[1])?;
     log.push(expect_error(r, &[ErrorCode::FrameSequence], "chunk 1 before chunk 0")?);
@@ -166,7 +169,7 @@ pub fn frame_check<T: Transport>(client: &mut Client<T>, info: &BlobInfo, k: u32
     log.push(expect_error(r, &[ErrorCode::FrameSequence], "chunk 0 again")?);
     let Request::FrameChunk { bytes: last, .. } = &chunks[n - 1] else { bail!("not a chunk") };
     let mut longer = last.clone();
-    let _ = longer.push(0);
+    longer.push(0).map_err(|_| anyhow::anyhow!("the last chunk is full"))?;
     let r = client.request(&Request::FrameChunk { camera: 0, seq: n as u32 - 1, bytes: longer })?;
     log.push(expect_error(r, &[ErrorCode::FrameChunkSize], "last chunk one byte too long")?);
     let mut flipped = last.clone();
@@ -181,6 +184,16 @@ pub fn frame_check<T: Transport>(client: &mut Client<T>, info: &BlobInfo, k: u32
         other => bail!("frame's last chunk: expected FrameHeld({header:?}), got {other:?}"),
     }
     Ok(log)
+}
+
+/// A raw observation well inside `model`'s observation range: normalised values of ±0.1
+/// (`sin` of the index), whatever the units of the policy's observations.
+pub fn good_observation(model: &sfp_core::Model<'_>) -> Vec<f32> {
+    let o = model.config().obs_dim as usize;
+    let normalised: Vec<f32> = (0..o).map(|i| 0.1 * (i as f32).sin()).collect();
+    let mut raw = vec![0.0; o];
+    model.normalizer().unnormalize_obs(&normalised, &mut raw);
+    raw
 }
 
 /// Checks that a device whose partition holds a corrupted blob says so, to every request,
@@ -212,7 +225,8 @@ pub fn link_check_run(
     let blob = sfp_export::AlignedBytes::read(blob_path)?;
     let model = sfp_core::Model::from_blob(blob.as_bytes())?;
     let config = *model.config();
-    let (mut log, _) = with_device(device, blob_path, blob.as_bytes(), timeout, |c| link_check(c, &config))?;
+    let good = good_observation(&model);
+    let (mut log, _) = with_device(device, blob_path, blob.as_bytes(), timeout, |c| link_check(c, &config, &good))?;
     if matches!(device, Device::Serial { .. }) {
         return Ok(log);
     }
