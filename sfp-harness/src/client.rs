@@ -3,8 +3,8 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
-use sfp_link::frame::{decode, write_frame, EncodeBuffer, FrameDecoder, CRC_LEN};
 use sfp_link::camera::{frame_chunks, frame_info, FrameShape};
+use sfp_link::frame::{decode, write_frame, EncodeBuffer, FrameDecoder, CRC_LEN};
 use sfp_link::protocol::{
     BlobInfo, DeviceStats, ErrorCode, FrameInfo, ModelFault, Request, Response, MAX_CHUNK_BYTES, MAX_NOISE_VALUES,
     MAX_PAYLOAD,
@@ -206,7 +206,14 @@ impl<T: Transport> Client<T> {
         chunk: usize,
     ) -> Result<FrameInfo> {
         if shape.bytes() != pixels.len() as u64 {
-            bail!("a {}×{} {:?} frame is {} bytes, not {}", shape.width, shape.height, shape.format, shape.bytes(), pixels.len());
+            bail!(
+                "a {}×{} {:?} frame is {} bytes, not {}",
+                shape.width,
+                shape.height,
+                shape.format,
+                shape.bytes(),
+                pixels.len()
+            );
         }
         let info = frame_info(camera, k, shape, pixels);
         match self.request(&Request::FrameBegin(info))? {

@@ -74,3 +74,47 @@ fn golden_run_in_process_writes_the_eval_format_and_a_passing_report() {
     assert_eq!(run.output_file().unwrap(), expected);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `Client::send_frame` over the in-process device: a 96 x 96 RGB888 camera image (27 648
+/// bytes, 27 chunks) and a gray one for the step due, held as sent, the episode's actions
+/// those of a device that never saw a frame (the policy does not read frames yet), and a frame
+/// beyond the frame buffer refused naming its room.
+#[test]
+fn frames_sent_over_the_in_process_link_are_held_and_leave_the_actions_alone() {
+    use sfp_harness::device::IN_PROCESS_FRAME_BYTES;
+    use sfp_link::camera::FrameShape;
+    use sfp_link::protocol::PixelFormat;
+
+    let blob = blob_of("small_w8_k5");
+    let model = Model::from_blob(blob.as_bytes()).unwrap();
+    let obs = sfp_harness::link_check::good_observation(&model);
+    let run = |frames: bool| {
+        let path = std::path::Path::new("unused.sfp");
+        sfp_harness::with_device(&Device::InProcess, path, blob.as_bytes(), Duration::from_secs(5), |client| {
+            let info = client.reset(7)?;
+            assert_eq!(info.frame_capacity_bytes as usize, IN_PROCESS_FRAME_BYTES);
+            let mut actions = Vec::new();
+            for k in 0..4u32 {
+                if frames {
+                    let rgb = FrameShape { width: 96, height: 96, format: PixelFormat::Rgb888 };
+                    let pixels: Vec<u8> = (0..rgb.bytes() as u32).map(|i| (i * 7 + k) as u8).collect();
+                    let held = client.send_frame(0, k, rgb, &pixels)?;
+                    assert_eq!((held.camera, held.k, held.bytes), (0, k, 27_648));
+                    let gray = FrameShape { width: 96, height: 96, format: PixelFormat::Gray8 };
+                    client.send_frame_in_chunks(1, k, gray, &vec![k as u8; 9216], 500)?;
+                }
+                actions.push(client.observe(k, &obs)?.action);
+            }
+            if frames {
+                let big = FrameShape { width: 1024, height: 1024, format: PixelFormat::Rgb888 };
+                let e = client.send_frame(2, 4, big, &vec![0; big.bytes() as usize]).unwrap_err();
+                let room = IN_PROCESS_FRAME_BYTES - 27_648 - 9216;
+                assert!(format!("{e:#}").contains(&format!("has {room} bytes for it")), "{e:#}");
+            }
+            Ok(actions)
+        })
+        .unwrap()
+        .0
+    };
+    assert_eq!(run(true), run(false));
+}

@@ -54,7 +54,5 @@ pub mod server;
 pub use frame::{FrameDecoder, FrameError};
 pub use handler::{Handler, Platform, Unmeasured};
 pub use partition::{load, LoadedModel};
-pub use protocol::{
-    BlobInfo, DeviceStats, ErrorCode, FrameInfo, ModelFault, PixelFormat, Request, Response, StackUse,
-};
+pub use protocol::{BlobInfo, DeviceStats, ErrorCode, FrameInfo, ModelFault, PixelFormat, Request, Response, StackUse};
 pub use server::Server;

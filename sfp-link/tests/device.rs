@@ -449,7 +449,9 @@ fn the_device_refuses_observations_beyond_the_blobs_limit() {
 use sfp_link::camera::{frame_chunks, frame_info, CameraError, CameraSource, FrameShape};
 
 fn pixels(len: usize, seed: u32) -> Vec<u8> {
-    (0..len as u32).map(|i| (i.wrapping_mul(2_654_435_761).wrapping_add(seed.wrapping_mul(40_503)) >> 11) as u8).collect()
+    (0..len as u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761).wrapping_add(seed.wrapping_mul(40_503)) >> 11) as u8)
+        .collect()
 }
 
 fn chunk(camera: u8, seq: u32, bytes: &[u8]) -> Request {
@@ -459,7 +461,14 @@ fn chunk(camera: u8, seq: u32, bytes: &[u8]) -> Request {
 const GRAY: fn(u16, u16) -> FrameShape = |width, height| FrameShape { width, height, format: PixelFormat::Gray8 };
 
 /// Sends a whole frame in `size`-byte chunks; returns the reply to the last chunk.
-fn send_frame(h: &mut Handler<'_, '_, Unmeasured>, camera: u8, k: u32, shape: FrameShape, bytes: &[u8], size: usize) -> Response {
+fn send_frame(
+    h: &mut Handler<'_, '_, Unmeasured>,
+    camera: u8,
+    k: u32,
+    shape: FrameShape,
+    bytes: &[u8],
+    size: usize,
+) -> Response {
     let info = frame_info(camera, k, shape, bytes);
     assert!(matches!(h.handle(&Request::FrameBegin(info)), Response::FrameAwaiting { seq: 0, .. }));
     let mut last = None;
@@ -488,14 +497,14 @@ fn a_frame_in_chunks_is_assembled_checked_and_held_per_camera() {
     let rgb = FrameShape { width: 40, height: 30, format: PixelFormat::Rgb888 };
     let a = pixels(3600, 1);
     let header = frame_info(2, 0, rgb, &a);
-    assert_eq!(
-        h.handle(&Request::FrameBegin(header)),
-        Response::FrameAwaiting { camera: 2, seq: 0, remaining: 3600 }
-    );
+    assert_eq!(h.handle(&Request::FrameBegin(header)), Response::FrameAwaiting { camera: 2, seq: 0, remaining: 3600 });
     for (seq, c) in frame_chunks(2, &a, 1000).enumerate() {
         let reply = h.handle(&c);
         if seq < 3 {
-            assert_eq!(reply, Response::FrameAwaiting { camera: 2, seq: seq as u32 + 1, remaining: 2600 - 1000 * seq as u32 });
+            assert_eq!(
+                reply,
+                Response::FrameAwaiting { camera: 2, seq: seq as u32 + 1, remaining: 2600 - 1000 * seq as u32 }
+            );
         } else {
             assert_eq!(reply, Response::FrameHeld(header));
         }
@@ -694,4 +703,117 @@ fn every_refused_frame_request_leaves_the_whole_device_state_as_before() {
         }
         assert_eq!(a.frames().unwrap().held(1).map(|(_, p)| p.to_vec()), Some(px.clone()), "{code:?}");
     }
+}
+
+/// Random frame traffic — headers and chunks with random cameras, steps, shapes, formats,
+/// sequence numbers, sizes and bytes, valid ones among them, interleaved with the episode's
+/// own steps — never panics, and every refusal leaves the device as it was: a twin that gets
+/// only the requests the first one accepted gives the same replies, holds the same frames and
+/// takes the same actions, bit for bit.
+#[test]
+fn random_frame_traffic_never_panics_and_refusals_change_nothing() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let capacity = (ARENA - loaded.model.arena_len()) * 4;
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = move |n: u64| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state % n.max(1)
+    };
+    let mut held = 0;
+    for episode in 0..40u64 {
+        let (mut arena_a, mut arena_b) = (vec![0.0; ARENA], vec![0.0; ARENA]);
+        let mut a = Handler::new(Ok(&loaded), &mut arena_a, Unmeasured);
+        let mut b = Handler::new(Ok(&loaded), &mut arena_b, Unmeasured);
+        let (mut accepted, mut refused) = (0, 0);
+        let mut send = |a: &mut Handler<'_, '_, Unmeasured>, b: &mut Handler<'_, '_, Unmeasured>, r: &Request| {
+            let got = a.handle(r);
+            if matches!(got, Response::Error { .. }) {
+                refused += 1;
+            } else {
+                accepted += 1;
+                assert_eq!(format!("{got:?}"), format!("{:?}", b.handle(r)), "episode {episode}: {r:?}");
+            }
+            got
+        };
+        send(&mut a, &mut b, &Request::Reset { seed: episode });
+        // A frame being sent well, to aim the random chunks at: (camera, bytes, next seq, at).
+        let mut current: Option<(u8, Vec<u8>, u32, usize)> = None;
+        let mut k = 0u32;
+        for _ in 0..300 {
+            let request = match next(10) {
+                // A step (the frames follow the episode's k).
+                0 => {
+                    let r = Request::Observation { k, values: obs(k as usize) };
+                    k += 1;
+                    r
+                }
+                // A header: sometimes good (then its chunks are aimed at), often not.
+                1..=3 => {
+                    let format = if next(8) == 0 { next(256) as u8 } else { next(3) as u8 };
+                    let bpp = PixelFormat::from_code(format).map_or(1, |f| f.bytes_per_pixel()) as u64;
+                    let (w, h) = (next(70) as u16, next(70) as u16);
+                    let mut bytes = w as u64 * h as u64 * bpp;
+                    if next(6) == 0 {
+                        bytes = next(capacity as u64 * 2);
+                    }
+                    let camera = if next(10) == 0 { next(256) as u8 } else { next(MAX_CAMERAS as u64) as u8 };
+                    let step = if next(10) == 0 { next(5) as u32 } else { k };
+                    let pixels = pixels(bytes.min(20_000) as usize, next(1000) as u32);
+                    let mut info =
+                        FrameInfo { camera, k: step, width: w, height: h, format, bytes: bytes as u32, crc: 0 };
+                    info.crc = if next(10) == 0 {
+                        next(u32::MAX as u64) as u32
+                    } else {
+                        sfp_core::blob::CRC.checksum(&pixels)
+                    };
+                    current = Some((camera, pixels, 0, 0));
+                    Request::FrameBegin(info)
+                }
+                // A chunk: usually the current frame's next, often wrong in one way.
+                _ => {
+                    let (camera, pixels, seq, at) = current.clone().unwrap_or((0, vec![1; 64], 0, 0));
+                    let left = pixels.len().saturating_sub(at);
+                    let mut len = (1 + next(MAX_CHUNK_BYTES as u64) as usize).min(left.max(1));
+                    let mut c = (camera, seq);
+                    match next(8) {
+                        0 => c.0 = next(MAX_CAMERAS as u64 + 1) as u8,
+                        1 => c.1 = seq.wrapping_add(next(3) as u32).wrapping_sub(1),
+                        2 => len = next(MAX_CHUNK_BYTES as u64 + 1) as usize,
+                        _ => {}
+                    }
+                    let mut bytes: Vec<u8> = pixels.get(at..).unwrap_or(&[]).iter().copied().take(len).collect();
+                    bytes.resize(len, 0x5a);
+                    if next(12) == 0 && !bytes.is_empty() {
+                        bytes[0] ^= 0x10;
+                    }
+                    if let Some(cur) = current.as_mut() {
+                        if (c.0, c.1) == (cur.0, cur.2) {
+                            // Assume taken; a refusal keeps the device where it was, and the
+                            // next aimed chunk then simply misses (the twin check still holds).
+                            cur.2 += 1;
+                            cur.3 += len;
+                        }
+                    }
+                    Request::FrameChunk { camera: c.0, seq: c.1, bytes: HVec::from_slice(&bytes).unwrap() }
+                }
+            };
+            // (Observations on the PRNG with in-range values: every step is taken, so `k`
+            // stays the device's.)
+            if let Response::FrameHeld(_) = send(&mut a, &mut b, &request) {
+                held += 1;
+            }
+        }
+        assert_twins(&mut a, &mut b, &format!("episode {episode}"));
+        // And the rest of the episode is the same on both.
+        for _ in 0..3 {
+            let r = Request::Observation { k, values: obs(k as usize) };
+            assert_eq!(format!("{:?}", a.handle(&r)), format!("{:?}", b.handle(&r)));
+            k += 1;
+        }
+        assert!(accepted > 20 && refused > 20, "episode {episode}: {accepted} accepted, {refused} refused");
+    }
+    assert!(held > 40, "only {held} frames completed: the traffic should complete some");
 }

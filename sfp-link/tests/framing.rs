@@ -37,7 +37,15 @@ fn requests() -> Vec<Request> {
 }
 
 fn largest_frame() -> FrameInfo {
-    FrameInfo { camera: u8::MAX, k: u32::MAX, width: u16::MAX, height: u16::MAX, format: u8::MAX, bytes: u32::MAX, crc: u32::MAX }
+    FrameInfo {
+        camera: u8::MAX,
+        k: u32::MAX,
+        width: u16::MAX,
+        height: u16::MAX,
+        format: u8::MAX,
+        bytes: u32::MAX,
+        crc: u32::MAX,
+    }
 }
 
 fn responses() -> Vec<Response> {
@@ -190,17 +198,39 @@ fn a_chunk_longer_than_the_maximum_does_not_decode() {
     assert_eq!(decode::<Request>(&payload), Err(FrameError::Decode));
     payload.truncate(payload.len() - 1);
     payload[3..5].copy_from_slice(&[0x80, 0x08]);
-    assert!(matches!(decode::<Request>(&payload), Ok(Request::FrameChunk { ref bytes, .. }) if bytes.len() == MAX_CHUNK_BYTES));
+    assert!(
+        matches!(decode::<Request>(&payload), Ok(Request::FrameChunk { ref bytes, .. }) if bytes.len() == MAX_CHUNK_BYTES)
+    );
 }
 
 /// Every `ErrorCode`, in declaration order (a new code must be added here).
 const ERROR_CODES: [ErrorCode; 24] = {
     use ErrorCode::*;
     [
-        Oversized, Framing, Checksum, Decode, NoModel, NotReset, OutOfOrder, ObservationLength,
-        NonFiniteObservation, NoiseShape, NoiseOverflow, NoiseExhausted, Runtime, ObservationOutOfRange,
-        NoiseOutOfRange, NonFiniteOutput, FrameCamera, FrameFormat, FrameShape, FrameTooLarge, NoFrameOpen,
-        FrameSequence, FrameChunkSize, FrameChecksum,
+        Oversized,
+        Framing,
+        Checksum,
+        Decode,
+        NoModel,
+        NotReset,
+        OutOfOrder,
+        ObservationLength,
+        NonFiniteObservation,
+        NoiseShape,
+        NoiseOverflow,
+        NoiseExhausted,
+        Runtime,
+        ObservationOutOfRange,
+        NoiseOutOfRange,
+        NonFiniteOutput,
+        FrameCamera,
+        FrameFormat,
+        FrameShape,
+        FrameTooLarge,
+        NoFrameOpen,
+        FrameSequence,
+        FrameChunkSize,
+        FrameChecksum,
     ]
 };
 
@@ -288,7 +318,8 @@ fn the_reply_encoder_writes_postcards_bytes() {
         assert_eq!(sfp_link::reply::encode_response(response, &mut b[..n - 1]), None);
     }
     // The frame around it is write_frame's.
-    let reply = Response::Action { k: 3, values: HVec::from_slice(&[0.5, -1.0]).unwrap(), evaluations: 1, instructions: 99 };
+    let reply =
+        Response::Action { k: 3, values: HVec::from_slice(&[0.5, -1.0]).unwrap(), evaluations: 1, instructions: 99 };
     let (mut s1, mut s2) = ([0u8; MAX_PAYLOAD + CRC_LEN], [0u8; MAX_PAYLOAD + CRC_LEN]);
     let (mut f1, mut f2) = (Vec::new(), Vec::new());
     write_frame(&reply, &mut s1, |x| f1.push(x)).unwrap();
