@@ -127,7 +127,8 @@ struct Open {
 pub(crate) type Refused = (ErrorCode, u32);
 
 /// The frame buffer and what it holds: the latest complete frame of each camera, packed from
-/// its start, and at most one frame being received, right after them.
+/// its start (each on a 4-byte boundary), and at most one frame being received, right after
+/// them.
 ///
 /// Memory is the buffer it is given and a few dozen bytes of bookkeeping; a frame that does
 /// not fit beside the other cameras' frames is refused ([`ErrorCode::FrameTooLarge`]).
@@ -141,14 +142,21 @@ pub struct FrameStore<'f> {
     open: Option<Open>,
 }
 
+/// Bytes a held frame of `bytes` takes: rounded up to a whole word, so every frame starts on a
+/// 4-byte boundary (the frame buffer does; a DMA stream and word loads want it).
+const fn span(bytes: u32) -> usize {
+    (bytes as usize + 3) & !3
+}
+
 fn saturate(v: u64) -> u32 {
     u32::try_from(v).unwrap_or(u32::MAX)
 }
 
 impl<'f> FrameStore<'f> {
-    /// A store over `buf`, holding nothing.
+    /// A store over `buf` (its whole words: a multiple of 4 bytes), holding nothing.
     pub fn new(buf: &'f mut [u8]) -> Self {
-        Self { buf, held: [None; MAX_CAMERAS], used: 0, open: None }
+        let words = buf.len() & !3;
+        Self { buf: &mut buf[..words], held: [None; MAX_CAMERAS], used: 0, open: None }
     }
 
     /// Bytes of the frame buffer.
@@ -183,7 +191,7 @@ impl<'f> FrameStore<'f> {
     /// Drops `camera`'s held frame, moving the frames after it down so the rest stay packed.
     fn release(&mut self, camera: u8) {
         let Some(Held { offset, info }) = self.held.get_mut(camera as usize).and_then(Option::take) else { return };
-        let len = info.bytes as usize;
+        let len = span(info.bytes);
         // Moved in pieces no longer than the gap, so each copy's source and destination are
         // disjoint (a plain memcpy: `copy_within` would link memmove, 0.8 KB of flash).
         let mut from = offset + len;
@@ -213,7 +221,7 @@ impl<'f> FrameStore<'f> {
         if implied == 0 || implied != info.bytes as u64 {
             return Err((ErrorCode::FrameShape, saturate(implied)));
         }
-        let own = self.slot(info.camera).map_or(0, |h| h.info.bytes as usize);
+        let own = self.slot(info.camera).map_or(0, |h| span(h.info.bytes));
         let room = self.buf.len() - (self.used - own);
         if info.bytes as usize > room {
             return Err((ErrorCode::FrameTooLarge, saturate(room as u64)));
@@ -264,7 +272,8 @@ impl<'f> FrameStore<'f> {
         self.open = None;
         if let Some(slot) = self.held.get_mut(camera as usize) {
             *slot = Some(Held { info: open.info, offset: open.offset });
-            self.used += total;
+            // Within the buffer: its length is whole words and the frame fitted.
+            self.used += span(open.info.bytes);
         }
         Ok(Response::FrameHeld(open.info))
     }
@@ -298,5 +307,20 @@ impl CameraSource for LinkCamera<'_, '_> {
         let format = info.pixel_format().ok_or(CameraError::NoFrame)?;
         let shape = FrameShape { width: info.width, height: info.height, format };
         Ok(Frame { camera: self.camera, k, shape, pixels })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_store_uses_whole_words_of_its_buffer() {
+        let mut buf = [0u8; 10];
+        let store = FrameStore::new(&mut buf);
+        assert_eq!(store.capacity(), 8);
+        assert_eq!(span(0), 0);
+        assert_eq!(span(5), 8);
+        assert_eq!(span(8), 8);
     }
 }

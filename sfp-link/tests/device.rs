@@ -540,6 +540,16 @@ fn a_frame_in_chunks_is_assembled_checked_and_held_per_camera() {
     assert_eq!(h.frames().unwrap().held(2).unwrap().1, &c[..]);
     assert_eq!(h.camera(2).unwrap().capture(1).unwrap().pixels, &c[..]);
 
+    // A frame of an odd length: the next one still starts on a word boundary.
+    let odd = pixels(3, 9);
+    assert!(matches!(send_frame(&mut h, 1, 1, GRAY(3, 1), &odd, 2), Response::FrameHeld(_)));
+    assert!(matches!(send_frame(&mut h, 3, 1, GRAY(5, 1), &pixels(5, 10), 5), Response::FrameHeld(_)));
+    for camera in [0, 1, 2, 3] {
+        let (_, bytes) = h.frames().unwrap().held(camera).unwrap();
+        assert_eq!(bytes.as_ptr() as usize % 4, 0, "camera {camera}'s frame is word-aligned");
+    }
+    assert_eq!(h.frames().unwrap().held(1).unwrap().1, &odd[..]);
+
     // Reset drops every frame.
     h.handle(&Request::Reset { seed: 1 });
     assert!(h.frames().unwrap().held(0).is_none() && h.frames().unwrap().held(2).is_none());
