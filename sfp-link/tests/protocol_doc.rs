@@ -4,14 +4,33 @@
 //! document does not follow fails here.
 
 use sfp_link::frame::{decode, write_frame, FrameDecoder, CRC_LEN};
-use sfp_link::protocol::{ErrorCode, Request, Response, MAX_PAYLOAD};
+use sfp_link::protocol::{ErrorCode, FrameInfo, Request, Response, MAX_PAYLOAD};
+
+/// The worked frame: 4 × 4 gray pixels `00 10 20 … f0`, camera 0, step 0.
+fn frame_pixels() -> Vec<u8> {
+    (0..16u8).map(|i| i * 16).collect()
+}
+
+fn frame_header() -> FrameInfo {
+    let crc = sfp_core::blob::CRC.checksum(&frame_pixels());
+    FrameInfo { camera: 0, k: 0, width: 4, height: 4, format: 0, bytes: 16, crc }
+}
 
 /// The examples, by name, as the document lists them.
 fn requests() -> Vec<(&'static str, Request)> {
+    let px = frame_pixels();
+    let chunk = |seq: u32, bytes: &[u8]| Request::FrameChunk {
+        camera: 0,
+        seq,
+        bytes: heapless::Vec::from_slice(bytes).unwrap(),
+    };
     vec![
         ("reset", Request::Reset { seed: 1000 }),
         ("observation", Request::Observation { k: 1, values: heapless::Vec::from_slice(&[0.5, -2.0]).unwrap() }),
         ("stats", Request::Stats),
+        ("frame-begin", Request::FrameBegin(frame_header())),
+        ("frame-chunk-0", chunk(0, &px[..8])),
+        ("frame-chunk-1", chunk(1, &px[8..])),
     ]
 }
 
@@ -27,7 +46,34 @@ fn responses() -> Vec<(&'static str, Response)> {
             },
         ),
         ("error", Response::Error { code: ErrorCode::OutOfOrder, detail: 2 }),
+        ("frame-awaiting-0", Response::FrameAwaiting { camera: 0, seq: 0, remaining: 16 }),
+        ("frame-awaiting-1", Response::FrameAwaiting { camera: 0, seq: 1, remaining: 8 }),
+        ("frame-held", Response::FrameHeld(frame_header())),
     ]
+}
+
+/// The worked frame exchange is what the device answers: the three requests, in order, to a
+/// handler just reset, get the three documented replies.
+#[test]
+fn the_documented_frame_exchange_is_the_devices() {
+    let bundle = sfp_export::synthetic::random_bundle(
+        &sfp_core::ModelConfig::new(2, 3, 1, 4, &[8, 8], 3, 4, 4, 10.0).unwrap(),
+        1,
+    );
+    let blob = sfp_export::AlignedBytes::new(&sfp_export::convert_f32(&bundle).unwrap());
+    let loaded = sfp_link::load(blob.as_bytes(), 4096).unwrap();
+    let mut arena = vec![0.0; 4096];
+    let mut h = sfp_link::Handler::new(Ok(&loaded), &mut arena, sfp_link::Unmeasured);
+    h.handle(&Request::Reset { seed: 0 });
+    let requests = requests();
+    let responses = responses();
+    let find = |name: &str| responses.iter().find(|(n, _)| *n == name).unwrap().1.clone();
+    for (request, reply) in
+        [("frame-begin", "frame-awaiting-0"), ("frame-chunk-0", "frame-awaiting-1"), ("frame-chunk-1", "frame-held")]
+    {
+        let r = &requests.iter().find(|(n, _)| *n == request).unwrap().1;
+        assert_eq!(h.handle(r), find(reply), "{request}");
+    }
 }
 
 fn frame<T: serde::Serialize>(message: &T) -> Vec<u8> {

@@ -2,10 +2,13 @@
 //!
 //! Every board's `memory.x` splits its RAM in two regions: `RAM` (the statics and the stack,
 //! what cortex-m-rt places) and `ARENA`, which nothing is linked into and whose bounds the
-//! linker exports as `_sfp_arena_start` / `_sfp_arena_end`. The whole `ARENA` region is the
-//! policy's working memory, so the firmware runs any blob whose arena fits the board's RAM
+//! linker exports as `_sfp_arena_start` / `_sfp_arena_end`. The `ARENA` region is the
+//! device's working memory, so the firmware runs any blob whose arena fits the board's RAM
 //! (not only the policies it was built for), and the host reads the same two symbols from the
 //! ELF (`sfp-harness`'s `elf.rs`) to tell a user, before anything runs, whether a blob fits.
+//! It is handed out once, whole, to the link's handler: the policy takes the first
+//! `arena_words` the blob needs and the camera frame buffer everything after them
+//! (`sfp_link::Handler::new`; `Ready` reports its size), so frames cost no fixed RAM.
 
 use core::ptr::{addr_of, addr_of_mut};
 use core::sync::atomic::{AtomicBool, Ordering};

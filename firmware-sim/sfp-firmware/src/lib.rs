@@ -10,11 +10,13 @@
 //! `Error{NoModel}` naming why, so a host can tell what to reflash.
 //!
 //! Also here, shared by every Cortex-M board: the SysTick instruction counter ([`clock`]),
-//! stack high-water marks ([`stack`]), and the panic and fault handlers ([`fatal`]).
+//! stack high-water marks ([`stack`]), the panic and fault handlers ([`fatal`]), and the
+//! camera interface a board with a camera port implements ([`camera`]).
 #![no_std]
 
 pub mod arena;
 pub mod board;
+pub mod camera;
 pub mod clock;
 pub mod fatal;
 pub mod kernel_check;
@@ -72,6 +74,7 @@ pub fn run<L: embedded_io::Read + embedded_io::Write>(
         Ok(l) => log::info_loaded(l.info.blob_bytes, l.info.arena_words),
         Err(fault) => log::info_no_model(*fault),
     }
+    // The policy takes the arena's first `arena_words`, the camera frames the rest.
     let handler = Handler::new(loaded.as_ref().map_err(|f| *f), arena, platform::Mcu);
     let mut server = Server::new(handler);
     stack::end_of_boot();
