@@ -46,7 +46,9 @@ pub fn describe(code: ErrorCode, detail: u32) -> String {
             Some(fault) => format!("the device has no usable model: {fault:?}"),
             None => format!("the device has no usable model (fault {detail})"),
         },
-        ErrorCode::OutOfOrder => format!("observation out of order: the device expected k = {detail}"),
+        ErrorCode::OutOfOrder => {
+            format!("observation (or frame) out of order: the device expected k = {detail}")
+        }
         ErrorCode::ObservationLength => format!("observation length wrong: the device expects {detail} values"),
         ErrorCode::FrameTooLarge => format!(
             "frame too large: the device's frame buffer has {detail} bytes for it (the arena the policy leaves \

@@ -10,7 +10,7 @@ use pyo3::types::PyDict;
 use sfp_harness::{open, Device as DeviceKind, OwnedClient};
 
 use crate::blob::Blob;
-use crate::errors::device_error;
+use crate::errors::{device_error, input_error};
 
 /// An open device; closed (QEMU stopped, the port released) by `close()` or when collected.
 #[pyclass(module = "sfp._native", unsendable)]
@@ -95,7 +95,52 @@ impl Device {
         d.set_item("obs_dim", info.config.obs_dim)?;
         d.set_item("window", info.config.window)?;
         d.set_item("sampler", info.sampler)?;
+        d.set_item("frame_capacity_bytes", info.frame_capacity_bytes)?;
         Ok(d)
+    }
+
+    /// Sends `pixels` (row-major, `width · height · bytes per pixel` bytes; `format` 0 gray, 1
+    /// RGB888, 2 RGB565) as camera `camera`'s frame of step `k`, in chunks; returns the frame
+    /// the device then holds. The policy reads no frame yet (no blob has an image input).
+    // The Python wrapper (`sfp.Device.send_frame`) passes the array's parts one by one.
+    #[allow(clippy::too_many_arguments)]
+    fn send_frame<'py>(
+        &mut self,
+        py: Python<'py>,
+        camera: u8,
+        k: u32,
+        width: u16,
+        height: u16,
+        format: u8,
+        pixels: &[u8],
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let format = sfp_link::protocol::PixelFormat::from_code(format)
+            .ok_or_else(|| input_error(format!("pixel format {format} is none of 0 gray, 1 RGB888, 2 RGB565")))?;
+        let shape = sfp_link::camera::FrameShape { width, height, format };
+        if shape.bytes() != pixels.len() as u64 {
+            return Err(input_error(format!(
+                "a {width}x{height} {format:?} frame is {} bytes, not {}",
+                shape.bytes(),
+                pixels.len()
+            )));
+        }
+        let held = self.client()?.send_frame(camera, k, shape, pixels).map_err(device_error)?;
+        let d = PyDict::new(py);
+        d.set_item("camera", held.camera)?;
+        d.set_item("k", held.k)?;
+        d.set_item("width", held.width)?;
+        d.set_item("height", held.height)?;
+        d.set_item("format", held.format)?;
+        d.set_item("bytes", held.bytes)?;
+        d.set_item("crc", held.crc)?;
+        Ok(d)
+    }
+
+    /// The step index the next `step` sends (observations since the last reset): the `k` a
+    /// frame for that step carries.
+    #[getter]
+    fn next_k(&self) -> u32 {
+        self.k
     }
 
     /// One control step on the device: the raw observation in, the raw action out.

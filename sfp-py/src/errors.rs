@@ -73,3 +73,8 @@ pub fn export_error(e: sfp_export::ExportError) -> PyErr {
 pub fn device_error(e: impl std::fmt::Display) -> PyErr {
     DeviceError::new_err(format!("{e:#}"))
 }
+
+/// An input the binding refuses before it reaches the device (e.g. a frame of the wrong size).
+pub fn input_error(message: String) -> PyErr {
+    InputError::new_err(message)
+}

@@ -11,6 +11,7 @@ import json
 import os
 import re
 import shutil
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +115,32 @@ def test_the_emulated_mcu_matches_the_host_bit_for_bit(int8: sfp.Blob) -> None:
         device.close()
         with pytest.raises(sfp.DeviceError, match="closed"):
             device.step(observations(1, 0)[0])
+
+
+def test_frames_go_to_the_emulated_mcu_and_leave_its_actions_alone(int8: sfp.Blob) -> None:
+    elf = firmware()
+    rng = np.random.default_rng(5)
+    with sfp.Device.qemu(elf, int8) as plain, sfp.Device.qemu(elf, int8) as camera:
+        for device in (plain, camera):
+            info = device.reset(9)
+        assert info["frame_capacity_bytes"] > 96 * 96 * 3
+        for k, o in enumerate(observations(4, 9)):
+            assert camera.next_k == k
+            rgb = rng.integers(0, 256, (96, 96, 3), dtype=np.uint8)
+            held = camera.send_frame(0, k, rgb)
+            assert (held["camera"], held["k"], held["width"], held["height"], held["format"]) == (0, k, 96, 96, 1)
+            assert held["bytes"] == rgb.size and held["crc"] == zlib.crc32(rgb.tobytes())
+            gray = rng.integers(0, 256, (84, 84), dtype=np.uint8)
+            assert camera.send_frame(1, k, gray)["format"] == 0
+            assert np.array_equal(camera.step(o), plain.step(o)), k
+        with pytest.raises(sfp.InputError):
+            camera.send_frame(0, 4, np.zeros((8, 8, 3), dtype=np.float32))
+        with pytest.raises(sfp.InputError):
+            camera.send_frame(0, 4, np.zeros((8, 8, 4), dtype=np.uint8))
+        with pytest.raises(sfp.DeviceError, match="expected k = 4"):
+            camera.send_frame(0, 7, np.zeros((8, 8), dtype=np.uint8))
+        with pytest.raises(sfp.DeviceError, match="frame too large"):
+            camera.send_frame(0, 4, np.zeros((2048, 2048, 3), dtype=np.uint8))
 
 
 def _doc_blocks() -> list[str]:

@@ -97,6 +97,30 @@ class Device:
     def step(self, obs: object) -> np.ndarray:
         return np.asarray(self._device.step(_observation(obs)), dtype=np.float32)
 
+    def send_frame(self, camera: int, k: int, image: object) -> dict[str, int]:
+        """Send camera `camera`'s image for step `k` (the next `step`'s: `next_k`) over the link,
+        in chunks: a uint8 `[height, width, 3]` array goes as RGB888, a 2-D one as 8-bit gray.
+        Returns the frame the device then holds (`camera`, `k`, `width`, `height`, `format`,
+        `bytes`, `crc`). No policy reads frames yet (no blob has an image input)."""
+        a = np.asarray(image)
+        if a.dtype != np.uint8:
+            raise InputError(f"a frame is a uint8 array, got {a.dtype}")
+        if a.ndim == 2:
+            fmt = 0
+        elif a.ndim == 3 and a.shape[2] == 3:
+            fmt = 1
+        else:
+            raise InputError(f"a frame is [height, width] (gray) or [height, width, 3] (RGB), got shape {list(a.shape)}")
+        height, width = a.shape[0], a.shape[1]
+        if not (0 < height < 65536 and 0 < width < 65536):
+            raise InputError(f"a frame is 1 to 65535 pixels a side, got {width}x{height}")
+        return self._device.send_frame(camera, k, width, height, fmt, np.ascontiguousarray(a).tobytes())
+
+    @property
+    def next_k(self) -> int:
+        """The step index the next `step` sends: the `k` of a frame for that step."""
+        return self._device.next_k
+
     @property
     def last_instructions(self) -> int:
         """Instructions the device counted for the last step (QEMU: `-icount shift=0`)."""
