@@ -110,7 +110,8 @@ class Device:
         elif a.ndim == 3 and a.shape[2] == 3:
             fmt = 1
         else:
-            raise InputError(f"a frame is [height, width] (gray) or [height, width, 3] (RGB), got shape {list(a.shape)}")
+            raise InputError(f"a frame is [height, width] (gray) or [height, width, 3] (RGB), "
+                             f"got shape {list(a.shape)}")
         height, width = a.shape[0], a.shape[1]
         if not (0 < height < 65536 and 0 < width < 65536):
             raise InputError(f"a frame is 1 to 65535 pixels a side, got {width}x{height}")
