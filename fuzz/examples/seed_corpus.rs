@@ -7,7 +7,8 @@ use sfp_core::blob::Precision;
 use sfp_core::SamplerKind;
 use sfp_export::quantize::{quantize_bundle, Calibration};
 use sfp_link::frame::write_frame;
-use sfp_link::protocol::{Request, MAX_OBS_VALUES};
+use sfp_link::camera::{frame_chunks, frame_info, FrameShape};
+use sfp_link::protocol::{PixelFormat, Request, MAX_OBS_VALUES};
 
 fn write(target: &str, name: &str, bytes: &[u8]) {
     let dir = Path::new("corpus").join(target);
@@ -59,6 +60,28 @@ fn main() {
     }
     push(&Request::Stats);
     write("link", "episode", &stream);
+
+    // The link target's camera frames: a reset, an 8 x 8 gray frame in three chunks (the
+    // second sent twice: a refused repeat), a step, and a frame of another camera cut short
+    // by a new header.
+    let mut stream = vec![0u8];
+    let mut push = |r: &Request| write_frame(r, &mut scratch, |b| stream.push(b)).expect("encodes");
+    push(&Request::Reset { seed: 4 });
+    let pixels: Vec<u8> = (0..64).map(|i| (i * 37) as u8).collect();
+    let shape = FrameShape { width: 8, height: 8, format: PixelFormat::Gray8 };
+    push(&Request::FrameBegin(frame_info(0, 0, shape, &pixels)));
+    let chunks: Vec<Request> = frame_chunks(0, &pixels, 24).collect();
+    push(&chunks[0]);
+    push(&chunks[1]);
+    push(&chunks[1]);
+    push(&chunks[2]);
+    push(&Request::Observation { k: 0, values: (0..3).map(|i| i as f32 * 0.1).collect() });
+    let rgb = FrameShape { width: 4, height: 2, format: PixelFormat::Rgb888 };
+    push(&Request::FrameBegin(frame_info(1, 1, rgb, &pixels[..24])));
+    push(&frame_chunks(1, &pixels[..24], 10).next().expect("a chunk"));
+    push(&Request::FrameBegin(frame_info(2, 1, shape, &pixels)));
+    push(&Request::Stats);
+    write("link", "frames", &stream);
 }
 
 /// The bundle's config.json, as training writes it.
