@@ -52,8 +52,6 @@ struct Episode<'m, 'w> {
     injected: bool,
     /// The `k` the next observation must carry; `None` until the first `Reset`.
     next_k: Option<u32>,
-    /// The camera frames: the arena the policy leaves free.
-    frames: FrameStore<'w>,
 }
 
 // No allocator on the device: the episode lives inline, whatever the size difference.
@@ -66,6 +64,8 @@ enum State<'m, 'w> {
 /// Serves requests for one model (or reports, to every request, why there is none).
 pub struct Handler<'m, 'w, P> {
     state: State<'m, 'w>,
+    /// The camera frames: the arena the policy leaves free (empty without a model).
+    frames: FrameStore<'w>,
     platform: P,
     steps: u32,
     /// Instructions per program layer in the last step.
@@ -117,28 +117,30 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
     /// working memory: the policy takes the first `arena_words` of it, the camera frames
     /// ([`FrameStore`]) the rest, whose size `Ready` reports (`frame_capacity_bytes`).
     pub fn new(loaded: Result<&'m LoadedModel<'m>, ModelFault>, arena: &'w mut [f32], platform: P) -> Self {
+        let mut frames = FrameStore::new(&mut []);
         let state = match loaded {
             Err(fault) => State::NoModel(fault),
             Ok(loaded) => {
                 let words = loaded.model.arena_len().min(arena.len());
                 let (arena, rest) = arena.split_at_mut(words);
-                let frames = FrameStore::new(bytemuck::cast_slice_mut(rest));
                 match Policy::new(&loaded.model, arena) {
                     Err(e) => State::NoModel(ModelFault::of(&e)),
-                    Ok(policy) => State::Loaded(Episode {
-                        info: BlobInfo { frame_capacity_bytes: frames.capacity() as u32, ..loaded.info },
-                        sampler: loaded.model.sampler(),
-                        policy,
-                        rng: GaussianNoise::new(0),
-                        queue: NoiseQueue::new(),
-                        injected: false,
-                        next_k: None,
-                        frames,
-                    }),
+                    Ok(policy) => {
+                        frames = FrameStore::new(bytemuck::cast_slice_mut(rest));
+                        State::Loaded(Episode {
+                            info: BlobInfo { frame_capacity_bytes: frames.capacity() as u32, ..loaded.info },
+                            sampler: loaded.model.sampler(),
+                            policy,
+                            rng: GaussianNoise::new(0),
+                            queue: NoiseQueue::new(),
+                            injected: false,
+                            next_k: None,
+                        })
+                    }
                 }
             }
         };
-        Self { state, platform, steps: 0, profile: Vec::new() }
+        Self { state, frames, platform, steps: 0, profile: Vec::new() }
     }
 
     /// The model summary, if a model is loaded.
@@ -152,7 +154,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
     /// The frames the device holds (`None` without a model).
     pub fn frames(&self) -> Option<&FrameStore<'w>> {
         match &self.state {
-            State::Loaded(e) => Some(&e.frames),
+            State::Loaded(_) => Some(&self.frames),
             State::NoModel(_) => None,
         }
     }
@@ -201,8 +203,9 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         episode.queue.clear();
         episode.injected = false;
         episode.next_k = Some(0);
-        episode.frames.clear();
-        Ok(Response::Ready(episode.info))
+        let info = episode.info;
+        self.frames.clear();
+        Ok(Response::Ready(info))
     }
 
     // Cold: kept out of line, so the frame code is in the image once (`netduinoplus2` has little
@@ -210,22 +213,20 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
     #[cold]
     #[inline(never)]
     fn frame_begin(&mut self, info: &FrameInfo) -> Result<Response, Refusal> {
-        let (episode, _) = self.parts()?;
-        let expected = episode.next_k.ok_or(error(ErrorCode::NotReset, 0))?;
+        let expected = self.parts()?.0.next_k.ok_or(error(ErrorCode::NotReset, 0))?;
         if info.k != expected {
             return Err(error(ErrorCode::OutOfOrder, expected));
         }
-        episode.frames.begin(info).map_err(|(code, detail)| error(code, detail))
+        self.frames.begin(info).map_err(|(code, detail)| error(code, detail))
     }
 
     #[cold]
     #[inline(never)]
     fn frame_chunk(&mut self, camera: u8, seq: u32, bytes: &[u8]) -> Result<Response, Refusal> {
-        let (episode, _) = self.parts()?;
-        if episode.next_k.is_none() {
+        if self.parts()?.0.next_k.is_none() {
             return Err(error(ErrorCode::NotReset, 0));
         }
-        episode.frames.chunk(camera, seq, bytes).map_err(|(code, detail)| error(code, detail))
+        self.frames.chunk(camera, seq, bytes).map_err(|(code, detail)| error(code, detail))
     }
 
     fn noise(&mut self, rows: &[f32]) -> Result<Response, Refusal> {
