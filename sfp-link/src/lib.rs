@@ -11,7 +11,8 @@
 //!   Strictly one reply per request.
 //! - [`camera`]: the device's frame buffer ([`camera::FrameStore`]) and the
 //!   [`camera::CameraSource`] trait a camera (the link, a board's DCMI port) implements.
-//! - [`frame`]: `COBS(postcard(message) ‖ CRC-32) ‖ 0x00` framing with a bounded receiver.
+//! - [`frame`]: `COBS(postcard(message) ‖ CRC-32) ‖ 0x00` framing with a bounded receiver;
+//!   [`reply`]: the device's small encoder of its replies (postcard's bytes, less flash).
 //! - [`partition`]: finding and checking the blob in the device's model partition.
 //! - [`handler`] and [`server`]: the device loop itself, as plain `no_std` code, so the same
 //!   logic runs in the firmware (over the UART) and in-process on the host (no emulator).
