@@ -15,8 +15,7 @@
 
 use core::arch::aarch64::*;
 
-use super::blocked::{self, PhaseTile, TransposeTiles};
-use super::columns::f32_columns;
+use super::blocked::{self, ConvBlocks, ConvTiles, LinearTiles, PhaseTile, TransposeTiles};
 use super::layout::{WeightLayout, BLOCK_ROWS};
 use super::{Kernels, Portable};
 use crate::backend::portable::COLS;
@@ -50,7 +49,7 @@ impl Kernels for Aarch64Neon {
         out: &mut [f32],
         cols: &mut [f32],
     ) {
-        blocked::conv_transpose1d_blocked::<NeonTiles>(s, x, len, weight, bias, out, cols)
+        blocked::conv_transpose1d_blocked(NeonTiles, s, x, len, weight, bias, out, cols)
     }
 
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
@@ -95,8 +94,9 @@ fn store8(v: &[float32x4_t; HALVES], out: &mut [f32], o: usize, out_len: usize, 
 }
 
 /// `Conv1d` as `reference::conv1d` (bit-identical for finite values; zero sums may differ in sign)
-/// through position-major columns, Blocked8 weights: tiles of 2 blocks × 4 positions or
-/// 1 block × 8, one tap at a time.
+/// through position-major columns, Blocked8 weights: the shared driver
+/// (`blocked::conv1d_tiles`) with tiles of 2 blocks × 4 positions or 1 block × 8, one tap at a
+/// time.
 #[target_feature(enable = "neon")]
 unsafe fn conv1d(
     s: &Conv1dShape,
@@ -107,68 +107,41 @@ unsafe fn conv1d(
     out: &mut [f32],
     cols: &mut [f32],
 ) {
-    let out_len = s.conv_out_len(len);
-    let ck = s.cin * s.kernel;
-    let cols = f32_columns(s, x, len, cols);
-    let full = s.cout - s.cout % BLOCK_ROWS;
-    let mut o = 0;
-    while o < full {
-        let blocks = if full - o >= 2 * BLOCK_ROWS { 2 } else { 1 };
-        let rows = blocks * BLOCK_ROWS;
-        let tile = Tile { w: &weight[o * ck..(o + rows) * ck], bias: &bias[o..o + rows], cols, ck };
-        let out_o = &mut out[o * out_len..(o + rows) * out_len];
-        let mut p = 0;
-        while p < out_len {
-            p += match (blocks, out_len - p) {
-                (2, 4..) => tile.run::<2, 4>(p, out_o, out_len),
-                (2, 2..) => tile.run::<2, 2>(p, out_o, out_len),
-                (2, _) => tile.run::<2, 1>(p, out_o, out_len),
-                (_, 8..) => tile.run::<1, 8>(p, out_o, out_len),
-                (_, 4..) => tile.run::<1, 4>(p, out_o, out_len),
-                (_, 2..) => tile.run::<1, 2>(p, out_o, out_len),
-                _ => tile.run::<1, 1>(p, out_o, out_len),
-            };
-        }
-        o += rows;
-    }
-    // The last cout mod 8 channels (row-major after the blocks), one output at a time.
-    for o in full..s.cout {
-        let w_o = &weight[o * ck..(o + 1) * ck];
-        for (p, col) in cols.chunks_exact(ck).enumerate() {
-            let mut acc = bias[o];
-            for (w, c) in w_o.iter().zip(col) {
-                acc += w * c;
-            }
-            out[o * out_len + p] = acc;
-        }
-    }
+    blocked::conv1d_tiles(NeonTiles, s, x, len, weight, bias, out, cols)
 }
 
-/// `R` Blocked8 blocks of output channels of a convolution: their weights, biases and the
-/// columns.
-struct Tile<'a> {
-    w: &'a [f32],
-    bias: &'a [f32],
-    cols: &'a [f32],
-    ck: usize,
-}
+/// The NEON tiles of the shared Blocked8 drivers (`blocked`): NEON is in every aarch64 core's
+/// base ISA, so any value will do.
+#[derive(Clone, Copy)]
+struct NeonTiles;
 
-impl Tile<'_> {
+impl ConvTiles for NeonTiles {
+    #[inline(always)]
+    fn pair_blocks(self, _: usize) -> bool {
+        true
+    }
+
     /// Outputs `p0 .. p0 + P` of the `8·R` channels into `out` (`[8·R, out_len]`); returns `P`.
     #[inline(always)]
-    fn run<const R: usize, const P: usize>(&self, p0: usize, out: &mut [f32], out_len: usize) -> usize {
-        let ck = self.ck;
+    fn tile<const R: usize, const P: usize>(
+        self,
+        blocks: &ConvBlocks<'_>,
+        p0: usize,
+        out: &mut [f32],
+        out_len: usize,
+    ) -> usize {
+        let ck = blocks.ck;
         // The bounds every pointer below stays inside.
         assert!(
-            self.w.len() >= R * BLOCK_ROWS * ck
-                && self.cols.len() >= (p0 + P) * ck
-                && self.bias.len() >= R * BLOCK_ROWS
+            blocks.w.len() >= R * BLOCK_ROWS * ck
+                && blocks.cols.len() >= (p0 + P) * ck
+                && blocks.bias.len() >= R * BLOCK_ROWS
         );
-        let (w, cols) = (self.w.as_ptr(), self.cols[p0 * ck..].as_ptr());
+        let (w, cols) = (blocks.w.as_ptr(), blocks.cols[p0 * ck..].as_ptr());
         let mut acc = [[[zero(); HALVES]; P]; R];
         for (r, acc_r) in acc.iter_mut().enumerate() {
             // SAFETY: `bias` holds 8·R floats (asserted).
-            let b = unsafe { load8(self.bias.as_ptr().add(r * BLOCK_ROWS)) };
+            let b = unsafe { load8(blocks.bias.as_ptr().add(r * BLOCK_ROWS)) };
             *acc_r = [b; P];
         }
         for m in 0..ck {
@@ -202,21 +175,19 @@ fn zero() -> float32x4_t {
 }
 
 /// `Linear` as `reference::linear`: each output is its bias plus the sum of its products, added in
-/// input order (the sum starting from the first product, as `Iterator::sum` does); up to 4
-/// Blocked8 blocks of rows at a time, the last `rows mod 8` rows by the reference.
+/// input order (the sum starting from the first product, as `Iterator::sum` does); the shared
+/// driver (`blocked::linear_tiles`): up to 4 Blocked8 blocks of rows at a time, the last
+/// `rows mod 8` rows by the reference.
 #[target_feature(enable = "neon")]
 unsafe fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
-    let n = input.len();
-    let full = out.len() - out.len() % BLOCK_ROWS;
-    let mut o = 0;
-    while o < full {
-        o += match (full - o) / BLOCK_ROWS {
-            4.. => linear_rows::<4>(input, weight, bias, out, o),
-            2..=3 => linear_rows::<2>(input, weight, bias, out, o),
-            _ => linear_rows::<1>(input, weight, bias, out, o),
-        };
+    blocked::linear_tiles(NeonTiles, input, weight, bias, out)
+}
+
+impl LinearTiles for NeonTiles {
+    #[inline(always)]
+    fn rows<const R: usize>(self, input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32], o: usize) -> usize {
+        linear_rows::<R>(input, weight, bias, out, o)
     }
-    reference::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
 }
 
 /// Rows `o .. o + 8·R` of [`linear`]; returns `8·R`.
@@ -253,27 +224,17 @@ fn linear_rows<const R: usize>(input: &[f32], weight: &[f32], bias: &[f32], out:
 }
 
 /// The NEON tiles of [`blocked::conv_transpose1d_blocked`]: 16 or 8 output channels at a time.
-struct NeonTiles;
-
 impl TransposeTiles for NeonTiles {
-    fn vector_channels(cout: usize) -> usize {
-        cout - cout % BLOCK_ROWS
-    }
-
-    fn tile(
+    fn tile<const R: usize>(
+        self,
         s: &Conv1dShape,
         tile: PhaseTile,
         xp: (&[f32], usize),
         params: (&[f32], &[f32]),
         o: usize,
-        remaining: usize,
         out: (&mut [f32], usize),
     ) -> usize {
-        if remaining >= 2 * BLOCK_ROWS {
-            transpose_tile::<2>(s, tile, xp, params, o, out)
-        } else {
-            transpose_tile::<1>(s, tile, xp, params, o, out)
-        }
+        transpose_tile::<R>(s, tile, xp, params, o, out)
     }
 }
 

@@ -36,7 +36,8 @@ use core::sync::atomic::{AtomicU8, Ordering};
 
 pub use packed::X86Avx2Packed;
 
-use super::columns::{f32_columns, im2col};
+use super::blocked::{self, ConvBlocks, ConvTiles, LinearTiles};
+use super::columns::im2col;
 use super::{Kernels, Portable};
 use crate::backend::reference::{self, Conv1dShape};
 use crate::quant::{Activation, MishTable};
@@ -330,6 +331,10 @@ unsafe fn tap<const PACKED: bool>(w: &[f32], n: usize, m: usize) -> __m256 {
 /// `Conv1d` as `reference::conv1d` (bit-identical for finite values; zero sums may differ in sign),
 /// through position-major columns `cols[p·cin·k + i·k + j] = x[i, p·stride + j − padding]`;
 /// `weight` in [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) when `PACKED`, else PyTorch's order.
+/// The driver is the shared one (`blocked::conv1d_tiles`), compiled here for AVX2.
+///
+/// # Safety
+/// The CPU has AVX2.
 #[target_feature(enable = "avx2")]
 unsafe fn conv1d<const PACKED: bool>(
     s: &Conv1dShape,
@@ -340,151 +345,153 @@ unsafe fn conv1d<const PACKED: bool>(
     out: &mut [f32],
     cols: &mut [f32],
 ) {
-    let out_len = s.conv_out_len(len);
-    let ck = s.cin * s.kernel;
-    let cols = f32_columns(s, x, len, cols);
-    let full = s.cout - s.cout % LANES;
-    let mut o = 0;
-    while o < full {
-        // Two blocks of 8 channels where there are: twice the independent sums in flight
-        // (the additions' latency, not their number, bounds short position runs).
-        // Packed weights need no transposed taps in registers, so two blocks fit beside four
-        // positions' sums at every length; PyTorch-ordered ones only on short rows.
-        let blocks = if full - o >= 2 * LANES && (PACKED || out_len < 8) { 2 } else { 1 };
-        let rows = blocks * LANES;
-        let tile = Tile::<PACKED> { w: &weight[o * ck..(o + rows) * ck], bias: &bias[o..o + rows], cols, ck };
-        let out_o = &mut out[o * out_len..(o + rows) * out_len];
-        let mut p = 0;
-        while p < out_len {
-            p += match (blocks, out_len - p) {
-                (2, 4..) => tile.run::<2, 4>(p, out_o, out_len),
-                (2, 2..) => tile.run::<2, 2>(p, out_o, out_len),
-                (2, _) => tile.run::<2, 1>(p, out_o, out_len),
-                (_, 8..) => tile.run::<1, 8>(p, out_o, out_len),
-                (_, 4..) => tile.run::<1, 4>(p, out_o, out_len),
-                (_, 2..) => tile.run::<1, 2>(p, out_o, out_len),
-                _ => tile.run::<1, 1>(p, out_o, out_len),
-            };
-        }
-        o += rows;
-    }
-    // The last cout mod 8 channels, one output at a time in the same order.
-    for o in full..s.cout {
-        let w_o = &weight[o * ck..(o + 1) * ck];
-        for (p, col) in cols.chunks_exact(ck).enumerate() {
-            let mut acc = bias[o];
-            for (w, c) in w_o.iter().zip(col) {
-                acc += w * c;
-            }
-            out[o * out_len + p] = acc;
-        }
+    // SAFETY: the caller's contract.
+    let tiles = unsafe { Avx2Tiles::<PACKED>::assume() };
+    blocked::conv1d_tiles(tiles, s, x, len, weight, bias, out, cols)
+}
+
+/// `Linear` as `reference::linear`: each output is its bias plus the sum of its products, added in
+/// input order; 8 rows at a time (the shared driver, `blocked::linear_tiles`, compiled for AVX2).
+///
+/// # Safety
+/// The CPU has AVX2.
+#[target_feature(enable = "avx2")]
+unsafe fn linear<const PACKED: bool>(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+    // SAFETY: the caller's contract.
+    let tiles = unsafe { Avx2Tiles::<PACKED>::assume() };
+    blocked::linear_tiles(tiles, input, weight, bias, out)
+}
+
+/// The AVX2 tiles of the shared Blocked8 drivers (`blocked`), reading weights in
+/// [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) when `PACKED`, else PyTorch's
+/// rows. A value is the proof that the CPU has AVX2: only [`Avx2Tiles::assume`] makes one.
+#[derive(Clone, Copy)]
+struct Avx2Tiles<const PACKED: bool>(());
+
+impl<const PACKED: bool> Avx2Tiles<PACKED> {
+    /// The tiles.
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[inline(always)]
+    unsafe fn assume() -> Self {
+        Self(())
     }
 }
 
-/// `R` blocks of 8 output channels of a convolution: their weight rows (each block in
-/// [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) when `PACKED`, else PyTorch's rows), biases and the columns.
-struct Tile<'a, const PACKED: bool> {
-    w: &'a [f32],
-    bias: &'a [f32],
-    cols: &'a [f32],
-    ck: usize,
+impl<const PACKED: bool> ConvTiles for Avx2Tiles<PACKED> {
+    /// Two blocks of 8 channels where there are: twice the independent sums in flight (the
+    /// additions' latency, not their number, bounds short position runs). Packed weights need
+    /// no transposed taps in registers, so two blocks fit beside four positions' sums at every
+    /// length; PyTorch-ordered ones only on short rows.
+    #[inline(always)]
+    fn pair_blocks(self, out_len: usize) -> bool {
+        PACKED || out_len < 8
+    }
+
+    #[inline(always)]
+    fn tile<const R: usize, const P: usize>(
+        self,
+        blocks: &ConvBlocks<'_>,
+        p0: usize,
+        out: &mut [f32],
+        out_len: usize,
+    ) -> usize {
+        // SAFETY: `self` exists only where the CPU has AVX2.
+        unsafe { conv_tile::<PACKED, R, P>(blocks, p0, out, out_len) }
+    }
 }
 
-impl<const PACKED: bool> Tile<'_, PACKED> {
-    /// Outputs `p0 .. p0 + P` of the `8·R` channels into `out` (`[8·R, out_len]`); returns `P`.
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    unsafe fn run<const R: usize, const P: usize>(&self, p0: usize, out: &mut [f32], out_len: usize) -> usize {
-        let ck = self.ck;
-        // The bounds every pointer below stays inside.
-        assert!(self.w.len() >= R * LANES * ck && self.cols.len() >= (p0 + P) * ck && self.bias.len() >= R * LANES);
-        // SAFETY: `cols` holds positions `p0 .. p0 + P` (asserted).
-        let cols = unsafe { self.cols.as_ptr().add(p0 * ck) };
-        let mut acc = [[_mm256_setzero_ps(); P]; R];
-        for (r, acc_r) in acc.iter_mut().enumerate() {
-            // SAFETY: `bias` holds 8·R floats (asserted).
-            let b = unsafe { _mm256_loadu_ps(self.bias.as_ptr().add(r * LANES)) };
-            *acc_r = [b; P];
-        }
-        let mut m = 0;
-        if PACKED {
-            // One tap at a time: a vector load per block, a broadcast per position (the
-            // weights need no transpose, so nothing is gained by holding 8 taps).
-            let w = self.w.as_ptr();
-            while m < ck {
-                // SAFETY: block `r < R` holds taps `< ck` at `r·8·ck + m·8 ..`, 8 floats
-                // each; positions `q < P` at tap `m < ck`: inside the asserted lengths.
-                unsafe {
-                    for (r, acc_r) in acc.iter_mut().enumerate() {
-                        let w_m = _mm256_loadu_ps(w.add(r * LANES * ck + m * LANES));
-                        for (q, a) in acc_r.iter_mut().enumerate() {
-                            let c = _mm256_broadcast_ss(&*cols.add(q * ck + m));
-                            *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, c));
-                        }
-                    }
-                }
-                m += 1;
-            }
-        }
-        while m + LANES <= ck {
-            // SAFETY: rows `< 8·R` at taps `m .. m + 8 ≤ ck`, positions `q < P` at tap
-            // `m + j < ck`: inside the asserted lengths.
-            unsafe {
-                let mut w_t = [[_mm256_setzero_ps(); LANES]; R];
-                for (r, w_r) in w_t.iter_mut().enumerate() {
-                    *w_r = load_taps::<PACKED>(self.w, ck, r * LANES * ck, m);
-                }
-                for j in 0..LANES {
-                    for q in 0..P {
-                        let c = _mm256_broadcast_ss(&*cols.add(q * ck + m + j));
-                        for (acc_r, w_r) in acc.iter_mut().zip(&w_t) {
-                            acc_r[q] = _mm256_add_ps(acc_r[q], _mm256_mul_ps(w_r[j], c));
-                        }
-                    }
-                }
-            }
-            m += LANES;
-        }
+impl<const PACKED: bool> LinearTiles for Avx2Tiles<PACKED> {
+    #[inline(always)]
+    fn rows<const R: usize>(self, input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32], o: usize) -> usize {
+        // SAFETY: `self` exists only where the CPU has AVX2.
+        unsafe { linear_rows::<R, PACKED>(input, weight, bias, out, o) }
+    }
+}
+
+/// Outputs `p0 .. p0 + P` of the `8·R` channels of `blocks` (each block in
+/// [`WeightLayout::Blocked8`](super::WeightLayout::Blocked8) when `PACKED`, else PyTorch's
+/// rows) into `out` (`[8·R, out_len]`); returns `P`.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn conv_tile<const PACKED: bool, const R: usize, const P: usize>(
+    blocks: &ConvBlocks<'_>,
+    p0: usize,
+    out: &mut [f32],
+    out_len: usize,
+) -> usize {
+    let ck = blocks.ck;
+    // The bounds every pointer below stays inside.
+    assert!(blocks.w.len() >= R * LANES * ck && blocks.cols.len() >= (p0 + P) * ck && blocks.bias.len() >= R * LANES);
+    // SAFETY: `cols` holds positions `p0 .. p0 + P` (asserted).
+    let cols = unsafe { blocks.cols.as_ptr().add(p0 * ck) };
+    let mut acc = [[_mm256_setzero_ps(); P]; R];
+    for (r, acc_r) in acc.iter_mut().enumerate() {
+        // SAFETY: `bias` holds 8·R floats (asserted).
+        let b = unsafe { _mm256_loadu_ps(blocks.bias.as_ptr().add(r * LANES)) };
+        *acc_r = [b; P];
+    }
+    let mut m = 0;
+    if PACKED {
+        // One tap at a time: a vector load per block, a broadcast per position (the
+        // weights need no transpose, so nothing is gained by holding 8 taps).
+        let w = blocks.w.as_ptr();
         while m < ck {
-            for (r, acc_r) in acc.iter_mut().enumerate() {
-                let w_m = tap::<PACKED>(&self.w[r * LANES * ck..], ck, m);
-                for (q, a) in acc_r.iter_mut().enumerate() {
-                    let c = _mm256_broadcast_ss(&self.cols[(p0 + q) * ck + m]);
-                    *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, c));
+            // SAFETY: block `r < R` holds taps `< ck` at `r·8·ck + m·8 ..`, 8 floats
+            // each; positions `q < P` at tap `m < ck`: inside the asserted lengths.
+            unsafe {
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    let w_m = _mm256_loadu_ps(w.add(r * LANES * ck + m * LANES));
+                    for (q, a) in acc_r.iter_mut().enumerate() {
+                        let c = _mm256_broadcast_ss(&*cols.add(q * ck + m));
+                        *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, c));
+                    }
                 }
             }
             m += 1;
         }
-        for (r, acc_r) in acc.iter().enumerate() {
-            for (q, a) in acc_r.iter().enumerate() {
-                let mut lanes = [0.0f32; LANES];
-                // SAFETY: `lanes` holds 8 floats.
-                unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
-                for (i, v) in lanes.iter().enumerate() {
-                    out[(r * LANES + i) * out_len + p0 + q] = *v;
+    }
+    while m + LANES <= ck {
+        // SAFETY: rows `< 8·R` at taps `m .. m + 8 ≤ ck`, positions `q < P` at tap
+        // `m + j < ck`: inside the asserted lengths.
+        unsafe {
+            let mut w_t = [[_mm256_setzero_ps(); LANES]; R];
+            for (r, w_r) in w_t.iter_mut().enumerate() {
+                *w_r = load_taps::<PACKED>(blocks.w, ck, r * LANES * ck, m);
+            }
+            for j in 0..LANES {
+                for q in 0..P {
+                    let c = _mm256_broadcast_ss(&*cols.add(q * ck + m + j));
+                    for (acc_r, w_r) in acc.iter_mut().zip(&w_t) {
+                        acc_r[q] = _mm256_add_ps(acc_r[q], _mm256_mul_ps(w_r[j], c));
+                    }
                 }
             }
         }
-        P
+        m += LANES;
     }
-}
-
-/// `Linear` as `reference::linear`: each output is its bias plus the sum of its products, added in
-/// input order; 8 rows at a time.
-#[target_feature(enable = "avx2")]
-unsafe fn linear<const PACKED: bool>(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
-    let n = input.len();
-    let full = if n == 0 { 0 } else { out.len() - out.len() % LANES };
-    let mut o = 0;
-    while o < full {
-        // Up to 4 blocks of 8 rows: 4 independent sums in flight.
-        o += match (full - o) / LANES {
-            4.. => linear_rows::<4, PACKED>(input, weight, bias, out, o),
-            2..=3 => linear_rows::<2, PACKED>(input, weight, bias, out, o),
-            _ => linear_rows::<1, PACKED>(input, weight, bias, out, o),
-        };
+    while m < ck {
+        for (r, acc_r) in acc.iter_mut().enumerate() {
+            let w_m = tap::<PACKED>(&blocks.w[r * LANES * ck..], ck, m);
+            for (q, a) in acc_r.iter_mut().enumerate() {
+                let c = _mm256_broadcast_ss(&blocks.cols[(p0 + q) * ck + m]);
+                *a = _mm256_add_ps(*a, _mm256_mul_ps(w_m, c));
+            }
+        }
+        m += 1;
     }
-    reference::linear(input, &weight[full * n..], &bias[full..], &mut out[full..]);
+    for (r, acc_r) in acc.iter().enumerate() {
+        for (q, a) in acc_r.iter().enumerate() {
+            let mut lanes = [0.0f32; LANES];
+            // SAFETY: `lanes` holds 8 floats.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
+            for (i, v) in lanes.iter().enumerate() {
+                out[(r * LANES + i) * out_len + p0 + q] = *v;
+            }
+        }
+    }
+    P
 }
 
 /// Rows `o .. o + 8·R` of [`linear`]; returns `8·R`.

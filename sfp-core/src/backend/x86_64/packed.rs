@@ -7,8 +7,8 @@
 
 use core::arch::x86_64::*;
 
-use super::{avx2_available, conv1d, linear, X86Avx2, LANES};
-use crate::backend::blocked::{self, PhaseTile, TransposeTiles};
+use super::{avx2_available, conv1d, linear, Avx2Tiles, X86Avx2, LANES};
+use crate::backend::blocked::{self, PhaseTile, ScalarTiles, TransposeTiles};
 use crate::backend::layout::WeightLayout;
 use crate::backend::portable::COLS;
 use crate::backend::Conv1dShape;
@@ -42,7 +42,13 @@ impl Kernels for X86Avx2Packed {
         out: &mut [f32],
         cols: &mut [f32],
     ) {
-        blocked::conv_transpose1d_blocked::<Avx2Tiles>(s, x, len, weight, bias, out, cols)
+        if avx2_available() {
+            // SAFETY: the CPU has AVX2 (checked above).
+            let tiles = unsafe { Avx2Tiles::<true>::assume() };
+            blocked::conv_transpose1d_blocked(tiles, s, x, len, weight, bias, out, cols)
+        } else {
+            blocked::conv_transpose1d_blocked(ScalarTiles, s, x, len, weight, bias, out, cols)
+        }
     }
 
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
@@ -55,36 +61,20 @@ impl Kernels for X86Avx2Packed {
     }
 }
 
-/// The AVX2 tiles of [`blocked::conv_transpose1d_blocked`]: 16 or 8 output channels at a time
-/// where the CPU has AVX2, none (every channel scalar) where it does not.
-struct Avx2Tiles;
-
-impl TransposeTiles for Avx2Tiles {
-    fn vector_channels(cout: usize) -> usize {
-        if avx2_available() {
-            cout - cout % LANES
-        } else {
-            0
-        }
-    }
-
-    fn tile(
+/// The AVX2 tiles of [`blocked::conv_transpose1d_blocked`] (Blocked8 weights): 16 or 8 output
+/// channels at a time.
+impl TransposeTiles for Avx2Tiles<true> {
+    fn tile<const R: usize>(
+        self,
         s: &Conv1dShape,
         tile: PhaseTile,
         xp: (&[f32], usize),
         params: (&[f32], &[f32]),
         o: usize,
-        remaining: usize,
         out: (&mut [f32], usize),
     ) -> usize {
-        // SAFETY: the CPU has AVX2 (`vector_channels` is 0 otherwise, and no tile is asked for).
-        unsafe {
-            if remaining >= 2 * LANES {
-                transpose_tile::<2>(s, tile, xp, params, o, out)
-            } else {
-                transpose_tile::<1>(s, tile, xp, params, o, out)
-            }
-        }
+        // SAFETY: `self` exists only where the CPU has AVX2.
+        unsafe { transpose_tile::<R>(s, tile, xp, params, o, out) }
     }
 }
 
