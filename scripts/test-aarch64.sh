@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The aarch64 (Cortex-A) build and its NEON kernels, tested on this x86-64 machine: a cross
 # build for aarch64-unknown-linux-gnu whose test binaries run under qemu-aarch64 (user mode).
-# Runs sfp-core's NEON property tests and the Blocked8 scalar kernels' (against the
-# references) and the whole-network backend test on every fixture (every backend, and the
+# Runs sfp-core's f32 and integer conformance suites on the NEON backend and the Blocked8
+# scalar kernels' property tests (against the references) and the whole-network backend test on every fixture (every backend, and the
 # packed model on the NEON kernels, bit-identical to the reference backend).
 #
 #   scripts/test-aarch64.sh [extra cargo test arguments]
@@ -35,5 +35,5 @@ else
     exit 2
 fi
 common=(--release --target "$target" --target-dir target/aarch64)
-"${cargo_[@]}" "${common[@]}" -p sfp-core --lib "$@" -- backend::conformance::aarch64_neon backend::blocked
+"${cargo_[@]}" "${common[@]}" -p sfp-core --lib "$@" -- backend::conformance::aarch64_neon backend::conformance::integer::aarch64_neon backend::blocked
 "${cargo_[@]}" "${common[@]}" -p sfp-tests --test backends "$@"

@@ -719,24 +719,14 @@ mod tests {
     use std::vec;
 
     use super::*;
-    use crate::backend::{CortexMDsp, CortexMHelium, Portable};
+    use crate::backend::Portable;
 
     fn memory() -> std::vec::Vec<u64> {
         vec![0u64; MEMORY_BYTES / 8]
     }
 
-    #[test]
-    fn every_backend_passes_on_many_seeds() {
-        let mut mem = memory();
-        for seed in 0..8 {
-            assert!(check_integer_kernels::<Portable>(seed, 200, &mut mem).is_ok());
-            assert!(check_integer_kernels::<CortexMDsp>(seed, 200, &mut mem).is_ok());
-            assert!(check_integer_kernels::<CortexMHelium>(seed, 200, &mut mem).is_ok());
-            #[cfg(target_arch = "x86_64")]
-            assert!(check_integer_kernels::<crate::backend::X86Avx2>(seed, 200, &mut mem).is_ok());
-            assert!(check_integer_kernels::<Reference>(seed, 200, &mut mem).is_ok());
-        }
-    }
+    // Every backend passing: the `kernel_check` test of each backend's integer conformance
+    // suite (`testing::integer_kernel_conformance!`, instantiated in `backend/mod.rs`).
 
     /// Where [`OffByOne`] is off: in an accumulator, or in the last bit of the f32 of a fused
     /// output stage (the convolution's, the FiLM projection's).
@@ -802,17 +792,6 @@ mod tests {
         assert!(err.to_string().contains("linear_dequant"), "{err}");
     }
 
-    #[test]
-    fn every_backend_passes_the_elementwise_cases() {
-        let mut mem = memory();
-        for seed in 0..4 {
-            assert_eq!(check_elementwise_passes::<CortexMDsp>(seed, 300, &mut mem).err(), None);
-            assert_eq!(check_elementwise_passes::<CortexMHelium>(seed, 300, &mut mem).err(), None);
-            #[cfg(target_arch = "x86_64")]
-            assert_eq!(check_elementwise_passes::<crate::backend::X86Avx2>(seed, 300, &mut mem).err(), None);
-        }
-    }
-
     /// A backend whose FiLM pass is one off in its last output: the check names it.
     struct FilmOffByOne;
 
@@ -839,6 +818,31 @@ mod tests {
         let err = check_elementwise_passes::<FilmOffByOne>(3, 30, &mut memory()).unwrap_err();
         assert!(matches!(err, KernelCheckError::Elementwise { pass: Pass::Film, .. }), "{err}");
         assert!(err.to_string().contains("the definition gives"), "{err}");
+    }
+
+    /// The host's integer conformance suite (`testing::integer`) fails each broken backend in
+    /// the kernel it breaks, and only there: the suite is as sharp as the on-target check.
+    #[test]
+    fn the_conformance_suite_catches_every_wrong_backend() {
+        use crate::testing::integer as suite;
+        assert!(suite::conv1d_acc::<OffByOne<ACCUMULATOR>>(50).is_err());
+        assert!(suite::linear_acc::<OffByOne<ACCUMULATOR>>(50).is_ok());
+        assert!(suite::conv1d_acc::<OffByOne<CONV_STAGE>>(50).is_ok());
+        let err = suite::conv1d_dequant::<OffByOne<CONV_STAGE>>(50).unwrap_err();
+        assert!(err.contains("minimal failing input"), "{err}");
+        assert!(suite::linear_dequant::<OffByOne<CONV_STAGE>>(50).is_ok());
+        assert!(suite::linear_dequant::<OffByOne<FILM_STAGE>>(50).is_err());
+        assert!(suite::conv1d_dequant::<OffByOne<FILM_STAGE>>(50).is_ok());
+        assert!(suite::mish_film_quantize::<FilmOffByOne>(50).is_err());
+        assert!(suite::mish_residual_quantize::<FilmOffByOne>(50).is_ok());
+        for broken in [
+            suite::kernel_check::<OffByOne<ACCUMULATOR>>(),
+            suite::kernel_check::<OffByOne<CONV_STAGE>>(),
+            suite::kernel_check::<OffByOne<FILM_STAGE>>(),
+            suite::kernel_check::<FilmOffByOne>(),
+        ] {
+            assert!(broken.is_err());
+        }
     }
 
     #[test]

@@ -350,11 +350,13 @@ pub fn conv_scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratc
         .max(cortex_m::helium::scratch(s, len, transposed))
 }
 
-/// One f32 conformance suite (`testing::f32_kernel_conformance!`), instantiated for every
-/// backend this target builds.
+/// The conformance suites, instantiated for every backend this target builds: the f32 one
+/// (`testing::f32_kernel_conformance!`) and the integer one
+/// (`testing::integer_kernel_conformance!`, which also runs `kernel_check`, the on-target
+/// check, on the host). A new backend adds its line to each.
 #[cfg(test)]
 mod conformance {
-    use crate::testing::f32_kernel_conformance;
+    use crate::testing::{f32_kernel_conformance, integer_kernel_conformance};
 
     f32_kernel_conformance!(portable, crate::backend::Portable, 300);
     f32_kernel_conformance!(cortex_m_dsp, crate::backend::CortexMDsp, 300);
@@ -365,4 +367,20 @@ mod conformance {
     f32_kernel_conformance!(x86_avx2_packed, crate::backend::X86Avx2Packed, 500);
     #[cfg(target_arch = "aarch64")]
     f32_kernel_conformance!(aarch64_neon, crate::backend::Aarch64Neon, 300);
+
+    /// The integer kernels' suite, by backend.
+    mod integer {
+        use super::integer_kernel_conformance;
+
+        integer_kernel_conformance!(reference, crate::backend::Reference, 100);
+        integer_kernel_conformance!(portable, crate::backend::Portable, 300);
+        integer_kernel_conformance!(cortex_m_dsp, crate::backend::CortexMDsp, 300);
+        integer_kernel_conformance!(cortex_m_helium, crate::backend::CortexMHelium, 300);
+        #[cfg(target_arch = "x86_64")]
+        integer_kernel_conformance!(x86_avx2, crate::backend::X86Avx2, 300);
+        #[cfg(target_arch = "x86_64")]
+        integer_kernel_conformance!(x86_avx2_packed, crate::backend::X86Avx2Packed, 100);
+        #[cfg(target_arch = "aarch64")]
+        integer_kernel_conformance!(aarch64_neon, crate::backend::Aarch64Neon, 100);
+    }
 }

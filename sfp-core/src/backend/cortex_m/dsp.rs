@@ -1067,75 +1067,16 @@ impl Kernels for CortexMDsp {
 mod tests {
     use proptest::prelude::*;
     use std::vec;
-    use std::vec::Vec;
 
     use super::*;
-    use crate::backend::Reference;
-    use crate::testing::{activations, conv_shape, weights};
+    use crate::testing::integer::check_conv;
 
-    fn case<A: Activation + 'static>(transpose: bool) -> impl Strategy<Value = (Conv1dShape, usize, Vec<A>, Vec<i8>)> {
-        conv_shape(transpose, 48, 24).prop_flat_map(|(s, len)| {
-            (Just(s), Just(len), activations::<A>(s.cin * len), weights(s.cout * s.cin * s.kernel))
-        })
-    }
+    // The kernels against the references on random shapes: the integer conformance suite
+    // (`testing::integer_kernel_conformance!`, its `cortex_m_dsp` instance in `backend/mod.rs`).
 
-    /// The shapes `im2col_k3` takes (k 3, stride 1 or 2, padding 1, channels in fours), at
-    /// lengths with and without partial tiles.
-    fn unet_case() -> impl Strategy<Value = (Conv1dShape, usize, Vec<i16>, Vec<i8>)> {
-        (1usize..12, 1usize..9, 1usize..21, 1usize..=2).prop_flat_map(|(fours, cout, len, stride)| {
-            let s = Conv1dShape { cin: 4 * fours, cout, kernel: 3, stride, padding: 1 };
-            (Just(s), Just(len), activations::<i16>(s.cin * len), weights(cout * s.cin * 3))
-        })
-    }
-
-    /// The shapes `upsample_k4s2` takes (kernel 4, stride 2), any padding that leaves an
-    /// output.
-    fn upsample_case<A: Activation + 'static>() -> impl Strategy<Value = (Conv1dShape, usize, Vec<A>, Vec<i8>)> {
-        (1usize..80, 1usize..9, 0usize..3, 1usize..20)
-            .prop_filter("an output", |&(_, _, padding, len)| 2 * (len - 1) + 4 > 2 * padding)
-            .prop_flat_map(|(cin, cout, padding, len)| {
-                let s = Conv1dShape { cin, cout, kernel: 4, stride: 2, padding };
-                (Just(s), Just(len), activations::<A>(cin * len), weights(cin * cout * 4))
-            })
-    }
-
-    /// Every output exactly once, with the reference's accumulator.
+    /// One case through the suite's check: every output exactly once, the reference's value.
     fn check<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], transpose: bool) {
-        let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
-        let mut reference = vec![0i64; s.cout * out_len];
-        let mut seen = vec![0u32; s.cout * out_len];
-        let need = scratch(s, len, transpose);
-        let mut cols = vec![7i16; need.columns];
-        let mut gathered = vec![7i8; need.gathered_bytes];
-        if transpose {
-            Reference::conv_transpose1d_acc(s, x, len, w, (&mut [], &mut []), |o, p, a| reference[o * out_len + p] = a);
-            CortexMDsp::conv_transpose1d_acc(s, x, len, w, (&mut cols, &mut gathered), |o, p, acc| {
-                assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
-                seen[o * out_len + p] += 1;
-            });
-        } else {
-            Reference::conv1d_acc(s, x, len, w, &mut [], |o, p, a| reference[o * out_len + p] = a);
-            CortexMDsp::conv1d_acc(s, x, len, w, &mut cols, |o, p, acc| {
-                assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
-                seen[o * out_len + p] += 1;
-            });
-        }
-        assert!(seen.iter().all(|&n| n == 1), "{s:?} len {len}: every output exactly once");
-    }
-
-    /// The fused output stage writes what the reference's accumulators give through
-    /// `quant::dequantize`, bit for bit, and nothing else.
-    fn check_dequant<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], scales: &[(f32, f32)]) {
-        let out_len = s.conv_out_len(len);
-        let (dequant, bias): (Vec<f32>, Vec<f32>) = scales.iter().copied().unzip();
-        let mut want = vec![f32::NAN; s.cout * out_len];
-        Reference::conv1d_dequant(s, x, len, w, (&dequant, &bias), &mut want, &mut []);
-        let mut cols = vec![7i16; scratch(s, len, false).columns];
-        let mut got = vec![f32::NAN; s.cout * out_len];
-        CortexMDsp::conv1d_dequant(s, x, len, w, (&dequant, &bias), &mut got, &mut cols);
-        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&got), bits(&want), "{s:?} len {len}");
-        assert!(want.iter().all(|v| v.is_finite()), "{s:?} len {len}: every output written");
+        check_conv::<CortexMDsp, A>(&(*s, len, x.to_vec(), w.to_vec()), transpose).unwrap();
     }
 
     proptest! {
@@ -1149,70 +1090,6 @@ mod tests {
                 for q in 0..TILE {
                     prop_assert_eq!(tap_slot(t, groups) + q * step, column_index(t, q, taps));
                 }
-            }
-        }
-
-        #[test]
-        fn unet_convolutions_are_bit_exact_to_the_reference((s, len, x, w) in unet_case()) {
-            check(&s, len, &x, &w, false);
-        }
-
-        #[test]
-        fn dequantized_conv_is_bit_identical_to_the_reference(
-            ((s, len, x, w), scales) in case::<i16>(false).prop_flat_map(|c| {
-                let cout = c.0.cout;
-                (Just(c), prop::collection::vec((-1e-3f32..1e-3, -2f32..2.0), cout))
-            })
-        ) {
-            check_dequant(&s, len, &x, &w, &scales);
-        }
-
-        #[test]
-        fn dequantized_unet_conv_is_bit_identical_to_the_reference(
-            ((s, len, x, w), scales) in unet_case().prop_flat_map(|c| {
-                let cout = c.0.cout;
-                (Just(c), prop::collection::vec((-1e-3f32..1e-3, -2f32..2.0), cout))
-            })
-        ) {
-            check_dequant(&s, len, &x, &w, &scales);
-        }
-
-        #[test]
-        fn conv_i16_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(false)) {
-            check(&s, len, &x, &w, false);
-        }
-
-        #[test]
-        fn conv_i8_is_bit_exact_to_the_reference((s, len, x, w) in case::<i8>(false)) {
-            check(&s, len, &x, &w, false);
-        }
-
-        #[test]
-        fn upsampling_is_bit_exact_to_the_reference((s, len, x, w) in upsample_case::<i16>()) {
-            check(&s, len, &x, &w, true);
-        }
-
-        #[test]
-        fn upsampling_i8_is_bit_exact_to_the_reference((s, len, x, w) in upsample_case::<i8>()) {
-            check(&s, len, &x, &w, true);
-        }
-
-        #[test]
-        fn transposed_conv_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(true)) {
-            check(&s, len, &x, &w, true);
-        }
-
-        #[test]
-        fn linear_is_bit_exact_to_the_reference(
-            (rows, w, x) in (1usize..6, 0usize..1600).prop_flat_map(|(r, n)| (Just(r), weights(r * n), activations::<i16>(n)))
-        ) {
-            let mut want = vec![0i64; rows];
-            Reference::linear_acc(&w, &x, &mut [], |o, a| want[o] = a);
-            let mut scratch = vec![0i16; x.len()];
-            let mut got = vec![None; rows];
-            if !x.is_empty() {
-                CortexMDsp::linear_acc(&w, &x, &mut scratch, |o, a| got[o] = Some(a));
-                prop_assert_eq!(got.into_iter().map(Option::unwrap).collect::<Vec<_>>(), want);
             }
         }
     }

@@ -1467,39 +1467,18 @@ impl Kernels for CortexMHelium {
 
 #[cfg(test)]
 mod tests {
-    use proptest::prelude::*;
     use std::vec;
     use std::vec::Vec;
 
     use super::*;
-    use crate::backend::Reference;
-    use crate::testing::{activations, conv_shape, weights};
+    use crate::testing::integer::check_conv;
 
+    // The kernels against the references on random shapes: the integer conformance suite
+    // (`testing::integer_kernel_conformance!`, its `cortex_m_helium` instance in `backend/mod.rs`).
+
+    /// One case through the suite's check: every output exactly once, the reference's value.
     fn check<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], transpose: bool) {
-        let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
-        let mut reference = vec![0i64; s.cout * out_len];
-        let mut seen = vec![0u32; s.cout * out_len];
-        let need = scratch(s, len, transpose);
-        let mut cols = vec![7i16; need.columns];
-        let mut gathered = vec![7i8; need.gathered_bytes];
-        let mut found = |o: usize, p: usize, acc: i64| {
-            seen[o * out_len + p] += 1;
-            (o, p, acc)
-        };
-        let mut got = vec![];
-        if transpose {
-            Reference::conv_transpose1d_acc(s, x, len, w, (&mut [], &mut []), |o, p, a| reference[o * out_len + p] = a);
-            CortexMHelium::conv_transpose1d_acc(s, x, len, w, (&mut cols, &mut gathered), |o, p, a| {
-                got.push(found(o, p, a))
-            });
-        } else {
-            Reference::conv1d_acc(s, x, len, w, &mut [], |o, p, a| reference[o * out_len + p] = a);
-            CortexMHelium::conv1d_acc(s, x, len, w, &mut cols, |o, p, a| got.push(found(o, p, a)));
-        }
-        for (o, p, acc) in got {
-            assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
-        }
-        assert!(seen.iter().all(|&n| n == 1), "every output exactly once");
+        check_conv::<CortexMHelium, A>(&(*s, len, x.to_vec(), w.to_vec()), transpose).unwrap();
     }
 
     #[test]
@@ -1527,42 +1506,6 @@ mod tests {
             let x: Vec<i16> = (0..c * len).map(|i| ((i * 7919) % 65535) as i16).collect();
             let w: Vec<i8> = (0..c * c * 4).map(|i| ((i * 31) % 255) as i8).collect();
             check(&s, len, &x, &w, true);
-        }
-    }
-
-    fn unet_case() -> impl Strategy<Value = (Conv1dShape, usize, Vec<i16>, Vec<i8>)> {
-        (1usize..24, 1usize..9, 1usize..21).prop_flat_map(|(eights, cout, len)| {
-            let s = Conv1dShape { cin: 8 * eights, cout, kernel: 3, stride: 1, padding: 1 };
-            (Just(s), Just(len), activations::<i16>(s.cin * len), weights(cout * s.cin * 3))
-        })
-    }
-
-    proptest! {
-        #[test]
-        fn any_convolution_matches_the_reference_i16(
-            (t, s, len, x, w) in any::<bool>().prop_flat_map(|t| conv_shape(t, 48, 24).prop_map(move |sl| (t, sl)))
-                .prop_flat_map(|(t, (s, len))| {
-                    let taps = s.cin * s.kernel;
-                    (Just(t), Just(s), Just(len), activations::<i16>(s.cin * len), weights(s.cout * taps))
-                })
-        ) {
-            check(&s, len, &x, &w, t);
-        }
-
-        #[test]
-        fn any_convolution_matches_the_reference_i8(
-            (t, s, len, x, w) in any::<bool>().prop_flat_map(|t| conv_shape(t, 48, 24).prop_map(move |sl| (t, sl)))
-                .prop_flat_map(|(t, (s, len))| {
-                    let taps = s.cin * s.kernel;
-                    (Just(t), Just(s), Just(len), activations::<i8>(s.cin * len), weights(s.cout * taps))
-                })
-        ) {
-            check(&s, len, &x, &w, t);
-        }
-
-        #[test]
-        fn unet_convolutions_match_the_reference((s, len, x, w) in unet_case()) {
-            check(&s, len, &x, &w, false);
         }
     }
 }

@@ -182,75 +182,23 @@ pub fn dot_acc_fast(weight: &[i8], x: &[i16]) -> i64 {
 
 #[cfg(test)]
 mod tests {
-    use proptest::prelude::*;
     use std::vec;
-    use std::vec::Vec;
 
     use super::*;
-    use crate::backend::reference::{conv1d_acc, conv_transpose1d_acc, dot_acc};
-    use crate::testing::{activations, conv_shape, weights};
+    use crate::backend::reference::dot_acc;
+    use crate::backend::Portable;
+    use crate::testing::integer::check_conv;
 
-    /// A shape with its activations and weights (extremes drawn often).
-    fn case<A: Activation + 'static>(transpose: bool) -> impl Strategy<Value = (Conv1dShape, usize, Vec<A>, Vec<i8>)> {
-        conv_shape(transpose, 48, 24).prop_flat_map(|(s, len)| {
-            (Just(s), Just(len), activations::<A>(s.cin * len), weights(s.cout * s.cin * s.kernel))
-        })
-    }
-
-    /// The fast kernel emits every output exactly once, with the reference's accumulator.
-    fn check<A: Activation>(s: &Conv1dShape, len: usize, x: &[A], w: &[i8], transpose: bool) {
-        let out_len = if transpose { s.transpose_out_len(len) } else { s.conv_out_len(len) };
-        let mut reference = vec![0i64; s.cout * out_len];
-        let mut seen = vec![0u32; s.cout * out_len];
-        if transpose {
-            conv_transpose1d_acc(s, x, len, w, |o, p, acc| reference[o * out_len + p] = acc);
-            let (nc, nw) = conv_transpose1d_fast_scratch_len(s, len);
-            let (mut cols, mut gathered) = (vec![A::default(); nc], vec![0i8; nw]);
-            conv_transpose1d_acc_fast(s, x, len, w, (&mut cols, &mut gathered), |o, p, acc| {
-                assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
-                seen[o * out_len + p] += 1;
-            });
-        } else {
-            conv1d_acc(s, x, len, w, |o, p, acc| reference[o * out_len + p] = acc);
-            let mut cols = vec![A::default(); conv1d_fast_scratch_len(s)];
-            conv1d_acc_fast(s, x, len, w, &mut cols, |o, p, acc| {
-                assert_eq!(acc, reference[o * out_len + p], "{s:?} len {len} o {o} p {p}");
-                seen[o * out_len + p] += 1;
-            });
-        }
-        assert!(seen.iter().all(|&n| n == 1), "{s:?} len {len}: every output exactly once");
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(1000))]
-
-        #[test]
-        fn conv_i16_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(false)) {
-            check(&s, len, &x, &w, false);
-        }
-
-        #[test]
-        fn conv_i8_is_bit_exact_to_the_reference((s, len, x, w) in case::<i8>(false)) {
-            check(&s, len, &x, &w, false);
-        }
-
-        #[test]
-        fn transposed_conv_is_bit_exact_to_the_reference((s, len, x, w) in case::<i16>(true)) {
-            check(&s, len, &x, &w, true);
-        }
-
-        #[test]
-        fn dot_is_bit_exact((w, x) in (0usize..1600).prop_flat_map(|n| (weights(n), activations::<i16>(n)))) {
-            prop_assert_eq!(dot_acc_fast(&w, &x), dot_acc(&w, &x));
-        }
-    }
+    // The kernels against the references on random shapes: the integer conformance suite
+    // (`testing::integer_kernel_conformance!`, its `portable` instance in `backend/mod.rs`).
 
     #[test]
     fn conv_is_exact_at_the_extremes_where_i32_would_overflow_without_runs() {
         let s = Conv1dShape { cin: 48, cout: 3, kernel: 7, stride: 1, padding: 3 };
         let len = 24;
-        check(&s, len, &vec![i16::MAX; s.cin * len], &vec![127i8; s.cout * s.cin * s.kernel], false);
-        check(&s, len, &vec![-i16::MAX; s.cin * len], &vec![127i8; s.cout * s.cin * s.kernel], false);
+        let w = vec![127i8; s.cout * s.cin * s.kernel];
+        check_conv::<Portable, i16>(&(s, len, vec![i16::MAX; s.cin * len], w.clone()), false).unwrap();
+        check_conv::<Portable, i16>(&(s, len, vec![-i16::MAX; s.cin * len], w), false).unwrap();
         let n = 1500;
         assert_eq!(dot_acc_fast(&vec![127; n], &vec![i16::MAX; n]), dot_acc(&vec![127; n], &vec![i16::MAX; n]));
     }

@@ -189,50 +189,16 @@ pub(super) unsafe fn mish_identity_quantize<A: Activation>(
 
 #[cfg(test)]
 mod tests {
-    use proptest::prelude::*;
-    use std::boxed::Box;
     use std::vec;
     use std::vec::Vec;
 
-    use crate::backend::{Kernels, Reference, X86Avx2};
-    use crate::quant::{Activation, MishTable};
+    use crate::quant::Activation;
 
-    fn table() -> Box<[f32; MishTable::LEN]> {
-        let values: Vec<f32> = (0..MishTable::LEN).map(MishTable::entry).collect();
-        values.into_boxed_slice().try_into().unwrap()
-    }
-
-    /// Values over the table and past both ends, with the specials mixed in.
-    fn value() -> impl Strategy<Value = f32> {
-        prop_oneof![
-            8 => -17.0f32..10.0,
-            1 => prop::sample::select(vec![
-                f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0, MishTable::LOW, MishTable::HIGH,
-                MishTable::LOW + 1.0 / 64.0, MishTable::HIGH - 1.0 / 64.0, 7.99, -15.99,
-            ]),
-        ]
-    }
+    // The three passes against the reference's scalar loops: the integer conformance suite
+    // (`testing::integer_kernel_conformance!`, its `x86_avx2` instance in `backend/mod.rs`).
 
     fn bits<A: Activation>(v: &[A]) -> Vec<i32> {
         v.iter().map(|a| a.widen()).collect()
-    }
-
-    /// The three stages on `A`, against the reference backend's scalar loops, bit for bit.
-    fn check<A: Activation>(e: &[f32], len: usize, film: (&[f32], &[f32]), other: &[f32], inv: f32) {
-        let values = table();
-        let mish = MishTable::new(&values);
-        let n = e.len();
-        let x: Vec<A> = other.iter().map(|v| A::saturate((v * 3000.0) as i64)).collect();
-        let (mut want, mut got) = (vec![A::default(); n], vec![A::saturate(7); n]);
-        Reference::mish_film_quantize(&mish, e, len, film, inv, &mut want);
-        X86Avx2::mish_film_quantize(&mish, e, len, film, inv, &mut got);
-        assert_eq!(bits(&got), bits(&want), "film, len {len}");
-        Reference::mish_residual_quantize(&mish, e, other, inv, &mut want);
-        X86Avx2::mish_residual_quantize(&mish, e, other, inv, &mut got);
-        assert_eq!(bits(&got), bits(&want), "residual");
-        Reference::mish_identity_quantize(&mish, e, (&x, 0.013), inv, &mut want);
-        X86Avx2::mish_identity_quantize(&mish, e, (&x, 0.013), inv, &mut got);
-        assert_eq!(bits(&got), bits(&want), "identity");
     }
 
     /// `quantize8` on every rounding and saturation case: halves and their neighbours,
@@ -270,25 +236,5 @@ mod tests {
         }
         each::<i16>(&xs);
         each::<i8>(&xs);
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(400))]
-
-        #[test]
-        fn stages_equal_the_scalar_loops(
-            (len, e, scale, bias, other) in (prop::sample::select(vec![1usize, 3, 4, 8, 16, 5]), 1usize..12)
-                .prop_flat_map(|(len, rows)| (
-                    Just(len),
-                    prop::collection::vec(value(), len * rows),
-                    prop::collection::vec(-3.0f32..3.0, rows),
-                    prop::collection::vec(-3.0f32..3.0, rows),
-                    prop::collection::vec(-20.0f32..20.0, len * rows),
-                )),
-            inv in prop_oneof![0.1f32..50.0, 1000.0f32..1e5],
-        ) {
-            check::<i16>(&e, len, (&scale, &bias), &other, inv);
-            check::<i8>(&e, len, (&scale, &bias), &other, inv);
-        }
     }
 }
