@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The aarch64 (Cortex-A) build and its NEON kernels, tested on this x86-64 machine: a cross
 # build for aarch64-unknown-linux-gnu whose test binaries run under qemu-aarch64 (user mode).
-# Runs sfp-core's f32 and integer conformance suites on the NEON backend and the Blocked8
-# scalar kernels' property tests (against the references) and the whole-network backend test on every fixture (every backend, and the
-# packed model on the NEON kernels, bit-identical to the reference backend).
+# Runs sfp-core's f32 and integer conformance suites on the NEON backend, the Blocked8 scalar
+# kernels' property tests (against the references) and the whole-network backend test on every
+# fixture (every backend, and the packed model on the NEON kernels, bit-identical to the
+# reference backend).
 #
 #   scripts/test-aarch64.sh [extra cargo test arguments]
 #

@@ -1,5 +1,6 @@
 //! Strategies the property tests share (proptest draws the cases and shrinks a failure to
-//! its smallest shape).
+//! its smallest shape), and the two kernel conformance suites every backend is instantiated
+//! with: [`f32_kernel_conformance!`] and [`integer_kernel_conformance!`] over [`integer`].
 
 use std::vec::Vec;
 
@@ -56,7 +57,7 @@ pub fn activations<A: Activation + 'static>(n: usize) -> impl Strategy<Value = V
 /// them), garbage in the outputs and scratch beforehand. Convolutions and Linears equal the
 /// references' values (a zero sum may differ in sign), GroupNorm and Mish bit for bit.
 /// Instantiated once per backend in `backend/mod.rs` (the integer kernels' suite is
-/// `backend::kernel_check`, which the boards run too).
+/// [`integer_kernel_conformance!`]).
 macro_rules! f32_kernel_conformance {
     ($name:ident, $backend:ty, $cases:expr) => {
         mod $name {
