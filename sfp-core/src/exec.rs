@@ -11,7 +11,7 @@
 use crate::backend::Kernels;
 use crate::error::Buffer;
 use crate::program::{Layer, Op, Program, Segment, Site};
-use crate::source::TensorSource;
+use crate::source::{Sequential, TensorSource};
 use crate::tensor::BlockId;
 use crate::window::RingView;
 use crate::{Error, ModelConfig};
@@ -316,27 +316,98 @@ pub fn bind_all<'a, F: Format>(
     time_rows: u32,
     source: &mut impl TensorSource<'a>,
 ) -> Result<(), Error> {
+    bind_walk::<F, _>(program, time_rows, source, |_, _| {})
+}
+
+/// The walk of [`bind_all`], showing `source` to `at_segment` before each segment's first
+/// tensor.
+fn bind_walk<'a, F: Format, S: TensorSource<'a>>(
+    program: &Program,
+    time_rows: u32,
+    source: &mut S,
+    mut at_segment: impl FnMut(Segment, &S),
+) -> Result<(), Error> {
     let cx = BindContext { config: program.config(), time_rows };
     F::bind_globals(cx, source)?;
-    for layer in program.layers() {
-        bind_layer::<F>(cx, layer, source)?;
+    for segment in [Segment::Encoder, Segment::Denoiser] {
+        at_segment(segment, source);
+        for layer in program.segment(segment) {
+            bind_layer::<F>(cx, layer, source)?;
+        }
     }
     Ok(())
 }
 
-/// One evaluation `v_θ(sample, timestep, global_cond)` of `program` in format `F` with
-/// kernels `K`, taking the network's tensors from `source` as it goes (the blob's data, checked
-/// when it was loaded; binding a layer costs a few instructions per tensor, and the model keeps
-/// no per-tensor table in RAM).
+/// A checked data section's network tensors and where they begin: the globals and each
+/// [`Segment`]'s first tensor, recorded once (at load time) by the [`bind_all`] walk, so that
+/// [`forward`] binds a segment's layers from its own first tensor.
+#[derive(Clone, Copy, Debug)]
+pub struct Tensors<'a> {
+    data: &'a [u8],
+    globals: usize,
+    encoder: usize,
+    denoiser: usize,
+}
+
+impl<'a> Tensors<'a> {
+    /// The tensors of `program` in format `F` in `data`, the network's first (the globals) at
+    /// `at` bytes: walks them all as [`bind_all`] does (shapes only: the values were checked
+    /// when the blob was loaded), recording where each segment starts.
+    pub fn new<F: Format>(program: &Program, time_rows: u32, data: &'a [u8], at: usize) -> Result<Self, Error> {
+        let mut source = Sequential::new(data, at);
+        let globals = source.position();
+        let mut starts = [globals; 2];
+        bind_walk::<F, _>(program, time_rows, &mut source, |segment, source| {
+            starts[segment as usize] = source.position();
+        })?;
+        Ok(Self {
+            data,
+            globals,
+            encoder: starts[Segment::Encoder as usize],
+            denoiser: starts[Segment::Denoiser as usize],
+        })
+    }
+
+    /// Where `segment`'s first tensor is, in bytes into the data section.
+    pub fn start(&self, segment: Segment) -> usize {
+        match segment {
+            Segment::Encoder => self.encoder,
+            Segment::Denoiser => self.denoiser,
+        }
+    }
+
+    /// The globals, in order.
+    pub fn globals(&self) -> Sequential<'a> {
+        Sequential::new(self.data, self.globals)
+    }
+
+    /// `segment`'s layers' tensors, in order.
+    pub fn segment(&self, segment: Segment) -> Sequential<'a> {
+        Sequential::new(self.data, self.start(segment))
+    }
+
+    /// The same tensors at the same places in `data`, a copy of this data section.
+    pub(crate) fn rebased<'b>(&self, data: &'b [u8]) -> Tensors<'b> {
+        Tensors { data, globals: self.globals, encoder: self.encoder, denoiser: self.denoiser }
+    }
+}
+
+/// One walk over `segment` of `program` in format `F` with kernels `K`: for
+/// [`Segment::Denoiser`], one evaluation `v_θ(sample, timestep, global_cond)`. It binds the
+/// globals and then the segment's layers from `tensors` as it goes (the blob's data, checked
+/// when it was loaded; the segment's layers from its own first tensor on; binding a layer costs
+/// a few instructions per tensor, and the model keeps no per-tensor table in RAM).
 ///
 /// `sample` is the window as rows of `D` (row `w` = position `w`), `global_cond` has `H·O`
 /// values (normalised, oldest observation first), `velocity` receives `[W, D]`; `scratch`
-/// needs [`ScratchPlan::total`] words.
+/// needs [`ScratchPlan::total`] words. The observer's `layer_done` gets each layer's index in
+/// [`Program::layers`].
 #[allow(clippy::too_many_arguments)]
 pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
     program: &Program,
+    segment: Segment,
     time_rows: u32,
-    source: &mut impl TensorSource<'a>,
+    tensors: &Tensors<'a>,
     sample: RingView<'_>,
     time: Time<'_>,
     global_cond: &[f32],
@@ -363,11 +434,13 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
     let skips = acts::<F::Act>(skips);
     observer.evaluation_begin();
     let cx = BindContext { config: cfg, time_rows };
-    let g = &F::bind_globals(cx, source)?;
+    let g = &F::bind_globals(cx, &mut tensors.globals())?;
+    let source = &mut tensors.segment(segment);
 
-    // One walk over the denoiser's layers (the whole program until an observation encoder,
-    // `Segment::Encoder`, is built before it).
-    for (index, layer) in program.segment(Segment::Denoiser).iter().enumerate() {
+    // One walk over the segment's layers (for the denoiser, the whole program until an
+    // observation encoder, `Segment::Encoder`, is built before it).
+    let first = program.segment_start(segment);
+    for (index, layer) in program.segment(segment).iter().enumerate() {
         let (n_in, n_out) = (layer.input_len(), layer.output_len());
         let bound = bind_layer::<F>(cx, layer, source)?;
         match (layer.op, &bound) {
@@ -407,7 +480,7 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
         if let Some(site) = layer.output_site() {
             F::observe(observer, site, &x[..n_out], g, &bound);
         }
-        observer.layer_done(index);
+        observer.layer_done(first + index);
     }
     Ok(())
 }
@@ -447,4 +520,101 @@ pub(crate) fn carve<'s, T: bytemuck::Pod>(words: &mut &'s mut [f32], n: usize) -
     let (head, tail) = core::mem::take(words).split_at_mut(self::words::<T>(n));
     *words = tail;
     &mut bytemuck::cast_slice_mut(head)[..n]
+}
+
+#[cfg(test)]
+mod tests {
+    use std::vec;
+    use std::vec::Vec;
+
+    use super::*;
+    use crate::backend::Reference;
+    use crate::format::Float;
+    use crate::noise::GaussianNoise;
+
+    fn program() -> Program {
+        let config = ModelConfig::new(2, 3, 2, 8, &[8, 16], 3, 8, 16, 100.0).unwrap();
+        Program::new(&config).unwrap()
+    }
+
+    /// `n` f32 words of small pseudo-random values, as a data section's bytes.
+    fn data(seed: u64, n: usize) -> Vec<f32> {
+        let mut noise = GaussianNoise::new(seed);
+        (0..n).map(|_| 0.1 * noise.next_gaussian()).collect()
+    }
+
+    /// One denoiser evaluation of `program` over the f32 tensors in `data`.
+    fn velocity(program: &Program, data: &[u8]) -> Vec<u32> {
+        let cfg = *program.config();
+        let tensors = Tensors::new::<Float>(program, 1, data, 0).unwrap();
+        let window: Vec<f32> = (0..cfg.window_len()).map(|i| (i as f32 * 0.37).sin()).collect();
+        let time = vec![0.25; cfg.window as usize];
+        let cond: Vec<f32> = (0..cfg.global_cond_dim()).map(|i| i as f32 * 0.1 - 0.2).collect();
+        let mut scratch = vec![0.0; ScratchPlan::new::<Float>(program).total()];
+        let mut out = vec![0.0; cfg.window_len()];
+        let sample = RingView::contiguous(&window, cfg.action_dim as usize);
+        let time = Time::new(&time, None);
+        forward::<Float, Reference, _>(
+            program,
+            Segment::Denoiser,
+            1,
+            &tensors,
+            sample,
+            time,
+            &cond,
+            &mut scratch,
+            &mut out,
+            &mut NoObserver,
+        )
+        .unwrap();
+        out.iter().map(|v| v.to_bits()).collect()
+    }
+
+    #[test]
+    fn a_program_without_an_encoder_starts_its_denoiser_at_the_first_layer_tensor() {
+        let p = program();
+        let words = data(1, 200_000);
+        let bytes: &[u8] = bytemuck::cast_slice(&words);
+        let t = Tensors::new::<Float>(&p, 1, bytes, 0).unwrap();
+        // The f32 format has no global tensors: the denoiser's are the network's first.
+        assert_eq!((t.start(Segment::Encoder), t.start(Segment::Denoiser)), (0, 0));
+        // After a normaliser of 48 bytes the network (and both segments) start at 48.
+        let t = Tensors::new::<Float>(&p, 1, bytes, 48).unwrap();
+        assert_eq!((t.start(Segment::Encoder), t.start(Segment::Denoiser)), (48, 48));
+    }
+
+    /// An encoder before the denoiser (here two copies of the denoiser's first residual block,
+    /// whose tensors the f32 format binds by shape) moves the denoiser's first tensor past the
+    /// encoder's, and the denoiser's walk over the same tensors there gives the same velocity,
+    /// bit for bit, as without the encoder.
+    #[test]
+    fn the_denoiser_walk_starts_after_the_encoders_tensors() {
+        let p = program();
+        let block = *p.layers().iter().find(|l| matches!(l.op, Op::ResBlock { .. })).unwrap();
+        let with_encoder = p.with_encoder(&[block, block]);
+        assert_eq!(with_encoder.segment(Segment::Encoder).len(), 2);
+        assert_eq!(with_encoder.segment(Segment::Denoiser), p.layers());
+
+        let words = data(2, 200_000);
+        let bytes: &[u8] = bytemuck::cast_slice(&words);
+        let want = velocity(&p, bytes);
+        // The encoder's tensors, as many bytes as binding its two blocks takes.
+        let encoder_bytes = {
+            let cx = BindContext { config: p.config(), time_rows: 1 };
+            let mut source = Sequential::new(bytes, 0);
+            for layer in with_encoder.segment(Segment::Encoder) {
+                bind_layer::<Float>(cx, layer, &mut source).unwrap();
+            }
+            source.position()
+        };
+        assert!(encoder_bytes > 0 && encoder_bytes % 16 == 0);
+        let mut shifted = data(3, encoder_bytes / 4);
+        shifted.extend_from_slice(&words);
+        let shifted_bytes: &[u8] = bytemuck::cast_slice(&shifted);
+        let t = Tensors::new::<Float>(&with_encoder, 1, shifted_bytes, 0).unwrap();
+        assert_eq!((t.start(Segment::Encoder), t.start(Segment::Denoiser)), (0, encoder_bytes));
+        assert_eq!(velocity(&with_encoder, shifted_bytes), want);
+        // Started at the encoder's tensors instead, the walk would read other weights.
+        assert_ne!(velocity(&p, shifted_bytes), want);
+    }
 }

@@ -13,12 +13,12 @@
 use crate::backend::layout::{pack_blocked8, pack_transposed_blocked8};
 use crate::backend::{DefaultKernels, Kernels, PackedKernels, WeightLayout};
 use crate::blob::{Blob, DType, Precision};
-use crate::exec::{bind_all, Format, NoObserver, Observer, ScratchPlan, Time};
+use crate::exec::{bind_all, Format, NoObserver, Observer, ScratchPlan, Tensors, Time};
 #[cfg(feature = "f32")]
 use crate::format::Float;
 use crate::format::Quant;
 use crate::normalizer::Normalizer;
-use crate::program::Program;
+use crate::program::{Program, Segment};
 use crate::schedule::tau;
 use crate::source::{LoadChecks, Sequential, TensorSource};
 use crate::tensor::{Element, TensorPath};
@@ -95,8 +95,8 @@ pub struct Model<'a> {
     normalizer: Normalizer<'a>,
     /// The blob's data section.
     data: &'a [u8],
-    /// Where in it the network's tensors start (after the normaliser's).
-    network: usize,
+    /// The network's tensors in it (after the normaliser's) and where each segment's start.
+    tensors: Tensors<'a>,
     /// The order of its f32 convolution and Linear weights: PyTorch's, unless repacked.
     layout: WeightLayout,
 }
@@ -156,15 +156,11 @@ impl<'a> Model<'a> {
         // The checked table is the canonical layout, so the same tensors follow from the shapes.
         let mut data = Sequential::new(blob.data(), 0);
         let normalizer = Normalizer::build(config, &mut data, blob.header().obs_limit)?;
-        let model = Self {
-            program: Program::new(config)?,
-            sampler,
-            precision,
-            normalizer,
-            data: blob.data(),
-            network: data.position(),
-            layout: WeightLayout::Torch,
-        };
+        let program = Program::new(config)?;
+        let rows = sampler.time_vectors(config.window);
+        let tensors = with_format!(precision, F => Tensors::new::<F>(&program, rows, blob.data(), data.position())?);
+        let model =
+            Self { program, sampler, precision, normalizer, data: blob.data(), tensors, layout: WeightLayout::Torch };
         let needed = model.arena_len() as u32;
         let stated = blob.header().arena_words;
         if stated != needed {
@@ -233,17 +229,13 @@ impl<'a> Model<'a> {
         let layout = if self.precision == Precision::F32 { PackedKernels::WEIGHT_LAYOUT } else { WeightLayout::Torch };
         if layout == WeightLayout::Blocked8 {
             let rows = self.sampler.time_vectors(self.config().window);
-            let packer = &mut Packer { source: self.network_tensors(), data: self.data, out: &mut *words };
+            let packer = &mut Packer { source: self.tensors.globals(), data: self.data, out: &mut *words };
             with_format!(self.precision, F => bind_all::<F>(&self.program, rows, packer))?;
         }
         let data = &bytemuck::cast_slice::<f32, u8>(words)[..self.data.len()];
         let normalizer = Normalizer::build(self.config(), &mut Sequential::new(data, 0), self.normalizer.obs_limit())?;
-        Ok(Model { program: self.program.clone(), normalizer, data, layout, ..*self })
-    }
-
-    /// The network's tensors, from the first one after the normaliser's.
-    fn network_tensors(&self) -> Sequential<'a> {
-        Sequential::new(self.data, self.network)
+        let tensors = self.tensors.rebased(data);
+        Ok(Model { program: self.program.clone(), normalizer, data, tensors, layout, ..*self })
     }
 
     /// Multiply-accumulates of one network evaluation (= one steady-state control step).
@@ -349,14 +341,15 @@ impl<'a> Model<'a> {
             return Err(Error::WeightLayout { model: self.layout, kernels: K::WEIGHT_LAYOUT });
         }
         let rows = self.sampler.time_vectors(self.config().window);
-        let source = &mut self.network_tensors();
+        let (program, tensors) = (&self.program, &self.tensors);
         with_format!(self.precision, F => {
             let index = match time.index {
                 None if F::TIME_TABULATED => Some(self.schedule_index(time.vector)?),
                 index => index,
             };
             let time = Time { index, ..time };
-            crate::exec::forward::<F, K, _>(&self.program, rows, source, sample, time, global_cond, scratch, velocity, observer)
+            let segment = Segment::Denoiser;
+            crate::exec::forward::<F, K, _>(program, segment, rows, tensors, sample, time, global_cond, scratch, velocity, observer)
         })
     }
 
@@ -370,10 +363,12 @@ impl<'a> Model<'a> {
         if self.precision != Precision::F32 {
             return Err(Error::UnsupportedPrecision { code: self.precision as u8 });
         }
-        // The condition layer is the program's first, its tensors the first after the globals.
-        let (cx, source) = (BindContext { config: self.config(), time_rows: 0 }, &mut self.network_tensors());
-        Float::bind_globals(cx, source)?;
-        let layer = self.program.layers().first().filter(|l| l.op == Op::Condition).ok_or(Error::MalformedHeader)?;
+        // The condition layer is the denoiser's first, its tensors the first of the segment.
+        let cx = BindContext { config: self.config(), time_rows: 0 };
+        Float::bind_globals(cx, &mut self.tensors.globals())?;
+        let denoiser = self.program.segment(Segment::Denoiser);
+        let layer = denoiser.first().filter(|l| l.op == Op::Condition).ok_or(Error::MalformedHeader)?;
+        let source = &mut self.tensors.segment(Segment::Denoiser);
         let Bound::Condition(w) = bind_layer::<Float>(cx, layer, source)? else { return Err(Error::MalformedHeader) };
         let plan = ScratchPlan::new::<Float>(&self.program);
         let (needed, available) = (plan.workspace_words as u32, scratch.len() as u32);

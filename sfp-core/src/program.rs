@@ -363,11 +363,30 @@ impl Program {
     /// The layers of one segment, in execution order: what one walk of
     /// [`crate::exec::forward`] runs.
     pub fn segment(&self, segment: Segment) -> &[Layer] {
-        let (encoder, denoiser) = self.layers.split_at(self.encoder_layers.min(self.layers.len()));
+        let (encoder, denoiser) = self.layers.split_at(self.segment_start(Segment::Denoiser));
         match segment {
             Segment::Encoder => encoder,
             Segment::Denoiser => denoiser,
         }
+    }
+
+    /// The index in [`Program::layers`] of `segment`'s first layer.
+    pub fn segment_start(&self, segment: Segment) -> usize {
+        match segment {
+            Segment::Encoder => 0,
+            Segment::Denoiser => self.encoder_layers.min(self.layers.len()),
+        }
+    }
+
+    /// This program with `layers` put before it as its [`Segment::Encoder`] (tests of the
+    /// segment walk, until the builder makes an encoder of its own).
+    #[cfg(test)]
+    pub(crate) fn with_encoder(&self, layers: &[Layer]) -> Self {
+        let mut all = Vec::new();
+        for layer in layers.iter().chain(&self.layers) {
+            all.push(*layer).expect("fits MAX_LAYERS");
+        }
+        Self { layers: all, encoder_layers: layers.len(), ..self.clone() }
     }
 
     /// Elements of the skip store (every [`Op::SaveSkip`] together).
