@@ -266,6 +266,21 @@ pub enum TensorPath {
         /// Block within the level.
         block: u8,
     },
+    /// A tensor of a layer op that has no variant of its own here: its checkpoint name is
+    /// stated beside the op, in `program.rs` (so a new op, an encoder's convolution say, adds
+    /// no variant to this file): `{module}.{index}.{part}.{param}`, without `.{index}` where
+    /// `index` is `None` and without `.{part}` where `part` is empty
+    /// (`model.obs_encoder.nets.2.conv.weight`).
+    Op {
+        /// The module path up to the op's index (`model.obs_encoder.nets`).
+        module: &'static str,
+        /// The op's index among its module's, if it has one.
+        index: Option<u8>,
+        /// The part of the op the tensor belongs to, after the index (may be empty).
+        part: &'static str,
+        /// Which parameter.
+        param: Param,
+    },
 }
 
 impl TensorPath {
@@ -277,6 +292,7 @@ impl TensorPath {
                 | TensorPath::Downsample(_, Param::Requant)
                 | TensorPath::Upsample(_, Param::Requant)
                 | TensorPath::Res { param: Param::Requant, .. }
+                | TensorPath::Op { param: Param::Requant, .. }
         )
     }
 }
@@ -333,6 +349,16 @@ impl fmt::Display for TensorPath {
                 Stage::Mid => write!(f, "model.mid_modules.{block}.scales"),
                 Stage::Up => write!(f, "model.up_modules.{level}.{block}.scales"),
             },
+            TensorPath::Op { module, index, part, param } => {
+                f.write_str(module)?;
+                if let Some(i) = index {
+                    write!(f, ".{i}")?;
+                }
+                if !part.is_empty() {
+                    write!(f, ".{part}")?;
+                }
+                write!(f, ".{param}")
+            }
         }
     }
 }
@@ -357,3 +383,24 @@ impl Element for i32 {
 
 /// The smallest magnitude a non-zero Mish table entry may have: 2^-60.
 pub const MISH_TABLE_FLOOR: f32 = 8.673_617e-19;
+
+#[cfg(test)]
+mod tests {
+    use std::string::ToString;
+
+    use super::*;
+
+    /// An op's own names (`TensorPath::Op`) read as the checkpoint's, and its fixed-point pairs
+    /// get the load-time range check as every other requantisation tensor does.
+    #[test]
+    fn an_ops_own_tensor_names_read_as_the_checkpoints() {
+        let conv = |index, part, param| TensorPath::Op { module: "model.obs_encoder.nets", index, part, param };
+        assert_eq!(conv(Some(2), "conv", Param::Weight).to_string(), "model.obs_encoder.nets.2.conv.weight");
+        assert_eq!(conv(None, "", Param::Bias).to_string(), "model.obs_encoder.nets.bias");
+        assert_eq!(conv(Some(0), "", Param::Requant).to_string(), "model.obs_encoder.nets.0.requant");
+        assert!(conv(Some(0), "", Param::Requant).is_requant());
+        assert!(!conv(Some(0), "", Param::Weight).is_requant());
+        // The UNet's own variants keep their names.
+        assert_eq!(TensorPath::FinalConv(Param::Weight).to_string(), "model.final_conv.1.weight");
+    }
+}

@@ -86,6 +86,7 @@ impl BlobSummary {
                     | TensorPath::Upsample(_, Param::Weight)
                     | TensorPath::FinalBlockConv(Param::Weight)
                     | TensorPath::FinalConv(Param::Weight)
+                    | TensorPath::Op { param: Param::Weight, .. }
             )
         };
         let is_table = |p: &TensorPath| matches!(p, TensorPath::MishTable | TensorPath::TimeTable);
