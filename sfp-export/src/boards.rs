@@ -1,8 +1,10 @@
 //! The firmware boards (`firmware-sim/boards/*`) as `sfp-export inspect` sees them: whether a
 //! blob fits each one's flash model partition and RAM arena, and what a steady step costs.
 //!
-//! The partition and arena sizes are the `MODEL` and `ARENA` regions of each board's
-//! `memory.x` (a test reads those files and fails if this table disagrees); the firmware
+//! The table is generated (`build.rs`) from the boards' own files: the partition and arena
+//! sizes are the `MODEL` and `ARENA` regions of each board's `memory.x`, the core, the
+//! instructions per MAC and a real part's clock its `Cargo.toml`'s `[package.metadata.sfp]`
+//! (a test reads those files again and fails if this table disagrees); the firmware
 //! itself checks the same limits at boot, and `sfp-harness` refuses a blob that does not fit
 //! before QEMU starts, both with these numbers.
 
@@ -27,7 +29,8 @@ pub struct Board {
     pub runs_f32: bool,
     /// Instructions per MAC of a steady step on the default policy (`firmware-sim/ci.sh`,
     /// 2026-12-22): (int8x16 on this board, f32 on `mps2-an386`, the only board whose CI runs
-    /// the default f32 policy); the estimate's factor. Small policies cost more per MAC (the
+    /// the default f32 policy; 0 where the board runs no f32), the board's
+    /// `instructions-per-mac`; the estimate's factor. Small policies cost more per MAC (the
     /// fixed per-layer work weighs more: 5.94 for `small_w8_k5` f32), so the estimate is low
     /// for them.
     pub instructions_per_mac: (f64, f64),
@@ -35,54 +38,9 @@ pub struct Board {
     pub clock_hz: Option<u64>,
 }
 
-/// Every board, as in `firmware-sim/boards`.
-pub const BOARDS: [Board; 5] = [
-    Board {
-        name: "mps2-an386",
-        cpu: "cortex-m4",
-        partition_bytes: 3840 << 10,
-        arena_bytes: 4064 << 10,
-        runs_f32: true,
-        instructions_per_mac: (1.18, 4.40),
-        clock_hz: None,
-    },
-    Board {
-        name: "mps2-an500",
-        cpu: "cortex-m7",
-        partition_bytes: 3840 << 10,
-        arena_bytes: 4064 << 10,
-        runs_f32: true,
-        instructions_per_mac: (1.18, 4.40),
-        clock_hz: None,
-    },
-    Board {
-        name: "mps2-an505",
-        cpu: "cortex-m33",
-        partition_bytes: 3840 << 10,
-        arena_bytes: 4064 << 10,
-        runs_f32: true,
-        instructions_per_mac: (1.18, 4.40),
-        clock_hz: None,
-    },
-    Board {
-        name: "mps3-an547",
-        cpu: "cortex-m55",
-        partition_bytes: 4 << 20,
-        arena_bytes: 480 << 10,
-        runs_f32: true,
-        instructions_per_mac: (0.48, 4.40),
-        clock_hz: None,
-    },
-    Board {
-        name: "netduinoplus2",
-        cpu: "cortex-m4 (STM32F405RG)",
-        partition_bytes: 896 << 10,
-        arena_bytes: 96 << 10,
-        runs_f32: false,
-        instructions_per_mac: (1.18, 0.0),
-        clock_hz: Some(168_000_000),
-    },
-];
+// `pub const BOARDS: [Board; N]`, one row per board directory, written by `build.rs` from
+// each board's memory.x and Cargo.toml: a new board needs no row here.
+include!(concat!(env!("OUT_DIR"), "/boards.rs"));
 
 /// Whether `summary`'s blob fits `board`, and why not.
 pub fn verdict(board: &Board, summary: &BlobSummary) -> Result<(), String> {
