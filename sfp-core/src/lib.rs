@@ -25,11 +25,14 @@
 //! # Ok::<(), sfp_core::Error>(())
 //! ```
 #![no_std]
-// `unsafe` is denied everywhere but the instruction-set backends, where `backend/mod.rs` and
+// `unsafe` is denied everywhere but the instruction-set trees of `backend/` (a directory of
+// `backend/` other than `reference/` and `portable/`), where `backend/mod.rs` and
 // `backend/cortex_m/mod.rs` allow it module by module: the Cortex-M inline assembly
 // (`backend/cortex_m/`: `dsp.rs`, `fpu.rs`, `fpu_elementwise.rs`, `helium.rs`,
-// `helium_elementwise.rs`), the x86-64 AVX2 intrinsics (`backend/x86_64/`, five files) and the
-// aarch64 NEON intrinsics (`backend/aarch64/mod.rs`); one `// SAFETY:` note per block.
+// `helium_elementwise.rs`), the x86-64 AVX2 intrinsics (`backend/x86_64/`, all five files) and
+// the aarch64 NEON intrinsics (`backend/aarch64/mod.rs`); one `// SAFETY:` note per block. The
+// shared kernels (`blocked.rs`, `columns.rs`, the references, the portable kernels), the
+// formats and the executor have none; `tests/tests/docs.rs` checks where it is.
 #![deny(unsafe_code)]
 
 #[cfg(target_endian = "big")]

@@ -11,7 +11,7 @@
 //!
 //! Quantisation without the `copysign` of [`quant::quantize`](crate::quant::quantize) (four
 //! instructions there): `quantize` is round-half-away-from-zero of `x`, saturated to `[−MAX,
-//! MAX]` (tested against `roundf` on every f32 near the range, [`round_by_halves`] against it
+//! MAX]` (tested against `roundf` on every f32 near the range, `round_by_halves` against it
 //! below). With `t = trunc(2x)` — one `vcvt` to fixed point with one fraction bit, exact as
 //! `2x` is, saturating, NaN to 0 — the rounded value is `(t + 1) >> 1` for `t ≥ 0` and `t >>
 //! 1` for `t < 0`, that is `(t − ¬(t >> 31)) >> 1` with a saturating subtraction (`qsub`, so

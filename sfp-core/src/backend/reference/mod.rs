@@ -4,7 +4,7 @@
 //! checked against PyTorch directly.
 //!
 //! - f32: [`conv1d`], [`conv_transpose1d`] (`conv.rs`; their geometry, [`Conv1dShape`], is a
-//!   tensor fact in `tensor.rs`), [`linear`]
+//!   tensor fact in `tensor.rs`), [`linear()`]
 //!   (`linear.rs`), [`group_norm_in_place`] (`norm.rs`), [`mish`] (`activation.rs`);
 //! - integer: [`conv1d_acc`], [`conv_transpose1d_acc`], [`dot_acc`] (`integer.rs`), exact `i64`
 //!   sums handed to an epilogue.
