@@ -359,6 +359,15 @@ impl<'a> BlobTensors<'a> {
 }
 
 impl<'a> TensorSource<'a> for BlobTensors<'a> {
+    /// The next table entry's offset (none once the table is done).
+    fn next_offset(&self) -> Option<usize> {
+        let mut next = *self;
+        match next.next_entry() {
+            Some(Ok(entry)) => Some(entry.offset as usize),
+            _ => None,
+        }
+    }
+
     fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], Error> {
         let entry = self.next_entry().ok_or(Error::MissingTensor { path })??;
         let found = Shape::from_dims(&entry.dims[..(entry.rank as usize).min(3)]).ok_or(Error::MalformedHeader)?;

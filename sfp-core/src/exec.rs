@@ -316,12 +316,12 @@ pub fn bind_all<'a, F: Format>(
     time_rows: u32,
     source: &mut impl TensorSource<'a>,
 ) -> Result<(), Error> {
-    bind_walk::<F, _>(program, time_rows, source, |_, _| {})
+    bind_segments::<F, _>(program, time_rows, source, |_, _| {})
 }
 
-/// The walk of [`bind_all`], showing `source` to `at_segment` before each segment's first
-/// tensor.
-fn bind_walk<'a, F: Format, S: TensorSource<'a>>(
+/// [`bind_all`], showing `source` to `at_segment` before each [`Segment`]'s first tensor (the
+/// loader records where each starts: [`TensorSource::next_offset`]).
+pub fn bind_segments<'a, F: Format, S: TensorSource<'a>>(
     program: &Program,
     time_rows: u32,
     source: &mut S,
@@ -338,47 +338,52 @@ fn bind_walk<'a, F: Format, S: TensorSource<'a>>(
     Ok(())
 }
 
-/// A checked data section's network tensors and where they begin: the globals and each
-/// [`Segment`]'s first tensor, recorded once (at load time) by the [`bind_all`] walk, so that
-/// [`forward`] binds a segment's layers from its own first tensor.
-#[derive(Clone, Copy, Debug)]
-pub struct Tensors<'a> {
-    data: &'a [u8],
-    globals: usize,
-    encoder: usize,
-    denoiser: usize,
+/// Where the network's tensors begin in a data section the writer laid out, in bytes: the
+/// globals' first and each [`Segment`]'s first; the loader records them with
+/// [`bind_segments`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TensorStarts {
+    /// The globals' first tensor (the network's first, after the normaliser's).
+    pub globals: usize,
+    /// [`Segment::Encoder`]'s first tensor (the end of the globals).
+    pub encoder: usize,
+    /// [`Segment::Denoiser`]'s first tensor (the end of the encoder's).
+    pub denoiser: usize,
 }
 
-impl<'a> Tensors<'a> {
-    /// The tensors of `program` in format `F` in `data`, the network's first (the globals) at
-    /// `at` bytes: walks them all as [`bind_all`] does (shapes only: the values were checked
-    /// when the blob was loaded), recording where each segment starts.
-    pub fn new<F: Format>(program: &Program, time_rows: u32, data: &'a [u8], at: usize) -> Result<Self, Error> {
-        let mut source = Sequential::new(data, at);
-        let globals = source.position();
-        let mut starts = [globals; 2];
-        bind_walk::<F, _>(program, time_rows, &mut source, |segment, source| {
-            starts[segment as usize] = source.position();
-        })?;
-        Ok(Self {
-            data,
-            globals,
-            encoder: starts[Segment::Encoder as usize],
-            denoiser: starts[Segment::Denoiser as usize],
-        })
-    }
-
-    /// Where `segment`'s first tensor is, in bytes into the data section.
-    pub fn start(&self, segment: Segment) -> usize {
+impl TensorStarts {
+    /// Where `segment`'s first tensor is.
+    pub fn segment(&self, segment: Segment) -> usize {
         match segment {
             Segment::Encoder => self.encoder,
             Segment::Denoiser => self.denoiser,
         }
     }
+}
+
+/// A checked data section's network tensors and where they begin: the globals and each
+/// [`Segment`]'s first tensor, recorded once (at load time, from the [`bind_all`] walk that
+/// checks them), so that [`forward`] binds a segment's layers from its own first tensor.
+#[derive(Clone, Copy, Debug)]
+pub struct Tensors<'a> {
+    data: &'a [u8],
+    starts: TensorStarts,
+}
+
+impl<'a> Tensors<'a> {
+    /// The network tensors in the data section `data`, beginning at `starts`.
+    pub fn new(data: &'a [u8], starts: TensorStarts) -> Self {
+        Self { data, starts }
+    }
+
+    /// Where `segment`'s first tensor is, in bytes into the data section.
+    pub fn start(&self, segment: Segment) -> usize {
+        self.starts.segment(segment)
+    }
 
     /// The globals, in order.
     pub fn globals(&self) -> Sequential<'a> {
-        Sequential::new(self.data, self.globals)
+        Sequential::new(self.data, self.starts.globals)
     }
 
     /// `segment`'s layers' tensors, in order.
@@ -388,7 +393,7 @@ impl<'a> Tensors<'a> {
 
     /// The same tensors at the same places in `data`, a copy of this data section.
     pub(crate) fn rebased<'b>(&self, data: &'b [u8]) -> Tensors<'b> {
-        Tensors { data, globals: self.globals, encoder: self.encoder, denoiser: self.denoiser }
+        Tensors { data, starts: self.starts }
     }
 }
 
@@ -543,10 +548,28 @@ mod tests {
         (0..n).map(|_| 0.1 * noise.next_gaussian()).collect()
     }
 
+    /// Where the tensors of `program` in format `F` begin in `data` from `at` on, as the loader
+    /// records them (`bind_segments`, the source's positions).
+    fn starts<F: Format>(program: &Program, data: &[u8], at: usize) -> TensorStarts {
+        let mut source = Sequential::new(data, at);
+        let mut starts = TensorStarts { globals: at, ..TensorStarts::default() };
+        bind_segments::<F, _>(program, 1, &mut source, |segment, s| match segment {
+            Segment::Encoder => starts.encoder = s.position(),
+            Segment::Denoiser => starts.denoiser = s.position(),
+        })
+        .unwrap();
+        starts
+    }
+
+    /// The f32 tensors of `program` in `data`, as the loader records them.
+    fn tensors<'a>(program: &Program, data: &'a [u8]) -> Tensors<'a> {
+        Tensors::new(data, starts::<Float>(program, data, 0))
+    }
+
     /// One denoiser evaluation of `program` over the f32 tensors in `data`.
     fn velocity(program: &Program, data: &[u8]) -> Vec<u32> {
         let cfg = *program.config();
-        let tensors = Tensors::new::<Float>(program, 1, data, 0).unwrap();
+        let tensors = tensors(program, data);
         let window: Vec<f32> = (0..cfg.window_len()).map(|i| (i as f32 * 0.37).sin()).collect();
         let time = vec![0.25; cfg.window as usize];
         let cond: Vec<f32> = (0..cfg.global_cond_dim()).map(|i| i as f32 * 0.1 - 0.2).collect();
@@ -575,12 +598,18 @@ mod tests {
         let p = program();
         let words = data(1, 200_000);
         let bytes: &[u8] = bytemuck::cast_slice(&words);
-        let t = Tensors::new::<Float>(&p, 1, bytes, 0).unwrap();
         // The f32 format has no global tensors: the denoiser's are the network's first.
-        assert_eq!((t.start(Segment::Encoder), t.start(Segment::Denoiser)), (0, 0));
+        let start = |s: TensorStarts| (s.globals, s.encoder, s.denoiser);
+        assert_eq!(start(starts::<Float>(&p, bytes, 0)), (0, 0, 0));
         // After a normaliser of 48 bytes the network (and both segments) start at 48.
-        let t = Tensors::new::<Float>(&p, 1, bytes, 48).unwrap();
-        assert_eq!((t.start(Segment::Encoder), t.start(Segment::Denoiser)), (48, 48));
+        assert_eq!(start(starts::<Float>(&p, bytes, 48)), (48, 48, 48));
+        // A quantised format's globals (io scales, Mish table) come before the segments.
+        let zeros = [0.0f32; 2048];
+        let mut source = Sequential::new(bytemuck::cast_slice(&zeros), 0);
+        let cx = BindContext { config: p.config(), time_rows: 1 };
+        crate::format::Quant::<i16>::bind_globals(cx, &mut source).unwrap();
+        let globals = (16 + crate::quant::MishTable::LEN * 4).next_multiple_of(16);
+        assert_eq!(source.position(), globals);
     }
 
     /// An encoder before the denoiser (here two copies of the denoiser's first residual block,
@@ -611,7 +640,7 @@ mod tests {
         let mut shifted = data(3, encoder_bytes / 4);
         shifted.extend_from_slice(&words);
         let shifted_bytes: &[u8] = bytemuck::cast_slice(&shifted);
-        let t = Tensors::new::<Float>(&with_encoder, 1, shifted_bytes, 0).unwrap();
+        let t = tensors(&with_encoder, shifted_bytes);
         assert_eq!((t.start(Segment::Encoder), t.start(Segment::Denoiser)), (0, encoder_bytes));
         assert_eq!(velocity(&with_encoder, shifted_bytes), want);
         // Started at the encoder's tensors instead, the walk would read other weights.

@@ -13,7 +13,7 @@
 use crate::backend::layout::{pack_blocked8, pack_transposed_blocked8};
 use crate::backend::{DefaultKernels, Kernels, PackedKernels, WeightLayout};
 use crate::blob::{Blob, DType, Precision};
-use crate::exec::{bind_all, Format, NoObserver, Observer, ScratchPlan, Tensors, Time};
+use crate::exec::{bind_all, bind_segments, Format, NoObserver, Observer, ScratchPlan, TensorStarts, Tensors, Time};
 #[cfg(feature = "f32")]
 use crate::format::Float;
 use crate::format::Quant;
@@ -128,12 +128,31 @@ impl<'a> Model<'a> {
         sampler: SamplerKind,
         source: &mut impl TensorSource<'a>,
     ) -> Result<(), Error> {
+        Self::check_segments(config, precision, sampler, source).map(|_| ())
+    }
+
+    /// [`Model::check_tensors`], returning where the network's tensors (after the
+    /// normaliser's) and each segment's begin in the source's data section (0 for a source that
+    /// does not know: [`TensorSource::next_offset`]).
+    fn check_segments(
+        config: &ModelConfig,
+        precision: Precision,
+        sampler: SamplerKind,
+        source: &mut impl TensorSource<'a>,
+    ) -> Result<TensorStarts, Error> {
         let program = Program::new(config)?;
         sampler.validate(config.window)?;
         let source = &mut LoadChecks(source);
         Normalizer::build(config, source, crate::normalizer::OBSERVATION_LIMIT)?;
         let rows = sampler.time_vectors(config.window);
-        with_format!(precision, F => bind_all::<F>(&program, rows, source))
+        let at = |source: &LoadChecks<_>| source.next_offset().unwrap_or(0);
+        let mut starts = TensorStarts { globals: at(source), ..TensorStarts::default() };
+        let mark = |segment, source: &LoadChecks<_>| match segment {
+            Segment::Encoder => starts.encoder = at(source),
+            Segment::Denoiser => starts.denoiser = at(source),
+        };
+        with_format!(precision, F => bind_segments::<F, _>(&program, rows, source, mark))?;
+        Ok(starts)
     }
 
     /// Parses and checks a blob (see [`Blob::parse`]): every tensor's name, shape, element type
@@ -151,16 +170,20 @@ impl<'a> Model<'a> {
         let sampler = blob.header().sampler()?;
         let config = blob.config();
         let mut tensors = blob.tensors();
-        Self::check_tensors(config, precision, sampler, &mut tensors)?;
+        let starts = Self::check_segments(config, precision, sampler, &mut tensors)?;
         tensors.finish()?;
         // The checked table is the canonical layout, so the same tensors follow from the shapes.
         let mut data = Sequential::new(blob.data(), 0);
         let normalizer = Normalizer::build(config, &mut data, blob.header().obs_limit)?;
-        let program = Program::new(config)?;
-        let rows = sampler.time_vectors(config.window);
-        let tensors = with_format!(precision, F => Tensors::new::<F>(&program, rows, blob.data(), data.position())?);
-        let model =
-            Self { program, sampler, precision, normalizer, data: blob.data(), tensors, layout: WeightLayout::Torch };
+        let model = Self {
+            program: Program::new(config)?,
+            sampler,
+            precision,
+            normalizer,
+            data: blob.data(),
+            tensors: Tensors::new(blob.data(), TensorStarts { globals: data.position(), ..starts }),
+            layout: WeightLayout::Torch,
+        };
         let needed = model.arena_len() as u32;
         let stated = blob.header().arena_words;
         if stated != needed {

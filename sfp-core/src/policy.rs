@@ -165,6 +165,10 @@ impl<'m, 'w> Policy<'m, 'w> {
     }
 
     /// docs/spec.md §3; returns the window row to execute (always 0).
+    // Inlined into its one caller, the step's dispatch, as LLVM did by itself until the loader
+    // grew: outlined, it and `streaming_step` (and `streaming_call`, its one callee) cost
+    // netduinoplus2, with 128 KiB for code, 1.4 KB more flash than it has.
+    #[inline(always)]
     fn shifted_step(
         &mut self,
         observation: &[f32],
@@ -273,6 +277,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     /// position); returns the window row to execute now. The call's first noise block is drawn
     /// and checked before any state changes; should a later draw fail, the window is half
     /// stepped, so the next step starts the episode's window afresh.
+    #[inline(always)]
     fn streaming_step(
         &mut self,
         observation: &[f32],
@@ -329,6 +334,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     }
 
     /// The evaluations of one streaming call over the prepared window.
+    #[inline(always)]
     fn streaming_call(
         &mut self,
         noise: &mut impl NoiseSource,

@@ -10,11 +10,21 @@ use crate::Error;
 pub trait TensorSource<'a> {
     /// Returns the tensor at `path`, which must have `shape` and element type `T`.
     fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], Error>;
+
+    /// Where the next tensor starts in its data section, in bytes, for sources that know (a
+    /// blob's table, [`Sequential`]); the loader records each segment's start from it.
+    fn next_offset(&self) -> Option<usize> {
+        None
+    }
 }
 
 impl<'a, S: TensorSource<'a> + ?Sized> TensorSource<'a> for &mut S {
     fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], Error> {
         (**self).take(path, shape)
+    }
+
+    fn next_offset(&self) -> Option<usize> {
+        (**self).next_offset()
     }
 }
 
@@ -27,6 +37,10 @@ impl<'a, S: TensorSource<'a> + ?Sized> TensorSource<'a> for &mut S {
 pub struct LoadChecks<S>(pub S);
 
 impl<'a, S: TensorSource<'a>> TensorSource<'a> for LoadChecks<S> {
+    fn next_offset(&self) -> Option<usize> {
+        self.0.next_offset()
+    }
+
     fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], Error> {
         let values = self.0.take::<T>(path, shape)?;
         match T::DTYPE {
@@ -78,6 +92,10 @@ impl<'a> Sequential<'a> {
 }
 
 impl<'a> TensorSource<'a> for Sequential<'a> {
+    fn next_offset(&self) -> Option<usize> {
+        Some(self.position())
+    }
+
     fn take<T: Element>(&mut self, path: TensorPath, shape: Shape) -> Result<&'a [T], Error> {
         let start = self.position();
         let len = shape.numel().checked_mul(core::mem::size_of::<T>()).ok_or(Error::TensorBounds { path })?;

@@ -268,19 +268,28 @@ pub enum TensorPath {
     },
     /// A tensor of a layer op that has no variant of its own here: its checkpoint name is
     /// stated beside the op, in `program.rs` (so a new op, an encoder's convolution say, adds
-    /// no variant to this file): `{module}.{index}.{part}.{param}`, without `.{index}` where
-    /// `index` is `None` and without `.{part}` where `part` is empty
-    /// (`model.obs_encoder.nets.2.conv.weight`).
+    /// no variant to this file): `{module}.{index}.{part}.{param}` of its [`OpTensors`],
+    /// without `.{index}` where `index` is `None` and without `.{part}` where `part` is empty
+    /// (`model.obs_encoder.nets.2.conv.weight`). The names sit behind one reference, so the
+    /// path (and every error that carries one) stays a few bytes.
     Op {
-        /// The module path up to the op's index (`model.obs_encoder.nets`).
-        module: &'static str,
+        /// The names.
+        names: &'static OpTensors,
         /// The op's index among its module's, if it has one.
         index: Option<u8>,
-        /// The part of the op the tensor belongs to, after the index (may be empty).
-        part: &'static str,
         /// Which parameter.
         param: Param,
     },
+}
+
+/// The names of an op's tensors in [`TensorPath::Op`]: a `static` beside the op.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct OpTensors {
+    /// The module path up to the op's index (`model.obs_encoder.nets`).
+    pub module: &'static str,
+    /// The part of the op the tensors belong to, after the index (may be empty: `conv`).
+    pub part: &'static str,
 }
 
 impl TensorPath {
@@ -349,13 +358,13 @@ impl fmt::Display for TensorPath {
                 Stage::Mid => write!(f, "model.mid_modules.{block}.scales"),
                 Stage::Up => write!(f, "model.up_modules.{level}.{block}.scales"),
             },
-            TensorPath::Op { module, index, part, param } => {
-                f.write_str(module)?;
+            TensorPath::Op { names, index, param } => {
+                f.write_str(names.module)?;
                 if let Some(i) = index {
                     write!(f, ".{i}")?;
                 }
-                if !part.is_empty() {
-                    write!(f, ".{part}")?;
+                if !names.part.is_empty() {
+                    write!(f, ".{}", names.part)?;
                 }
                 write!(f, ".{param}")
             }
@@ -394,12 +403,16 @@ mod tests {
     /// get the load-time range check as every other requantisation tensor does.
     #[test]
     fn an_ops_own_tensor_names_read_as_the_checkpoints() {
-        let conv = |index, part, param| TensorPath::Op { module: "model.obs_encoder.nets", index, part, param };
-        assert_eq!(conv(Some(2), "conv", Param::Weight).to_string(), "model.obs_encoder.nets.2.conv.weight");
-        assert_eq!(conv(None, "", Param::Bias).to_string(), "model.obs_encoder.nets.bias");
-        assert_eq!(conv(Some(0), "", Param::Requant).to_string(), "model.obs_encoder.nets.0.requant");
-        assert!(conv(Some(0), "", Param::Requant).is_requant());
-        assert!(!conv(Some(0), "", Param::Weight).is_requant());
+        static CONV: OpTensors = OpTensors { module: "model.obs_encoder.nets", part: "conv" };
+        static NETS: OpTensors = OpTensors { module: "model.obs_encoder.nets", part: "" };
+        let path = |names, index, param| TensorPath::Op { names, index, param };
+        assert_eq!(path(&CONV, Some(2), Param::Weight).to_string(), "model.obs_encoder.nets.2.conv.weight");
+        assert_eq!(path(&NETS, None, Param::Bias).to_string(), "model.obs_encoder.nets.bias");
+        assert_eq!(path(&NETS, Some(0), Param::Requant).to_string(), "model.obs_encoder.nets.0.requant");
+        assert!(path(&NETS, Some(0), Param::Requant).is_requant());
+        assert!(!path(&CONV, Some(0), Param::Weight).is_requant());
+        // A path is a few bytes wherever it goes (errors carry one).
+        assert!(core::mem::size_of::<TensorPath>() <= 2 * core::mem::size_of::<usize>());
         // The UNet's own variants keep their names.
         assert_eq!(TensorPath::FinalConv(Param::Weight).to_string(), "model.final_conv.1.weight");
     }

@@ -192,7 +192,9 @@ pub mod integer {
     /// order: `[cout, cin, k]`, or `[cin, cout, k]` transposed).
     pub type ConvCase<A> = (Conv1dShape, usize, Vec<A>, Vec<i8>);
 
-    /// Runs `test` on `cases` inputs drawn from `strategy`; the shrunk failing input, if any.
+    /// Runs `test` on `cases` inputs drawn from `strategy` (a fifth of them in a debug build,
+    /// where drawing and the reference's `i64` sums are slow; CI runs the tests in release);
+    /// the shrunk failing input, if any.
     fn run<S: Strategy>(
         cases: u32,
         strategy: S,
@@ -201,6 +203,7 @@ pub mod integer {
     where
         S::Value: Debug,
     {
+        let cases = if cfg!(debug_assertions) { cases.div_ceil(5) } else { cases };
         let config = Config { cases, failure_persistence: None, ..Config::default() };
         TestRunner::new(config).run(&strategy, test).map_err(|e| e.to_string())
     }
@@ -555,7 +558,7 @@ pub mod integer {
 
 /// The integer conformance suite of one backend ([`integer`]): one test per integer kernel of
 /// [`crate::backend::Kernels`], each against the reference backend on `$cases` proptest inputs
-/// per kind of case, and `kernel_check`, the on-target check every board runs. Instantiated
+/// per kind of case (a fifth in a debug build), and `kernel_check`, the on-target check every board runs. Instantiated
 /// once per backend the host runs in `backend/mod.rs`, beside the f32 suite.
 macro_rules! integer_kernel_conformance {
     ($name:ident, $backend:ty, $cases:expr) => {

@@ -372,13 +372,15 @@ mod conformance {
     mod integer {
         use super::integer_kernel_conformance;
 
-        integer_kernel_conformance!(reference, crate::backend::Reference, 100);
-        integer_kernel_conformance!(portable, crate::backend::Portable, 300);
-        integer_kernel_conformance!(cortex_m_dsp, crate::backend::CortexMDsp, 300);
-        integer_kernel_conformance!(cortex_m_helium, crate::backend::CortexMHelium, 300);
+        // The reference against itself: a check of the suite, few cases.
+        integer_kernel_conformance!(reference, crate::backend::Reference, 50);
+        integer_kernel_conformance!(portable, crate::backend::Portable, 500);
+        integer_kernel_conformance!(cortex_m_dsp, crate::backend::CortexMDsp, 1000);
+        integer_kernel_conformance!(cortex_m_helium, crate::backend::CortexMHelium, 500);
         #[cfg(target_arch = "x86_64")]
-        integer_kernel_conformance!(x86_avx2, crate::backend::X86Avx2, 300);
+        integer_kernel_conformance!(x86_avx2, crate::backend::X86Avx2, 500);
         #[cfg(target_arch = "x86_64")]
+        // Its integer kernels are `X86Avx2`'s (its fallback): a check of the forwarding.
         integer_kernel_conformance!(x86_avx2_packed, crate::backend::X86Avx2Packed, 100);
         #[cfg(target_arch = "aarch64")]
         integer_kernel_conformance!(aarch64_neon, crate::backend::Aarch64Neon, 100);
