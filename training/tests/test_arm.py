@@ -176,3 +176,13 @@ def test_the_arm_tables_render_from_the_records_and_rerender_in_place(tmp_path):
     assert "| lift | sfp int8x16 | mcu (mps2-an386) | 50 | 0.980 [0.900, 1.000] | 1.350 | — | 4 999 858 | 3 714 080 |" in text
     assert "| reach |" not in text  # only the arm tasks
     assert "| lift | not in Table I |  |  |  | — | — | — | 98 |" in text
+    # The README shows only some sections: those are rendered, a missing one is an error only
+    # where every section is required (docs/arm.md).
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- arm:results -->\nold\n<!-- /arm:results -->\nrest\n")
+    render(tmp_path, readme, every_section=False)
+    text = readme.read_text()
+    assert text.startswith("intro\n") and text.endswith("rest\n") and "old" not in text
+    assert "| lift | sfp int8x16 | mcu (mps2-an386) |" in text and "| `policies/lift-sfp` |" not in text
+    with pytest.raises(ValueError, match="no <!-- arm:policies --> section"):
+        render(tmp_path, readme)

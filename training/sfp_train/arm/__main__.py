@@ -61,8 +61,10 @@ def _bundle_fields(args: argparse.Namespace) -> None:
 def _tables(args: argparse.Namespace) -> None:
     from .tables import render
 
-    render(Path(args.root), Path(args.root) / "docs" / "arm.md")
-    print(f"rendered {Path(args.root) / 'docs' / 'arm.md'}")
+    root = Path(args.root)
+    render(root, root / "docs" / "arm.md")
+    render(root, root / "README.md", every_section=False)
+    print(f"rendered {root / 'docs' / 'arm.md'} and the arm tables of {root / 'README.md'}")
 
 
 def _eval(args: argparse.Namespace) -> None:
@@ -89,7 +91,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     o.add_argument("--task", required=True, choices=sorted(TASKS))
     o.add_argument("bundles", nargs="+", help="bundle directories whose config.json to update")
     o.set_defaults(run=_bundle_fields)
-    t = sub.add_parser("tables", help="re-render docs/arm.md's tables from train.json files and the result records")
+    t = sub.add_parser("tables", help="re-render docs/arm.md's tables (and the README's) from train.json files and the result records")
     t.add_argument("--root", default=".", help="the repository root (default: .)")
     t.set_defaults(run=_tables)
     e = sub.add_parser("eval", help="closed-loop evaluation; merges a record into a results JSON")

@@ -1,4 +1,4 @@
-"""The arm tables of `docs/arm.md`, rendered from what the runs wrote: each bundle's
+"""The arm tables of `docs/arm.md` (and those of them the README shows), rendered from what the runs wrote: each bundle's
 `train.json`, the records of `docs/results/results.json` and of
 `docs/results/arm-control-period.json`. Each table sits between `<!-- arm:NAME -->` and
 `<!-- /arm:NAME -->` markers and is replaced in place, so a rerun after new runs updates it.
@@ -50,9 +50,14 @@ def results(root: Path) -> str:
     rows = ["| task | policy | target | episodes | success rate (95 % CI) | evals/action | host µs/action | "
             "MCU instructions/action | MCU peak instructions/step |",
             "| --- | --- | --- | ---: | --- | ---: | ---: | ---: | ---: |"]
-    for r in _records(root / "docs/results/results.json"):
-        if r["task"] not in TASKS:
-            continue
+    order = ["expert", *KINDS]
+
+    def key(r: dict) -> tuple:  # task, then expert and SFP, FMP, DP, SDP; f32 before int8; host before MCU
+        kind = r["policy"].split()[0]
+        return (list(TASKS).index(r["task"]), order.index(kind) if kind in order else len(order), r["policy"],
+                r["target"] != "host")
+
+    for r in sorted((r for r in _records(root / "docs/results/results.json") if r["task"] in TASKS), key=key):
         target = r["target"] + (f" ({r['board']})" if r.get("board") else "")
         dash = "—"
         rows.append(
@@ -90,11 +95,15 @@ def seed(root: Path) -> str:
 SECTIONS = {"policies": policies, "results": results, "control": control, "seed": seed}
 
 
-def render(root: Path, doc: Path) -> None:
+def render(root: Path, doc: Path, every_section: bool = True) -> None:
+    """Replaces each marked section of `doc`; `every_section=False` (the README, which shows
+    only some of them) skips the sections `doc` has no markers for."""
     text = doc.read_text()
     for name, make in SECTIONS.items():
         pattern = re.compile(rf"(<!-- arm:{name} -->\n)(?:.*?\n)?(<!-- /arm:{name} -->)", re.S)
         if not pattern.search(text):
+            if not every_section:
+                continue
             raise ValueError(f"{doc}: no <!-- arm:{name} --> section")
         body = make(root)
         text = pattern.sub(lambda m, b=body: m.group(1) + b + "\n" + m.group(2), text)
