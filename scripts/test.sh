@@ -12,6 +12,8 @@ cargo fmt --all --check
 step "clippy"
 cargo clippy --workspace --all-targets -- -D warnings
 cargo clippy -p sfp-core --no-default-features --all-targets -- -D warnings
+step "rustdoc (its warnings are errors: broken intra-doc links, bad code blocks)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps -q
 step "Rust tests (unit, golden, bad input, doc)"
 cargo test --workspace --release
 step "the golden and backend tests through the portable kernels (the fallback of a CPU without AVX2)"
