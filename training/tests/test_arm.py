@@ -186,3 +186,23 @@ def test_the_arm_tables_render_from_the_records_and_rerender_in_place(tmp_path):
     assert "| lift | sfp int8x16 | mcu (mps2-an386) |" in text and "| `policies/lift-sfp` |" not in text
     with pytest.raises(ValueError, match="no <!-- arm:policies --> section"):
         render(tmp_path, readme)
+
+
+def _merge_many(args):
+    from sfp_train.arm.evaluate import merge_into_file
+
+    path, worker = args
+    for i in range(20):
+        merge_into_file(Path(path), {"task": "lift", "policy": f"w{worker} r{i}", "target": "host", "board": None})
+
+
+def test_evaluations_finishing_at_once_lose_no_record(tmp_path):
+    """Four processes merging 20 records each into one results file: all 80 are there (without
+    the lock, read-modify-writes that overlap drop each other's records)."""
+    import multiprocessing
+
+    path = tmp_path / "results.json"
+    with multiprocessing.get_context("spawn").Pool(4) as pool:
+        pool.map(_merge_many, [(str(path), w) for w in range(4)])
+    records = json.loads(path.read_text())
+    assert sorted(r["policy"] for r in records) == sorted(f"w{w} r{i}" for w in range(4) for i in range(20))

@@ -248,16 +248,27 @@ def compare_with_host(mcu: dict, records: list[dict]) -> str:
 
 
 def merge_into_file(path: Path, record: dict) -> None:
-    """`sfp-eval`'s merge: replace the record with the same (task, policy, target, board)."""
-    records = json.loads(path.read_text()) if path.exists() else []
-    if not isinstance(records, list):
-        raise ValueError(f"{path} is not a JSON list of records")
-    key = lambda r: (r["task"], r["policy"], r["target"], r.get("board"))  # noqa: E731
-    for i, r in enumerate(records):
-        if key(r) == key(record):
-            records[i] = record
-            break
-    else:
-        records.append(record)
+    """`sfp-eval`'s merge: replace the record with the same (task, policy, target, board).
+
+    Several evaluations may finish at once (one per task or method): the read-modify-write
+    holds an exclusive lock on `<path>.lock` and replaces the file atomically, so none of their
+    records is lost and a reader never sees half a file."""
+    import fcntl
+    import os
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(records, indent=2, ensure_ascii=False) + "\n")
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        records = json.loads(path.read_text()) if path.exists() else []
+        if not isinstance(records, list):
+            raise ValueError(f"{path} is not a JSON list of records")
+        key = lambda r: (r["task"], r["policy"], r["target"], r.get("board"))  # noqa: E731
+        for i, r in enumerate(records):
+            if key(r) == key(record):
+                records[i] = record
+                break
+        else:
+            records.append(record)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(records, indent=2, ensure_ascii=False) + "\n")
+        os.replace(tmp, path)
