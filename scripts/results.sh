@@ -79,10 +79,18 @@ for task in "${tasks[@]}"; do
     done
 done
 "$eval_bin" table "$json" -o "${json%.json}.md"
-# The arm tables of docs/arm.md (budgets, rows, control period, beside Table I) from the records.
-for task in "${tasks[@]}"; do
-    if is_arm "$task"; then .venv/bin/python -m sfp_train.arm tables; break; fi
-done
+# The arm tasks' board figures (the control period on the M4 and M55, every bundle's golden run
+# on netduinoplus2), then the arm tables of docs/arm.md and the README (budgets, rows, control
+# period, the board, beside Table I) from the records.
+arm_tasks=()
+for task in "${tasks[@]}"; do is_arm "$task" && arm_tasks+=("$task"); done
+if [ ${#arm_tasks[@]} -gt 0 ]; then
+    if [ "${SFP_RESULTS_MCU:-1}" != 0 ]; then
+        timed scripts/arm-control-period.sh 2 "${arm_tasks[@]}"
+        timed scripts/arm-netduinoplus2.sh "${arm_tasks[@]}"
+    fi
+    .venv/bin/python -m sfp_train.arm tables
+fi
 # The window-size ablation (Push-T SFP at W = 4, 8, 16, 32) belongs to the same table set.
 if [ "${SFP_RESULTS_ABLATION:-1}" != 0 ]; then
     scripts/window-ablation.sh "$episodes"

@@ -166,8 +166,8 @@ def test_the_arm_tables_render_from_the_records_and_rerender_in_place(tmp_path):
               "mcu_instructions_per_action": 4999858.0, "mcu_peak_instructions_per_step": 3714080.0}
     (tmp_path / "docs/results/results.json").write_text(json.dumps([record, dict(record, task="reach")]))
     doc = tmp_path / "docs/arm.md"
-    doc.write_text("".join(f"<!-- arm:{n} -->\nold\n<!-- /arm:{n} -->\n" for n in ("policies", "results", "control",
-                                                                                    "seed")))
+    sections = ("policies", "results", "control", "netduinoplus2", "seed")
+    doc.write_text("".join(f"<!-- arm:{n} -->\nold\n<!-- /arm:{n} -->\n" for n in sections))
     render(tmp_path, doc)
     render(tmp_path, doc)
     text = doc.read_text()

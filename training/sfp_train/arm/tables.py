@@ -1,7 +1,8 @@
-"""The arm tables of `docs/arm.md` (and those of them the README shows), rendered from what the runs wrote: each bundle's
-`train.json`, the records of `docs/results/results.json` and of
-`docs/results/arm-control-period.json`. Each table sits between `<!-- arm:NAME -->` and
-`<!-- /arm:NAME -->` markers and is replaced in place, so a rerun after new runs updates it.
+"""The arm tables of `docs/arm.md` (and those of them the README shows), rendered from what
+the runs wrote: each bundle's `train.json`, the records of `docs/results/results.json` and of
+`docs/results/arm-control-period.json`, and the board table of `scripts/arm-netduinoplus2.sh`.
+Each table sits between `<!-- arm:NAME -->` and `<!-- /arm:NAME -->` markers and is replaced in
+place, so a rerun after new runs updates it.
 """
 
 from __future__ import annotations
@@ -92,7 +93,15 @@ def seed(root: Path) -> str:
     return "\n".join(rows)
 
 
-SECTIONS = {"policies": policies, "results": results, "control": control, "seed": seed}
+def netduinoplus2(root: Path) -> str:
+    md = root / "docs/results/arm-netduinoplus2.md"
+    if not md.exists():
+        return "(run `scripts/arm-netduinoplus2.sh`)"
+    return "\n".join(line for line in md.read_text().strip().splitlines() if not line.startswith("<!--"))
+
+
+SECTIONS = {"policies": policies, "results": results, "control": control, "netduinoplus2": netduinoplus2,
+            "seed": seed}
 
 
 def render(root: Path, doc: Path, every_section: bool = True) -> None:

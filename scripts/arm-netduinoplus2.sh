@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# Every bundled arm policy on the real part's board (issue #31): for each policies/<task>-<sampler>
+# of the arm tasks, a golden file over the first demonstration of its task (the demos are made
+# with `python -m sfp_train.arm demos` where out/train/<task>-demos.safetensors is missing), its
+# int8x16 blob (calibrated on the bundle's calib.safetensors) run through that golden file on
+# netduinoplus2 (STM32F405, the int8-only firmware, 96 KiB arena, 896 KiB model partition) in
+# QEMU, bit for bit against the host library. Writes docs/results/arm-netduinoplus2.md (blob
+# size, arena, RAM, instructions per step, bit-exactness) and fails if any run differs or does
+# not fit. CI runs one of these (lift-sfp, in firmware-sim/ci.sh); this script runs them all.
+# Run scripts/setup.sh once first.
+#
+#   scripts/arm-netduinoplus2.sh [TASK...]      # default: lift stack square pickplacecan
+case "${1:-}" in -h | --help) sed -n '2,/^[^#]/s/^# \{0,1\}//p' "$0"; exit 0 ;; esac  # the header above is the usage
+set -euo pipefail
+cd "$(dirname "$0")/.."
+tasks=("$@")
+[ ${#tasks[@]} -gt 0 ] || tasks=(lift stack square pickplacecan)
+out=out/arm-netduinoplus2
+md=docs/results/arm-netduinoplus2.md
+mkdir -p "$out" out/train
+export OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE
+cargo build --release -q -p sfp-export
+failed=0
+rows=()
+for task in "${tasks[@]}"; do
+    demos="out/train/$task-demos.safetensors"
+    for kind in sfp chunked dp sdp; do
+        bundle="policies/$task-$kind"
+        [ -f "$bundle/config.json" ] || continue
+        if [ ! -f "$demos" ]; then
+            .venv/bin/python -m sfp_train.arm demos --task "$task" -n 100 -o "$demos" --no-progress >/dev/null
+        fi
+        name="$task-$kind"
+        .venv/bin/python -m sfp_train.golden --bundle "$bundle" --demos "$demos" -o "$out/$name.golden.safetensors" >/dev/null
+        target/release/sfp-export convert "$bundle" -o "$out/$name-int8.sfp" --quantize int8 \
+            --calib "$bundle/calib.safetensors" >/dev/null
+        if firmware-sim/run-golden "$out/$name-int8.sfp" --io "$out/$name.golden.safetensors" \
+            -o "$out/$name.action.safetensors" --report "$out/$name.report.json" --board netduinoplus2 >/dev/null; then
+            verdict="bit-exact"
+        else
+            verdict="**FAILED** (see $out/$name.report.json)"
+            failed=$((failed + 1))
+        fi
+        rows+=("$(python3 - "$out/$name.report.json" "$out/$name-int8.sfp" "$name" "$verdict" <<'PY'
+import json, os, sys
+path, blob, name, verdict = sys.argv[1:]
+r = json.load(open(path)) if os.path.exists(path) else {}
+g = lambda k: f"{r[k]:_}".replace("_", " ") if isinstance(r.get(k), int) else "—"
+print(f"| `policies/{name}` | {os.path.getsize(blob):_} B".replace("_", " ")
+      + f" | {g('arena_words')} | {g('ram_bytes_with_stack')} B | {g('instructions_per_step')} | "
+      f"{g('instructions_per_step_max')} | {verdict} |")
+PY
+)")
+    done
+done
+{
+    echo "<!-- written by scripts/arm-netduinoplus2.sh -->"
+    echo "| bundle | int8x16 blob (model partition: 917 504 B) | arena words (room: 24 576) | RAM with stack (of 128 KiB) | instructions / step (median) | worst step | vs host |"
+    echo "| --- | ---: | ---: | ---: | ---: | ---: | --- |"
+    printf '%s\n' "${rows[@]}"
+} >"$md"
+cat "$md"
+[ "$failed" -eq 0 ]
