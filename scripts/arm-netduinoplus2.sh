@@ -5,8 +5,8 @@
 # int8x16 blob (calibrated on the bundle's calib.safetensors) run through that golden file on
 # netduinoplus2 (STM32F405, the int8-only firmware, 96 KiB arena, 896 KiB model partition) in
 # QEMU, bit for bit against the host library. Writes docs/results/arm-netduinoplus2.md (blob
-# size, arena, RAM, instructions per step, bit-exactness) and fails if any run differs or does
-# not fit. CI runs one of these (lift-sfp, in firmware-sim/ci.sh); this script runs them all.
+# size, arena, RAM, instructions per step, bit-exactness; the rows of tasks not named are kept)
+# and fails if any run differs or does not fit. CI runs one of these (lift-sfp, in firmware-sim/ci.sh); this script runs them all.
 # Run scripts/setup.sh once first.
 #
 #   scripts/arm-netduinoplus2.sh [TASK...]      # default: lift stack square pickplacecan
@@ -53,11 +53,21 @@ PY
 )")
     done
 done
-{
-    echo "<!-- written by scripts/arm-netduinoplus2.sh -->"
-    echo "| bundle | int8x16 blob (model partition: 917 504 B) | arena words (room: 24 576) | RAM with stack (of 128 KiB) | instructions / step (median) | worst step | vs host |"
-    echo "| --- | ---: | ---: | ---: | ---: | ---: | --- |"
-    printf '%s\n' "${rows[@]}"
-} >"$md"
+# The table keeps the rows of the tasks this run did not retake, in task and method order.
+printf '%s\n' "${rows[@]}" | python3 - "$md" "${tasks[@]}" <<'PY'
+import re, sys
+from pathlib import Path
+md, tasks, new = Path(sys.argv[1]), sys.argv[2:], sys.stdin.read().splitlines()
+task_of = lambda row: re.match(r"\| `policies/(\w+)-(\w+)`", row).groups()
+old = [r for r in (md.read_text().splitlines() if md.exists() else []) if r.startswith("| `policies/")]
+rows = [r for r in old if task_of(r)[0] not in tasks] + [r for r in new if r]
+order = lambda row: (["lift", "stack", "square", "pickplacecan"].index(task_of(row)[0]),
+                     ["sfp", "chunked", "dp", "sdp"].index(task_of(row)[1]))
+md.write_text("\n".join([
+    "<!-- written by scripts/arm-netduinoplus2.sh -->",
+    "| bundle | int8x16 blob (model partition: 917 504 B) | arena words (room: 24 576) | RAM with stack (of 128 KiB) "
+    "| instructions / step (median) | worst step | vs host |",
+    "| --- | ---: | ---: | ---: | ---: | ---: | --- |", *sorted(rows, key=order)]) + "\n")
+PY
 cat "$md"
 [ "$failed" -eq 0 ]
