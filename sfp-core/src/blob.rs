@@ -1,13 +1,13 @@
-//! Blob format v2 (and v1, read as before): the policy as it sits in flash. See
+//! Blob format v3 (and v2 and v1, read as before): the policy as it sits in flash. See
 //! `docs/blob-format.md`.
 //!
 //! ```text
 //! offset 0   magic "SFPB"
-//!        4   format version, u16 LE (2; 1 is still read)
+//!        4   format version, u16 LE (3 with an observation encoder, else 2; 1 is still read)
 //!        6   reserved, u16 LE (0)
 //!        8   total length in bytes incl. the CRC, u32 LE
 //!       12   header length in bytes, u32 LE
-//!       16   postcard: BlobHeader, then `tensor_count` × TensorEntry
+//!       16   postcard: BlobHeader, (v3) EncoderConfig, then `tensor_count` × TensorEntry
 //!            zero padding to a 16-byte boundary
 //!            data section: tensors, each at a 16-byte-aligned offset within it
 //! total-4    CRC-32 (ISO-HDLC, as zlib) of bytes [0, total-4), u32 LE
@@ -28,11 +28,41 @@ use crate::{Error, ModelConfig};
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"SFPB";
-/// The format version this runtime writes; it reads this one and [`LEGACY_VERSION`].
-pub const FORMAT_VERSION: u16 = 2;
+/// The newest format version: it reads this one, [`STATE_VERSION`] and [`LEGACY_VERSION`].
+/// Version 3 is version 2 with the observation encoder's [`crate::EncoderConfig`] after the
+/// header; the writer uses it only for camera policies ([`version_for`]).
+pub const FORMAT_VERSION: u16 = 3;
+/// Version 2: the header with `obs_limit`, no observation encoder. What a state-vector
+/// policy is still written as, byte for byte as before version 3 existed.
+pub const STATE_VERSION: u16 = 2;
 /// Version 1: the header without `obs_limit`; such a blob runs with the legacy limit
 /// [`crate::normalizer::OBSERVATION_LIMIT`], as it did before version 2 existed.
 pub const LEGACY_VERSION: u16 = 1;
+/// The version a writer gives a blob of `config`: [`FORMAT_VERSION`] for a camera policy
+/// (its encoder config follows the header), [`STATE_VERSION`] otherwise.
+pub fn version_for(config: &ModelConfig) -> u16 {
+    if config.encoder.is_some() {
+        FORMAT_VERSION
+    } else {
+        STATE_VERSION
+    }
+}
+
+/// A version-3 header's encoder config, after the header, into its config.
+#[cfg(feature = "camera")]
+fn with_encoder(mut header: BlobHeader, after: &[u8]) -> Result<(BlobHeader, &[u8]), Error> {
+    let (encoder, rest) =
+        postcard::take_from_bytes::<crate::EncoderConfig>(after).map_err(|_| Error::MalformedHeader)?;
+    header.config.encoder = Some(encoder);
+    Ok((header, rest))
+}
+
+/// Built without camera policies: a version-3 blob is refused by name.
+#[cfg(not(feature = "camera"))]
+fn with_encoder(_: BlobHeader, _: &[u8]) -> Result<(BlobHeader, &[u8]), Error> {
+    Err(Error::CameraNotBuilt)
+}
+
 /// Bytes of the fixed prefix before the postcard header.
 pub const PREFIX_LEN: usize = 16;
 /// The CRC used over the blob and the serial link's frames (CRC-32/ISO-HDLC, as zlib computes
@@ -191,7 +221,7 @@ impl<'a> Blob<'a> {
             return Err(Error::BadMagic { found: magic });
         }
         let version = u16::from_le_bytes([bytes[4], bytes[5]]);
-        if version != FORMAT_VERSION && version != LEGACY_VERSION {
+        if !(LEGACY_VERSION..=FORMAT_VERSION).contains(&version) {
             return Err(Error::UnsupportedVersion { found: version, supported: FORMAT_VERSION });
         }
         let reserved = u16::from_le_bytes([bytes[6], bytes[7]]);
@@ -221,6 +251,8 @@ impl<'a> Blob<'a> {
             postcard::take_from_bytes::<BlobHeader>(region)
         };
         let (header, entries) = decoded.map_err(|_| Error::MalformedHeader)?;
+        let (header, entries) =
+            if version == FORMAT_VERSION { with_encoder(header, entries)? } else { (header, entries) };
         crate::normalizer::check_obs_limit(header.obs_limit)?;
         Precision::from_code(header.precision)?;
         header.config.validate()?;
@@ -282,7 +314,7 @@ impl<'a> Blob<'a> {
         &self.header
     }
 
-    /// The blob's format version ([`FORMAT_VERSION`] or [`LEGACY_VERSION`]).
+    /// The blob's format version ([`FORMAT_VERSION`], [`STATE_VERSION`] or [`LEGACY_VERSION`]).
     pub fn version(&self) -> u16 {
         u16::from_le_bytes([self.bytes[4], self.bytes[5]])
     }
@@ -428,7 +460,7 @@ mod tests {
         out[end..padded].fill(0);
         let total = padded + 4;
         out[..4].copy_from_slice(&MAGIC);
-        out[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out[4..6].copy_from_slice(&STATE_VERSION.to_le_bytes());
         out[6..8].fill(0);
         out[8..12].copy_from_slice(&(total as u32).to_le_bytes());
         out[12..16].copy_from_slice(&(header_len as u32).to_le_bytes());
@@ -455,7 +487,7 @@ mod tests {
         let buf = aligned(&mut words);
         let n = write(&[&[1.0, 2.0, 3.0], &[0.5]], buf);
         let blob = Blob::parse(&buf[..n]).unwrap();
-        assert_eq!((blob.header().tensor_count, blob.version(), blob.data().len()), (2, FORMAT_VERSION, 32));
+        assert_eq!((blob.header().tensor_count, blob.version(), blob.data().len()), (2, STATE_VERSION, 32));
         let mut tensors = blob.tensors();
         assert_eq!(tensors.next_entry().unwrap().unwrap().dims, [3, 1, 1]);
         // Every byte but the CRC, flipped and resealed: a typed error or a parse, never a panic

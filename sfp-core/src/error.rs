@@ -73,6 +73,15 @@ pub enum ConfigError {
     },
     /// `time_embed_scale` is NaN or infinite.
     TimeScale,
+    /// A field of the observation encoder (`obs_encoder`) breaks a rule of docs/encoder.md.
+    EncoderField {
+        /// The field (`crop_height`, `conv.stride`, `features + state_dim`, …).
+        field: &'static str,
+        /// Its value.
+        value: u32,
+        /// The rule it breaks.
+        rule: EncoderRule,
+    },
     /// The streaming sampler's `window / execute` chunks do not divide the 100 DDPM steps, so
     /// its schedule would not repeat from call to call.
     StreamingChunks {
@@ -81,6 +90,34 @@ pub enum ConfigError {
         /// Actions executed per call.
         execute: u32,
     },
+}
+
+/// What an observation-encoder field must be ([`ConfigError::EncoderField`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum EncoderRule {
+    /// Within `[lo, hi]`.
+    Between(u32, u32),
+    /// At most this.
+    AtMost(u32),
+    /// Odd and at most this.
+    OddAtMost(u32),
+    /// Equal to this.
+    Equals(u32),
+    /// Entries past the count must be zero.
+    UnusedEntries,
+}
+
+impl fmt::Display for EncoderRule {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            EncoderRule::Between(lo, hi) => write!(f, "must be {lo} to {hi}"),
+            EncoderRule::AtMost(max) => write!(f, "must be at most {max}"),
+            EncoderRule::OddAtMost(max) => write!(f, "must be odd and at most {max}"),
+            EncoderRule::Equals(v) => write!(f, "must equal {v}"),
+            EncoderRule::UnusedEntries => f.write_str("leaves non-zero entries past the count"),
+        }
+    }
 }
 
 /// Which caller-supplied buffer has the wrong length.
@@ -95,6 +132,10 @@ pub enum Buffer {
     Observation,
     Action,
     Scratch,
+    /// A camera frame (`channels · height · width` bytes).
+    Frame,
+    /// The observation encoder's output (`features` values).
+    Features,
 }
 
 /// Everything that can go wrong in `sfp-core`.
@@ -285,6 +326,18 @@ pub enum Error {
         /// The blob's limit.
         limit: f32,
     },
+    /// The blob is a camera policy's (format version 3) and this runtime was built without
+    /// the `camera` feature.
+    CameraNotBuilt,
+    /// A quantised blob has an observation encoder: this runtime runs encoders in f32 only
+    /// so far (docs/encoder.md).
+    QuantizedEncoder,
+    /// A camera policy was stepped with a state vector alone, or a state policy with a frame:
+    /// the observation does not match the blob's `obs_encoder`.
+    ObservationKind {
+        /// Whether the blob's policy takes a frame with each observation.
+        needs_frame: bool,
+    },
     /// A blob states an observation limit that is not finite, below 1 or above
     /// [`OBSERVATION_LIMIT`].
     ObservationLimit {
@@ -340,6 +393,7 @@ impl fmt::Display for ConfigError {
                 write!(f, "diffusion_step_embed_dim {dim} must be even and at least 4")
             }
             ConfigError::TimeScale => f.write_str("time_embed_scale is not finite"),
+            ConfigError::EncoderField { field, value, rule } => write!(f, "obs_encoder.{field} = {value} {rule}"),
             ConfigError::StreamingChunks { window, execute } => write!(
                 f,
                 "the streaming sampler's window / execute = {window} / {execute} chunks must divide 100 DDPM steps"
@@ -437,6 +491,18 @@ impl fmt::Display for Error {
             }
             Error::WeightLayout { model, kernels } => {
                 write!(f, "the model's weights are in {model:?} order but the kernels read {kernels:?}")
+            }
+            Error::CameraNotBuilt => {
+                f.write_str("the blob is a camera policy's and this runtime was built without camera policies")
+            }
+            Error::QuantizedEncoder => {
+                f.write_str("this runtime runs observation encoders in f32 only; export the camera policy as f32")
+            }
+            Error::ObservationKind { needs_frame: true } => {
+                f.write_str("this policy sees through a camera: each observation needs a frame and a state vector")
+            }
+            Error::ObservationKind { needs_frame: false } => {
+                f.write_str("this policy has no observation encoder: it takes a state vector, not a frame")
             }
         }
     }

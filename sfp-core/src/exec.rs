@@ -14,7 +14,7 @@ use crate::program::{Layer, Op, Program, Segment, Site};
 use crate::source::{Sequential, TensorSource};
 use crate::tensor::BlockId;
 use crate::window::RingView;
-use crate::{Error, ModelConfig};
+use crate::{EncoderConfig, Error, ModelConfig};
 
 /// Sees every [`Site`]'s values during a forward pass (calibration, error reports);
 /// [`NoObserver`] compiles to nothing.
@@ -111,6 +111,10 @@ pub trait Format {
     type Final<'a>: Copy + core::fmt::Debug;
     /// [`Op::Output`]'s tensors.
     type Output<'a>: Copy + core::fmt::Debug;
+    /// An encoder [`Op::Conv2d`]'s tensors.
+    type Conv2d<'a>: Copy + core::fmt::Debug;
+    /// The encoder's [`Op::Features`] Linear.
+    type Features<'a>: Copy + core::fmt::Debug;
     /// The format's own working memory for one evaluation, carved from the scratch words.
     type Workspace<'s>;
 
@@ -149,6 +153,19 @@ pub trait Format {
         layer: &Layer,
         src: &mut impl TensorSource<'a>,
     ) -> Result<Self::Output<'a>, Error>;
+
+    /// Takes an encoder convolution's tensors.
+    fn bind_conv2d<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Self::Conv2d<'a>, Error>;
+    /// Takes the encoder's features Linear.
+    fn bind_features<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Self::Features<'a>, Error>;
 
     /// Whether the time encoder is a table in this format (it then costs no MACs).
     const TIME_TABULATED: bool;
@@ -209,6 +226,21 @@ pub trait Format {
         velocity: &mut [f32],
         ws: &mut Self::Workspace<'_>,
     );
+    /// [`Op::Pixels`]: the centre crop of `frame` (`[H, W, C]` bytes, `encoder`'s frame) into
+    /// `out` (`[C, crop_h·crop_w]`), each pixel as the format stores `p · 2/255 − 1`.
+    fn pixels(g: &Self::Globals<'_>, layer: &Layer, encoder: &EncoderConfig, frame: &[u8], out: &mut [Self::Act]);
+    /// An encoder convolution (with its ReLU unless it is the keypoint one) from `x` into `out`.
+    fn conv2d<K: Kernels>(layer: &Layer, w: &Self::Conv2d<'_>, x: &[Self::Act], out: &mut [Self::Act]);
+    /// The spatial softmax of `x`'s maps into `out` (`2·keypoints` values as the format stores them).
+    fn spatial_softmax<K: Kernels>(g: &Self::Globals<'_>, layer: &Layer, x: &[Self::Act], out: &mut [Self::Act]);
+    /// The features Linear from `x` into `features` (f32, the denoiser's observation space).
+    fn features<K: Kernels>(
+        g: &Self::Globals<'_>,
+        layer: &Layer,
+        w: &Self::Features<'_>,
+        x: &[Self::Act],
+        features: &mut [f32],
+    );
     /// Shows a layer's output at `site` to `observer`.
     fn observe<O: Observer>(
         observer: &mut O,
@@ -238,6 +270,14 @@ pub enum Bound<'a, F: Format> {
     Final(F::Final<'a>),
     /// [`Op::Output`].
     Output(F::Output<'a>),
+    /// [`Op::Pixels`] (no tensors).
+    Pixels,
+    /// [`Op::Conv2d`].
+    Conv2d(F::Conv2d<'a>),
+    /// [`Op::SpatialSoftmax`] (no tensors).
+    SpatialSoftmax,
+    /// [`Op::Features`].
+    Features(F::Features<'a>),
 }
 
 impl<F: Format> Clone for Bound<'_, F> {
@@ -259,6 +299,10 @@ impl<F: Format> core::fmt::Debug for Bound<'_, F> {
             Bound::Concat(w) => f.debug_tuple("Concat").field(w).finish(),
             Bound::Final(w) => f.debug_tuple("Final").field(w).finish(),
             Bound::Output(w) => f.debug_tuple("Output").field(w).finish(),
+            Bound::Pixels => f.write_str("Pixels"),
+            Bound::Conv2d(w) => f.debug_tuple("Conv2d").field(w).finish(),
+            Bound::SpatialSoftmax => f.write_str("SpatialSoftmax"),
+            Bound::Features(w) => f.debug_tuple("Features").field(w).finish(),
         }
     }
 }
@@ -305,6 +349,10 @@ pub fn bind_layer<'a, F: Format>(
         Op::Concat { .. } => Bound::Concat(F::bind_concat(cx, layer, source)?),
         Op::FinalBlock => Bound::Final(F::bind_final(cx, layer, source)?),
         Op::Output => Bound::Output(F::bind_output(cx, layer, source)?),
+        Op::Pixels { .. } => Bound::Pixels,
+        Op::Conv2d { .. } => Bound::Conv2d(F::bind_conv2d(cx, layer, source)?),
+        Op::SpatialSoftmax { .. } => Bound::SpatialSoftmax,
+        Op::Features => Bound::Features(F::bind_features(cx, layer, source)?),
     })
 }
 
@@ -486,6 +534,62 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
             F::observe(observer, site, &x[..n_out], g, &bound);
         }
         observer.layer_done(first + index);
+    }
+    Ok(())
+}
+
+/// One walk over the observation encoder ([`Segment::Encoder`]) of `program` in format `F`
+/// with kernels `K`: `frame` (`[H, W, C]` bytes, the encoder config's frame) to `features`
+/// (the encoder's `features` values, the first part of the newest observation the denoiser
+/// sees). It uses only the activation buffers of `scratch` (the first three
+/// [`ScratchPlan::activation_words`] regions), never the format's workspace, so a time
+/// conditioning kept there for [`Time::repeated`] stays valid.
+#[cfg(feature = "camera")]
+pub fn encode<'a, F: Format, K: Kernels, O: Observer>(
+    program: &Program,
+    tensors: &Tensors<'a>,
+    frame: &[u8],
+    scratch: &mut [f32],
+    features: &mut [f32],
+    observer: &mut O,
+) -> Result<(), Error> {
+    let cfg = program.config();
+    let encoder = cfg.encoder.as_ref().ok_or(Error::ObservationKind { needs_frame: false })?;
+    check_len(Buffer::Frame, frame.len(), encoder.frame_len())?;
+    check_len(Buffer::Features, features.len(), encoder.features as usize)?;
+    let plan = ScratchPlan::new::<F>(program);
+    if scratch.len() < plan.total() {
+        return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: scratch.len() as u32 });
+    }
+    let (a, rest) = scratch.split_at_mut(plan.activation_words);
+    let (b, _) = rest.split_at_mut(plan.activation_words);
+    let (mut x, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b));
+    observer.evaluation_begin();
+    // The encoder's layers never read the time rows (only the denoiser's condition does).
+    let cx = BindContext { config: cfg, time_rows: 0 };
+    let g = &F::bind_globals(cx, &mut tensors.globals())?;
+    let source = &mut tensors.segment(Segment::Encoder);
+    for (index, layer) in program.segment(Segment::Encoder).iter().enumerate() {
+        let (n_in, n_out) = (layer.input_len(), layer.output_len());
+        let bound = bind_layer::<F>(cx, layer, source)?;
+        match (layer.op, &bound) {
+            (Op::Pixels { .. }, Bound::Pixels) => F::pixels(g, layer, encoder, frame, &mut x[..n_out]),
+            (Op::Conv2d { .. }, Bound::Conv2d(w)) => {
+                F::conv2d::<K>(layer, w, &x[..n_in], &mut y[..n_out]);
+                core::mem::swap(&mut x, &mut y);
+            }
+            (Op::SpatialSoftmax { .. }, Bound::SpatialSoftmax) => {
+                F::spatial_softmax::<K>(g, layer, &x[..n_in], &mut y[..n_out]);
+                core::mem::swap(&mut x, &mut y);
+            }
+            (Op::Features, Bound::Features(w)) => F::features::<K>(g, layer, w, &x[..n_in], features),
+            // Only encoder ops are built into the encoder segment.
+            _ => return Err(Error::MalformedHeader),
+        }
+        if let Some(site) = layer.output_site() {
+            F::observe(observer, site, &x[..n_out], g, &bound);
+        }
+        observer.layer_done(index);
     }
     Ok(())
 }

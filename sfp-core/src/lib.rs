@@ -60,8 +60,8 @@ pub mod window;
 #[cfg(test)]
 extern crate std;
 
-pub use config::{ModelConfig, MAX_LEVELS};
-pub use error::{Buffer, ConfigError, Error};
+pub use config::{EncoderConfig, EncoderConv, ModelConfig, MAX_LEVELS};
+pub use error::{Buffer, ConfigError, EncoderRule, Error};
 pub use model::ArenaPlan;
 pub use model::Model;
 pub use noise::{check_noise, GaussianNoise, NoiseSource, StreamNoise};

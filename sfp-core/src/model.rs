@@ -376,6 +376,36 @@ impl<'a> Model<'a> {
         })
     }
 
+    /// A camera policy's observation encoder over `frame` (`[H, W, C]` bytes) into
+    /// `features` (its `features` values), with this model's kernels: what [`crate::Policy`]
+    /// runs once per observation. `scratch` needs [`Model::scratch_len`] words; only its
+    /// activation buffers are written ([`crate::exec::encode`]).
+    #[cfg(feature = "camera")]
+    pub fn encode(
+        &self,
+        frame: &[u8],
+        scratch: &mut [f32],
+        features: &mut [f32],
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
+        with_kernels!(self.layout, K => self.encode_with::<K>(frame, scratch, features, observer))
+    }
+
+    /// [`Model::encode`] with the kernels of backend `K`.
+    #[cfg(feature = "camera")]
+    pub fn encode_with<K: Kernels>(
+        &self,
+        frame: &[u8],
+        scratch: &mut [f32],
+        features: &mut [f32],
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
+        let (program, tensors) = (&self.program, &self.tensors);
+        with_format!(self.precision, F => {
+            crate::exec::encode::<F, K, _>(program, tensors, frame, scratch, features, observer)
+        })
+    }
+
     /// `Mish(time_encoder(timestep))` of an f32 model into `out` (`dsed` values): what a
     /// quantised blob tabulates. `scratch` needs [`Model::scratch_len`] words.
     #[cfg(feature = "f32")]
@@ -442,6 +472,11 @@ impl<'a> TensorSource<'a> for Packer<'a, '_> {
     fn take<T: Element>(&mut self, path: TensorPath, shape: crate::tensor::Shape) -> Result<&'a [T], Error> {
         let values = self.source.take::<T>(path, shape)?;
         if T::DTYPE != DType::F32 || !matches!(shape.dims().len(), 2 | 3) {
+            return Ok(values);
+        }
+        // The encoder's 2-D convolutions read PyTorch's order on every backend
+        // ([`Kernels::conv2d`]); its features Linear is packed like every Linear.
+        if matches!(path, TensorPath::Op { .. }) && shape.dims().len() == 3 {
             return Ok(values);
         }
         let at = (values.as_ptr() as usize - self.data.as_ptr() as usize) / 4;

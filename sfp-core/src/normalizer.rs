@@ -42,7 +42,9 @@ impl<'a> Normalizer<'a> {
     /// ±`obs_limit` ([`check_obs_limit`]).
     pub fn build(config: &ModelConfig, source: &mut impl TensorSource<'a>, obs_limit: f32) -> Result<Self, Error> {
         check_obs_limit(obs_limit)?;
-        let obs = Shape::d1(config.obs_dim);
+        // A camera policy's normaliser maps its state vector; the image features are the
+        // encoder's own (docs/encoder.md).
+        let obs = Shape::d1(config.normalized_obs_dim());
         let action = Shape::d1(config.action_dim);
         let normalizer = Self {
             obs_scale: source.take::<f32>(TensorPath::Normalizer(NormParam::ObsScale), obs)?,

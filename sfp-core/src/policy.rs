@@ -10,6 +10,30 @@ use crate::schedule::{alphas_cumprod, tau_vector, SamplerKind, DDPM_STEPS};
 use crate::window::Ring;
 use crate::Error;
 
+/// The encoder over `frame` into `features`, which must come out finite. One function, not
+/// inlined into each sampler's call (a state policy's firmware carries it once).
+#[inline(never)]
+#[cfg(feature = "camera")]
+fn encode_features(model: &Model<'_>, frame: &[u8], scratch: &mut [f32], features: &mut [f32]) -> Result<(), Error> {
+    model.encode(frame, scratch, features, &mut NoObserver)?;
+    if all_finite(features) {
+        Ok(())
+    } else {
+        Err(Error::NonFiniteOutput)
+    }
+}
+
+/// One observation: a state policy's vector, or a camera policy's frame and state.
+#[derive(Clone, Copy)]
+enum Observation<'o> {
+    State(&'o [f32]),
+    #[cfg(feature = "camera")]
+    Frame {
+        frame: &'o [u8],
+        state: &'o [f32],
+    },
+}
+
 /// A running policy: the window state of docs/spec.md §3 over caller-owned memory.
 ///
 /// ```
@@ -123,23 +147,62 @@ impl<'m, 'w> Policy<'m, 'w> {
         action: &mut [f32],
         observer: &mut impl Observer,
     ) -> Result<(), Error> {
+        self.step_with(Observation::State(observation), noise, action, observer)
+    }
+
+    /// A camera policy's step (docs/encoder.md): `frame` is the camera's `[H, W, C]` bytes
+    /// (the blob's `obs_encoder` frame: rows top to bottom, channels interleaved, as a camera
+    /// and the gymnasium/LeRobot convention deliver it), `state` the raw state vector that
+    /// follows the image features. The frame is encoded once, into the observation history,
+    /// so a step costs one encoder pass and the sampler's evaluations. A frame or state of the
+    /// wrong length, a non-finite or out-of-range state is refused before any state changes.
+    #[cfg(feature = "camera")]
+    pub fn step_frame(
+        &mut self,
+        frame: &[u8],
+        state: &[f32],
+        noise: &mut impl NoiseSource,
+        action: &mut [f32],
+    ) -> Result<(), Error> {
+        self.step_with(Observation::Frame { frame, state }, noise, action, &mut NoObserver)
+    }
+
+    fn step_with(
+        &mut self,
+        observation: Observation<'_>,
+        noise: &mut impl NoiseSource,
+        action: &mut [f32],
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
         let cfg = *self.model.config();
-        let (d, o) = (cfg.action_dim as usize, cfg.obs_dim as usize);
-        if observation.len() != o {
+        let (d, o) = (cfg.action_dim as usize, cfg.normalized_obs_dim() as usize);
+        let state = match (observation, &cfg.encoder) {
+            (Observation::State(state), None) => state,
+            #[cfg(feature = "camera")]
+            (Observation::Frame { frame, state }, Some(encoder)) => {
+                let (expected, found) = (encoder.frame_len() as u32, frame.len() as u32);
+                if expected != found {
+                    return Err(Error::BufferLength { buffer: Buffer::Frame, expected, found });
+                }
+                state
+            }
+            (_, encoder) => return Err(Error::ObservationKind { needs_frame: encoder.is_some() }),
+        };
+        if state.len() != o {
             return Err(Error::BufferLength {
                 buffer: Buffer::Observation,
                 expected: o as u32,
-                found: observation.len() as u32,
+                found: state.len() as u32,
             });
         }
         if action.len() != d {
             return Err(Error::BufferLength { buffer: Buffer::Action, expected: d as u32, found: action.len() as u32 });
         }
-        if let Some(index) = observation.iter().position(|v| !v.is_finite()) {
+        if let Some(index) = state.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFiniteObservation { index: index as u32 });
         }
         let normalizer = *self.model.normalizer();
-        normalizer.check_obs(observation)?;
+        normalizer.check_obs(state)?;
         let row = match self.model.sampler() {
             SamplerKind::Shifted => self.shifted_step(observation, noise, observer),
             SamplerKind::Chunked { execute, euler_steps: steps } | SamplerKind::Ddim { execute, steps } => {
@@ -171,7 +234,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     #[inline(always)]
     fn shifted_step(
         &mut self,
-        observation: &[f32],
+        observation: Observation<'_>,
         noise: &mut impl NoiseSource,
         observer: &mut impl Observer,
     ) -> Result<usize, Error> {
@@ -181,7 +244,7 @@ impl<'m, 'w> Policy<'m, 'w> {
         if self.steps == 0 {
             noise.fill(self.window.storage_mut())?;
             check_noise(self.window.values())?;
-            self.record_observation(observation, true);
+            self.record_observation(observation, true)?;
             self.history.copy_ordered(self.global_cond);
             for i in 0..cfg.window {
                 tau_vector(i, self.timestep);
@@ -199,7 +262,7 @@ impl<'m, 'w> Policy<'m, 'w> {
             // or a bad row leaves the policy as it was.
             noise.fill(&mut self.velocity[..d])?;
             check_noise(&self.velocity[..d])?;
-            self.record_observation(observation, false);
+            self.record_observation(observation, false)?;
             self.history.copy_ordered(self.global_cond);
             // The shift: position 0 (just executed) drops out, fresh noise enters at W-1.
             let fresh = &self.velocity[..d];
@@ -223,7 +286,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     /// arithmetic of `sfp_train.dp.ddim_plan`, op for op.
     fn chunk_step(
         &mut self,
-        observation: &[f32],
+        observation: Observation<'_>,
         noise: &mut impl NoiseSource,
         observer: &mut impl Observer,
         execute: u32,
@@ -231,13 +294,13 @@ impl<'m, 'w> Policy<'m, 'w> {
     ) -> Result<usize, Error> {
         let replan = self.steps == 0 || self.chunk_position >= execute;
         if !replan {
-            self.record_observation(observation, false);
+            self.record_observation(observation, false)?;
             self.chunk_position += 1;
             return Ok(self.chunk_position as usize - 1);
         }
         noise.fill(self.window.storage_mut())?;
         check_noise(self.window.values())?;
-        self.record_observation(observation, self.steps == 0);
+        self.record_observation(observation, self.steps == 0)?;
         self.history.copy_ordered(self.global_cond);
         let sampler = self.model.sampler();
         // DDIM's schedule, once per plan (a hundred f64 cosines).
@@ -280,7 +343,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     #[inline(always)]
     fn streaming_step(
         &mut self,
-        observation: &[f32],
+        observation: Observation<'_>,
         noise: &mut impl NoiseSource,
         observer: &mut impl Observer,
         execute: u32,
@@ -288,7 +351,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     ) -> Result<usize, Error> {
         let replan = self.steps == 0 || self.chunk_position >= execute;
         if !replan {
-            self.record_observation(observation, false);
+            self.record_observation(observation, false)?;
             self.chunk_position += 1;
             return Ok(self.chunk_position as usize - 1);
         }
@@ -322,7 +385,7 @@ impl<'m, 'w> Policy<'m, 'w> {
                 self.window.row_mut(r).copy_from_slice(&self.velocity[r * d..(r + 1) * d]);
             }
         }
-        self.record_observation(observation, self.steps == 0);
+        self.record_observation(observation, self.steps == 0)?;
         self.history.copy_ordered(self.global_cond);
         let result = self.streaming_call(noise, observer, execute, chunks, &alphas);
         if result.is_err() {
@@ -376,17 +439,40 @@ impl<'m, 'w> Policy<'m, 'w> {
 
     /// Normalises `observation` into the history as its newest row. Before the episode has
     /// H observations, the first one stands in for the missing older ones (docs/spec.md §2).
-    fn record_observation(&mut self, observation: &[f32], first: bool) {
+    /// Writes the newest observation into the history (into every row on the first step): a
+    /// state policy's normalised state; a camera policy's encoded frame and normalised state.
+    /// Should the encoder fail (a non-finite feature), the next step warms up afresh.
+    fn record_observation(&mut self, observation: Observation<'_>, first: bool) -> Result<(), Error> {
         let normalizer = *self.model.normalizer();
         if first {
-            for row in self.history.storage_mut().chunks_exact_mut(observation.len()) {
-                normalizer.normalize_obs(observation, row);
-            }
+            // Resets the head: the newest row is then the storage's last.
+            self.history.storage_mut();
         } else {
             self.history.advance();
-            let newest = self.history.len() - 1;
-            normalizer.normalize_obs(observation, self.history.row_mut(newest));
         }
+        let newest = self.history.len() - 1;
+        let row = self.history.row_mut(newest);
+        match observation {
+            Observation::State(state) => normalizer.normalize_obs(state, row),
+            #[cfg(feature = "camera")]
+            Observation::Frame { frame, state } => {
+                let (features, normalized) = row.split_at_mut(row.len() - state.len());
+                if let Err(e) = encode_features(self.model, frame, self.scratch, features) {
+                    self.steps = 0;
+                    return Err(e);
+                }
+                normalizer.normalize_obs(state, normalized);
+            }
+        }
+        if first {
+            let o = self.model.config().obs_dim as usize;
+            let storage = self.history.storage_mut();
+            let (older, newest) = storage.split_at_mut(storage.len() - o);
+            for row in older.chunks_exact_mut(o) {
+                row.copy_from_slice(newest);
+            }
+        }
+        Ok(())
     }
 
     fn evaluate(&mut self, time_index: u32, observer: &mut impl Observer) -> Result<(), Error> {

@@ -12,14 +12,27 @@
 
 use heapless::Vec;
 
-use crate::backend::Conv1dShape;
-use crate::config::{ModelConfig, FINAL_GROUPS, MAX_LEVELS};
-use crate::tensor::{BlockId, Stage};
+use crate::backend::{Conv1dShape, Conv2dShape};
+#[cfg(feature = "camera")]
+use crate::config::EncoderConfig;
+use crate::config::{ModelConfig, FINAL_GROUPS, MAX_ENCODER_CONVS, MAX_LEVELS};
+use crate::tensor::{BlockId, OpTensors, Param, Stage, TensorPath};
 
-/// Most layers a program can hold: condition and input; per down level two blocks, a stored
-/// skip (not at level 0) and a Downsample (not at the last); two mid blocks; per up level a
-/// concatenation, two blocks and an Upsample; the final block and the output.
-pub const MAX_LAYERS: usize = 2 + (4 * MAX_LEVELS - 2) + 2 + 4 * (MAX_LEVELS - 1) + 2;
+/// Most layers an observation encoder can have: the pixels, its convolutions, the keypoint
+/// convolution, the spatial softmax and the features Linear.
+pub const MAX_ENCODER_LAYERS: usize = MAX_ENCODER_CONVS + 4;
+
+/// Most layers a program can hold: the encoder's; condition and input; per down level two
+/// blocks, a stored skip (not at level 0) and a Downsample (not at the last); two mid blocks;
+/// per up level a concatenation, two blocks and an Upsample; the final block and the output.
+pub const MAX_LAYERS: usize = MAX_ENCODER_LAYERS + 2 + (4 * MAX_LEVELS - 2) + 2 + 4 * (MAX_LEVELS - 1) + 2;
+
+/// Checkpoint names of the encoder's convolutions: `obs_encoder.convs.{i}.{weight,bias}`.
+pub static ENCODER_CONVS: OpTensors = OpTensors { module: "obs_encoder.convs", part: "" };
+/// `obs_encoder.keypoints.{weight,bias}`: the 1×1 convolution to the keypoint maps.
+pub static ENCODER_KEYPOINTS: OpTensors = OpTensors { module: "obs_encoder.keypoints", part: "" };
+/// `obs_encoder.features.{weight,bias}`: the Linear after the spatial softmax.
+pub static ENCODER_FEATURES: OpTensors = OpTensors { module: "obs_encoder.features", part: "" };
 
 /// A place in the forward pass whose activation a quantised blob stores as integers; the
 /// exporter calibrates one scale per site by observing the f32 forward there.
@@ -39,6 +52,12 @@ pub enum Site {
     Upsample(u8),
     /// The final `Conv1dBlock`'s output.
     FinalBlock,
+    /// The encoder's input: the cropped frame in `[-1, 1]`.
+    Pixels,
+    /// Encoder convolution `i`'s output (`i = convs`: the keypoint maps, before the softmax).
+    EncoderConv(u8),
+    /// The spatial softmax's `(x, y)` pairs.
+    Keypoints,
 }
 
 /// What a layer computes.
@@ -86,6 +105,32 @@ pub enum Op {
     FinalBlock,
     /// The output 1×1 convolution, written as window rows of `D`.
     Output,
+    /// The encoder's input: the frame's centre crop, channel-major `[C, h·w]`, each pixel
+    /// `p` as `p · 2/255 − 1`.
+    Pixels {
+        /// Width of the crop.
+        width: u16,
+    },
+    /// An encoder 2-D convolution (`kernel` the layer's, padding `kernel / 2`), with a ReLU
+    /// unless it is the keypoint convolution (`keypoints`, the last, 1×1).
+    Conv2d {
+        /// Its place among the encoder's convolutions (the keypoint one is `convs`).
+        index: u8,
+        /// Input width; the input height is `len_in / width`.
+        width: u16,
+        /// Stride in both directions.
+        stride: u8,
+        /// Whether this is the keypoint convolution (no ReLU; named `obs_encoder.keypoints`).
+        keypoints: bool,
+    },
+    /// robomimic's `SpatialSoftmax` (temperature 1): each of the `cin` maps' softmax over its
+    /// `h·w` positions and its expected `(x, y)` on a `[-1, 1]` grid, `[x0, y0, x1, y1, …]`.
+    SpatialSoftmax {
+        /// Map width; the height is `len_in / width`.
+        width: u16,
+    },
+    /// The Linear `2·keypoints → features`, written to the encoder's output.
+    Features,
 }
 
 /// One layer: what it computes and the activation shapes around it.
@@ -129,7 +174,10 @@ impl Layer {
             Op::Concat { level, .. } => Some(Site::Concat(level)),
             Op::Upsample { level } => Some(Site::Upsample(level)),
             Op::FinalBlock => Some(Site::FinalBlock),
-            Op::Condition | Op::SaveSkip { .. } | Op::Output => None,
+            Op::Pixels { .. } => Some(Site::Pixels),
+            Op::Conv2d { index, .. } => Some(Site::EncoderConv(index)),
+            Op::SpatialSoftmax { .. } => Some(Site::Keypoints),
+            Op::Condition | Op::SaveSkip { .. } | Op::Output | Op::Features => None,
         }
     }
 
@@ -164,6 +212,29 @@ impl Layer {
         }
     }
 
+    /// An encoder convolution's geometry ([`Op::Conv2d`]; the spatial softmax and the pixels
+    /// get a 1×1 over their maps, other layers a 1×1 over one row).
+    pub fn conv2d(&self) -> Conv2dShape {
+        let (cin, cout, kernel) = (self.cin as usize, self.cout as usize, self.kernel as usize);
+        let (width, stride) = match self.op {
+            Op::Conv2d { width, stride, .. } => (width as usize, stride as usize),
+            Op::SpatialSoftmax { width } | Op::Pixels { width } => (width as usize, 1),
+            _ => (self.len_in.max(1) as usize, 1),
+        };
+        let height = self.len_in as usize / width.max(1);
+        Conv2dShape { cin, cout, kernel, stride, padding: kernel / 2, height, width }
+    }
+
+    /// The tensor path of an encoder layer's parameter `param` (its convolution's or the
+    /// features Linear's); other layers get the features path.
+    pub fn encoder_path(&self, param: Param) -> TensorPath {
+        match self.op {
+            Op::Conv2d { keypoints: true, .. } => TensorPath::Op { names: &ENCODER_KEYPOINTS, index: None, param },
+            Op::Conv2d { index, .. } => TensorPath::Op { names: &ENCODER_CONVS, index: Some(index), param },
+            _ => TensorPath::Op { names: &ENCODER_FEATURES, index: None, param },
+        }
+    }
+
     /// Whether [`Layer::conv`] is a transposed convolution.
     pub fn transposed(&self) -> bool {
         matches!(self.op, Op::Upsample { .. })
@@ -188,6 +259,7 @@ impl Layer {
             Op::ResBlock { .. } => (Some(self.conv()), Some(self.conv2())),
             Op::Downsample { .. } | Op::Upsample { .. } | Op::FinalBlock | Op::Output => (Some(self.conv()), None),
             Op::Condition | Op::Input | Op::SaveSkip { .. } | Op::Concat { .. } => (None, None),
+            Op::Pixels { .. } | Op::Conv2d { .. } | Op::SpatialSoftmax { .. } | Op::Features => (None, None),
         };
         let transposed = self.transposed();
         main.into_iter().chain(second).chain(self.residual()).map(move |s| (s, transposed))
@@ -211,6 +283,8 @@ impl Layer {
                 w * dsed * 4 * dsed + 4 * dsed * dsed
             }
             Op::ResBlock { .. } => 2 * self.cout as u64 * config.cond_dim() as u64,
+            Op::Conv2d { .. } => self.conv2d().macs() as u64,
+            Op::Features => self.cin as u64 * self.cout as u64,
             _ => 0,
         };
         conv_macs + extra
@@ -235,20 +309,26 @@ impl core::fmt::Display for Layer {
             Op::Upsample { level } => write!(f, "up{level}.upsample"),
             Op::FinalBlock => f.write_str("final_block"),
             Op::Output => f.write_str("output"),
+            Op::Pixels { .. } => f.write_str("encoder.pixels"),
+            Op::Conv2d { keypoints: true, .. } => f.write_str("encoder.keypoints"),
+            Op::Conv2d { index, .. } => write!(f, "encoder.conv{index}"),
+            Op::SpatialSoftmax { .. } => f.write_str("encoder.softmax"),
+            Op::Features => f.write_str("encoder.features"),
         }
     }
 }
 
 /// A part of the program that runs as one walk of the executor.
 ///
-/// Today every layer is the denoiser's (the docs/spec.md §4 UNet, one walk per network evaluation).
-/// The observation encoder of a camera policy (2-D layers that turn pixels into the features
-/// the UNet is conditioned on) is the segment before it: its layers come first in
-/// [`Program::layers`] and in the blob, and it runs once per observation, writing the
-/// `global_cond` the denoiser's [`Op::Condition`] reads (`docs/architecture.md`).
+/// The denoiser is the docs/spec.md §4 UNet, one walk per network evaluation. The observation
+/// encoder of a camera policy (2-D layers that turn pixels into the features the UNet is
+/// conditioned on, docs/encoder.md) is the segment before it: its layers come first in
+/// [`Program::layers`] and in the blob, and it runs once per observation
+/// ([`crate::exec::encode`]), writing the features of the newest observation into the history
+/// the denoiser's [`Op::Condition`] reads (`docs/architecture.md`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Segment {
-    /// The observation encoder: none in the programs this runtime builds yet.
+    /// The observation encoder: empty for a state-vector policy.
     Encoder,
     /// The denoising network, evaluated by every sampler step.
     Denoiser,
@@ -289,6 +369,27 @@ impl Builder {
         }
     }
 
+    /// The observation encoder's layers (docs/encoder.md), before the denoiser's.
+    #[cfg(feature = "camera")]
+    fn encoder(&mut self, e: &EncoderConfig) {
+        let (mut h, mut w) = (e.crop_height, e.crop_width);
+        (self.channels, self.len, self.kernel) = (e.channels, h * w, 1);
+        self.push(Op::Pixels { width: w as u16 }, e.channels, h * w);
+        let convs = (0..e.convs as usize).map(|i| (e.conv(i), false));
+        let keypoints = crate::config::EncoderConv { channels: e.keypoints, kernel: 1, stride: 1 };
+        for (index, (conv, is_keypoints)) in convs.chain([(keypoints, true)]).enumerate() {
+            let s = conv.stride;
+            let (h_out, w_out) = ((h - 1) / s + 1, (w - 1) / s + 1);
+            self.kernel = conv.kernel;
+            let op = Op::Conv2d { index: index as u8, width: w as u16, stride: s as u8, keypoints: is_keypoints };
+            self.push(op, conv.channels, h_out * w_out);
+            (h, w) = (h_out, w_out);
+        }
+        self.kernel = 1;
+        self.push(Op::SpatialSoftmax { width: w as u16 }, 2 * e.keypoints, 1);
+        self.push(Op::Features, e.features, 1);
+    }
+
     fn res_block(&mut self, stage: Stage, level: u8, block: u8, cout: u32) {
         let index = self.blocks;
         self.blocks += 1;
@@ -312,6 +413,13 @@ impl Program {
             blocks: 0,
             skip_len: 0,
         };
+        #[cfg(feature = "camera")]
+        if let Some(encoder) = &config.encoder {
+            b.encoder(encoder);
+        }
+        let encoder_layers = b.layers.len();
+        // The denoiser's layers are those of the same config without an encoder.
+        (b.kernel, b.channels, b.len, b.site) = (config.kernel_size, 0, 0, Site::Input);
         b.push(Op::Condition, 0, 0);
         (b.channels, b.len) = (d, w);
         b.push(Op::Input, d, w);
@@ -347,7 +455,8 @@ impl Program {
         b.push(Op::FinalBlock, config.dim(1), b.len);
         b.push(Op::Output, d, b.len);
         let max_activation = b.layers.iter().map(|l| l.input_len().max(l.output_len())).max().unwrap_or(0);
-        Ok(Self { config: *config, layers: b.layers, encoder_layers: 0, skip_len: b.skip_len as usize, max_activation })
+        let skip_len = b.skip_len as usize;
+        Ok(Self { config: *config, layers: b.layers, encoder_layers, skip_len, max_activation })
     }
 
     /// The configuration the program was built from.
@@ -379,7 +488,7 @@ impl Program {
     }
 
     /// This program with `layers` put before it as its [`Segment::Encoder`] (tests of the
-    /// segment walk, until the builder makes an encoder of its own).
+    /// segment walk with layers the builder would not put there).
     #[cfg(test)]
     pub(crate) fn with_encoder(&self, layers: &[Layer]) -> Self {
         let mut all = Vec::new();
@@ -426,6 +535,9 @@ mod tests {
         ModelConfig::new(2, 5, 2, window, down, 3, 8, 16, 100.0).unwrap()
     }
 
+    #[cfg(feature = "camera")]
+    use crate::config::EncoderConfig;
+
     fn count(p: &Program, f: impl Fn(&Op) -> bool) -> usize {
         p.layers().iter().filter(|l| f(&l.op)).count()
     }
@@ -462,10 +574,72 @@ mod tests {
         assert_eq!(p.segment(Segment::Denoiser).first().map(|l| l.op), Some(Op::Condition));
     }
 
+    #[cfg(feature = "camera")]
+    fn encoder(convs: usize) -> EncoderConfig {
+        let conv = crate::config::EncoderConv { channels: 4, kernel: 3, stride: 2 };
+        EncoderConfig::new((3, 96, 96), (84, 84), &[conv; MAX_ENCODER_CONVS][..convs], 8, 3, 2).unwrap()
+    }
+
     #[test]
     fn the_largest_config_fits_max_layers() {
         let p = Program::new(&config(&[8, 8, 8, 8, 8, 8], 32)).unwrap();
-        assert_eq!(p.layers().len(), MAX_LAYERS);
+        assert_eq!(p.layers().len(), MAX_LAYERS - MAX_ENCODER_LAYERS);
+        #[cfg(feature = "camera")]
+        let with = config(&[8, 8, 8, 8, 8, 8], 32).with_encoder(encoder(MAX_ENCODER_CONVS)).unwrap();
+        #[cfg(feature = "camera")]
+        assert_eq!(Program::new(&with).unwrap().layers().len(), MAX_LAYERS);
+    }
+
+    /// The encoder's layers come first, each reading what the one before wrote, down to the
+    /// features; the denoiser after them is the program of the same config without one.
+    #[test]
+    #[cfg(feature = "camera")]
+    fn an_encoder_segment_precedes_the_same_denoiser() {
+        let plain = config(&[16, 32], 8);
+        let camera = plain.with_encoder(encoder(3)).unwrap();
+        let p = Program::new(&camera).unwrap();
+        assert_eq!(p.segment(Segment::Denoiser), Program::new(&plain).unwrap().layers());
+        let e = p.segment(Segment::Encoder);
+        let ops: std::vec::Vec<_> = e.iter().map(|l| std::format!("{l}")).collect();
+        assert_eq!(
+            ops,
+            [
+                "encoder.pixels",
+                "encoder.conv0",
+                "encoder.conv1",
+                "encoder.conv2",
+                "encoder.keypoints",
+                "encoder.softmax",
+                "encoder.features"
+            ]
+        );
+        // 84 → 42 → 21 → 11 (stride 2, padding 1), the keypoint maps 8 × 11·11.
+        let sizes: std::vec::Vec<_> = e.iter().map(|l| (l.cout, l.len_out)).collect();
+        assert_eq!(sizes, [(3, 84 * 84), (4, 42 * 42), (4, 21 * 21), (4, 11 * 11), (8, 121), (16, 1), (3, 1)]);
+        assert_eq!(camera.encoder.unwrap().size_after(3), (11, 11));
+        for pair in e.windows(2).take(5) {
+            assert_eq!((pair[1].cin, pair[1].len_in), (pair[0].cout, pair[0].len_out), "{:?}", pair[1]);
+        }
+        let keypoints = e[4].conv2d();
+        assert_eq!((keypoints.kernel, keypoints.height, keypoints.width), (1, 11, 11));
+        assert_eq!(e[5].conv2d().width, 11);
+        assert_eq!(e[1].macs(&camera, false), 4 * 3 * 9 * 42 * 42);
+    }
+
+    /// An encoder whose output is not the config's observation is refused by name.
+    #[test]
+    #[cfg(feature = "camera")]
+    fn an_encoder_must_produce_the_observation() {
+        let wrong = ModelConfig::new(2, 6, 2, 8, &[16, 32], 3, 8, 16, 100.0).unwrap().with_encoder(encoder(2));
+        let rule = crate::error::EncoderRule::Equals(6);
+        let want = crate::error::ConfigError::EncoderField { field: "features + state_dim", value: 5, rule };
+        assert_eq!(wrong, Err(want.into()));
+        let stride = crate::config::EncoderConv { channels: 4, kernel: 3, stride: 5 };
+        let bad = EncoderConfig::new((3, 96, 96), (84, 84), &[stride], 8, 3, 2);
+        assert!(matches!(
+            bad,
+            Err(crate::Error::Config(crate::error::ConfigError::EncoderField { field: "conv.stride", .. }))
+        ));
     }
 
     #[test]

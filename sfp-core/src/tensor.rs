@@ -56,6 +56,45 @@ impl Conv1dShape {
     }
 }
 
+/// Geometry of an observation encoder's 2-D convolution (square kernel, the same stride and
+/// zero padding in both directions) over a `[cin, height, width]` input.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dShape {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Kernel side.
+    pub kernel: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on each side.
+    pub padding: usize,
+    /// Input height.
+    pub height: usize,
+    /// Input width.
+    pub width: usize,
+}
+
+impl Conv2dShape {
+    /// Output `(height, width)` (PyTorch's formula in each direction).
+    pub fn out_size(&self) -> (usize, usize) {
+        let side = |n: usize| (n + 2 * self.padding).saturating_sub(self.kernel) / self.stride.max(1) + 1;
+        (side(self.height), side(self.width))
+    }
+
+    /// Output positions, `out_height · out_width`.
+    pub fn out_len(&self) -> usize {
+        let (h, w) = self.out_size();
+        h * w
+    }
+
+    /// Multiply-accumulates (zero-padding taps counted, as CMSIS-NN counts them).
+    pub fn macs(&self) -> usize {
+        self.cout * self.cin * self.kernel * self.kernel * self.out_len()
+    }
+}
+
 /// The element order of the f32 convolution (`[cout, cin, k]`), transposed convolution
 /// (`[cin, cout, k]`) and Linear (`[out, in]`) weights. Every non-f32 tensor stays in
 /// PyTorch's order.
@@ -113,6 +152,12 @@ impl Shape {
 }
 
 impl Shape {
+    /// A 2-D convolution's weight `[cout, cin, kh, kw]`, held as `[cout, cin, kh·kw]` (the
+    /// same memory; a checkpoint's rank-4 tensor is read so, docs/encoder.md).
+    pub fn conv2d_weight(s: &Conv2dShape) -> Self {
+        Self::d3(s.cout as u32, s.cin as u32, (s.kernel * s.kernel) as u32)
+    }
+
     /// The weight shape of a convolution: `[cout, cin, k]`, or PyTorch's `[cin, cout, k]` for a
     /// transposed one.
     pub fn conv_weight(s: &Conv1dShape, transposed: bool) -> Self {

@@ -4,7 +4,8 @@
 //!
 //! A rollout, not a proof: it steps the policy from the corners of the observation range the
 //! blob accepts (every value at +limit, at −limit, alternating) and from random observations
-//! inside it, with Gaussian noise, for two windows each. A network that overflows anywhere in
+//! inside it (a camera policy's frames likewise over the pixel range), with Gaussian noise,
+//! for two windows each. A network that overflows anywhere in
 //! that range almost always overflows on one of them; the runtime's own `NonFiniteOutput`
 //! stays as the last line of defence for what the rollout did not try (`docs/reliability.md`).
 
@@ -42,7 +43,10 @@ const EPISODES: [&str; 5] = [
 /// non-finite action.
 pub fn check_policy_acts(model: &Model<'_>) -> Result<()> {
     let cfg = model.config();
-    let (o, d, w) = (cfg.obs_dim as usize, cfg.action_dim as usize, cfg.window as usize);
+    let (o, d, w) = (cfg.normalized_obs_dim() as usize, cfg.action_dim as usize, cfg.window as usize);
+    // A camera policy's frames follow the same patterns over the pixel range (all white, all
+    // black, a checkerboard, noise).
+    let mut frame = vec![0u8; cfg.encoder.map_or(0, |e| e.frame_len())];
     let normalizer = model.normalizer();
     // Just inside the limit, so the observation check never refuses a rollout observation.
     let reach = normalizer.obs_limit() * (1.0 - 1e-3);
@@ -58,7 +62,14 @@ pub fn check_policy_acts(model: &Model<'_>) -> Result<()> {
                 *v = reach * pattern(episode, step, i, &mut rng);
             }
             normalizer.unnormalize_obs(&normalised, &mut raw);
-            match policy.step(&raw, &mut noise, &mut action) {
+            for (i, p) in frame.iter_mut().enumerate() {
+                *p = ((pattern(episode, step, i, &mut rng) + 1.0) * 127.5) as u8;
+            }
+            let stepped = match cfg.encoder {
+                Some(_) => policy.step_frame(&frame, &raw, &mut noise, &mut action),
+                None => policy.step(&raw, &mut noise, &mut action),
+            };
+            match stepped {
                 Ok(()) => {}
                 Err(Error::NonFiniteOutput) => {
                     return Err(ExportError::CannotAct { step: step as u32, observations: what });

@@ -42,6 +42,7 @@ pub struct Bundle {
 /// (`input_stats`, …) are ignored, as docs/spec.md §5 says.
 fn is_policy_tensor(name: &str) -> bool {
     name.starts_with("model.")
+        || name.starts_with("obs_encoder.")
         || matches!(
             name,
             "normalizer.params_dict.obs.scale"
@@ -71,9 +72,14 @@ impl Bundle {
             if !is_policy_tensor(&name) {
                 continue;
             }
-            let shape = view.shape().to_vec();
+            let mut shape = view.shape().to_vec();
+            if shape.len() == 4 {
+                // A 2-D convolution's `[cout, cin, kh, kw]`, held as `[cout, cin, kh·kw]`: the
+                // same memory (docs/encoder.md).
+                shape = vec![shape[0], shape[1], shape[2] * shape[3]];
+            }
             if shape.is_empty() || shape.len() > 3 {
-                let problem = format!("has rank {}, the network uses ranks 1 to 3", shape.len());
+                let problem = format!("has rank {}, the network uses ranks 1 to 4", shape.len());
                 return Err(ExportError::Tensor { name, problem });
             }
             let values = f32_values(&name, &view)?;
@@ -87,11 +93,10 @@ impl Bundle {
     pub fn tensors_in_order(&self) -> Result<Vec<TakenTensor<'_>>> {
         let mut source = BundleSource { bundle: self, taken: Vec::new() };
         Model::check_tensors(&self.config, Precision::F32, self.sampler, &mut source)?;
-        if let Some(name) = self
-            .tensors
-            .keys()
-            .find(|name| name.starts_with("model.") && !source.taken.iter().any(|t| &t.name == *name))
-        {
+        if let Some(name) = self.tensors.keys().find(|name| {
+            let network = name.starts_with("model.") || name.starts_with("obs_encoder.");
+            network && !source.taken.iter().any(|t| &t.name == *name)
+        }) {
             return Err(ExportError::UnexpectedTensor { name: name.clone() });
         }
         Ok(source.taken)
@@ -198,6 +203,47 @@ pub struct ConfigFile {
     /// against `obs_dim` ([`ConfigFile::input_features`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input_features: Option<serde_json::Map<String, serde_json::Value>>,
+    /// A camera policy's observation encoder (docs/encoder.md); absent for a state policy.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obs_encoder: Option<EncoderFile>,
+}
+
+/// `obs_encoder` in `config.json` (docs/encoder.md): the frame, the crop, the convolutions
+/// and the keypoint head of a camera policy's observation encoder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderFile {
+    /// The observation key of the camera (`image`, `observation.images.top`, …): for clients.
+    pub image_key: String,
+    /// The frame as delivered, `[channels, height, width]`.
+    pub image_shape: [u32; 3],
+    /// The centre crop the network sees, `[height, width]` (random crops in training).
+    pub crop: [u32; 2],
+    /// The convolutions, each `[out_channels, kernel, stride]` (padding `kernel / 2`, ReLU).
+    pub conv: Vec<[u32; 3]>,
+    /// Keypoint maps of the 1×1 convolution before the spatial softmax.
+    pub keypoints: u32,
+    /// Features of the Linear after it.
+    pub features: u32,
+    /// Length of the state vector concatenated after the features.
+    pub state_dim: u32,
+}
+
+impl EncoderFile {
+    /// The runtime's [`sfp_core::EncoderConfig`], checked.
+    pub fn encoder_config(&self) -> Result<sfp_core::EncoderConfig> {
+        if self.image_key.is_empty() {
+            return Err(field_error("obs_encoder.image_key", "must not be empty"));
+        }
+        let convs: Vec<sfp_core::EncoderConv> = self
+            .conv
+            .iter()
+            .map(|&[channels, kernel, stride]| sfp_core::EncoderConv { channels, kernel, stride })
+            .collect();
+        let [c, h, w] = self.image_shape;
+        let [ch, cw] = self.crop;
+        Ok(sfp_core::EncoderConfig::new((c, h, w), (ch, cw), &convs, self.keypoints, self.features, self.state_dim)?)
+    }
 }
 
 /// The `format` every bundle's `config.json` carries.
@@ -244,7 +290,7 @@ impl ConfigFile {
             let problem = format!("{} is not supported (expected {CONFIG_VERSION})", self.version);
             return Err(field_error("version", problem));
         }
-        Ok(ModelConfig::new(
+        let config = ModelConfig::new(
             self.action_dim,
             self.obs_dim,
             self.n_obs_steps,
@@ -254,7 +300,11 @@ impl ConfigFile {
             self.n_groups,
             self.diffusion_step_embed_dim,
             self.time_embed_scale,
-        )?)
+        )?;
+        match &self.obs_encoder {
+            Some(encoder) => Ok(config.with_encoder(encoder.encoder_config()?)?),
+            None => Ok(config),
+        }
     }
 
     /// The sampler: `shifted` unless `sampler` says `chunked` (which needs `execute` and
@@ -307,7 +357,9 @@ impl ConfigFile {
     }
 
     /// `input_features`, when present: each entry a `type` string and a `shape` of positive
-    /// integers, the STATE entries' sizes adding up to `obs_dim`.
+    /// integers, the STATE entries' sizes adding up to `obs_dim` (a camera policy's: to its
+    /// encoder's `state_dim`, and its `VISUAL` entry is the encoder's `image_key` with its
+    /// `image_shape`).
     pub fn input_features(&self) -> Result<()> {
         let Some(features) = &self.input_features else { return Ok(()) };
         let mut state = 0u64;
@@ -325,11 +377,28 @@ impl ConfigFile {
             if kind == "STATE" {
                 state += shape.iter().product::<u64>();
             }
+            if kind == "VISUAL" {
+                let expected = self.obs_encoder.as_ref().filter(|e| &e.image_key == key).map(|e| e.image_shape);
+                match expected {
+                    Some(image) if shape == image.map(u64::from) => {}
+                    Some(image) => {
+                        let problem = format!("has shape {shape:?}; obs_encoder.image_shape is {image:?}");
+                        return Err(field_error(field, problem));
+                    }
+                    None => return Err(field_error(field, "is VISUAL, but obs_encoder does not name it")),
+                }
+            }
         }
-        if state != u64::from(self.obs_dim) {
+        let state_dim = self.obs_encoder.as_ref().map_or(self.obs_dim, |e| e.state_dim);
+        if state != u64::from(state_dim) {
             return Err(field_error(
                 "input_features",
-                format!("STATE features add up to {state} values, but obs_dim is {}", self.obs_dim),
+                match self.obs_encoder {
+                    None => format!("STATE features add up to {state} values, but obs_dim is {}", self.obs_dim),
+                    Some(_) => {
+                        format!("STATE features add up to {state} values, but obs_encoder.state_dim is {state_dim}")
+                    }
+                },
             ));
         }
         Ok(())
@@ -373,6 +442,15 @@ impl ConfigFile {
             ddim_steps,
             obs_limit: None,
             input_features: None,
+            obs_encoder: config.encoder.as_ref().map(|e| EncoderFile {
+                image_key: "image".into(),
+                image_shape: [e.channels, e.height, e.width],
+                crop: [e.crop_height, e.crop_width],
+                conv: (0..e.convs as usize).map(|i| e.conv(i)).map(|c| [c.channels, c.kernel, c.stride]).collect(),
+                keypoints: e.keypoints,
+                features: e.features,
+                state_dim: e.state_dim,
+            }),
         }
     }
 }

@@ -46,6 +46,10 @@ const CALIBRATION_SEED: u64 = 0x5fb;
 /// `calib` (a docs/spec.md §6 file) or, without it, on the float sampler's own path.
 pub fn convert_bundle(dir: &Path, precision: Precision, calib: Option<&Path>) -> Result<Converted> {
     let bundle = Bundle::load(dir)?;
+    if precision != Precision::F32 && bundle.config.encoder.is_some() {
+        // Before calibrating: observation encoders run in f32 only so far (docs/encoder.md).
+        return Err(sfp_core::Error::QuantizedEncoder.into());
+    }
     if precision == Precision::F32 {
         let blob = convert_f32(&bundle)?;
         return Ok(Converted { blob, calibration: CalibrationSource::None, evaluations: 0, degenerate_sites: vec![] });

@@ -338,6 +338,10 @@ impl Quantizer<'_> {
                     self.copy_norm(TensorPath::FinalBlockNorm, layer.cout)?;
                 }
                 Op::Output => self.conv_f(TensorPath::FinalConv, &layer.conv(), s_in)?,
+                // Observation encoders run in f32 only so far (docs/encoder.md).
+                Op::Pixels { .. } | Op::Conv2d { .. } | Op::SpatialSoftmax { .. } | Op::Features => {
+                    return Err(sfp_core::Error::QuantizedEncoder.into())
+                }
             }
         }
         Ok(())

@@ -1,6 +1,6 @@
 //! Writes blob format v2 (layout in `sfp_core::blob` and `docs/blob-format.md`).
 
-use sfp_core::blob::{BlobHeader, DType, Precision, TensorEntry, CRC, DATA_ALIGN, FORMAT_VERSION, MAGIC, PREFIX_LEN};
+use sfp_core::blob::{BlobHeader, DType, Precision, TensorEntry, CRC, DATA_ALIGN, MAGIC, PREFIX_LEN};
 use sfp_core::tensor::Shape;
 use sfp_core::{Model, ModelConfig, SamplerKind};
 
@@ -40,6 +40,10 @@ pub fn write_blob(
         obs_limit,
     };
     let mut table = postcard::to_allocvec(&header).map_err(encode_err)?;
+    // Version 3: a camera policy's encoder config follows the header (docs/blob-format.md).
+    if let Some(encoder) = &config.encoder {
+        table.extend(postcard::to_allocvec(encoder).map_err(encode_err)?);
+    }
     let mut offset = 0usize;
     for t in tensors {
         let dims = t.shape.dims();
@@ -59,7 +63,7 @@ pub fn write_blob(
     let total = data_start + offset + 4;
     let mut blob = Vec::with_capacity(total);
     blob.extend_from_slice(&MAGIC);
-    blob.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    blob.extend_from_slice(&sfp_core::blob::version_for(config).to_le_bytes());
     blob.extend_from_slice(&0u16.to_le_bytes());
     blob.extend_from_slice(&(total as u32).to_le_bytes());
     blob.extend_from_slice(&(table.len() as u32).to_le_bytes());

@@ -267,6 +267,8 @@ fn the_reply_encoder_writes_postcards_bytes() {
             n_groups: next() as u32,
             diffusion_step_embed_dim: next() as u32,
             time_embed_scale: f32::from_bits(next() as u32),
+            // Not on the link: a camera policy's encoder stays in its blob.
+            encoder: None,
         };
         let u = |v: u64| v as u32;
         all.push(Response::Ready(BlobInfo {

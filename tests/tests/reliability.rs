@@ -57,7 +57,7 @@ fn seal(table: &[u8], data: &[u8]) -> Vec<u8> {
     let total = data_start + data.len() + 4;
     let mut out = Vec::with_capacity(total);
     out.extend_from_slice(b"SFPB");
-    out.extend_from_slice(&sfp_core::blob::FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&sfp_core::blob::STATE_VERSION.to_le_bytes());
     out.extend_from_slice(&0u16.to_le_bytes());
     out.extend_from_slice(&(total as u32).to_le_bytes());
     out.extend_from_slice(&(table.len() as u32).to_le_bytes());
@@ -208,7 +208,7 @@ fn blob_observation_limits_are_checked_and_version_1_keeps_its_legacy_limit() {
     assert_eq!(sfp_core::blob::Blob::parse(bytes.as_bytes()).unwrap().version(), LEGACY_VERSION);
     // A version-2 reader of the version-1 header would find it a byte string short.
     let mut as_v2 = v1.clone();
-    as_v2[4..6].copy_from_slice(&sfp_core::blob::FORMAT_VERSION.to_le_bytes());
+    as_v2[4..6].copy_from_slice(&sfp_core::blob::STATE_VERSION.to_le_bytes());
     reseal(&mut as_v2);
     assert!(load(&as_v2).is_err());
     assert_eq!(load(&blob), Ok(()));

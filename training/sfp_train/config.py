@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from .encoder import EncoderConfig
+
 FINAL_CONV_GROUPS = 8
 """diffusion_policy builds the final Conv1dBlock with its default 8 groups, whatever n_groups says."""
 
@@ -37,6 +39,9 @@ class SfpConfig:
     n_groups: int
     diffusion_step_embed_dim: int
     time_embed_scale: float
+    #: A camera policy's observation encoder (docs/encoder.md); `obs_dim` is then its
+    #: `features + state_dim`.
+    obs_encoder: EncoderConfig | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "down_dims", tuple(self.down_dims))
@@ -77,10 +82,18 @@ class SfpConfig:
             )
         if not math.isfinite(self.time_embed_scale):
             raise ValueError(f"time_embed_scale must be finite, got {self.time_embed_scale!r}")
+        if self.obs_encoder is not None and self.obs_encoder.obs_dim != self.obs_dim:
+            raise ValueError(f"obs_encoder features + state_dim = {self.obs_encoder.obs_dim} must equal "
+                             f"obs_dim {self.obs_dim}")
+
+    @property
+    def state_dim(self) -> int:
+        """What the normaliser maps: the whole observation, or a camera policy's state vector."""
+        return self.obs_dim if self.obs_encoder is None else self.obs_encoder.state_dim
 
     def to_dict(self) -> dict[str, Any]:
         """The exact `config.json` object, keys in docs/spec.md §5 order."""
-        return {
+        out = {
             "format": FORMAT,
             "version": VERSION,
             "action_dim": self.action_dim,
@@ -93,6 +106,9 @@ class SfpConfig:
             "diffusion_step_embed_dim": self.diffusion_step_embed_dim,
             "time_embed_scale": self.time_embed_scale,
         }
+        if self.obs_encoder is not None:
+            out["obs_encoder"] = self.obs_encoder.to_dict()
+        return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], strict: bool = True) -> "SfpConfig":
@@ -103,8 +119,8 @@ class SfpConfig:
         neither a docs/spec.md §5 field nor a sampler field (a typo such as `"samplr"`) raises,
         naming it, as `sfp-export` does.
         """
-        known = ("format", "version", *_INT_FIELDS, "down_dims", "time_embed_scale", *SAMPLER_FIELDS,
-                 *EXPORT_FIELDS)
+        known = ("format", "version", *_INT_FIELDS, "down_dims", "time_embed_scale", "obs_encoder",
+                 *SAMPLER_FIELDS, *EXPORT_FIELDS)
         for name in d:
             if name not in known:
                 raise ValueError(f"config field {name!r} is unknown (expected one of {', '.join(known)})")
@@ -133,7 +149,11 @@ class SfpConfig:
         tes = d["time_embed_scale"]
         if isinstance(tes, bool) or not isinstance(tes, (int, float)) or not math.isfinite(tes):
             raise ValueError(f"config field 'time_embed_scale' must be a finite number, got {tes!r}")
-        return cls(down_dims=tuple(dd), time_embed_scale=float(tes), **ints)
+        encoder = d.get("obs_encoder")
+        if encoder is not None and not isinstance(encoder, Mapping):
+            raise ValueError(f"config field 'obs_encoder' must be an object, got {encoder!r}")
+        encoder = None if encoder is None else EncoderConfig.from_dict(encoder)
+        return cls(down_dims=tuple(dd), time_embed_scale=float(tes), obs_encoder=encoder, **ints)
 
 
 def _not_int(x: Any) -> bool:

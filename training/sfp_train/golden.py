@@ -30,6 +30,7 @@ from torch import nn
 
 from .bundle import save_bundle
 from .config import SfpConfig
+from .encoder import EncoderConfig
 from .policy import SfpPolicy
 from .schedule import tau
 
@@ -78,11 +79,13 @@ FIXTURES: tuple[Fixture, ...] = (
 @torch.no_grad()
 def perturb(policy: SfpPolicy, gen: torch.Generator) -> None:
     """Move every parameter off its trivial default so any affine bug on the Rust side shows."""
-    for module in policy.model.modules():
+    encoder = getattr(policy, "obs_encoder", None)
+    networks = [policy.model] + ([] if encoder is None else [encoder])
+    for module in (m for net in networks for m in net.modules()):
         if isinstance(module, nn.GroupNorm):
             module.weight.copy_(1.0 + 0.1 * torch.randn(module.weight.shape, generator=gen))
             module.bias.copy_(0.1 * torch.randn(module.bias.shape, generator=gen))
-    for name, p in policy.model.named_parameters():
+    for name, p in (item for net in networks for item in net.named_parameters()):
         if name.endswith("bias"):  # default biases are small; make them clearly non-zero
             p.add_(0.05 * torch.randn(p.shape, generator=gen))
 
@@ -91,7 +94,7 @@ def perturb(policy: SfpPolicy, gen: torch.Generator) -> None:
 def random_normalizer(policy: SfpPolicy, gen: torch.Generator) -> None:
     """Non-identity "limits" normaliser with a distinct range per dimension."""
     c = policy.config
-    for key, dim in (("obs", c.obs_dim), ("action", c.action_dim)):
+    for key, dim in (("obs", c.state_dim), ("action", c.action_dim)):
         lo = 2.0 * torch.randn(dim, generator=gen)
         span = 0.5 + 3.5 * torch.rand(dim, generator=gen)
         mean = lo + span * (0.3 + 0.4 * torch.rand(dim, generator=gen))
@@ -170,6 +173,86 @@ def f64_deviation(policy: SfpPolicy, io: dict[str, torch.Tensor]) -> tuple[float
     v64 = p64.model(d["net.sample"], d["net.timestep"], d["net.global_cond"])
     a64 = p64.rollout(d["roll.obs"], d["roll.noise"])
     return (float((v64 - d["net.velocity"]).abs().max()), float((a64 - d["roll.action"]).abs().max()))
+
+
+# Camera policies (docs/encoder.md): encoder + policy goldens, under encoder/ (the state-policy
+# tests walk only the top-level fixtures). Two shapes: RGB 96x96 with diffusion_policy's 84x84
+# centre crop and a sketch-like strided stack; a mono non-square frame with an odd crop (the
+# corner rounds half to even), kernel 7 stride 3 and a 1-stride first layer.
+ENCODER_FIXTURES: tuple[Fixture, ...] = (
+    Fixture("encoder/rgb96_crop84", 1007,
+            SfpConfig(2, 34, 2, 8, (16, 32), 3, 4, 16, 100.0,
+                      EncoderConfig("image", (3, 96, 96), (84, 84), ((8, 5, 2), (16, 3, 2), (16, 3, 1), (32, 3, 2)),
+                                    16, 32, 2)),
+            "RGB 96x96, centre crop 84x84, four convolutions (5x5/2, 3x3/2, 3x3, 3x3/2), 16 keypoints"),
+    Fixture("encoder/mono48x64_crop45x61", 1008,
+            SfpConfig(3, 15, 3, 8, (16,), 5, 4, 8, 50.0,
+                      EncoderConfig("camera", (1, 48, 64), (45, 61), ((6, 3, 1), (8, 7, 3)), 5, 12, 3)),
+            "mono 48x64, crop 45x61 (corner 2, 2), 3x3/1 then 7x7/3, 5 keypoints, H = 3"),
+)
+ENCODER_IO_FILE = "io.safetensors"
+ENCODER_BATCH = 4
+
+
+@torch.no_grad()
+def make_encoder_io(policy: SfpPolicy, seed: int) -> dict[str, torch.Tensor]:
+    """A camera policy's goldens: `enc.frames` (u8 `[B, H, W, C]`) and their `enc.features`, and
+    a rollout over `roll.frames`/`roll.obs` (the states) with `roll.noise` -> `roll.action`."""
+    c = policy.config
+    e = c.obs_encoder
+    gen = torch.Generator().manual_seed(seed + 2)
+    steps = c.window + EXTRA_STEPS
+    shape = e.image_shape
+    frames = torch.randint(0, 256, (ENCODER_BATCH, *shape), generator=gen, dtype=torch.uint8)
+    # The rollout's frames: a bright square drifting over a noisy background, so the features
+    # move from step to step as a camera's would.
+    roll = torch.randint(0, 96, (steps, *shape), generator=gen, dtype=torch.uint8)
+    for k in range(steps):
+        y, x = (3 * k) % (shape[1] - 8), (5 * k) % (shape[2] - 8)
+        roll[k, :, y:y + 8, x:x + 8] = 255
+    # Stored as the device takes them: `[H, W, C]` per frame, channels interleaved.
+    hwc = lambda f: f.permute(0, 2, 3, 1).contiguous()  # noqa: E731
+    io = {
+        "enc.frames": hwc(frames),
+        "enc.features": policy.obs_encoder(frames),
+        "roll.frames": hwc(roll),
+        "roll.obs": smooth_obs(policy, steps, gen),
+        "roll.noise": torch.randn(c.window + steps - 1, c.action_dim, generator=gen),
+    }
+    io["roll.action"] = policy.rollout(io["roll.obs"], io["roll.noise"], roll)
+    return {k: (v if v.dtype == torch.uint8 else v.to(torch.float32)).contiguous() for k, v in io.items()}
+
+
+def generate_encoder(out: Path) -> list[str]:
+    """Writes the camera-policy fixtures under `out/encoder/`; returns their README rows."""
+    rows = []
+    for fx in ENCODER_FIXTURES:
+        policy = random_policy(fx.config, fx.seed)
+        target = save_bundle(policy, fx.config, out / fx.name)
+        io = make_encoder_io(policy, fx.seed)
+        save_file(io, str(target / ENCODER_IO_FILE))
+        e = fx.config.obs_encoder
+        n_params = sum(p.numel() for p in policy.obs_encoder.parameters())
+        rows.append(f"| `{fx.name}` | {list(e.image_shape)} | {list(e.crop)} | {[list(c) for c in e.conv]} | "
+                    f"{e.keypoints} | {e.features} | {e.state_dim} | {n_params} | {policy.obs_encoder.macs()} | "
+                    f"{fx.purpose} |")
+    (out / "encoder" / "README.md").write_text("\n".join([
+        "# Camera-policy fixtures",
+        "",
+        "Written by `python -m sfp_train.golden` (or `--encoder-only`); do not edit by hand. Each",
+        "directory is a seeded random-init camera policy (docs/encoder.md): a bundle whose",
+        "`config.json` has an `obs_encoder`, and `io.safetensors` with `enc.frames` (u8",
+        f"`[{ENCODER_BATCH}, H, W, C]`, uniform noise, channels interleaved as the device takes them) and",
+        "their `enc.features`, and a rollout of",
+        f"`T = W + {EXTRA_STEPS}` steps: `roll.frames` (a bright square drifting over noise), `roll.obs` (the",
+        "raw states), `roll.noise` and `roll.action`, PyTorch float32 (`tests/tests/encoder.rs`).",
+        "",
+        "| fixture | frame | crop | conv [out, k, stride] | keypoints | features | state | encoder params | encoder MACs | what it covers |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        *rows,
+        "",
+    ]))
+    return rows
 
 
 def readme(rows: list[str]) -> str:
@@ -306,6 +389,7 @@ def generate(out: Path) -> None:
         assert math.isfinite(vmax)
     generate_dp(out)
     generate_sdp(out)
+    generate_encoder(out)
     (out / "README.md").write_text(readme(rows))
 
 
@@ -368,11 +452,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0, help="with --bundle: seed of observations and noise")
     parser.add_argument("--demos", type=Path, help="with --bundle: take roll.obs from this demo file's first "
                                                    "episode instead of a random walk (any format the trainer reads)")
+    parser.add_argument("--encoder-only", action="store_true",
+                        help="without --bundle: write only the camera-policy fixtures (encoder/)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
                         help=f"without --bundle: fixture directory (default {DEFAULT_OUT})")
     args = parser.parse_args(argv)
     if args.bundle is None:
-        generate(args.out)
+        if args.encoder_only:
+            generate_encoder(args.out)
+        else:
+            generate(args.out)
         return
     if args.output is None:
         parser.error("--bundle needs -o/--output FILE")

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import SfpConfig
+from .encoder import ObsEncoder
 from .model import ConditionalUnet1D
 from .schedule import shifted_time, steady_state_tau, tau, warmup_dt
 
@@ -87,7 +88,29 @@ class SfpPolicy(nn.Module):
         super().__init__()
         self.config = config
         self.model = ConditionalUnet1D(config)
-        self.normalizer = LinearNormalizer(config.obs_dim, config.action_dim)
+        # A camera policy normalises its state vector; the image features are the encoder's.
+        self.normalizer = LinearNormalizer(config.state_dim, config.action_dim)
+        self.obs_encoder = None if config.obs_encoder is None else ObsEncoder(config.obs_encoder)
+
+    # ---- observations ----------------------------------------------------------------------
+    def observation_rows(self, state: torch.Tensor, frames: torch.Tensor | None = None,
+                         train_crop: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Raw observations -> what the denoiser sees per step, `[..., O]`.
+
+        A state policy: `normalize(state)`. A camera policy (docs/encoder.md): `[features;
+        normalize(state)]`, the features of u8 `frames [..., C, H, W]` (random crops when
+        `train_crop`, else the centre crop the runtime takes).
+        """
+        normalized = self.normalizer.normalize("obs", state)
+        if self.obs_encoder is None:
+            if frames is not None:
+                raise ValueError("this policy has no obs_encoder: it takes no frames")
+            return normalized
+        if frames is None:
+            raise ValueError("a camera policy needs frames with its observations")
+        lead = frames.shape[:-3]
+        features = self.obs_encoder(frames.reshape(-1, *frames.shape[-3:]), train_crop, generator)
+        return torch.cat([features.reshape(*lead, -1), normalized], dim=-1)
 
     # ---- conditioning -------------------------------------------------------------------
     def global_cond(self, obs_hist_norm: torch.Tensor) -> torch.Tensor:
@@ -153,20 +176,22 @@ class SfpPolicy(nn.Module):
         return a + self.model(a, t, cond) * (1.0 / w)
 
     @torch.no_grad()
-    def rollout(self, obs_seq: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """Raw observations `[T,O]` and noise stream `[W+T-1,D]` -> raw actions `[T,D]`."""
+    def rollout(self, obs_seq: torch.Tensor, noise: torch.Tensor, frames: torch.Tensor | None = None) -> torch.Tensor:
+        """Raw observations `[T,O]` (a camera policy's states `[T,S]` and u8 `frames [T,C,H,W]`)
+        and noise stream `[W+T-1,D]` -> raw actions `[T,D]`."""
         c = self.config
         steps = obs_seq.shape[0]
-        if obs_seq.ndim != 2 or obs_seq.shape[1] != c.obs_dim or steps < 1:
-            raise ValueError(f"obs_seq must be [T>=1, {c.obs_dim}], got {list(obs_seq.shape)}")
+        if obs_seq.ndim != 2 or obs_seq.shape[1] != c.state_dim or steps < 1:
+            raise ValueError(f"obs_seq must be [T>=1, {c.state_dim}], got {list(obs_seq.shape)}")
         if noise.shape != (c.window + steps - 1, c.action_dim):
             raise ValueError(
                 f"noise must be [{c.window + steps - 1}, {c.action_dim}], got {list(noise.shape)}"
             )
+        frame = (lambda k: None) if frames is None else (lambda k: frames[k])
         sampler = SfpSampler(self)
-        out = [sampler.start(obs_seq[0], noise[: c.window])]
+        out = [sampler.start(obs_seq[0], noise[: c.window], frame(0))]
         for k in range(1, steps):
-            out.append(sampler.step(obs_seq[k], noise[c.window + k - 1]))
+            out.append(sampler.step(obs_seq[k], noise[c.window + k - 1], frame(k)))
         return torch.stack(out)
 
 
@@ -175,31 +200,36 @@ class SfpSampler:
 
     def __init__(self, policy: SfpPolicy) -> None:
         self.policy = policy
+        # What the denoiser sees per step (normalised; a camera policy's frames encoded once).
         self.history: deque[torch.Tensor] = deque(maxlen=policy.config.n_obs_steps)
         self.a: torch.Tensor | None = None
 
+    def _row(self, obs: torch.Tensor, frame: torch.Tensor | None) -> torch.Tensor:
+        return self.policy.observation_rows(obs.unsqueeze(0), None if frame is None else frame.unsqueeze(0)).reshape(-1)
+
     def _cond(self) -> torch.Tensor:
         hist = torch.stack(list(self.history)).unsqueeze(0)  # [1, H, O], oldest first
-        return self.policy.global_cond(self.policy.normalizer.normalize("obs", hist))
+        return self.policy.global_cond(hist)
 
     def _emit(self) -> torch.Tensor:
         assert self.a is not None
         return self.policy.normalizer.unnormalize("action", self.a[0, 0])
 
     @torch.no_grad()
-    def start(self, obs0: torch.Tensor, noise_window: torch.Tensor) -> torch.Tensor:
-        """Warm-up from `noise_window [W,D]` with O_0 (obs0 repeated H times)."""
+    def start(self, obs0: torch.Tensor, noise_window: torch.Tensor, frame0: torch.Tensor | None = None) -> torch.Tensor:
+        """Warm-up from `noise_window [W,D]` with O_0 (obs0, and a camera policy's frame0,
+        repeated H times)."""
         self.history.clear()
-        self.history.extend([obs0] * self.policy.config.n_obs_steps)
+        self.history.extend([self._row(obs0, frame0)] * self.policy.config.n_obs_steps)
         self.a = self.policy.warmup(noise_window.unsqueeze(0), self._cond())
         return self._emit()
 
     @torch.no_grad()
-    def step(self, obs: torch.Tensor, noise_row: torch.Tensor) -> torch.Tensor:
+    def step(self, obs: torch.Tensor, noise_row: torch.Tensor, frame: torch.Tensor | None = None) -> torch.Tensor:
         """Shift the window left, append fresh noise, one evaluation, emit position 0."""
         if self.a is None:
             raise RuntimeError("call start() before step()")
-        self.history.append(obs)
+        self.history.append(self._row(obs, frame))
         self.a = torch.cat([self.a[:, 1:], noise_row.view(1, 1, -1)], dim=1)
         self.a = self.policy.steady_step(self.a, self._cond())
         return self._emit()

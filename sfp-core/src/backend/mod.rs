@@ -46,7 +46,7 @@ pub use aarch64::Aarch64Neon;
 pub use cortex_m::{CortexMDsp, CortexMHelium};
 pub use layout::WeightLayout;
 pub use portable::Portable;
-pub use reference::{Conv1dShape, Reference};
+pub use reference::{Conv1dShape, Conv2dShape, Reference};
 #[cfg(target_arch = "x86_64")]
 pub use x86_64::{avx2_available, X86Avx2, X86Avx2Packed};
 
@@ -89,6 +89,13 @@ pub trait Kernels {
         cols: &mut [f32],
     ) {
         Self::Fallback::conv_transpose1d(s, x, len, weight, bias, out, cols)
+    }
+
+    /// The observation encoder's `Conv2d` with bias (f32), as `reference::conv2d`; weights
+    /// in PyTorch's `[cout, cin, kh, kw]` order on every backend (a packed model keeps the
+    /// encoder's weights as they are).
+    fn conv2d(s: &Conv2dShape, x: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+        Self::Fallback::conv2d(s, x, weight, bias, out)
     }
 
     /// `Linear` (f32), as `reference::linear`.

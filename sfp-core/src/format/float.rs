@@ -4,9 +4,10 @@
 use crate::backend::Conv1dShape;
 use crate::backend::Kernels;
 use crate::exec::{carve, channels_to_rows, BindContext, Bound, Format, Observer, Time};
-use crate::program::{Layer, Program, Site};
+use crate::program::{Layer, Op, Program, Site};
 use crate::source::TensorSource;
 use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath};
+use crate::EncoderConfig;
 use crate::Error;
 
 /// A convolution's weights: `[cout, cin, k]` (`[cin, cout, k]` when transposed) and `[cout]`.
@@ -189,6 +190,8 @@ impl Format for Float {
     type Concat<'a> = ();
     type Final<'a> = FinalBlock<'a>;
     type Output<'a> = Conv<'a>;
+    type Conv2d<'a> = Conv<'a>;
+    type Features<'a> = Dense<'a>;
     type Workspace<'s> = Workspace<'s>;
 
     const TIME_TABULATED: bool = false;
@@ -251,6 +254,22 @@ impl Format for Float {
 
     fn bind_output<'a>(_: BindContext<'_>, layer: &Layer, src: &mut impl TensorSource<'a>) -> Result<Conv<'a>, Error> {
         conv_weights(src, TensorPath::FinalConv, &layer.conv(), false)
+    }
+
+    fn bind_conv2d<'a>(_: BindContext<'_>, layer: &Layer, src: &mut impl TensorSource<'a>) -> Result<Conv<'a>, Error> {
+        let s = layer.conv2d();
+        Ok(Conv {
+            weight: src.take::<f32>(layer.encoder_path(Param::Weight), Shape::conv2d_weight(&s))?,
+            bias: src.take::<f32>(layer.encoder_path(Param::Bias), Shape::d1(layer.cout))?,
+        })
+    }
+
+    fn bind_features<'a>(
+        _: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Dense<'a>, Error> {
+        dense_weights(src, |p| layer.encoder_path(p), layer.cin, layer.cout)
     }
 
     fn workspace_words(program: &Program) -> usize {
@@ -366,7 +385,60 @@ impl Format for Float {
         channels_to_rows(out, len, velocity);
     }
 
+    fn pixels(_: &f32, _: &Layer, e: &EncoderConfig, frame: &[u8], out: &mut [f32]) {
+        for_each_crop_pixel(e, frame, out, |p| p as f32 * (2.0 / 255.0) - 1.0);
+    }
+
+    fn conv2d<K: Kernels>(layer: &Layer, w: &Conv<'_>, x: &[f32], out: &mut [f32]) {
+        K::conv2d(&layer.conv2d(), x, w.weight, w.bias, out);
+        if !matches!(layer.op, Op::Conv2d { keypoints: true, .. }) {
+            for v in out.iter_mut() {
+                *v = v.max(0.0);
+            }
+        }
+    }
+
+    fn spatial_softmax<K: Kernels>(_: &f32, layer: &Layer, x: &[f32], out: &mut [f32]) {
+        let s = layer.conv2d();
+        crate::backend::reference::spatial_softmax(x, s.height, s.width, out);
+    }
+
+    fn features<K: Kernels>(_: &f32, _: &Layer, w: &Dense<'_>, x: &[f32], features: &mut [f32]) {
+        K::linear(x, w.weight, w.bias, features);
+    }
+
     fn observe<O: Observer>(observer: &mut O, site: Site, values: &[f32], _: &f32, _: &Bound<'_, Self>) {
         observer.observe(site, values);
+    }
+}
+
+/// Writes `map(p)` of every pixel value `p` of the centre crop of `frame` (`[H, W, C]` bytes,
+/// rows top to bottom, channels interleaved as a camera delivers them) into `out`
+/// (channel-major `[C, crop_h, crop_w]`, as the convolutions read it): the crop every format's
+/// [`Format::pixels`] takes (at evaluation, diffusion_policy's `eval_fixed_crop`).
+pub(crate) fn for_each_crop_pixel<T>(e: &EncoderConfig, frame: &[u8], out: &mut [T], map: impl Fn(u8) -> T) {
+    let (w, c) = (e.width as usize, e.channels as usize);
+    let (ch, cw) = (e.crop_height as usize, e.crop_width as usize);
+    // torchvision's CenterCrop: the top-left corner at round((H - h) / 2).
+    let (top, left) = (crop_start(e.height as usize, ch), crop_start(w, cw));
+    for (channel, plane) in out.chunks_exact_mut(ch * cw).enumerate() {
+        for (y, dst_row) in plane.chunks_exact_mut(cw).enumerate() {
+            let row = &frame[((top + y) * w + left) * c..][..cw * c];
+            for (o, pixel) in dst_row.iter_mut().zip(row.chunks_exact(c)) {
+                *o = map(pixel[channel]);
+            }
+        }
+    }
+}
+
+/// The first row (or column) of a centre crop of `crop` out of `n`: torchvision's
+/// `int(round((n - crop) / 2.0))`, Python's round halving to even.
+pub(crate) fn crop_start(n: usize, crop: usize) -> usize {
+    let twice = n - crop; // (n - crop) / 2 rounds to even: exact halves go to the even neighbour
+    let (half, odd) = (twice / 2, twice % 2 == 1);
+    if odd && half % 2 == 1 {
+        half + 1
+    } else {
+        half
     }
 }

@@ -12,7 +12,7 @@ use crate::program::{Layer, Program, Site};
 use crate::quant::{quantize, Activation, MishTable};
 use crate::source::TensorSource;
 use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath};
-use crate::Error;
+use crate::{EncoderConfig, Error};
 
 /// A convolution feeding a GroupNorm: int8 weights, f32 epilogue `acc · dequant[o] + bias[o]`.
 #[derive(Clone, Copy, Debug)]
@@ -151,6 +151,8 @@ impl<A: Activation> Format for Quant<A> {
     type Concat<'a> = &'a [i32];
     type Final<'a> = QFinal<'a>;
     type Output<'a> = QConvF<'a>;
+    type Conv2d<'a> = ();
+    type Features<'a> = ();
     type Workspace<'s> = Workspace<'s, A>;
 
     const TIME_TABULATED: bool = true;
@@ -229,6 +231,16 @@ impl<A: Activation> Format for Quant<A> {
         src: &mut impl TensorSource<'a>,
     ) -> Result<QConvF<'a>, Error> {
         take_conv_f(src, TensorPath::FinalConv, &layer.conv())
+    }
+
+    /// Observation encoders run in f32 only so far (docs/encoder.md): a quantised blob with one
+    /// is refused by name at load time, before any of its layers could run.
+    fn bind_conv2d<'a>(_: BindContext<'_>, _: &Layer, _: &mut impl TensorSource<'a>) -> Result<(), Error> {
+        Err(Error::QuantizedEncoder)
+    }
+
+    fn bind_features<'a>(_: BindContext<'_>, _: &Layer, _: &mut impl TensorSource<'a>) -> Result<(), Error> {
+        Err(Error::QuantizedEncoder)
     }
 
     fn workspace_words(program: &Program) -> usize {
@@ -370,6 +382,14 @@ impl<A: Activation> Format for Quant<A> {
         conv_f32::<K, A>(&layer.conv(), w, x, len, out, ws.cols);
         channels_to_rows(out, len, velocity);
     }
+
+    fn pixels(_: &QGlobals<'_>, _: &Layer, _: &EncoderConfig, _: &[u8], _: &mut [A]) {}
+
+    fn conv2d<K: Kernels>(_: &Layer, _: &(), _: &[A], _: &mut [A]) {}
+
+    fn spatial_softmax<K: Kernels>(_: &QGlobals<'_>, _: &Layer, _: &[A], _: &mut [A]) {}
+
+    fn features<K: Kernels>(_: &QGlobals<'_>, _: &Layer, _: &(), _: &[A], _: &mut [f32]) {}
 
     /// The input, every residual block's output and the final block carry a scale the blob
     /// records; those are shown (resampled and concatenated values are not).

@@ -5,19 +5,22 @@
 //!
 //! - f32: [`conv1d`], [`conv_transpose1d`] (`conv.rs`; their geometry, [`Conv1dShape`], is a
 //!   tensor fact in `tensor.rs`), [`linear()`]
-//!   (`linear.rs`), [`group_norm_in_place`] (`norm.rs`), [`mish`] (`activation.rs`);
+//!   (`linear.rs`), [`group_norm_in_place`] (`norm.rs`), [`mish`] (`activation.rs`), the
+//!   observation encoder's [`conv2d`] and [`spatial_softmax`] (`conv2d.rs`);
 //! - integer: [`conv1d_acc`], [`conv_transpose1d_acc`], [`dot_acc`] (`integer.rs`), exact `i64`
 //!   sums handed to an epilogue.
 
 mod activation;
 mod conv;
+mod conv2d;
 mod integer;
 mod linear;
 mod norm;
 
-pub use crate::tensor::Conv1dShape;
+pub use crate::tensor::{Conv1dShape, Conv2dShape};
 pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d};
+pub use conv2d::{conv2d, grid, spatial_softmax};
 pub use integer::{conv1d_acc, conv_transpose1d_acc, dot_acc};
 pub use linear::linear;
 pub use norm::{group_norm_in_place, GROUP_NORM_EPS};
@@ -50,6 +53,10 @@ impl Kernels for Reference {
 
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
         linear(input, weight, bias, out);
+    }
+
+    fn conv2d(s: &Conv2dShape, x: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
+        conv2d(s, x, weight, bias, out);
     }
 
     fn conv1d_acc<A: Activation>(
