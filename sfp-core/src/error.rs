@@ -329,9 +329,6 @@ pub enum Error {
     /// The blob is a camera policy's (format version 3) and this runtime was built without
     /// the `camera` feature.
     CameraNotBuilt,
-    /// A quantised blob has an observation encoder: this runtime runs encoders in f32 only
-    /// so far (docs/encoder.md).
-    QuantizedEncoder,
     /// A camera policy was stepped with a state vector alone, or a state policy with a frame:
     /// the observation does not match the blob's `obs_encoder`.
     ObservationKind {
@@ -494,9 +491,6 @@ impl fmt::Display for Error {
             }
             Error::CameraNotBuilt => {
                 f.write_str("the blob is a camera policy's and this runtime was built without camera policies")
-            }
-            Error::QuantizedEncoder => {
-                f.write_str("this runtime runs observation encoders in f32 only; export the camera policy as f32")
             }
             Error::ObservationKind { needs_frame: true } => {
                 f.write_str("this policy sees through a camera: each observation needs a frame and a state vector")

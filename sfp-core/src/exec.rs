@@ -113,6 +113,8 @@ pub trait Format {
     type Output<'a>: Copy + core::fmt::Debug;
     /// An encoder [`Op::Conv2d`]'s tensors.
     type Conv2d<'a>: Copy + core::fmt::Debug;
+    /// The encoder's [`Op::SpatialSoftmax`] tensors (a quantised format's map scale).
+    type Softmax<'a>: Copy + core::fmt::Debug;
     /// The encoder's [`Op::Features`] Linear.
     type Features<'a>: Copy + core::fmt::Debug;
     /// The format's own working memory for one evaluation, carved from the scratch words.
@@ -160,6 +162,12 @@ pub trait Format {
         layer: &Layer,
         src: &mut impl TensorSource<'a>,
     ) -> Result<Self::Conv2d<'a>, Error>;
+    /// Takes the spatial softmax's tensors.
+    fn bind_softmax<'a>(
+        cx: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Self::Softmax<'a>, Error>;
     /// Takes the encoder's features Linear.
     fn bind_features<'a>(
         cx: BindContext<'_>,
@@ -231,16 +239,12 @@ pub trait Format {
     fn pixels(g: &Self::Globals<'_>, layer: &Layer, encoder: &EncoderConfig, frame: &[u8], out: &mut [Self::Act]);
     /// An encoder convolution (with its ReLU unless it is the keypoint one) from `x` into `out`.
     fn conv2d<K: Kernels>(layer: &Layer, w: &Self::Conv2d<'_>, x: &[Self::Act], out: &mut [Self::Act]);
-    /// The spatial softmax of `x`'s maps into `out` (`2·keypoints` values as the format stores them).
-    fn spatial_softmax<K: Kernels>(g: &Self::Globals<'_>, layer: &Layer, x: &[Self::Act], out: &mut [Self::Act]);
-    /// The features Linear from `x` into `features` (f32, the denoiser's observation space).
-    fn features<K: Kernels>(
-        g: &Self::Globals<'_>,
-        layer: &Layer,
-        w: &Self::Features<'_>,
-        x: &[Self::Act],
-        features: &mut [f32],
-    );
+    /// The spatial softmax of `x`'s keypoint maps into `keypoints` (`2·keypoints` f32
+    /// coordinates in every format: they are bounded, and the Linear after them is small).
+    fn spatial_softmax<K: Kernels>(layer: &Layer, w: &Self::Softmax<'_>, x: &[Self::Act], keypoints: &mut [f32]);
+    /// The features Linear from `keypoints` into `features` (f32, the denoiser's observation
+    /// space).
+    fn features<K: Kernels>(layer: &Layer, w: &Self::Features<'_>, keypoints: &[f32], features: &mut [f32]);
     /// Shows a layer's output at `site` to `observer`.
     fn observe<O: Observer>(
         observer: &mut O,
@@ -274,8 +278,8 @@ pub enum Bound<'a, F: Format> {
     Pixels,
     /// [`Op::Conv2d`].
     Conv2d(F::Conv2d<'a>),
-    /// [`Op::SpatialSoftmax`] (no tensors).
-    SpatialSoftmax,
+    /// [`Op::SpatialSoftmax`].
+    SpatialSoftmax(F::Softmax<'a>),
     /// [`Op::Features`].
     Features(F::Features<'a>),
 }
@@ -301,7 +305,7 @@ impl<F: Format> core::fmt::Debug for Bound<'_, F> {
             Bound::Output(w) => f.debug_tuple("Output").field(w).finish(),
             Bound::Pixels => f.write_str("Pixels"),
             Bound::Conv2d(w) => f.debug_tuple("Conv2d").field(w).finish(),
-            Bound::SpatialSoftmax => f.write_str("SpatialSoftmax"),
+            Bound::SpatialSoftmax(w) => f.debug_tuple("SpatialSoftmax").field(w).finish(),
             Bound::Features(w) => f.debug_tuple("Features").field(w).finish(),
         }
     }
@@ -349,10 +353,20 @@ pub fn bind_layer<'a, F: Format>(
         Op::Concat { .. } => Bound::Concat(F::bind_concat(cx, layer, source)?),
         Op::FinalBlock => Bound::Final(F::bind_final(cx, layer, source)?),
         Op::Output => Bound::Output(F::bind_output(cx, layer, source)?),
+        #[cfg(feature = "camera")]
         Op::Pixels { .. } => Bound::Pixels,
+        #[cfg(feature = "camera")]
         Op::Conv2d { .. } => Bound::Conv2d(F::bind_conv2d(cx, layer, source)?),
-        Op::SpatialSoftmax { .. } => Bound::SpatialSoftmax,
+        #[cfg(feature = "camera")]
+        Op::SpatialSoftmax { .. } => Bound::SpatialSoftmax(F::bind_softmax(cx, layer, source)?),
+        #[cfg(feature = "camera")]
         Op::Features => Bound::Features(F::bind_features(cx, layer, source)?),
+        // Built without camera policies, no program has these layers (the blob is refused
+        // first); the arm keeps the encoder's binding code out of a state-only firmware.
+        #[cfg(not(feature = "camera"))]
+        Op::Pixels { .. } | Op::Conv2d { .. } | Op::SpatialSoftmax { .. } | Op::Features => {
+            return Err(Error::CameraNotBuilt)
+        }
     })
 }
 
@@ -562,8 +576,10 @@ pub fn encode<'a, F: Format, K: Kernels, O: Observer>(
         return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: scratch.len() as u32 });
     }
     let (a, rest) = scratch.split_at_mut(plan.activation_words);
-    let (b, _) = rest.split_at_mut(plan.activation_words);
+    let (b, rest) = rest.split_at_mut(plan.activation_words);
     let (mut x, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b));
+    // The spatial softmax's f32 coordinates, in the third activation buffer.
+    let keypoints = &mut rest[..plan.activation_words];
     observer.evaluation_begin();
     // The encoder's layers never read the time rows (only the denoiser's condition does).
     let cx = BindContext { config: cfg, time_rows: 0 };
@@ -578,15 +594,15 @@ pub fn encode<'a, F: Format, K: Kernels, O: Observer>(
                 F::conv2d::<K>(layer, w, &x[..n_in], &mut y[..n_out]);
                 core::mem::swap(&mut x, &mut y);
             }
-            (Op::SpatialSoftmax { .. }, Bound::SpatialSoftmax) => {
-                F::spatial_softmax::<K>(g, layer, &x[..n_in], &mut y[..n_out]);
-                core::mem::swap(&mut x, &mut y);
+            (Op::SpatialSoftmax { .. }, Bound::SpatialSoftmax(w)) => {
+                F::spatial_softmax::<K>(layer, w, &x[..n_in], &mut keypoints[..n_out]);
+                observer.observe(Site::Keypoints, &keypoints[..n_out]);
             }
-            (Op::Features, Bound::Features(w)) => F::features::<K>(g, layer, w, &x[..n_in], features),
+            (Op::Features, Bound::Features(w)) => F::features::<K>(layer, w, &keypoints[..n_in], features),
             // Only encoder ops are built into the encoder segment.
             _ => return Err(Error::MalformedHeader),
         }
-        if let Some(site) = layer.output_site() {
+        if let (Some(site), false) = (layer.output_site(), matches!(layer.op, Op::SpatialSoftmax { .. })) {
             F::observe(observer, site, &x[..n_out], g, &bound);
         }
         observer.layer_done(index);

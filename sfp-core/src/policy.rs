@@ -14,8 +14,14 @@ use crate::Error;
 /// inlined into each sampler's call (a state policy's firmware carries it once).
 #[inline(never)]
 #[cfg(feature = "camera")]
-fn encode_features(model: &Model<'_>, frame: &[u8], scratch: &mut [f32], features: &mut [f32]) -> Result<(), Error> {
-    model.encode(frame, scratch, features, &mut NoObserver)?;
+fn encode_features(
+    model: &Model<'_>,
+    frame: &[u8],
+    scratch: &mut [f32],
+    features: &mut [f32],
+    observer: &mut impl Observer,
+) -> Result<(), Error> {
+    model.encode(frame, scratch, features, observer)?;
     if all_finite(features) {
         Ok(())
     } else {
@@ -164,7 +170,21 @@ impl<'m, 'w> Policy<'m, 'w> {
         noise: &mut impl NoiseSource,
         action: &mut [f32],
     ) -> Result<(), Error> {
-        self.step_with(Observation::Frame { frame, state }, noise, action, &mut NoObserver)
+        self.step_frame_observed(frame, state, noise, action, &mut NoObserver)
+    }
+
+    /// [`Policy::step_frame`], showing the encoder's and the denoiser's sites to `observer`
+    /// (the exporter calibrates a camera policy along its own path).
+    #[cfg(feature = "camera")]
+    pub fn step_frame_observed(
+        &mut self,
+        frame: &[u8],
+        state: &[f32],
+        noise: &mut impl NoiseSource,
+        action: &mut [f32],
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
+        self.step_with(Observation::Frame { frame, state }, noise, action, observer)
     }
 
     fn step_with(
@@ -244,7 +264,7 @@ impl<'m, 'w> Policy<'m, 'w> {
         if self.steps == 0 {
             noise.fill(self.window.storage_mut())?;
             check_noise(self.window.values())?;
-            self.record_observation(observation, true)?;
+            self.record_observation(observation, true, observer)?;
             self.history.copy_ordered(self.global_cond);
             for i in 0..cfg.window {
                 tau_vector(i, self.timestep);
@@ -262,7 +282,7 @@ impl<'m, 'w> Policy<'m, 'w> {
             // or a bad row leaves the policy as it was.
             noise.fill(&mut self.velocity[..d])?;
             check_noise(&self.velocity[..d])?;
-            self.record_observation(observation, false)?;
+            self.record_observation(observation, false, observer)?;
             self.history.copy_ordered(self.global_cond);
             // The shift: position 0 (just executed) drops out, fresh noise enters at W-1.
             let fresh = &self.velocity[..d];
@@ -294,13 +314,13 @@ impl<'m, 'w> Policy<'m, 'w> {
     ) -> Result<usize, Error> {
         let replan = self.steps == 0 || self.chunk_position >= execute;
         if !replan {
-            self.record_observation(observation, false)?;
+            self.record_observation(observation, false, observer)?;
             self.chunk_position += 1;
             return Ok(self.chunk_position as usize - 1);
         }
         noise.fill(self.window.storage_mut())?;
         check_noise(self.window.values())?;
-        self.record_observation(observation, self.steps == 0)?;
+        self.record_observation(observation, self.steps == 0, observer)?;
         self.history.copy_ordered(self.global_cond);
         let sampler = self.model.sampler();
         // DDIM's schedule, once per plan (a hundred f64 cosines).
@@ -351,7 +371,7 @@ impl<'m, 'w> Policy<'m, 'w> {
     ) -> Result<usize, Error> {
         let replan = self.steps == 0 || self.chunk_position >= execute;
         if !replan {
-            self.record_observation(observation, false)?;
+            self.record_observation(observation, false, observer)?;
             self.chunk_position += 1;
             return Ok(self.chunk_position as usize - 1);
         }
@@ -385,7 +405,7 @@ impl<'m, 'w> Policy<'m, 'w> {
                 self.window.row_mut(r).copy_from_slice(&self.velocity[r * d..(r + 1) * d]);
             }
         }
-        self.record_observation(observation, self.steps == 0)?;
+        self.record_observation(observation, self.steps == 0, observer)?;
         self.history.copy_ordered(self.global_cond);
         let result = self.streaming_call(noise, observer, execute, chunks, &alphas);
         if result.is_err() {
@@ -437,12 +457,18 @@ impl<'m, 'w> Policy<'m, 'w> {
         }
     }
 
-    /// Normalises `observation` into the history as its newest row. Before the episode has
-    /// H observations, the first one stands in for the missing older ones (docs/spec.md §2).
-    /// Writes the newest observation into the history (into every row on the first step): a
-    /// state policy's normalised state; a camera policy's encoded frame and normalised state.
-    /// Should the encoder fail (a non-finite feature), the next step warms up afresh.
-    fn record_observation(&mut self, observation: Observation<'_>, first: bool) -> Result<(), Error> {
+    /// Writes the newest observation into the history: a state policy's normalised state; a
+    /// camera policy's encoded frame and normalised state (`observer` sees the encoder's
+    /// sites). Before the episode has H observations, the first one stands in for the missing
+    /// older ones (docs/spec.md §2). Should the encoder fail (a non-finite feature), the next
+    /// step warms up afresh.
+    #[cfg_attr(not(feature = "camera"), allow(unused_variables))]
+    fn record_observation(
+        &mut self,
+        observation: Observation<'_>,
+        first: bool,
+        observer: &mut impl Observer,
+    ) -> Result<(), Error> {
         let normalizer = *self.model.normalizer();
         if first {
             // Resets the head: the newest row is then the storage's last.
@@ -457,7 +483,7 @@ impl<'m, 'w> Policy<'m, 'w> {
             #[cfg(feature = "camera")]
             Observation::Frame { frame, state } => {
                 let (features, normalized) = row.split_at_mut(row.len() - state.len());
-                if let Err(e) = encode_features(self.model, frame, self.scratch, features) {
+                if let Err(e) = encode_features(self.model, frame, self.scratch, features, observer) {
                     self.steps = 0;
                     return Err(e);
                 }

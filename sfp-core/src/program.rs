@@ -229,7 +229,9 @@ impl Layer {
     /// features Linear's); other layers get the features path.
     pub fn encoder_path(&self, param: Param) -> TensorPath {
         match self.op {
-            Op::Conv2d { keypoints: true, .. } => TensorPath::Op { names: &ENCODER_KEYPOINTS, index: None, param },
+            Op::Conv2d { keypoints: true, .. } | Op::SpatialSoftmax { .. } => {
+                TensorPath::Op { names: &ENCODER_KEYPOINTS, index: None, param }
+            }
             Op::Conv2d { index, .. } => TensorPath::Op { names: &ENCODER_CONVS, index: Some(index), param },
             _ => TensorPath::Op { names: &ENCODER_FEATURES, index: None, param },
         }

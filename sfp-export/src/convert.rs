@@ -16,6 +16,16 @@ pub enum CalibrationSource {
     None,
     /// A docs/spec.md §6 file of network inputs (`--calib`).
     File,
+    /// A camera policy's sampler path over `frames` calibration frames (`calib.frames` of
+    /// `--calib`), `episodes` × `steps`.
+    Frames {
+        /// Frames in the file.
+        frames: usize,
+        /// Episodes run.
+        episodes: usize,
+        /// Control steps per episode.
+        steps: usize,
+    },
     /// The float sampler's own path: `episodes` × `steps` over observations inside the
     /// normaliser's range (no `--calib`).
     Sampler {
@@ -39,6 +49,37 @@ pub struct Converted {
     pub degenerate_sites: Vec<Site>,
 }
 
+/// The name of a calibration file's camera frames.
+pub const CALIBRATION_FRAMES: &str = "calib.frames";
+
+/// `calib.frames` of the safetensors file at `path`: u8 `[N, H, W, C]` frames of `encoder`'s
+/// shape, as one byte run.
+pub fn calibration_frames(path: &Path, encoder: &sfp_core::EncoderConfig) -> Result<Vec<u8>> {
+    let bytes = crate::read_file(path)?;
+    let file = path.display().to_string();
+    let st = crate::tensors::parse_safetensors(&file, &bytes)?;
+    let view = st.tensor(CALIBRATION_FRAMES).map_err(|_| {
+        ExportError::IoFile(format!("{file}: a camera policy's calibration file needs {CALIBRATION_FRAMES}"))
+    })?;
+    let want = [encoder.height as usize, encoder.width as usize, encoder.channels as usize];
+    if view.dtype() != safetensors::Dtype::U8
+        || view.shape().len() != 4
+        || view.shape()[1..] != want
+        || view.shape()[0] == 0
+    {
+        let problem = format!(
+            "has dtype {:?} and shape {:?}; expected U8 [N >= 1, {}, {}, {}]",
+            view.dtype(),
+            view.shape(),
+            want[0],
+            want[1],
+            want[2]
+        );
+        return Err(ExportError::Tensor { name: CALIBRATION_FRAMES.into(), problem });
+    }
+    Ok(view.data().to_vec())
+}
+
 /// Seed of the sampler-path calibration (fixed, so a conversion is reproducible).
 const CALIBRATION_SEED: u64 = 0x5fb;
 
@@ -46,23 +87,30 @@ const CALIBRATION_SEED: u64 = 0x5fb;
 /// `calib` (a docs/spec.md §6 file) or, without it, on the float sampler's own path.
 pub fn convert_bundle(dir: &Path, precision: Precision, calib: Option<&Path>) -> Result<Converted> {
     let bundle = Bundle::load(dir)?;
-    if precision != Precision::F32 && bundle.config.encoder.is_some() {
-        // Before calibrating: observation encoders run in f32 only so far (docs/encoder.md).
-        return Err(sfp_core::Error::QuantizedEncoder.into());
-    }
     if precision == Precision::F32 {
         let blob = convert_f32(&bundle)?;
         return Ok(Converted { blob, calibration: CalibrationSource::None, evaluations: 0, degenerate_sites: vec![] });
     }
     let f32_blob = bundle.f32_blob()?;
     let model = f32_blob.model()?;
-    let (calibration, source) = match calib {
-        Some(path) => {
+    let (calibration, source) = match (calib, bundle.config.encoder) {
+        // A camera policy calibrates along its own sampler path over the file's frames.
+        (Some(path), Some(encoder)) => {
+            let frames = calibration_frames(path, &encoder)?;
+            let (episodes, steps) = (8, 2 * bundle.config.window as usize);
+            let calibration = Calibration::from_camera_sampler(&model, &frames, episodes, steps, CALIBRATION_SEED)?;
+            (calibration, CalibrationSource::Frames { frames: frames.len() / encoder.frame_len(), episodes, steps })
+        }
+        (None, Some(_)) => {
+            let problem = "a camera policy's int8 export needs --calib FILE holding calib.frames (u8 [N, H, W, C])";
+            return Err(ExportError::IoFile(problem.into()));
+        }
+        (Some(path), None) => {
             let calibration = Calibration::from_file(&model, path)
                 .map_err(|e| ExportError::Calib { path: path.to_path_buf(), error: Box::new(e) })?;
             (calibration, CalibrationSource::File)
         }
-        None => {
+        (None, None) => {
             let (episodes, steps) = (8, 2 * bundle.config.window as usize);
             let calibration = Calibration::from_sampler(&model, episodes, steps, CALIBRATION_SEED)?;
             (calibration, CalibrationSource::Sampler { episodes, steps })

@@ -17,6 +17,10 @@ use crate::error::{ExportError, Result};
 use crate::golden::{GoldenFile, NetInputs};
 use crate::writer::{write_blob, BlobTensor};
 
+/// The scale of a quantised camera policy's pixels: `p − 128` stands for `(p − 128) · 2/255`,
+/// the `+1/255` of `p · 2/255 − 1` being in the first convolution's bias.
+pub const PIXEL_SCALE: f32 = 2.0 / 255.0;
+
 /// Largest |value| seen at each quantisation site of the f32 network.
 #[derive(Clone, Debug, Default)]
 pub struct Calibration {
@@ -90,6 +94,49 @@ impl Calibration {
                 }
                 model.normalizer().unnormalize_obs(&normalized, &mut raw);
                 policy.step_observed(&raw, &mut noise, &mut action, &mut calib)?;
+            }
+        }
+        Ok(calib)
+    }
+
+    /// A camera policy's [`Calibration::from_sampler`]: the float sampler over `frames`
+    /// (`[H, W, C]` bytes each, the blob's frame, taken in turn, say the demonstrations'),
+    /// with states wandering inside the normaliser's range, observing the encoder's sites and
+    /// every network evaluation on the way.
+    pub fn from_camera_sampler(
+        model: &Model<'_>,
+        frames: &[u8],
+        episodes: usize,
+        steps: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        let cfg = model.config();
+        let encoder = cfg.encoder.ok_or(sfp_core::Error::ObservationKind { needs_frame: false })?;
+        let n = encoder.frame_len();
+        if frames.is_empty() || frames.len() % n != 0 {
+            let problem = format!("{} bytes of calibration frames are not whole frames of {n}", frames.len());
+            return Err(ExportError::IoFile(problem));
+        }
+        let (s, d) = (encoder.state_dim as usize, cfg.action_dim as usize);
+        let mut calib = Self::default();
+        let mut arena = vec![0.0; model.arena_len()];
+        let mut rng = GaussianNoise::new(seed ^ 0x0b5e_7a7e);
+        let (mut normalized, mut raw, mut action) = (vec![0.0f32; s], vec![0.0f32; s], vec![0.0f32; d]);
+        let mut frame_index = 0;
+        for episode in 0..episodes {
+            let mut policy = Policy::new(model, &mut arena)?;
+            let mut noise = GaussianNoise::new(seed.wrapping_add(episode as u64));
+            for v in normalized.iter_mut() {
+                *v = (rng.next_gaussian() * 0.5).clamp(-1.0, 1.0);
+            }
+            for _ in 0..steps {
+                for v in normalized.iter_mut() {
+                    *v = (*v + 0.1 * rng.next_gaussian()).clamp(-1.0, 1.0);
+                }
+                model.normalizer().unnormalize_obs(&normalized, &mut raw);
+                let frame = &frames[frame_index * n..][..n];
+                frame_index = (frame_index + 1) % (frames.len() / n);
+                policy.step_frame_observed(frame, &raw, &mut noise, &mut action, &mut calib)?;
             }
         }
         Ok(calib)
@@ -255,6 +302,43 @@ impl Quantizer<'_> {
         Ok(())
     }
 
+    /// An encoder convolution with fixed-point requantisation to `s_out`. The first one reads
+    /// the pixels as `p − 128` at scale `2/255` ([`PIXEL_SCALE`]): the `+1/255` that
+    /// `p · 2/255 − 1` adds to every pixel goes into its bias, `Σ w · 1/255` per output channel
+    /// (exact inside the frame; at the zero-padded border the taps outside add what a pixel of
+    /// `−1 + 1/255` would, docs/encoder.md).
+    fn conv2d_q(&mut self, layer: &Layer, s_out: f32) -> Result<()> {
+        let s = layer.conv2d();
+        let (cout, per_channel) = (s.cout, s.cin * s.kernel * s.kernel);
+        let pixels = layer.input_site == Site::Pixels;
+        let s_in = if pixels { PIXEL_SCALE } else { self.scale(layer.input_site)? };
+        let path = |p| layer.encoder_path(p);
+        let w = self.f32_tensor(path(Param::Weight))?.to_vec();
+        let (q, s_w) = quantize_weights(&w, cout, |i| i / per_channel);
+        let b = self.f32_tensor(path(Param::Bias))?.to_vec();
+        let (mut bias, mut requant) = (Vec::with_capacity(cout), Vec::with_capacity(2 * cout));
+        for o in 0..cout {
+            let offset =
+                if pixels { w[o * per_channel..][..per_channel].iter().sum::<f32>() as f64 / 255.0 } else { 0.0 };
+            let acc_scale = s_in as f64 * s_w[o] as f64;
+            let bq = ((b[o] as f64 + offset) / acc_scale).round();
+            if bq.abs() > i32::MAX as f64 {
+                let problem = format!("bias {} overflows int32 at scale {acc_scale:e}", b[o]);
+                return Err(ExportError::Tensor { name: path(Param::Bias).to_string(), problem });
+            }
+            bias.push(bq as i32);
+            let (m, sh) = fixed_point(acc_scale / s_out as f64).ok_or_else(|| ExportError::Tensor {
+                name: path(Param::Requant).to_string(),
+                problem: format!("requantisation factor {} cannot be represented", acc_scale / s_out as f64),
+            })?;
+            requant.extend([m, sh]);
+        }
+        self.put(path(Param::Weight), Shape::conv2d_weight(&s), &q);
+        self.put(path(Param::Bias), Shape::d1(cout as u32), &bias);
+        self.put(path(Param::Requant), Shape::d2(cout as u32, 2), &requant);
+        Ok(())
+    }
+
     fn copy_norm(&mut self, path: impl Fn(Param) -> TensorPath, channels: u32) -> Result<()> {
         for p in [Param::Weight, Param::Bias] {
             self.copy_f32(path(p), Shape::d1(channels))?;
@@ -338,9 +422,16 @@ impl Quantizer<'_> {
                     self.copy_norm(TensorPath::FinalBlockNorm, layer.cout)?;
                 }
                 Op::Output => self.conv_f(TensorPath::FinalConv, &layer.conv(), s_in)?,
-                // Observation encoders run in f32 only so far (docs/encoder.md).
-                Op::Pixels { .. } | Op::Conv2d { .. } | Op::SpatialSoftmax { .. } | Op::Features => {
-                    return Err(sfp_core::Error::QuantizedEncoder.into())
+                // The camera policy's encoder (docs/encoder.md).
+                Op::Pixels { .. } => {}
+                Op::Conv2d { .. } => self.conv2d_q(layer, s_out()?)?,
+                Op::SpatialSoftmax { .. } => {
+                    let s_maps = self.scale(layer.input_site)?;
+                    self.put(layer.encoder_path(Param::Dequant), Shape::d1(1), &[s_maps]);
+                }
+                Op::Features => {
+                    self.copy_f32(layer.encoder_path(Param::Weight), Shape::d2(layer.cout, layer.cin))?;
+                    self.copy_f32(layer.encoder_path(Param::Bias), Shape::d1(layer.cout))?;
                 }
             }
         }

@@ -6,6 +6,7 @@
 
 use safetensors::{Dtype, SafeTensors};
 use sfp_core::backend::{Kernels, Portable, Reference};
+use sfp_core::blob::Precision;
 use sfp_core::exec::NoObserver;
 use sfp_core::{Buffer, Error, GaussianNoise, Model, Policy, StreamNoise};
 use sfp_export::{AlignedBytes, Bundle};
@@ -186,17 +187,21 @@ fn bad_camera_observations_are_typed_errors_that_change_nothing() {
     assert_eq!(got, Err(Error::ObservationKind { needs_frame: false }));
 }
 
-/// A camera policy exports as f32 only for now: asking for int8 is a typed error before any
-/// calibration (docs/encoder.md), and the f32 blob is format version 3 while a state policy's
-/// stays version 2, byte for byte the format it was.
+/// A camera policy's f32 blob is format version 3 while a state policy's stays version 2,
+/// byte for byte the format it was; an int8 export without calibration frames is refused by
+/// name.
 #[test]
-fn camera_blobs_are_version_3_and_int8_is_refused_by_name() {
+fn camera_blobs_are_version_3_and_int8_needs_calibration_frames() {
     let dir = sfp_tests::fixtures_dir().join("encoder").join("rgb96_crop84");
-    for precision in [sfp_core::blob::Precision::Int8x16, sfp_core::blob::Precision::Int8x8] {
-        match sfp_export::convert_bundle(&dir, precision, None) {
-            Err(e) => assert!(e.to_string().contains("f32 only"), "{e}"),
-            Ok(_) => panic!("an int8 camera blob was written"),
-        }
+    match sfp_export::convert_bundle(&dir, Precision::Int8x16, None) {
+        Err(e) => assert!(e.to_string().contains("calib.frames"), "{e}"),
+        Ok(_) => panic!("an int8 camera blob was calibrated without frames"),
+    }
+    // The state fixture's calibration file has no frames.
+    let wrong = sfp_tests::fixtures_dir().join("default").join("calib.safetensors");
+    match sfp_export::convert_bundle(&dir, Precision::Int8x16, Some(&wrong)) {
+        Err(e) => assert!(e.to_string().contains("calib.frames"), "{e}"),
+        Ok(_) => panic!("calibrated on a file without frames"),
     }
     let g = Golden::load("rgb96_crop84");
     let blob = sfp_core::blob::Blob::parse(g.blob.as_bytes()).unwrap();
@@ -204,4 +209,100 @@ fn camera_blobs_are_version_3_and_int8_is_refused_by_name() {
     assert_eq!(blob.config().encoder, g.model().config().encoder);
     let state = sfp_tests::Fixture::load(&sfp_tests::fixtures_dir().join("default"));
     assert_eq!(sfp_core::blob::Blob::parse(state.blob.as_bytes()).unwrap().version(), sfp_core::blob::STATE_VERSION);
+}
+
+/// sqrt(mean((a-b)²)) / sqrt(mean(b²)): the state policies' network metric.
+fn relative_rmse(ours: &[f32], reference: &[f32]) -> f32 {
+    let err: f64 = ours.iter().zip(reference).map(|(a, b)| ((a - b) as f64).powi(2)).sum();
+    let norm: f64 = reference.iter().map(|b| (*b as f64).powi(2)).sum();
+    (err / norm).sqrt() as f32
+}
+
+/// The RMSE of `ours` against `reference` (rows of `width`), relative to the spread of the
+/// reference across rows: sqrt(Σ (a − b)²) / sqrt(Σ (b − mean_b)²), the mean taken per
+/// column over rows. A random-init encoder's features are mostly its Linear's bias (the same
+/// for every frame), so against their RMS ([`relative_rmse`]) the error looks smaller than it
+/// is; the frame-to-frame signal is the stricter yardstick.
+fn signal_rmse(ours: &[f32], reference: &[f32], width: usize) -> f32 {
+    let rows = reference.len() / width;
+    let mean: Vec<f64> =
+        (0..width).map(|c| (0..rows).map(|r| reference[r * width + c] as f64).sum::<f64>() / rows as f64).collect();
+    let err: f64 = ours.iter().zip(reference).map(|(a, b)| ((a - b) as f64).powi(2)).sum();
+    let spread: f64 = reference.iter().enumerate().map(|(i, b)| (*b as f64 - mean[i % width]).powi(2)).sum();
+    (err / spread).sqrt() as f32
+}
+
+/// The features of every golden frame through an int8 blob with kernels `K`, as bits.
+fn int8_features<K: Kernels>(model: &Model<'_>, frames: &[u8]) -> Vec<f32> {
+    let encoder = model.config().encoder.unwrap();
+    let mut scratch = vec![0.0; model.scratch_len()];
+    let mut out = Vec::new();
+    for frame in frames.chunks_exact(encoder.frame_len()) {
+        let mut features = vec![0.0; encoder.features as usize];
+        model.encode_with::<K>(frame, &mut scratch, &mut features, &mut NoObserver).unwrap();
+        out.extend(features);
+    }
+    out
+}
+
+/// Camera policies quantised (int8 weights, int16 or int8 activations; calibrated on the
+/// fixture's `calib.frames` along the sampler's path): the encoder's features within 3 %
+/// relative RMSE of PyTorch, the same bits on every backend, and the rollout's actions close
+/// to PyTorch's.
+#[test]
+fn int8_camera_policies_stay_close_to_pytorch_and_agree_across_backends() {
+    for name in FIXTURES {
+        let dir = sfp_tests::fixtures_dir().join("encoder").join(name);
+        let g = Golden::load(name);
+        let (_, frames) = g.bytes("enc.frames");
+        let (_, want) = g.floats("enc.features");
+        // The issue's bar (3 % relative RMSE) on both; int16 activations also hold it against
+        // the frame-to-frame signal, int8 activations (ReLU outputs on a symmetric scale use
+        // half of it) do not (docs/encoder.md).
+        for (precision, signal_bound) in [(Precision::Int8x16, Some(0.03)), (Precision::Int8x8, None)] {
+            let converted = sfp_export::convert_bundle(&dir, precision, Some(&dir.join("calib.safetensors")))
+                .unwrap_or_else(|e| panic!("{name} {precision:?}: {e}"));
+            let blob = AlignedBytes::new(&converted.blob);
+            let model = Model::from_blob(blob.as_bytes()).unwrap();
+            let ours = int8_features::<Reference>(&model, &frames);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&int8_features::<Portable>(&model, &frames)), bits(&ours), "{name} {precision:?} portable");
+            let default = int8_features::<sfp_core::backend::DefaultKernels>(&model, &frames);
+            assert_eq!(bits(&default), bits(&ours), "{name} {precision:?} default backend");
+            let rmse = relative_rmse(&ours, &want);
+            let signal = signal_rmse(&ours, &want, model.config().encoder.unwrap().features as usize);
+            // The rollout through the int8 blob against PyTorch's f32 actions.
+            let (_, roll) = g.bytes("roll.frames");
+            let (shape, states) = g.floats("roll.obs");
+            let (_, noise) = g.floats("roll.noise");
+            let (_, actions) = g.floats("roll.action");
+            let encoder = model.config().encoder.unwrap();
+            let (s, d) = (encoder.state_dim as usize, model.config().action_dim as usize);
+            let mut arena = vec![0.0; model.arena_len()];
+            let mut policy = Policy::new(&model, &mut arena).unwrap();
+            let mut stream = StreamNoise::new(&noise);
+            let mut action = vec![0.0; d];
+            let mut worst = 0.0f32;
+            for k in 0..shape[0] {
+                let frame = &roll[k * encoder.frame_len()..][..encoder.frame_len()];
+                policy.step_frame(frame, &states[k * s..][..s], &mut stream, &mut action).unwrap();
+                for (dim, (&a, &r)) in action.iter().zip(&actions[k * d..][..d]).enumerate() {
+                    worst = worst.max((a - r).abs() / model.normalizer().action_range(dim));
+                }
+            }
+            println!(
+                "{name} {precision:?}: features rel. RMSE {:.3} % (of the frame-to-frame signal {:.2} %), \
+                 rollout max action error {:.3} % of range ({} blob bytes)",
+                100.0 * rmse,
+                100.0 * signal,
+                100.0 * worst,
+                converted.blob.len()
+            );
+            assert!(rmse <= 0.03, "{name} {precision:?}: features relative RMSE {rmse} > 3 %");
+            if let Some(bound) = signal_bound {
+                assert!(signal <= bound, "{name} {precision:?}: features RMSE {signal} of the signal > {bound}");
+            }
+            assert!(worst < 0.1, "{name} {precision:?}: rollout action error {worst} of range");
+        }
+    }
 }

@@ -192,6 +192,11 @@ ENCODER_FIXTURES: tuple[Fixture, ...] = (
 )
 ENCODER_IO_FILE = "io.safetensors"
 ENCODER_BATCH = 4
+ENCODER_CALIB_FRAMES = 24
+
+
+def e_shape(fx: Fixture) -> tuple[int, int, int]:
+    return fx.config.obs_encoder.image_shape
 
 
 @torch.no_grad()
@@ -231,6 +236,14 @@ def generate_encoder(out: Path) -> list[str]:
         target = save_bundle(policy, fx.config, out / fx.name)
         io = make_encoder_io(policy, fx.seed)
         save_file(io, str(target / ENCODER_IO_FILE))
+        # Calibration frames for int8 exports (`sfp-export convert --calib`): noise and a square
+        # drifting the other way, from another seed.
+        gen = torch.Generator().manual_seed(fx.seed + 3)
+        calib = torch.randint(0, 160, (ENCODER_CALIB_FRAMES, *e_shape(fx)), generator=gen, dtype=torch.uint8)
+        for k in range(ENCODER_CALIB_FRAMES):
+            y, x = (7 * k) % (calib.shape[2] - 8), (11 * k) % (calib.shape[3] - 8)
+            calib[k, :, y:y + 8, x:x + 8] = 255
+        save_file({"calib.frames": calib.permute(0, 2, 3, 1).contiguous()}, str(target / CALIB_FILE))
         e = fx.config.obs_encoder
         n_params = sum(p.numel() for p in policy.obs_encoder.parameters())
         rows.append(f"| `{fx.name}` | {list(e.image_shape)} | {list(e.crop)} | {[list(c) for c in e.conv]} | "
@@ -246,6 +259,8 @@ def generate_encoder(out: Path) -> list[str]:
         "their `enc.features`, and a rollout of",
         f"`T = W + {EXTRA_STEPS}` steps: `roll.frames` (a bright square drifting over noise), `roll.obs` (the",
         "raw states), `roll.noise` and `roll.action`, PyTorch float32 (`tests/tests/encoder.rs`).",
+        f"`calib.safetensors`: `calib.frames`, {ENCODER_CALIB_FRAMES} frames (noise under a square drifting the other",
+        "way, another seed) for `sfp-export convert --quantize int8 --calib`.",
         "",
         "| fixture | frame | crop | conv [out, k, stride] | keypoints | features | state | encoder params | encoder MACs | what it covers |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",

@@ -82,7 +82,7 @@ def test_encoder_macs_and_the_resnet_option() -> None:
 
 
 @pytest.mark.skipif("SFP_EXPORT" not in os.environ, reason="needs the sfp-export binary (scripts/test.sh sets it)")
-def test_the_exporter_writes_an_f32_camera_blob_and_refuses_int8(tmp_path: Path) -> None:
+def test_the_exporter_writes_camera_blobs(tmp_path: Path) -> None:
     bundle = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / ENCODER_FIXTURES[0].name
     exe = os.environ["SFP_EXPORT"]
     done = subprocess.run([exe, "convert", str(bundle), "-o", str(tmp_path / "f32.sfp")], capture_output=True, text=True)
@@ -90,4 +90,7 @@ def test_the_exporter_writes_an_f32_camera_blob_and_refuses_int8(tmp_path: Path)
     assert (tmp_path / "f32.sfp").read_bytes()[4] == 3  # format version 3: the encoder follows the header
     done = subprocess.run([exe, "convert", str(bundle), "-o", str(tmp_path / "q.sfp"), "--quantize", "int8"],
                           capture_output=True, text=True)
-    assert done.returncode != 0 and "f32 only" in done.stderr
+    assert done.returncode != 0 and "calib.frames" in done.stderr
+    done = subprocess.run([exe, "convert", str(bundle), "-o", str(tmp_path / "q.sfp"), "--quantize", "int8",
+                           "--calib", str(bundle / "calib.safetensors")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

@@ -98,6 +98,13 @@ pub trait Kernels {
         Self::Fallback::conv2d(s, x, weight, bias, out)
     }
 
+    /// The observation encoder's integer `Conv2d` accumulators, handed to `emit(o, p, acc)`
+    /// exactly once per output (`p` the output position, row-major), as
+    /// `crate::backend::reference::conv2d_acc`.
+    fn conv2d_acc<A: Activation>(s: &Conv2dShape, x: &[A], weight: &[i8], emit: impl FnMut(usize, usize, i64)) {
+        Self::Fallback::conv2d_acc(s, x, weight, emit)
+    }
+
     /// `Linear` (f32), as `reference::linear`.
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
         Self::Fallback::linear(input, weight, bias, out)

@@ -191,6 +191,7 @@ impl Format for Float {
     type Final<'a> = FinalBlock<'a>;
     type Output<'a> = Conv<'a>;
     type Conv2d<'a> = Conv<'a>;
+    type Softmax<'a> = ();
     type Features<'a> = Dense<'a>;
     type Workspace<'s> = Workspace<'s>;
 
@@ -264,12 +265,16 @@ impl Format for Float {
         })
     }
 
+    fn bind_softmax<'a>(_: BindContext<'_>, _: &Layer, _: &mut impl TensorSource<'a>) -> Result<(), Error> {
+        Ok(())
+    }
+
     fn bind_features<'a>(
         _: BindContext<'_>,
         layer: &Layer,
         src: &mut impl TensorSource<'a>,
     ) -> Result<Dense<'a>, Error> {
-        dense_weights(src, |p| layer.encoder_path(p), layer.cin, layer.cout)
+        encoder_features(layer, src)
     }
 
     fn workspace_words(program: &Program) -> usize {
@@ -398,18 +403,23 @@ impl Format for Float {
         }
     }
 
-    fn spatial_softmax<K: Kernels>(_: &f32, layer: &Layer, x: &[f32], out: &mut [f32]) {
+    fn spatial_softmax<K: Kernels>(layer: &Layer, _: &(), x: &[f32], keypoints: &mut [f32]) {
         let s = layer.conv2d();
-        crate::backend::reference::spatial_softmax(x, s.height, s.width, out);
+        crate::backend::reference::spatial_softmax(x, s.height, s.width, keypoints);
     }
 
-    fn features<K: Kernels>(_: &f32, _: &Layer, w: &Dense<'_>, x: &[f32], features: &mut [f32]) {
-        K::linear(x, w.weight, w.bias, features);
+    fn features<K: Kernels>(_: &Layer, w: &Dense<'_>, keypoints: &[f32], features: &mut [f32]) {
+        K::linear(keypoints, w.weight, w.bias, features);
     }
 
     fn observe<O: Observer>(observer: &mut O, site: Site, values: &[f32], _: &f32, _: &Bound<'_, Self>) {
         observer.observe(site, values);
     }
+}
+
+/// The encoder's features Linear (f32 in every format).
+pub(crate) fn encoder_features<'a>(layer: &Layer, src: &mut impl TensorSource<'a>) -> Result<Dense<'a>, Error> {
+    dense_weights(src, |p| layer.encoder_path(p), layer.cin, layer.cout)
 }
 
 /// Writes `map(p)` of every pixel value `p` of the centre crop of `frame` (`[H, W, C]` bytes,

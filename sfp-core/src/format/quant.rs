@@ -4,12 +4,12 @@
 
 use core::marker::PhantomData;
 
-use super::float::{norm_weights, resample_path, Norm};
+use super::float::{encoder_features, for_each_crop_pixel, norm_weights, resample_path, Dense, Norm};
 use crate::backend::reference::{self, Conv1dShape};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
-use crate::program::{Layer, Program, Site};
-use crate::quant::{quantize, Activation, MishTable};
+use crate::program::{Layer, Op, Program, Site};
+use crate::quant::{self, quantize, Activation, MishTable};
 use crate::source::TensorSource;
 use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath};
 use crate::{EncoderConfig, Error};
@@ -151,8 +151,9 @@ impl<A: Activation> Format for Quant<A> {
     type Concat<'a> = &'a [i32];
     type Final<'a> = QFinal<'a>;
     type Output<'a> = QConvF<'a>;
-    type Conv2d<'a> = ();
-    type Features<'a> = ();
+    type Conv2d<'a> = QConvQ<'a>;
+    type Softmax<'a> = &'a [f32];
+    type Features<'a> = Dense<'a>;
     type Workspace<'s> = Workspace<'s, A>;
 
     const TIME_TABULATED: bool = true;
@@ -233,14 +234,36 @@ impl<A: Activation> Format for Quant<A> {
         take_conv_f(src, TensorPath::FinalConv, &layer.conv())
     }
 
-    /// Observation encoders run in f32 only so far (docs/encoder.md): a quantised blob with one
-    /// is refused by name at load time, before any of its layers could run.
-    fn bind_conv2d<'a>(_: BindContext<'_>, _: &Layer, _: &mut impl TensorSource<'a>) -> Result<(), Error> {
-        Err(Error::QuantizedEncoder)
+    /// An encoder convolution: int8 weights `[cout, cin, k·k]`, its int32 bias at the
+    /// accumulator's scale and per-channel `[multiplier, shift]` to its output's scale.
+    fn bind_conv2d<'a>(
+        _: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<QConvQ<'a>, Error> {
+        let cout = layer.cout;
+        Ok(QConvQ {
+            weight: src.take::<i8>(layer.encoder_path(Param::Weight), Shape::conv2d_weight(&layer.conv2d()))?,
+            bias: src.take::<i32>(layer.encoder_path(Param::Bias), Shape::d1(cout))?,
+            requant: src.take::<i32>(layer.encoder_path(Param::Requant), Shape::d2(cout, 2))?,
+        })
     }
 
-    fn bind_features<'a>(_: BindContext<'_>, _: &Layer, _: &mut impl TensorSource<'a>) -> Result<(), Error> {
-        Err(Error::QuantizedEncoder)
+    /// The keypoint maps' scale (`real = q · scale`), one value.
+    fn bind_softmax<'a>(
+        _: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<&'a [f32], Error> {
+        src.take::<f32>(layer.encoder_path(Param::Dequant), Shape::d1(1))
+    }
+
+    fn bind_features<'a>(
+        _: BindContext<'_>,
+        layer: &Layer,
+        src: &mut impl TensorSource<'a>,
+    ) -> Result<Dense<'a>, Error> {
+        encoder_features(layer, src)
     }
 
     fn workspace_words(program: &Program) -> usize {
@@ -383,13 +406,37 @@ impl<A: Activation> Format for Quant<A> {
         channels_to_rows(out, len, velocity);
     }
 
-    fn pixels(_: &QGlobals<'_>, _: &Layer, _: &EncoderConfig, _: &[u8], _: &mut [A]) {}
+    /// `p − 128` at scale `2/255` (the `+1/255` of `p · 2/255 − 1` is in the first
+    /// convolution's bias; docs/encoder.md), saturated to the symmetric range: `p = 0` reads as
+    /// `−127` in int8 activations.
+    fn pixels(_: &QGlobals<'_>, _: &Layer, e: &EncoderConfig, frame: &[u8], out: &mut [A]) {
+        for_each_crop_pixel(e, frame, out, |p| A::saturate(p as i64 - 128));
+    }
 
-    fn conv2d<K: Kernels>(_: &Layer, _: &(), _: &[A], _: &mut [A]) {}
+    /// Exact integer accumulators, requantised per channel, then the ReLU (`max(q, 0)`) but
+    /// for the keypoint convolution.
+    fn conv2d<K: Kernels>(layer: &Layer, w: &QConvQ<'_>, x: &[A], out: &mut [A]) {
+        let s = layer.conv2d();
+        let (out_len, relu) = (s.out_len(), !matches!(layer.op, Op::Conv2d { keypoints: true, .. }));
+        K::conv2d_acc(&s, x, w.weight, |o, p, acc| {
+            if let (Some(v), Some(&b), Some(rq)) = (out.get_mut(o * out_len + p), w.bias.get(o), w.requant.get(2 * o..))
+            {
+                let q: A = quant::requantize_accumulator(acc + b as i64, rq[0], rq[1]);
+                *v = if relu && q.widen() < 0 { A::default() } else { q };
+            }
+        });
+    }
 
-    fn spatial_softmax<K: Kernels>(_: &QGlobals<'_>, _: &Layer, _: &[A], _: &mut [A]) {}
+    /// The f32 spatial softmax over the dequantised maps (`q · scale`).
+    fn spatial_softmax<K: Kernels>(layer: &Layer, scale: &&[f32], x: &[A], keypoints: &mut [f32]) {
+        let s = layer.conv2d();
+        let scale = scale.first().copied().unwrap_or(0.0);
+        reference::spatial_softmax_of(x, s.height, s.width, |q| q.widen() as f32 * scale, keypoints);
+    }
 
-    fn features<K: Kernels>(_: &QGlobals<'_>, _: &Layer, _: &(), _: &[A], _: &mut [f32]) {}
+    fn features<K: Kernels>(_: &Layer, w: &Dense<'_>, keypoints: &[f32], features: &mut [f32]) {
+        K::linear(keypoints, w.weight, w.bias, features);
+    }
 
     /// The input, every residual block's output and the final block carry a scale the blob
     /// records; those are shown (resampled and concatenated values are not).

@@ -1,6 +1,7 @@
 //! The observation encoder's kernels: 2-D convolution (PyTorch semantics, `[cout, cin, kh, kw]`
 //! weights) and robomimic's spatial softmax.
 
+use crate::quant::Activation;
 use crate::tensor::Conv2dShape;
 
 /// `Conv2d`: `out[o, y, x] = bias[o] + Σ_i Σ_u Σ_v weight[o, i, u, v] · x[i, y·s + u − p, x·s + v − p]`,
@@ -38,6 +39,37 @@ pub fn conv2d(s: &Conv2dShape, x: &[f32], weight: &[f32], bias: &[f32], out: &mu
     }
 }
 
+/// Integer `Conv2d` accumulators, output-stationary: `emit(o, p, Σ_i Σ_u Σ_v w[o, i, u, v] ·
+/// x[i, y·s + u − pad, x·s + v − pad])` for output position `p = y·out_width + x`, taps outside
+/// the input skipped (zero padding), summed exactly in `i64`. `x` is `[cin, height, width]`,
+/// `weight` `[cout, cin, k, k]` (PyTorch's layout).
+pub fn conv2d_acc<A: Activation>(s: &Conv2dShape, x: &[A], weight: &[i8], mut emit: impl FnMut(usize, usize, i64)) {
+    let (oh, ow) = s.out_size();
+    let (h, w, k) = (s.height, s.width, s.kernel);
+    for (o, w_o) in weight.chunks_exact(s.cin * k * k).enumerate().take(s.cout) {
+        for y in 0..oh {
+            for xo in 0..ow {
+                let mut acc = 0i64;
+                for (x_i, w_oi) in x.chunks_exact(h * w).zip(w_o.chunks_exact(k * k)) {
+                    for (u, w_row) in w_oi.chunks_exact(k).enumerate() {
+                        let row = (y * s.stride + u).wrapping_sub(s.padding);
+                        if row >= h {
+                            continue;
+                        }
+                        for (v, &wv) in w_row.iter().enumerate() {
+                            let col = (xo * s.stride + v).wrapping_sub(s.padding);
+                            if col < w {
+                                acc += wv as i64 * x_i[row * w + col].widen() as i64;
+                            }
+                        }
+                    }
+                }
+                emit(o, y * ow + xo, acc);
+            }
+        }
+    }
+}
+
 /// The grid coordinate of position `i` of `n` (`linspace(-1, 1, n)`, as robomimic's grid).
 #[inline]
 pub fn grid(i: usize, n: usize) -> f32 {
@@ -52,14 +84,20 @@ pub fn grid(i: usize, n: usize) -> f32 {
 /// `maps`, the softmax over its positions and the expected `(x, y)` under it, into
 /// `out[2m], out[2m + 1]`. The softmax subtracts each map's maximum first (as PyTorch does).
 pub fn spatial_softmax(maps: &[f32], height: usize, width: usize, out: &mut [f32]) {
+    spatial_softmax_of(maps, height, width, |v| v, out)
+}
+
+/// [`spatial_softmax`] of the maps `value(m)` for each stored element `m` of `maps` (a
+/// quantised format's dequantisation).
+pub fn spatial_softmax_of<T: Copy>(maps: &[T], height: usize, width: usize, value: impl Fn(T) -> f32, out: &mut [f32]) {
     let n = height * width;
     for (map, xy) in maps.chunks_exact(n.max(1)).zip(out.chunks_exact_mut(2)) {
-        let max = map.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        let max = map.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(value(v)));
         let (mut sum, mut ex, mut ey) = (0.0f32, 0.0f32, 0.0f32);
         for (r, row) in map.chunks_exact(width).enumerate() {
             let gy = grid(r, height);
             for (c, &v) in row.iter().enumerate() {
-                let e = libm::expf(v - max);
+                let e = libm::expf(value(v) - max);
                 sum += e;
                 ex += e * grid(c, width);
                 ey += e * gy;

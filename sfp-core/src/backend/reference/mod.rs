@@ -7,8 +7,8 @@
 //!   tensor fact in `tensor.rs`), [`linear()`]
 //!   (`linear.rs`), [`group_norm_in_place`] (`norm.rs`), [`mish`] (`activation.rs`), the
 //!   observation encoder's [`conv2d`] and [`spatial_softmax`] (`conv2d.rs`);
-//! - integer: [`conv1d_acc`], [`conv_transpose1d_acc`], [`dot_acc`] (`integer.rs`), exact `i64`
-//!   sums handed to an epilogue.
+//! - integer: [`conv1d_acc`], [`conv_transpose1d_acc`], [`dot_acc`] (`integer.rs`) and the
+//!   encoder's [`conv2d_acc`] (`conv2d.rs`), exact `i64` sums handed to an epilogue.
 
 mod activation;
 mod conv;
@@ -20,7 +20,7 @@ mod norm;
 pub use crate::tensor::{Conv1dShape, Conv2dShape};
 pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d};
-pub use conv2d::{conv2d, grid, spatial_softmax};
+pub use conv2d::{conv2d, conv2d_acc, grid, spatial_softmax, spatial_softmax_of};
 pub use integer::{conv1d_acc, conv_transpose1d_acc, dot_acc};
 pub use linear::linear;
 pub use norm::{group_norm_in_place, GROUP_NORM_EPS};
@@ -57,6 +57,10 @@ impl Kernels for Reference {
 
     fn conv2d(s: &Conv2dShape, x: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
         conv2d(s, x, weight, bias, out);
+    }
+
+    fn conv2d_acc<A: Activation>(s: &Conv2dShape, x: &[A], weight: &[i8], emit: impl FnMut(usize, usize, i64)) {
+        conv2d_acc(s, x, weight, emit);
     }
 
     fn conv1d_acc<A: Activation>(
