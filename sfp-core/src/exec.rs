@@ -237,8 +237,15 @@ pub trait Format {
     /// [`Op::Pixels`]: the centre crop of `frame` (`[H, W, C]` bytes, `encoder`'s frame) into
     /// `out` (`[C, crop_h·crop_w]`), each pixel as the format stores `p · 2/255 − 1`.
     fn pixels(g: &Self::Globals<'_>, layer: &Layer, encoder: &EncoderConfig, frame: &[u8], out: &mut [Self::Act]);
-    /// An encoder convolution (with its ReLU unless it is the keypoint one) from `x` into `out`.
-    fn conv2d<K: Kernels>(layer: &Layer, w: &Self::Conv2d<'_>, x: &[Self::Act], out: &mut [Self::Act]);
+    /// An encoder convolution (with its ReLU unless it is the keypoint one) from `x` into `out`;
+    /// it may use the workspace's kernel scratch (the columns), never its conditioning.
+    fn conv2d<K: Kernels>(
+        layer: &Layer,
+        w: &Self::Conv2d<'_>,
+        x: &[Self::Act],
+        out: &mut [Self::Act],
+        ws: &mut Self::Workspace<'_>,
+    );
     /// The spatial softmax of `x`'s keypoint maps into `keypoints` (`2·keypoints` f32
     /// coordinates in every format: they are bounded, and the Linear after them is small).
     fn spatial_softmax<K: Kernels>(layer: &Layer, w: &Self::Softmax<'_>, x: &[Self::Act], keypoints: &mut [f32]);
@@ -555,9 +562,9 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
 /// One walk over the observation encoder ([`Segment::Encoder`]) of `program` in format `F`
 /// with kernels `K`: `frame` (`[H, W, C]` bytes, the encoder config's frame) to `features`
 /// (the encoder's `features` values, the first part of the newest observation the denoiser
-/// sees). It uses only the activation buffers of `scratch` (the first three
-/// [`ScratchPlan::activation_words`] regions), never the format's workspace, so a time
-/// conditioning kept there for [`Time::repeated`] stays valid.
+/// sees). It uses the activation buffers of `scratch` and the kernels' scratch of the format's
+/// workspace (a quantised format's columns), never its conditioning, so a time conditioning
+/// the f32 format keeps for [`Time::repeated`] stays valid.
 #[cfg(feature = "camera")]
 pub fn encode<'a, F: Format, K: Kernels, O: Observer>(
     program: &Program,
@@ -579,7 +586,8 @@ pub fn encode<'a, F: Format, K: Kernels, O: Observer>(
     let (b, rest) = rest.split_at_mut(plan.activation_words);
     let (mut x, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b));
     // The spatial softmax's f32 coordinates, in the third activation buffer.
-    let keypoints = &mut rest[..plan.activation_words];
+    let (keypoints, rest) = rest.split_at_mut(plan.activation_words);
+    let mut ws = F::workspace(program, &mut rest[plan.skip_words..][..plan.workspace_words]);
     observer.evaluation_begin();
     // The encoder's layers never read the time rows (only the denoiser's condition does).
     let cx = BindContext { config: cfg, time_rows: 0 };
@@ -591,7 +599,7 @@ pub fn encode<'a, F: Format, K: Kernels, O: Observer>(
         match (layer.op, &bound) {
             (Op::Pixels { .. }, Bound::Pixels) => F::pixels(g, layer, encoder, frame, &mut x[..n_out]),
             (Op::Conv2d { .. }, Bound::Conv2d(w)) => {
-                F::conv2d::<K>(layer, w, &x[..n_in], &mut y[..n_out]);
+                F::conv2d::<K>(layer, w, &x[..n_in], &mut y[..n_out], &mut ws);
                 core::mem::swap(&mut x, &mut y);
             }
             (Op::SpatialSoftmax { .. }, Bound::SpatialSoftmax(w)) => {

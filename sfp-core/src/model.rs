@@ -378,8 +378,9 @@ impl<'a> Model<'a> {
 
     /// A camera policy's observation encoder over `frame` (`[H, W, C]` bytes) into
     /// `features` (its `features` values), with this model's kernels: what [`crate::Policy`]
-    /// runs once per observation. `scratch` needs [`Model::scratch_len`] words; only its
-    /// activation buffers are written ([`crate::exec::encode`]).
+    /// runs once per observation. `scratch` needs [`Model::scratch_len`] words; its
+    /// activation buffers and kernel scratch are written, never a kept time conditioning
+    /// ([`crate::exec::encode`]).
     #[cfg(feature = "camera")]
     pub fn encode(
         &self,

@@ -100,9 +100,34 @@ pub trait Kernels {
 
     /// The observation encoder's integer `Conv2d` accumulators, handed to `emit(o, p, acc)`
     /// exactly once per output (`p` the output position, row-major), as
-    /// `crate::backend::reference::conv2d_acc`.
-    fn conv2d_acc<A: Activation>(s: &Conv2dShape, x: &[A], weight: &[i8], emit: impl FnMut(usize, usize, i64)) {
-        Self::Fallback::conv2d_acc(s, x, weight, emit)
+    /// `crate::backend::reference::conv2d_acc`; `scratch` holds [`conv2d_scratch`] elements.
+    ///
+    /// Composed from the backend's own 1-D kernel: [`CONV2D_POSITIONS`] output positions at a
+    /// time, their receptive fields gathered into channel-major columns `[cin·k·k, positions]`
+    /// (zero where the padding is), then [`Kernels::conv1d_acc`] with kernel 1 over them, whose
+    /// weight `[cout, cin·k·k, 1]` is the 2-D weight's own memory. Every backend's fastest
+    /// integer convolution (tiles, `smlad`, `vmladava`, AVX2) so runs the encoder too.
+    fn conv2d_acc<A: Activation>(
+        s: &Conv2dShape,
+        x: &[A],
+        weight: &[i8],
+        scratch: &mut [i16],
+        mut emit: impl FnMut(usize, usize, i64),
+    ) {
+        let taps = s.cin * s.kernel * s.kernel;
+        let out_len = s.out_len();
+        let chunk = CONV2D_POSITIONS.min(out_len).max(1);
+        let (cols, rest) = scratch.split_at_mut((taps * chunk).min(scratch.len()));
+        let cols: &mut [A] = bytemuck::cast_slice_mut(cols);
+        let inner = Conv1dShape { cin: taps, cout: s.cout, kernel: 1, stride: 1, padding: 0 };
+        let mut p0 = 0;
+        while p0 < out_len {
+            let n = chunk.min(out_len - p0);
+            let Some(cols) = cols.get_mut(..taps * n) else { return };
+            reference::gather_columns(s, x, p0, n, cols);
+            Self::conv1d_acc(&inner, cols, n, weight, rest, |o, j, acc| emit(o, p0 + j, acc));
+            p0 += n;
+        }
     }
 
     /// `Linear` (f32), as `reference::linear`.
@@ -356,6 +381,20 @@ pub(crate) fn conv_requant_by_outputs<K: Kernels + ?Sized, A: Activation>(
     }
 }
 
+/// Output positions the default [`Kernels::conv2d_acc`] gathers per pass: enough for the 1-D
+/// kernels' position tiles, few enough that the columns stay small (3·5·5 taps × 32 positions
+/// is 4.8 KB of 16-bit columns).
+pub const CONV2D_POSITIONS: usize = 32;
+
+/// The 16-bit scratch elements [`Kernels::conv2d_acc`] needs for `s` on every backend: the
+/// gathered columns and the 1-D kernel's own scratch over them.
+pub fn conv2d_scratch(s: &Conv2dShape) -> usize {
+    let taps = s.cin * s.kernel * s.kernel;
+    let chunk = CONV2D_POSITIONS.min(s.out_len()).max(1);
+    let inner = Conv1dShape { cin: taps, cout: s.cout, kernel: 1, stride: 1, padding: 0 };
+    taps * chunk + conv_scratch(&inner, chunk, false).columns
+}
+
 /// The scratch that covers every backend for one convolution of shape `s` over `len` inputs.
 pub fn conv_scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScratch {
     // The references need none.
@@ -398,5 +437,103 @@ mod conformance {
         integer_kernel_conformance!(x86_avx2_packed, crate::backend::X86Avx2Packed, 100);
         #[cfg(target_arch = "aarch64")]
         integer_kernel_conformance!(aarch64_neon, crate::backend::Aarch64Neon, 100);
+    }
+    /// The encoder's integer `Conv2d` (`Kernels::conv2d_acc`: gathered columns through each
+    /// backend's own 1-D kernel) against the reference's direct loop, every output exactly
+    /// once and equal, on random shapes (odd kernels 1 to 7, strides 1 to 4, non-square
+    /// inputs, 1 to 9 channels), `i16` and `i8` activations with a quarter of the values at
+    /// the range's ends.
+    mod conv2d {
+        use std::vec;
+        use std::vec::Vec;
+
+        use crate::backend::{conv2d_scratch, Conv2dShape, Kernels, Reference};
+        use crate::noise::GaussianNoise;
+        use crate::quant::Activation;
+
+        fn pick(rng: &mut GaussianNoise, n: u32) -> usize {
+            (rng.next_u32() % n) as usize
+        }
+
+        fn value<A: Activation>(rng: &mut GaussianNoise) -> A {
+            let max = A::MAX as i64;
+            match pick(rng, 8) {
+                0 => A::saturate(max),
+                1 => A::saturate(-max),
+                _ => A::saturate((rng.next_u32() as i64 % (2 * max + 1)) - max),
+            }
+        }
+
+        fn case<K: Kernels, A: Activation>(rng: &mut GaussianNoise) {
+            let kernel = 2 * pick(rng, 4) + 1;
+            let (height, width) = (1 + pick(rng, 13), 1 + pick(rng, 17));
+            let s = Conv2dShape {
+                cin: 1 + pick(rng, 9),
+                cout: 1 + pick(rng, 19),
+                kernel,
+                stride: 1 + pick(rng, 4),
+                padding: kernel / 2,
+                height,
+                width,
+            };
+            let x: Vec<A> = (0..s.cin * height * width).map(|_| value::<A>(rng)).collect();
+            let weight: Vec<i8> = (0..s.cout * s.cin * kernel * kernel).map(|_| value::<i8>(rng)).collect();
+            let out_len = s.out_len();
+            let mut want = vec![0i64; s.cout * out_len];
+            Reference::conv2d_acc(&s, &x, &weight, &mut [], |o, p, acc| want[o * out_len + p] = acc);
+            let mut got = vec![None; s.cout * out_len];
+            let mut scratch = vec![0i16; conv2d_scratch(&s)];
+            K::conv2d_acc(&s, &x, &weight, &mut scratch, |o, p, acc| {
+                assert!(got[o * out_len + p].replace(acc).is_none(), "{s:?}: ({o}, {p}) emitted twice");
+            });
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                assert_eq!(
+                    *g,
+                    Some(*w),
+                    "{s:?} {}: output ({}, {})",
+                    core::any::type_name::<A>(),
+                    i / out_len,
+                    i % out_len
+                );
+            }
+        }
+
+        fn suite<K: Kernels>(seed: u64, cases: u32) {
+            let mut rng = GaussianNoise::new(seed);
+            for c in 0..cases {
+                if c % 2 == 0 {
+                    case::<K, i16>(&mut rng);
+                } else {
+                    case::<K, i8>(&mut rng);
+                }
+            }
+        }
+
+        #[test]
+        fn portable() {
+            suite::<crate::backend::Portable>(1, 200);
+        }
+
+        #[test]
+        fn cortex_m_dsp() {
+            suite::<crate::backend::CortexMDsp>(2, 200);
+        }
+
+        #[test]
+        fn cortex_m_helium() {
+            suite::<crate::backend::CortexMHelium>(3, 200);
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[test]
+        fn x86_avx2() {
+            suite::<crate::backend::X86Avx2>(4, 200);
+        }
+
+        #[cfg(target_arch = "aarch64")]
+        #[test]
+        fn aarch64_neon() {
+            suite::<crate::backend::Aarch64Neon>(5, 200);
+        }
     }
 }

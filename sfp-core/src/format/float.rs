@@ -394,7 +394,7 @@ impl Format for Float {
         for_each_crop_pixel(e, frame, out, |p| p as f32 * (2.0 / 255.0) - 1.0);
     }
 
-    fn conv2d<K: Kernels>(layer: &Layer, w: &Conv<'_>, x: &[f32], out: &mut [f32]) {
+    fn conv2d<K: Kernels>(layer: &Layer, w: &Conv<'_>, x: &[f32], out: &mut [f32], _: &mut Workspace<'_>) {
         K::conv2d(&layer.conv2d(), x, w.weight, w.bias, out);
         if !matches!(layer.op, Op::Conv2d { keypoints: true, .. }) {
             for v in out.iter_mut() {

@@ -95,7 +95,10 @@ fn regions(program: &Program) -> [usize; 7] {
         |f: fn(crate::backend::ConvScratch) -> usize| program.max_conv_scratch(|s, len, t| f(conv_scratch(s, len, t)));
     let (activation, cond) = (program.max_activation(), program.config().cond_dim() as usize);
     let film = 2 * program.widest_block();
-    let columns = scratch(|c| c.columns).max(cond);
+    // The encoder's convolutions (none in a state policy) share the kernels' columns.
+    let encoder = program.layers().iter().filter(|l| matches!(l.op, Op::Conv2d { .. }));
+    let encoder = encoder.map(|l| crate::backend::conv2d_scratch(&l.conv2d())).max().unwrap_or(0);
+    let columns = scratch(|c| c.columns).max(cond).max(encoder);
     [activation, activation, cond, cond, film, columns, scratch(|c| c.gathered_bytes)]
 }
 
@@ -415,10 +418,10 @@ impl<A: Activation> Format for Quant<A> {
 
     /// Exact integer accumulators, requantised per channel, then the ReLU (`max(q, 0)`) but
     /// for the keypoint convolution.
-    fn conv2d<K: Kernels>(layer: &Layer, w: &QConvQ<'_>, x: &[A], out: &mut [A]) {
+    fn conv2d<K: Kernels>(layer: &Layer, w: &QConvQ<'_>, x: &[A], out: &mut [A], ws: &mut Workspace<'_, A>) {
         let s = layer.conv2d();
         let (out_len, relu) = (s.out_len(), !matches!(layer.op, Op::Conv2d { keypoints: true, .. }));
-        K::conv2d_acc(&s, x, w.weight, |o, p, acc| {
+        K::conv2d_acc(&s, x, w.weight, ws.cols, |o, p, acc| {
             if let (Some(v), Some(&b), Some(rq)) = (out.get_mut(o * out_len + p), w.bias.get(o), w.requant.get(2 * o..))
             {
                 let q: A = quant::requantize_accumulator(acc + b as i64, rq[0], rq[1]);

@@ -70,6 +70,25 @@ pub fn conv2d_acc<A: Activation>(s: &Conv2dShape, x: &[A], weight: &[i8], mut em
     }
 }
 
+/// The receptive fields of output positions `p0 .. p0 + n` of `s` as channel-major columns:
+/// `cols[t·n + j]` is tap `t = (i·k + u)·k + v` (input channel `i`, kernel row `u`, column `v`,
+/// the 2-D weight's order) of position `p0 + j`, zero where it falls in the padding. What
+/// the default `Kernels::conv2d_acc` hands a 1-D kernel of kernel size 1.
+pub fn gather_columns<A: Activation>(s: &Conv2dShape, x: &[A], p0: usize, n: usize, cols: &mut [A]) {
+    let (_, ow) = s.out_size();
+    let (h, w, k) = (s.height, s.width, s.kernel);
+    for (t, row) in cols.chunks_exact_mut(n).enumerate().take(s.cin * k * k) {
+        let (i, u, v) = (t / (k * k), (t / k) % k, t % k);
+        let plane = &x[i * h * w..][..h * w];
+        for (j, c) in row.iter_mut().enumerate() {
+            let p = p0 + j;
+            let (y, xo) = (p / ow, p % ow);
+            let (r, col) = ((y * s.stride + u).wrapping_sub(s.padding), (xo * s.stride + v).wrapping_sub(s.padding));
+            *c = if r < h && col < w { plane[r * w + col] } else { A::default() };
+        }
+    }
+}
+
 /// The grid coordinate of position `i` of `n` (`linspace(-1, 1, n)`, as robomimic's grid).
 #[inline]
 pub fn grid(i: usize, n: usize) -> f32 {

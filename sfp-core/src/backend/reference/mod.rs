@@ -20,7 +20,7 @@ mod norm;
 pub use crate::tensor::{Conv1dShape, Conv2dShape};
 pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d};
-pub use conv2d::{conv2d, conv2d_acc, grid, spatial_softmax, spatial_softmax_of};
+pub use conv2d::{conv2d, conv2d_acc, gather_columns, grid, spatial_softmax, spatial_softmax_of};
 pub use integer::{conv1d_acc, conv_transpose1d_acc, dot_acc};
 pub use linear::linear;
 pub use norm::{group_norm_in_place, GROUP_NORM_EPS};
@@ -59,7 +59,13 @@ impl Kernels for Reference {
         conv2d(s, x, weight, bias, out);
     }
 
-    fn conv2d_acc<A: Activation>(s: &Conv2dShape, x: &[A], weight: &[i8], emit: impl FnMut(usize, usize, i64)) {
+    fn conv2d_acc<A: Activation>(
+        s: &Conv2dShape,
+        x: &[A],
+        weight: &[i8],
+        _: &mut [i16],
+        emit: impl FnMut(usize, usize, i64),
+    ) {
         conv2d_acc(s, x, weight, emit);
     }
 
