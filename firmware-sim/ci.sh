@@ -68,6 +68,13 @@ runs=(
     # the golden file's noise injected.
     "sdp-streaming-f32|sdp/streaming_w8|||streaming_io.safetensors"
     "sdp-streaming-int8x16|sdp/streaming_w8|--quantize int8 --calib $fixtures/sdp/streaming_w8/calib.safetensors||streaming_io.safetensors"
+    # Camera policies (issue #30, docs/encoder.md): each step's frame sent in chunks, then its
+    # observation; the encoder runs on the frame the device holds. f32 and int8 (the DSP
+    # conv2d tiles) on the M4, int8 activations on the mono fixture, Helium on the M55.
+    "camera-rgb96-f32|encoder/rgb96_crop84||"
+    "camera-rgb96-int8x16|encoder/rgb96_crop84|--quantize int8 --calib $fixtures/encoder/rgb96_crop84/calib.safetensors|"
+    "camera-mono48x64-int8x8|encoder/mono48x64_crop45x61|--quantize int8 --activations 8 --calib $fixtures/encoder/mono48x64_crop45x61/calib.safetensors|"
+    "mps3-an547-camera-rgb96-int8x16|encoder/rgb96_crop84|--quantize int8 --calib $fixtures/encoder/rgb96_crop84/calib.safetensors|--board mps3-an547"
 )
 
 (cd "$root" && cargo build --release --quiet -p sfp-export)

@@ -67,7 +67,7 @@ fn main() -> anyhow::Result<()> {
     let (o, d, w) = (obs_dim as usize, action_dim as usize, window as usize);
     let obs: Vec<f32> = (0..steps * o).map(|_| draws.uniform()).collect();
     let noise: Vec<f32> = (0..(w + steps - 1) * d).map(|_| draws.normal()).collect();
-    let roll = RollInputs { steps, obs, noise };
+    let roll = RollInputs { steps, obs, noise, frames: Vec::new() };
     let blob = bundle.f32_blob()?;
     let action = eval_rollout(&blob.model()?, &roll)?;
     let io = serialize_f32(&[

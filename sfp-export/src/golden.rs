@@ -27,6 +27,17 @@ pub struct RollInputs {
     pub obs: Vec<f32>,
     /// `[W+T-1, D]`.
     pub noise: Vec<f32>,
+    /// A camera policy's frames, `[T, H, W, C]` bytes (`roll.frames`; docs/encoder.md); empty
+    /// for a state policy. `obs` then holds the states, `[T, state_dim]`.
+    pub frames: Vec<u8>,
+}
+
+impl RollInputs {
+    /// Step `k`'s frame (empty for a state policy).
+    pub fn frame(&self, k: usize) -> &[u8] {
+        let n = self.frames.len() / self.steps.max(1);
+        self.frames.get(k * n..(k + 1) * n).unwrap_or(&[])
+    }
 }
 
 /// The inputs (and, when present, reference outputs) of a golden file.
@@ -85,6 +96,19 @@ impl Reader<'_> {
         }
     }
 
+    /// A u8 tensor of exactly `expected` shape (a camera policy's frames).
+    fn bytes(&self, name: &str, expected: &[usize]) -> Result<Vec<u8>> {
+        let view = self.st.tensor(name).map_err(|_| ExportError::IoFile(format!("{name} is missing")))?;
+        if view.dtype() != safetensors::Dtype::U8 || view.shape() != expected {
+            return Err(ExportError::IoShape {
+                name: name.into(),
+                expected: expected.to_vec(),
+                found: view.shape().to_vec(),
+            });
+        }
+        Ok(view.data().to_vec())
+    }
+
     fn leading(&self, name: &str) -> Result<usize> {
         let view = self.st.tensor(name).map_err(|_| ExportError::IoFile(format!("{name} is missing")))?;
         view.shape().first().copied().ok_or_else(|| ExportError::IoFile(format!("{name} has rank 0")))
@@ -102,7 +126,7 @@ impl GoldenFile {
     /// `roll.noise` has one `[W, D]` block per replan (`ceil(T / execute) · W` rows).
     pub fn parse_for(bytes: &[u8], config: &ModelConfig, sampler: SamplerKind) -> Result<Self> {
         let r = Reader { st: parse_safetensors("io file", bytes)? };
-        let (w, d, o) = (config.window as usize, config.action_dim as usize, config.obs_dim as usize);
+        let (w, d, o) = (config.window as usize, config.action_dim as usize, config.normalized_obs_dim() as usize);
         let hc = config.global_cond_dim() as usize;
         let mut file = GoldenFile::default();
         if r.has("net.sample") || r.has("net.timestep") || r.has("net.global_cond") {
@@ -125,10 +149,15 @@ impl GoldenFile {
             }
             let values: usize = (0..t as u32).map(|k| sampler.noise_values(w as u32, d as u32, k)).sum();
             let noise_rows = values / d.max(1);
+            let frames = match &config.encoder {
+                Some(e) => r.bytes("roll.frames", &[t, e.height as usize, e.width as usize, e.channels as usize])?,
+                None => Vec::new(),
+            };
             let roll = RollInputs {
                 steps: t,
                 obs: r.input("roll.obs", &[Some(t), Some(o)])?,
                 noise: r.input("roll.noise", &[Some(noise_rows), Some(d)])?,
+                frames,
             };
             if r.has("roll.action") {
                 file.roll_action = Some(r.get("roll.action", &[Some(t), Some(d)])?);
@@ -175,13 +204,16 @@ pub fn unscheduled_items(model: &Model<'_>, net: &NetInputs) -> Vec<usize> {
 /// Runs the sampler over the observation sequence with the injected noise; returns `[T, D]`.
 pub fn eval_rollout(model: &Model<'_>, roll: &RollInputs) -> Result<Vec<f32>> {
     let cfg = model.config();
-    let (o, d) = (cfg.obs_dim as usize, cfg.action_dim as usize);
+    let (o, d) = (cfg.normalized_obs_dim() as usize, cfg.action_dim as usize);
     let mut arena = vec![0.0; model.arena_len()];
     let mut policy = Policy::new(model, &mut arena)?;
     let mut noise = StreamNoise::new(&roll.noise);
     let mut actions = vec![0.0; roll.steps * d];
-    for (obs, action) in roll.obs.chunks_exact(o).zip(actions.chunks_exact_mut(d)) {
-        policy.step(obs, &mut noise, action)?;
+    for (k, (obs, action)) in roll.obs.chunks_exact(o).zip(actions.chunks_exact_mut(d)).enumerate() {
+        match cfg.encoder {
+            Some(_) => policy.step_frame(roll.frame(k), obs, &mut noise, action)?,
+            None => policy.step(obs, &mut noise, action)?,
+        }
     }
     Ok(actions)
 }

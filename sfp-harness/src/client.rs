@@ -59,6 +59,12 @@ pub fn describe(code: ErrorCode, detail: u32) -> String {
         ErrorCode::FrameSequence => format!("frame chunk out of order: the device expected chunk {detail}"),
         ErrorCode::FrameChunkSize => format!("frame chunk empty or too long: the frame expects {detail} more bytes"),
         ErrorCode::FrameChecksum => format!("frame CRC mismatch: the device computed {detail:#010x}"),
+        ErrorCode::NoFrame => {
+            format!("no camera frame held for step {detail}: a camera policy needs one per observation")
+        }
+        ErrorCode::FrameMismatch => {
+            format!("the held frame is not the policy's camera frame ({detail} bytes, obs_encoder's width × height × channels)")
+        }
         code => format!("device error {code:?} (detail {detail})"),
     }
 }

@@ -8,7 +8,8 @@ use anyhow::{bail, Context, Result};
 use sfp_core::{Model, ModelConfig};
 use sfp_export::golden::{eval_rollout, GoldenOutputs, RollInputs};
 use sfp_export::{AlignedBytes, GoldenFile};
-use sfp_link::protocol::noise_values_for_step;
+use sfp_link::camera::FrameShape;
+use sfp_link::protocol::{noise_values_for_step, PixelFormat};
 
 use crate::client::Client;
 pub use crate::client::DeviceRollout;
@@ -61,12 +62,20 @@ pub fn drive_rollout<T: Transport>(
     config: &ModelConfig,
     roll: &RollInputs,
 ) -> Result<DeviceRollout> {
-    let info = client.reset(0)?;
-    if info.config != *config {
+    let mut info = client.reset(0)?;
+    // The link carries no observation encoder config (the blob holds it): compared without,
+    // then taken from the blob, so the report names the encoder's layers.
+    if info.config != (ModelConfig { encoder: None, ..*config }) {
         bail!("the device runs a different policy: {:?}, the blob file says {:?}", info.config, config);
     }
+    info.config.encoder = config.encoder;
     let sampler = info.sampler_kind()?;
-    let (d, o) = (config.action_dim as usize, config.obs_dim as usize);
+    let (d, o) = (config.action_dim as usize, config.normalized_obs_dim() as usize);
+    // A camera policy's frame of each step, sent before its observation (docs/protocol.md).
+    let shape = config.encoder.map(|e| {
+        let format = if e.channels == 1 { PixelFormat::Gray8 } else { PixelFormat::Rgb888 };
+        FrameShape { width: e.width as u16, height: e.height as u16, format }
+    });
     let mut steps = Vec::with_capacity(roll.steps);
     let mut at = 0;
     for (k, obs) in roll.obs.chunks_exact(o).enumerate() {
@@ -75,6 +84,9 @@ pub fn drive_rollout<T: Transport>(
             let rows = roll.noise.get(at..at + n).context("roll.noise is too short for this sampler")?;
             client.noise(rows, d)?;
             at += n;
+        }
+        if let Some(shape) = shape {
+            client.send_frame(0, k as u32, shape, roll.frame(k))?;
         }
         steps.push(client.observe(k as u32, obs)?);
     }

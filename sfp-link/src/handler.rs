@@ -251,7 +251,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             State::Loaded(episode) => (episode, &mut self.platform),
             State::NoModel(fault) => return Err(error(ErrorCode::NoModel, *fault as u32)),
         };
-        let response = Self::step(episode, platform, profile, k, observation)?;
+        let response = Self::step(episode, platform, profile, &self.frames, k, observation)?;
         self.steps = self.steps.saturating_add(1);
         Ok(response)
     }
@@ -260,6 +260,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         episode: &mut Episode<'m, 'w>,
         platform: &mut P,
         profile: &mut Vec<u64, MAX_LAYERS>,
+        frames: &FrameStore<'w>,
         k: u32,
         observation: &[f32],
     ) -> Result<Response, Refusal> {
@@ -268,9 +269,17 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         if k != expected {
             return Err(error(ErrorCode::OutOfOrder, expected));
         }
-        if observation.len() != cfg.obs_dim as usize {
-            return Err(error(ErrorCode::ObservationLength, cfg.obs_dim));
+        if observation.len() != cfg.normalized_obs_dim() as usize {
+            return Err(error(ErrorCode::ObservationLength, cfg.normalized_obs_dim()));
         }
+        // A camera policy's frame: camera 0's, held for this very step.
+        #[cfg(feature = "camera")]
+        let frame = match &cfg.encoder {
+            Some(encoder) => Some(camera_frame(frames, encoder, k)?),
+            None => None,
+        };
+        #[cfg(not(feature = "camera"))]
+        let _ = frames;
         let d = cfg.action_dim as usize;
         let evaluations = episode.policy.evaluations_next_step();
         let needed = noise_values_for_step(&cfg, episode.sampler, episode.policy.steps_taken());
@@ -289,7 +298,14 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         let mut layers = Vec::new();
         let start = platform.instructions();
         let mut timer = LayerTimer { platform, last: start, layers: &mut layers };
-        let result = episode.policy.step_observed(observation, &mut DynNoise(noise), &mut action[..d], &mut timer);
+        let noise = &mut DynNoise(noise);
+        #[cfg(feature = "camera")]
+        let result = match frame {
+            Some(frame) => episode.policy.step_frame_observed(frame, observation, noise, &mut action[..d], &mut timer),
+            None => episode.policy.step_observed(observation, noise, &mut action[..d], &mut timer),
+        };
+        #[cfg(not(feature = "camera"))]
+        let result = episode.policy.step_observed(observation, noise, &mut action[..d], &mut timer);
         let instructions = timer.platform.instructions().wrapping_sub(start);
         match result {
             Ok(()) => {
@@ -317,6 +333,31 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             FrameError::Checksum { computed } => Response::Error { code: ErrorCode::Checksum, detail: computed },
             FrameError::Decode | FrameError::Encode => Response::Error { code: ErrorCode::Decode, detail: 0 },
         }
+    }
+}
+
+/// The frame camera 0 holds for step `k`, if it is the camera policy's frame (`encoder`'s
+/// width and height, `Gray8` for one channel, `Rgb888` for three: `[H, W, C]` bytes).
+#[cfg(feature = "camera")]
+fn camera_frame<'f>(
+    frames: &'f FrameStore<'_>,
+    encoder: &sfp_core::EncoderConfig,
+    k: u32,
+) -> Result<&'f [u8], Refusal> {
+    let (info, pixels) = frames.held(0).filter(|(info, _)| info.k == k).ok_or(error(ErrorCode::NoFrame, k))?;
+    let format = match encoder.channels {
+        1 => Some(crate::protocol::PixelFormat::Gray8),
+        3 => Some(crate::protocol::PixelFormat::Rgb888),
+        _ => None,
+    };
+    let fits = info.pixel_format() == format
+        && u32::from(info.width) == encoder.width
+        && u32::from(info.height) == encoder.height
+        && pixels.len() == encoder.frame_len();
+    if fits {
+        Ok(pixels)
+    } else {
+        Err(error(ErrorCode::FrameMismatch, encoder.frame_len() as u32))
     }
 }
 

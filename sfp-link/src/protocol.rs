@@ -14,8 +14,10 @@ use sfp_core::{ModelConfig, SamplerKind};
 
 /// Version of this protocol, sent in [`BlobInfo`]; bumped on any change to the wire format.
 /// Version 3 added camera frames ([`Request::FrameBegin`], [`Request::FrameChunk`], their
-/// replies and error codes) and [`BlobInfo::frame_capacity_bytes`].
-pub const PROTOCOL_VERSION: u16 = 3;
+/// replies and error codes) and [`BlobInfo::frame_capacity_bytes`]. Version 4: a camera
+/// policy's observation takes the frame held for its step ([`ErrorCode::NoFrame`],
+/// [`ErrorCode::FrameMismatch`]).
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// Most values in one [`Request::Observation`] (`O`; Push-T uses 20).
 pub const MAX_OBS_VALUES: usize = 64;
@@ -355,6 +357,13 @@ pub enum ErrorCode {
     /// The completed frame's CRC-32 does not match its `FrameBegin`'s. `detail`: the CRC
     /// computed over the bytes received. (Protocol version 3.)
     FrameChecksum,
+    /// A camera policy's observation of step `k` came with no frame of camera 0 held for
+    /// `k`. `detail`: `k`. The step was not taken. (Protocol version 4.)
+    NoFrame,
+    /// The frame held for the step is not the policy's camera frame (`obs_encoder`'s width,
+    /// height and channels: `Gray8` for 1, `Rgb888` for 3). `detail`: the bytes the policy's
+    /// frame has. The step was not taken. (Protocol version 4.)
+    FrameMismatch,
 }
 
 /// Why the model partition could not be loaded (the `detail` of [`ErrorCode::NoModel`]).

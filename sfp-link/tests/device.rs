@@ -53,7 +53,12 @@ fn injected_rollout_is_bit_identical_to_the_library_and_survives_bad_requests() 
     let loaded = load(blob.as_bytes(), ARENA).unwrap();
     let steps = 10;
     let noise = noise_stream(steps);
-    let inputs = RollInputs { steps, obs: (0..steps).flat_map(|k| obs(k).to_vec()).collect(), noise: noise.clone() };
+    let inputs = RollInputs {
+        steps,
+        obs: (0..steps).flat_map(|k| obs(k).to_vec()).collect(),
+        noise: noise.clone(),
+        frames: Vec::new(),
+    };
     let reference = eval_rollout(&loaded.model, &inputs).unwrap();
 
     let mut arena = vec![0.0; ARENA];
@@ -241,7 +246,12 @@ fn chunked_sampler_draws_noise_only_at_replans_and_matches_the_library() {
     let steps: usize = 7;
     let replans = steps.div_ceil(3);
     let noise: Vec<f32> = (0..replans * 8).map(|i| ((i as f32) * 0.9).sin()).collect();
-    let inputs = RollInputs { steps, obs: (0..steps).flat_map(|k| obs(k).to_vec()).collect(), noise: noise.clone() };
+    let inputs = RollInputs {
+        steps,
+        obs: (0..steps).flat_map(|k| obs(k).to_vec()).collect(),
+        noise: noise.clone(),
+        frames: Vec::new(),
+    };
     let reference = eval_rollout(&loaded.model, &inputs).unwrap();
 
     let mut arena = vec![0.0; ARENA];
@@ -490,7 +500,7 @@ fn a_frame_in_chunks_is_assembled_checked_and_held_per_camera() {
         other => panic!("{other:?}"),
     };
     assert_eq!(info.frame_capacity_bytes as usize, capacity);
-    assert_eq!(info.protocol_version, 3);
+    assert_eq!(info.protocol_version, 4);
 
     // A 40 x 30 RGB888 frame (3600 bytes) in chunks of 1000: FrameAwaiting names each next
     // chunk and what is left; the last one's reply is the frame held.
@@ -826,4 +836,60 @@ fn random_frame_traffic_never_panics_and_refusals_change_nothing() {
         assert!(accepted > 20 && refused > 20, "episode {episode}: {accepted} accepted, {refused} refused");
     }
     assert!(held > 40, "only {held} frames completed: the traffic should complete some");
+}
+
+/// A camera policy on the device (protocol version 4): each observation takes the frame held
+/// for its step, the actions are the library's `step_frame` rollout bit for bit, and an
+/// observation without its frame, or with a frame of another shape, is refused by name and
+/// leaves the episode where it was.
+#[cfg(feature = "camera")]
+#[test]
+fn a_camera_policy_steps_on_the_held_frame_and_refuses_a_missing_or_wrong_one() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/encoder/mono48x64_crop45x61");
+    let blob = AlignedBytes::new(
+        &sfp_export::convert_bundle(&dir, sfp_core::blob::Precision::Int8x16, Some(&dir.join("calib.safetensors")))
+            .unwrap()
+            .blob,
+    );
+    let arena_words = 1 << 18;
+    let loaded = load(blob.as_bytes(), arena_words).unwrap();
+    let encoder = loaded.model.config().encoder.unwrap();
+    let (steps, s, d) = (6, encoder.state_dim as usize, 3);
+    let frames: Vec<Vec<u8>> = (0..steps).map(|k| pixels(encoder.frame_len(), k as u32)).collect();
+    let state = |k: usize| -> HVec<f32, MAX_OBS_VALUES> { (0..s).map(|i| ((k * s + i) as f32 * 0.37).sin()).collect() };
+    let noise: Vec<f32> = (0..(8 + steps - 1) * d).map(|i| ((i as f32) * 1.3).cos()).collect();
+    let inputs = RollInputs {
+        steps,
+        obs: (0..steps).flat_map(|k| state(k).to_vec()).collect(),
+        noise: noise.clone(),
+        frames: frames.concat(),
+    };
+    let reference = eval_rollout(&loaded.model, &inputs).unwrap();
+
+    let mut arena = vec![0.0; arena_words];
+    let mut h = Handler::new(Ok(&loaded), &mut arena, Unmeasured);
+    assert!(matches!(h.handle(&Request::Reset { seed: 0 }), Response::Ready(_)));
+    assert!(matches!(h.handle(&rows(&noise)), Response::Queued { .. }));
+    let shape = GRAY(encoder.width as u16, encoder.height as u16);
+    for k in 0..steps {
+        let observe = Request::Observation { k: k as u32, values: state(k) };
+        if k == 2 {
+            // No frame for step 2 yet (step 1's is held): refused, nothing consumed.
+            assert_eq!(err(h.handle(&observe)), (ErrorCode::NoFrame, 2));
+            // A frame of another width: refused by the policy's frame size.
+            let wrong = GRAY(encoder.width as u16 - 1, encoder.height as u16);
+            let bytes = pixels(wrong.bytes() as usize, 9);
+            assert!(matches!(send_frame(&mut h, 0, 2, wrong, &bytes, MAX_CHUNK_BYTES), Response::FrameHeld(_)));
+            assert_eq!(err(h.handle(&observe)), (ErrorCode::FrameMismatch, encoder.frame_len() as u32));
+        }
+        assert!(matches!(send_frame(&mut h, 0, k as u32, shape, &frames[k], MAX_CHUNK_BYTES), Response::FrameHeld(_)));
+        let (got_k, values, _) = action(h.handle(&observe));
+        assert_eq!(got_k, k as u32);
+        let want = &reference[k * d..(k + 1) * d];
+        assert_eq!(
+            values.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            "step {k}"
+        );
+    }
 }

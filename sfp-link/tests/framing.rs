@@ -204,7 +204,7 @@ fn a_chunk_longer_than_the_maximum_does_not_decode() {
 }
 
 /// Every `ErrorCode`, in declaration order (a new code must be added here).
-const ERROR_CODES: [ErrorCode; 24] = {
+const ERROR_CODES: [ErrorCode; 26] = {
     use ErrorCode::*;
     [
         Oversized,
@@ -231,6 +231,8 @@ const ERROR_CODES: [ErrorCode; 24] = {
         FrameSequence,
         FrameChunkSize,
         FrameChecksum,
+        NoFrame,
+        FrameMismatch,
     ]
 };
 

@@ -130,6 +130,32 @@ pub trait Kernels {
         }
     }
 
+    /// The encoder's integer convolution with its output stage fused: `out[o, p] =
+    /// quant::requantize_accumulator(acc + bias[o], requant[2o], requant[2o + 1])` for the
+    /// accumulators of [`Kernels::conv2d_acc`], then `max(·, 0)` where `relu` (`out` is
+    /// `[cout, out_len]`). Backends that compute tiles of positions override it, so the output
+    /// stage runs on sums still in registers.
+    #[allow(clippy::too_many_arguments)]
+    fn conv2d_requant<A: Activation>(
+        s: &Conv2dShape,
+        x: &[A],
+        weight: &[i8],
+        (bias, requant): (&[i32], &[i32]),
+        relu: bool,
+        out: &mut [A],
+        scratch: &mut [i16],
+    ) {
+        let out_len = s.out_len();
+        Self::conv2d_acc(s, x, weight, scratch, |o, p, acc| {
+            if let (Some(v), Some(&b), Some(rq)) =
+                (out.get_mut(o * out_len + p), bias.get(o), requant.get(2 * o..2 * o + 2))
+            {
+                let q: A = quant::requantize_accumulator(acc + b as i64, rq[0], rq[1]);
+                *v = if relu && q.widen() < 0 { A::default() } else { q };
+            }
+        });
+    }
+
     /// `Linear` (f32), as `reference::linear`.
     fn linear(input: &[f32], weight: &[f32], bias: &[f32], out: &mut [f32]) {
         Self::Fallback::linear(input, weight, bias, out)
@@ -382,9 +408,9 @@ pub(crate) fn conv_requant_by_outputs<K: Kernels + ?Sized, A: Activation>(
 }
 
 /// Output positions the default [`Kernels::conv2d_acc`] gathers per pass: enough for the 1-D
-/// kernels' position tiles, few enough that the columns stay small (3·5·5 taps × 32 positions
-/// is 4.8 KB of 16-bit columns).
-pub const CONV2D_POSITIONS: usize = 32;
+/// kernels' position tiles, few enough that the columns stay small (3·5·5 taps × 64 positions
+/// is 9.6 KB of 16-bit columns).
+pub const CONV2D_POSITIONS: usize = 64;
 
 /// The 16-bit scratch elements [`Kernels::conv2d_acc`] needs for `s` on every backend: the
 /// gathered columns and the 1-D kernel's own scratch over them.
@@ -495,6 +521,20 @@ mod conformance {
                     i / out_len,
                     i % out_len
                 );
+            }
+            // The fused output stage against the trait's definition over the reference's sums,
+            // with and without the ReLU, on parameters as the exporter writes them.
+            let bias: Vec<i32> = (0..s.cout).map(|_| (rng.next_u32() % (1 << 21)) as i32 - (1 << 20)).collect();
+            let requant: Vec<i32> = (0..s.cout)
+                .flat_map(|_| [(rng.next_u32() % (1 << 15)) as i32, 17 + (rng.next_u32() % 15) as i32])
+                .collect();
+            for relu in [false, true] {
+                let mut want = vec![A::default(); s.cout * out_len];
+                Reference::conv2d_requant(&s, &x, &weight, (&bias, &requant), relu, &mut want, &mut []);
+                let mut ours = vec![A::default(); s.cout * out_len];
+                K::conv2d_requant(&s, &x, &weight, (&bias, &requant), relu, &mut ours, &mut scratch);
+                let widen = |v: &[A]| v.iter().map(|q| q.widen()).collect::<Vec<i32>>();
+                assert_eq!(widen(&ours), widen(&want), "{s:?} conv2d_requant (relu {relu})");
             }
         }
 

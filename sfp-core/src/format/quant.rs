@@ -9,7 +9,7 @@ use crate::backend::reference::{self, Conv1dShape};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
 use crate::program::{Layer, Op, Program, Site};
-use crate::quant::{self, quantize, Activation, MishTable};
+use crate::quant::{quantize, Activation, MishTable};
 use crate::source::TensorSource;
 use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath};
 use crate::{EncoderConfig, Error};
@@ -417,17 +417,10 @@ impl<A: Activation> Format for Quant<A> {
     }
 
     /// Exact integer accumulators, requantised per channel, then the ReLU (`max(q, 0)`) but
-    /// for the keypoint convolution.
+    /// for the keypoint convolution (`Kernels::conv2d_requant`).
     fn conv2d<K: Kernels>(layer: &Layer, w: &QConvQ<'_>, x: &[A], out: &mut [A], ws: &mut Workspace<'_, A>) {
-        let s = layer.conv2d();
-        let (out_len, relu) = (s.out_len(), !matches!(layer.op, Op::Conv2d { keypoints: true, .. }));
-        K::conv2d_acc(&s, x, w.weight, ws.cols, |o, p, acc| {
-            if let (Some(v), Some(&b), Some(rq)) = (out.get_mut(o * out_len + p), w.bias.get(o), w.requant.get(2 * o..))
-            {
-                let q: A = quant::requantize_accumulator(acc + b as i64, rq[0], rq[1]);
-                *v = if relu && q.widen() < 0 { A::default() } else { q };
-            }
-        });
+        let relu = !matches!(layer.op, Op::Conv2d { keypoints: true, .. });
+        K::conv2d_requant(&layer.conv2d(), x, w.weight, (w.bias, w.requant), relu, out, ws.cols);
     }
 
     /// The f32 spatial softmax over the dequantised maps (`q · scale`).

@@ -28,7 +28,7 @@
 use super::fpu_elementwise::{self, Term};
 use super::requant_tiles::{requantize_sum, RequantTiles};
 use crate::backend::portable::phase_taps;
-use crate::backend::Conv1dShape;
+use crate::backend::{Conv1dShape, Conv2dShape};
 use crate::backend::{ConvScratch, Kernels, Portable};
 use crate::quant::{self, Activation, MishTable};
 
@@ -706,6 +706,43 @@ fn each_output(emit: &mut impl FnMut(usize, usize, i64)) -> impl FnMut(usize, us
     }
 }
 
+/// The encoder's 2-D convolution straight into this backend's tile columns: per tile of four
+/// output positions, each tap's four sources in the input plane (zero in the padding) written
+/// once in the `smlad` loop's pair layout ([`fill_columns`] over the `h·w` plane, `k·k` taps per
+/// channel), then every output channel's row through [`tile_row`], its four sums handed to
+/// `tile(o, p0, sums, n)` (`n` of them real): no intermediate columns, no second unrolling.
+#[inline(always)]
+fn conv2d_tiles<A: Activation>(
+    s: &Conv2dShape,
+    x: &[A],
+    weight: &[i8],
+    scratch: &mut [i16],
+    mut tile: impl FnMut(usize, usize, [i64; TILE], usize),
+) {
+    let (k, (oh, ow)) = (s.kernel, s.out_size());
+    let (taps, out_len, plane) = (s.cin * k * k, oh * ow, s.height * s.width);
+    let Some(cols) = scratch.get_mut(..taps * TILE) else { return };
+    for p0 in (0..out_len).step_by(TILE) {
+        let at: [Option<(usize, usize)>; TILE] = core::array::from_fn(|q| {
+            let p = p0 + q;
+            (p < out_len).then(|| (p / ow * s.stride, p % ow * s.stride))
+        });
+        fill_columns(x, plane, s.cin, k * k, cols, |jj| {
+            let (u, v) = (jj / k, jj % k);
+            at.map(|yx| {
+                let (y, xo) = yx?;
+                let r = (y + u).checked_sub(s.padding).filter(|&r| r < s.height)?;
+                let c = (xo + v).checked_sub(s.padding).filter(|&c| c < s.width)?;
+                Some(r * s.width + c)
+            })
+        });
+        let n = TILE.min(out_len - p0);
+        for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
+            tile(o, p0, tile_row(w, cols, taps), n);
+        }
+    }
+}
+
 /// Most input channels [`pair_loop`] takes: `2 · 255 · 128 · 32767 < 2^31`, so its `i32`
 /// accumulators are exact.
 const MAX_PAIR_CHANNELS: usize = 255;
@@ -923,6 +960,53 @@ impl Kernels for CortexMDsp {
         mut emit: impl FnMut(usize, usize, i64),
     ) {
         conv_tiles(s, x, len, weight, cols, each_output(&mut emit));
+    }
+
+    /// The encoder's 2-D convolution ([`conv2d_tiles`]), each output handed to `emit`.
+    fn conv2d_acc<A: Activation>(
+        s: &Conv2dShape,
+        x: &[A],
+        weight: &[i8],
+        scratch: &mut [i16],
+        mut emit: impl FnMut(usize, usize, i64),
+    ) {
+        conv2d_tiles(s, x, weight, scratch, |o, p0, sums, n| {
+            for (q, &acc) in sums.iter().enumerate().take(n) {
+                emit(o, p0 + q, acc);
+            }
+        });
+    }
+
+    /// [`conv2d_tiles`] with the output stage on each tile's four sums in 32-bit arithmetic
+    /// where [`RequantTiles`] admits the layer (every encoder convolution of up to 256 taps),
+    /// the channel's parameters fetched once per tile; else the definition, output by output.
+    fn conv2d_requant<A: Activation>(
+        s: &Conv2dShape,
+        x: &[A],
+        weight: &[i8],
+        (bias, requant): (&[i32], &[i32]),
+        relu: bool,
+        out: &mut [A],
+        scratch: &mut [i16],
+    ) {
+        let out_len = s.out_len();
+        let rq = RequantTiles::new(s.cout, s.cin * s.kernel * s.kernel, (bias, requant));
+        let floor = if relu { 0 } else { -A::MAX };
+        conv2d_tiles(s, x, weight, scratch, |o, p0, sums, n| {
+            let Some(row) = out.get_mut(o * out_len + p0..o * out_len + p0 + n) else { return };
+            if let Some(params) = rq.as_ref().and_then(|rq| rq.channel(o)) {
+                for (v, &sum) in row.iter_mut().zip(&sums) {
+                    // Each sum at most 2^30 in magnitude (`RequantTiles::new`): exact as `i32`.
+                    let q: A = requantize_sum(sum as i32, params);
+                    *v = if q.widen() < floor { A::default() } else { q };
+                }
+            } else if let (Some(&b), Some(&[m, shift])) = (bias.get(o), requant.get(2 * o..2 * o + 2)) {
+                for (v, &sum) in row.iter_mut().zip(&sums) {
+                    let q: A = quant::requantize_accumulator(sum + b as i64, m, shift);
+                    *v = if q.widen() < floor { A::default() } else { q };
+                }
+            }
+        });
     }
 
     /// As `conv1d_acc`, with whole tiles of single-run rows (every convolution of the default

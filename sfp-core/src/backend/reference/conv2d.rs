@@ -77,14 +77,27 @@ pub fn conv2d_acc<A: Activation>(s: &Conv2dShape, x: &[A], weight: &[i8], mut em
 pub fn gather_columns<A: Activation>(s: &Conv2dShape, x: &[A], p0: usize, n: usize, cols: &mut [A]) {
     let (_, ow) = s.out_size();
     let (h, w, k) = (s.height, s.width, s.kernel);
+    let (y0, x0) = (p0 / ow.max(1), p0 % ow.max(1));
     for (t, row) in cols.chunks_exact_mut(n).enumerate().take(s.cin * k * k) {
         let (i, u, v) = (t / (k * k), (t / k) % k, t % k);
         let plane = &x[i * h * w..][..h * w];
-        for (j, c) in row.iter_mut().enumerate() {
-            let p = p0 + j;
-            let (y, xo) = (p / ow, p % ow);
-            let (r, col) = ((y * s.stride + u).wrapping_sub(s.padding), (xo * s.stride + v).wrapping_sub(s.padding));
-            *c = if r < h && col < w { plane[r * w + col] } else { A::default() };
+        // Walk the positions row by row: one bounds test per input row, then a strided copy
+        // (no division per element).
+        let (mut y, mut xo, mut j) = (y0, x0, 0);
+        while j < n {
+            let run = (ow - xo).min(n - j);
+            let dst = &mut row[j..j + run];
+            let r = (y * s.stride + u).wrapping_sub(s.padding);
+            if r >= h {
+                dst.fill(A::default());
+            } else {
+                let src = &plane[r * w..][..w];
+                for (m, c) in dst.iter_mut().enumerate() {
+                    let col = ((xo + m) * s.stride + v).wrapping_sub(s.padding);
+                    *c = if col < w { src[col] } else { A::default() };
+                }
+            }
+            (j, xo, y) = (j + run, 0, y + 1);
         }
     }
 }
