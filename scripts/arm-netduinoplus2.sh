@@ -54,10 +54,12 @@ PY
     done
 done
 # The table keeps the rows of the tasks this run did not retake, in task and method order.
-printf '%s\n' "${rows[@]}" | python3 - "$md" "${tasks[@]}" <<'PY'
+# (The new rows go through a file: the heredoc is the script's stdin.)
+printf '%s\n' "${rows[@]}" >"$out/rows.md"
+python3 - "$md" "$out/rows.md" "${tasks[@]}" <<'PY'
 import re, sys
 from pathlib import Path
-md, tasks, new = Path(sys.argv[1]), sys.argv[2:], sys.stdin.read().splitlines()
+md, tasks, new = Path(sys.argv[1]), sys.argv[3:], Path(sys.argv[2]).read_text().splitlines()
 task_of = lambda row: re.match(r"\| `policies/(\w+)-(\w+)`", row).groups()
 old = [r for r in (md.read_text().splitlines() if md.exists() else []) if r.startswith("| `policies/")]
 rows = [r for r in old if task_of(r)[0] not in tasks] + [r for r in new if r]

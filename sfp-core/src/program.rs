@@ -19,8 +19,10 @@ use crate::config::{ModelConfig, FINAL_GROUPS, MAX_ENCODER_CONVS, MAX_LEVELS};
 use crate::tensor::{BlockId, OpTensors, Param, Stage, TensorPath};
 
 /// Most layers an observation encoder can have: the pixels, its convolutions, the keypoint
-/// convolution, the spatial softmax and the features Linear.
-pub const MAX_ENCODER_LAYERS: usize = MAX_ENCODER_CONVS + 4;
+/// convolution, the spatial softmax and the features Linear; none in a build without the
+/// `camera` feature, whose programs (and every copy of one on a firmware's stack) stay the
+/// size they were.
+pub const MAX_ENCODER_LAYERS: usize = if cfg!(feature = "camera") { MAX_ENCODER_CONVS + 4 } else { 0 };
 
 /// Most layers a program can hold: the encoder's; condition and input; per down level two
 /// blocks, a stored skip (not at level 0) and a Downsample (not at the last); two mid blocks;

@@ -962,7 +962,7 @@ impl Kernels for CortexMDsp {
         conv_tiles(s, x, len, weight, cols, each_output(&mut emit));
     }
 
-    /// The encoder's 2-D convolution ([`conv2d_tiles`]), each output handed to `emit`.
+    /// The encoder's 2-D convolution (`conv2d_tiles`), each output handed to `emit`.
     fn conv2d_acc<A: Activation>(
         s: &Conv2dShape,
         x: &[A],
@@ -977,8 +977,8 @@ impl Kernels for CortexMDsp {
         });
     }
 
-    /// [`conv2d_tiles`] with the output stage on each tile's four sums in 32-bit arithmetic
-    /// where [`RequantTiles`] admits the layer (every encoder convolution of up to 256 taps),
+    /// `conv2d_tiles` with the output stage on each tile's four sums in 32-bit arithmetic
+    /// where `RequantTiles` admits the layer (every encoder convolution of up to 256 taps),
     /// the channel's parameters fetched once per tile; else the definition, output by output.
     fn conv2d_requant<A: Activation>(
         s: &Conv2dShape,
