@@ -141,6 +141,16 @@ impl Blob {
         }
         d.set_item("macs", model.macs())?;
         d.set_item("arena_words", model.arena_len())?;
+        if let Some(e) = &c.encoder {
+            // A camera policy (docs/encoder.md): its frame and the state that follows.
+            let enc = PyDict::new(py);
+            enc.set_item("image_shape", vec![e.channels, e.height, e.width])?;
+            enc.set_item("crop", vec![e.crop_height, e.crop_width])?;
+            enc.set_item("keypoints", e.keypoints)?;
+            enc.set_item("features", e.features)?;
+            enc.set_item("state_dim", e.state_dim)?;
+            d.set_item("obs_encoder", enc)?;
+        }
         Ok(d)
     }
 }

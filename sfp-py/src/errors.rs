@@ -56,7 +56,8 @@ pub fn core_error(e: Error) -> PyErr {
         Error::BufferLength { .. }
         | Error::NonFiniteObservation { .. }
         | Error::ObservationOutOfRange { .. }
-        | Error::NoiseOutOfRange { .. } => InputError::new_err(message),
+        | Error::NoiseOutOfRange { .. }
+        | Error::ObservationKind { .. } => InputError::new_err(message),
         Error::NonFiniteOutput | Error::NoiseExhausted | Error::UnscheduledTime | Error::ArenaTooSmall { .. } => {
             PolicyFailure::new_err(message)
         }

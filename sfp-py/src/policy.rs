@@ -89,6 +89,14 @@ impl Policy {
         Ok(self.action.clone())
     }
 
+    /// A camera policy's step: `frame` the camera's `[H, W, C]` bytes, `state` the raw state
+    /// vector (`Policy::step_frame`).
+    fn step_frame(&mut self, frame: Vec<u8>, state: Vec<f32>) -> PyResult<Vec<f32>> {
+        let policy = self.policy.as_mut().expect("present until drop");
+        policy.step_frame(&frame, &state, &mut self.noise, &mut self.action).map_err(core_error)?;
+        Ok(self.action.clone())
+    }
+
     /// The action window, raw, row by row in logical order (`W` rows of `action_dim`): the
     /// shifted sampler's future actions, later rows noisier.
     fn window(&self) -> Vec<Vec<f32>> {

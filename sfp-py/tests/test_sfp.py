@@ -158,3 +158,63 @@ def test_the_docs_examples_run(monkeypatch: pytest.MonkeyPatch, capsys: pytest.C
     if os.environ.get("SFP_FIRMWARE") and shutil.which("qemu-system-arm"):
         exec(compile(device, "docs/python.md (device)", "exec"), scope)
         assert "instructions for the last step" in capsys.readouterr().out
+
+
+ENCODER_FIXTURE = ROOT / "tests" / "fixtures" / "encoder" / "mono48x64_crop45x61"
+
+
+def camera_observations(blob: sfp.Blob, n: int, seed: int) -> list[dict[str, np.ndarray]]:
+    """Dict observations in the LeRobot style: a mono frame and two state keys (3 values)."""
+    c, h, w = blob.config["obs_encoder"]["image_shape"]
+    rng = np.random.default_rng(seed)
+    return [{"observation.images.cam": rng.integers(0, 256, (h, w), dtype=np.uint8),
+             "observation.state": rng.normal(0, 0.5, 2).astype(np.float32),
+             "observation.gripper": rng.normal(0, 0.5, 1).astype(np.float32)} for _ in range(n)]
+
+
+def test_a_camera_policy_takes_dict_observations_and_refuses_others() -> None:
+    blob = sfp.Blob.convert(ENCODER_FIXTURE, quantize="int8", calib=ENCODER_FIXTURE / "calib.safetensors")
+    enc = blob.config["obs_encoder"]
+    assert (enc["image_shape"], enc["state_dim"]) == ([1, 48, 64], 3)
+    policy = sfp.Policy(blob)
+    policy.reset(2)
+    obs = camera_observations(blob, 4, 2)
+    actions = [policy.step(o) for o in obs]
+    assert all(a.shape == (blob.config["action_dim"],) and np.isfinite(a).all() for a in actions)
+    # The same dict with the state keys concatenated by hand and the frame as [H, W, 1].
+    again = sfp.Policy(blob)
+    again.reset(2)
+    for o, a in zip(obs, actions):
+        state = np.concatenate([o["observation.state"], o["observation.gripper"]])
+        assert np.array_equal(again.step({"image": o["observation.images.cam"][..., None], "s": state}), a)
+    with pytest.raises(sfp.InputError, match="dict observation"):
+        policy.step(np.zeros(3, dtype=np.float32))
+    with pytest.raises(sfp.InputError, match="exactly one frame"):
+        policy.step({"observation.state": np.zeros(3, dtype=np.float32)})
+    with pytest.raises(sfp.InputError, match="uint8 image"):
+        policy.step({"cam": np.zeros((47, 64), dtype=np.uint8), "s": np.zeros(3, dtype=np.float32)})
+    with pytest.raises(sfp.InputError, match="3"):
+        policy.step({"cam": np.zeros((48, 64), dtype=np.uint8), "s": np.zeros(2, dtype=np.float32)})
+    # A state policy takes a dict of state values too, and no images.
+    state = sfp.Policy(sfp.Blob.convert(DEFAULT))
+    o = observations(1, 0)[0]
+    assert np.array_equal(state.step({"agent": o[:2], "goal": o[2:]}), sfp.Policy(sfp.Blob.convert(DEFAULT)).step(o))
+    with pytest.raises(sfp.InputError, match="no camera"):
+        state.step({"cam": np.zeros((8, 8, 3), dtype=np.uint8), "s": o})
+
+
+def test_a_camera_policy_on_the_emulated_mcu_matches_the_host_bit_for_bit() -> None:
+    elf = firmware()
+    blob = sfp.Blob.convert(ENCODER_FIXTURE, quantize="int8", calib=ENCODER_FIXTURE / "calib.safetensors")
+    policy = sfp.Policy(blob)
+    with sfp.Device.qemu(elf, blob) as device:
+        device.reset(5)
+        policy.reset(5)
+        for k, o in enumerate(camera_observations(blob, 5, 5)):
+            assert np.array_equal(device.step(o), policy.step(o)), k
+        # Without its frame the device refuses the step by name and the episode goes on.
+        state = np.zeros(3, dtype=np.float32)
+        with pytest.raises(sfp.DeviceError, match="no camera frame held for step 5"):
+            device._device.step(state.tolist())
+        o = camera_observations(blob, 1, 6)[0]
+        assert np.array_equal(device.step(o), policy.step(o))
