@@ -512,6 +512,13 @@ impl Program {
         self.max_activation
     }
 
+    /// Elements of the largest activation a layer of `segment` reads or writes (the
+    /// denoiser's alone sizes what only the denoiser's layers use: a quantised format's f32
+    /// epilogue buffers, which a camera policy's large first encoder layer would otherwise size).
+    pub fn max_activation_in(&self, segment: Segment) -> usize {
+        self.segment(segment).iter().map(|l| l.input_len().max(l.output_len())).max().unwrap_or(0)
+    }
+
     /// Largest output channel count of any residual block (its FiLM writes twice as many).
     pub fn widest_block(&self) -> usize {
         let blocks = self.layers.iter().filter(|l| matches!(l.op, Op::ResBlock { .. }));

@@ -8,7 +8,7 @@ use super::float::{encoder_features, for_each_crop_pixel, norm_weights, resample
 use crate::backend::reference::{self, Conv1dShape};
 use crate::backend::{conv_scratch, Kernels};
 use crate::exec::{carve, channels_to_rows, words, BindContext, Bound, Format, Observer, Time};
-use crate::program::{Layer, Op, Program, Site};
+use crate::program::{Layer, Op, Program, Segment, Site};
 use crate::quant::{quantize, Activation, MishTable};
 use crate::source::TensorSource;
 use crate::tensor::{BlockId, Param, ResPart, Shape, TensorPath};
@@ -93,7 +93,8 @@ pub struct Workspace<'s, A> {
 fn regions(program: &Program) -> [usize; 7] {
     let scratch =
         |f: fn(crate::backend::ConvScratch) -> usize| program.max_conv_scratch(|s, len, t| f(conv_scratch(s, len, t)));
-    let (activation, cond) = (program.max_activation(), program.config().cond_dim() as usize);
+    // The f32 epilogue buffers serve the denoiser's layers only.
+    let (activation, cond) = (program.max_activation_in(Segment::Denoiser), program.config().cond_dim() as usize);
     let film = 2 * program.widest_block();
     // The encoder's convolutions (none in a state policy) share the kernels' columns.
     let encoder = program.layers().iter().filter(|l| matches!(l.op, Op::Conv2d { .. }));
