@@ -721,7 +721,24 @@ fn conv2d_tiles<A: Activation>(
 ) {
     let (k, (oh, ow)) = (s.kernel, s.out_size());
     let (taps, out_len, plane) = (s.cin * k * k, oh * ow, s.height * s.width);
-    let Some(cols) = scratch.get_mut(..taps * TILE) else { return };
+    let (cols, rest) = scratch.split_at_mut((taps * TILE).min(scratch.len()));
+    if cols.len() < taps * TILE {
+        return;
+    }
+    // Rows of `taps` weights start on word boundaries only where `taps` is a multiple of 4 (a
+    // 3-channel first layer's 75 are not): such a layer's rows are copied once, each to a
+    // multiple of 4 bytes, so that every row takes the `smlad` loop's aligned path.
+    let stride = taps.next_multiple_of(GROUP);
+    let weight: &[i8] = if stride == taps && word_aligned(weight) {
+        weight
+    } else {
+        let copy: &mut [i8] = bytemuck::cast_slice_mut(rest);
+        let Some(copy) = copy.get_mut(..s.cout * stride) else { return };
+        for (dst, src) in copy.chunks_exact_mut(stride).zip(weight.chunks_exact(taps)) {
+            dst[..taps].copy_from_slice(src);
+        }
+        copy
+    };
     for p0 in (0..out_len).step_by(TILE) {
         let at: [Option<(usize, usize)>; TILE] = core::array::from_fn(|q| {
             let p = p0 + q;
@@ -737,8 +754,8 @@ fn conv2d_tiles<A: Activation>(
             })
         });
         let n = TILE.min(out_len - p0);
-        for (o, w) in weight.chunks_exact(taps).enumerate().take(s.cout) {
-            tile(o, p0, tile_row(w, cols, taps), n);
+        for (o, w) in weight.chunks_exact(stride).enumerate().take(s.cout) {
+            tile(o, p0, tile_row(&w[..taps], cols, taps), n);
         }
     }
 }
