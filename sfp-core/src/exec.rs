@@ -343,6 +343,20 @@ impl ScratchPlan {
     pub fn total(&self) -> usize {
         3 * self.activation_words + self.skip_words + self.workspace_words
     }
+
+    /// The plan's regions of `scratch` (at least [`ScratchPlan::total`] words): the three
+    /// activation buffers, the skip store and the format's workspace words.
+    #[allow(clippy::type_complexity)]
+    fn regions<'s>(&self, scratch: &'s mut [f32]) -> Result<([&'s mut [f32]; 3], &'s mut [f32], &'s mut [f32]), Error> {
+        if scratch.len() < self.total() {
+            return Err(Error::ArenaTooSmall { needed: self.total() as u32, available: scratch.len() as u32 });
+        }
+        let (a, rest) = scratch.split_at_mut(self.activation_words);
+        let (b, rest) = rest.split_at_mut(self.activation_words);
+        let (c, rest) = rest.split_at_mut(self.activation_words);
+        let (skips, rest) = rest.split_at_mut(self.skip_words);
+        Ok(([a, b, c], skips, &mut rest[..self.workspace_words]))
+    }
 }
 
 /// Takes layer `layer`'s tensors from `source` in format `F`.
@@ -495,15 +509,8 @@ pub fn forward<'a, F: Format, K: Kernels, O: Observer>(
     check_len(Buffer::Timestep, time.vector.len(), cfg.window as usize)?;
     check_len(Buffer::GlobalCond, global_cond.len(), cfg.global_cond_dim() as usize)?;
     check_len(Buffer::Velocity, velocity.len(), cfg.window_len())?;
-    let plan = ScratchPlan::new::<F>(program);
-    if scratch.len() < plan.total() {
-        return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: scratch.len() as u32 });
-    }
-    let (a, rest) = scratch.split_at_mut(plan.activation_words);
-    let (b, rest) = rest.split_at_mut(plan.activation_words);
-    let (c, rest) = rest.split_at_mut(plan.activation_words);
-    let (skips, rest) = rest.split_at_mut(plan.skip_words);
-    let mut ws = F::workspace(program, &mut rest[..plan.workspace_words]);
+    let ([a, b, c], skips, ws_words) = ScratchPlan::new::<F>(program).regions(scratch)?;
+    let mut ws = F::workspace(program, ws_words);
     let (mut x, h, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b), acts::<F::Act>(c));
     let skips = acts::<F::Act>(skips);
     observer.evaluation_begin();
@@ -578,16 +585,10 @@ pub fn encode<'a, F: Format, K: Kernels, O: Observer>(
     let encoder = cfg.encoder.as_ref().ok_or(Error::ObservationKind { needs_frame: false })?;
     check_len(Buffer::Frame, frame.len(), encoder.frame_len())?;
     check_len(Buffer::Features, features.len(), encoder.features as usize)?;
-    let plan = ScratchPlan::new::<F>(program);
-    if scratch.len() < plan.total() {
-        return Err(Error::ArenaTooSmall { needed: plan.total() as u32, available: scratch.len() as u32 });
-    }
-    let (a, rest) = scratch.split_at_mut(plan.activation_words);
-    let (b, rest) = rest.split_at_mut(plan.activation_words);
+    // The spatial softmax's f32 coordinates go in the third activation buffer.
+    let ([a, b, keypoints], _, ws_words) = ScratchPlan::new::<F>(program).regions(scratch)?;
     let (mut x, mut y) = (acts::<F::Act>(a), acts::<F::Act>(b));
-    // The spatial softmax's f32 coordinates, in the third activation buffer.
-    let (keypoints, rest) = rest.split_at_mut(plan.activation_words);
-    let mut ws = F::workspace(program, &mut rest[plan.skip_words..][..plan.workspace_words]);
+    let mut ws = F::workspace(program, ws_words);
     observer.evaluation_begin();
     // The encoder's layers never read the time rows (only the denoiser's condition does).
     let cx = BindContext { config: cfg, time_rows: 0 };

@@ -74,8 +74,40 @@ impl Calibration {
     /// observations that wander inside the normaliser's range (normalised values in [-1, 1]),
     /// observing every network evaluation on the way: calibration along the sampler's own path.
     pub fn from_sampler(model: &Model<'_>, episodes: usize, steps: usize, seed: u64) -> Result<Self> {
+        Self::along_sampler(model, None::<std::iter::Empty<&[u8]>>, episodes, steps, seed)
+    }
+
+    /// A camera policy's [`Calibration::from_sampler`]: the float sampler over `frames`
+    /// (`[H, W, C]` bytes each, the blob's frame, taken in turn, say the demonstrations'),
+    /// with states wandering inside the normaliser's range, observing the encoder's sites and
+    /// every network evaluation on the way.
+    pub fn from_camera_sampler(
+        model: &Model<'_>,
+        frames: &[u8],
+        episodes: usize,
+        steps: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        let encoder = model.config().encoder.ok_or(sfp_core::Error::ObservationKind { needs_frame: false })?;
+        let n = encoder.frame_len();
+        if frames.is_empty() || frames.len() % n != 0 {
+            let problem = format!("{} bytes of calibration frames are not whole frames of {n}", frames.len());
+            return Err(ExportError::IoFile(problem));
+        }
+        Self::along_sampler(model, Some(frames.chunks_exact(n).cycle()), episodes, steps, seed)
+    }
+
+    /// The walk of [`Calibration::from_sampler`], each step taking the next of `frames` for a
+    /// camera policy.
+    fn along_sampler<'f>(
+        model: &Model<'_>,
+        mut frames: Option<impl Iterator<Item = &'f [u8]>>,
+        episodes: usize,
+        steps: usize,
+        seed: u64,
+    ) -> Result<Self> {
         let cfg = model.config();
-        let (o, d) = (cfg.obs_dim as usize, cfg.action_dim as usize);
+        let (o, d) = (cfg.normalized_obs_dim() as usize, cfg.action_dim as usize);
         let mut calib = Self::default();
         let mut arena = vec![0.0; model.arena_len()];
         let mut rng = GaussianNoise::new(seed ^ 0x0b5e_7a7e);
@@ -93,50 +125,10 @@ impl Calibration {
                     *v = (*v + 0.1 * rng.next_gaussian()).clamp(-1.0, 1.0);
                 }
                 model.normalizer().unnormalize_obs(&normalized, &mut raw);
-                policy.step_observed(&raw, &mut noise, &mut action, &mut calib)?;
-            }
-        }
-        Ok(calib)
-    }
-
-    /// A camera policy's [`Calibration::from_sampler`]: the float sampler over `frames`
-    /// (`[H, W, C]` bytes each, the blob's frame, taken in turn, say the demonstrations'),
-    /// with states wandering inside the normaliser's range, observing the encoder's sites and
-    /// every network evaluation on the way.
-    pub fn from_camera_sampler(
-        model: &Model<'_>,
-        frames: &[u8],
-        episodes: usize,
-        steps: usize,
-        seed: u64,
-    ) -> Result<Self> {
-        let cfg = model.config();
-        let encoder = cfg.encoder.ok_or(sfp_core::Error::ObservationKind { needs_frame: false })?;
-        let n = encoder.frame_len();
-        if frames.is_empty() || frames.len() % n != 0 {
-            let problem = format!("{} bytes of calibration frames are not whole frames of {n}", frames.len());
-            return Err(ExportError::IoFile(problem));
-        }
-        let (s, d) = (encoder.state_dim as usize, cfg.action_dim as usize);
-        let mut calib = Self::default();
-        let mut arena = vec![0.0; model.arena_len()];
-        let mut rng = GaussianNoise::new(seed ^ 0x0b5e_7a7e);
-        let (mut normalized, mut raw, mut action) = (vec![0.0f32; s], vec![0.0f32; s], vec![0.0f32; d]);
-        let mut frame_index = 0;
-        for episode in 0..episodes {
-            let mut policy = Policy::new(model, &mut arena)?;
-            let mut noise = GaussianNoise::new(seed.wrapping_add(episode as u64));
-            for v in normalized.iter_mut() {
-                *v = (rng.next_gaussian() * 0.5).clamp(-1.0, 1.0);
-            }
-            for _ in 0..steps {
-                for v in normalized.iter_mut() {
-                    *v = (*v + 0.1 * rng.next_gaussian()).clamp(-1.0, 1.0);
+                match frames.as_mut().and_then(|f| f.next()) {
+                    Some(frame) => policy.step_frame_observed(frame, &raw, &mut noise, &mut action, &mut calib)?,
+                    None => policy.step_observed(&raw, &mut noise, &mut action, &mut calib)?,
                 }
-                model.normalizer().unnormalize_obs(&normalized, &mut raw);
-                let frame = &frames[frame_index * n..][..n];
-                frame_index = (frame_index + 1) % (frames.len() / n);
-                policy.step_frame_observed(frame, &raw, &mut noise, &mut action, &mut calib)?;
             }
         }
         Ok(calib)
@@ -214,6 +206,33 @@ fn quantize_weights(w: &[f32], channels: usize, channel_of: impl Fn(usize) -> us
     (q, scale)
 }
 
+/// A convolution's int32 bias at each channel's accumulator scale `s_in · s_w[o]` (of `b[o] +
+/// offset(o)`) and its `[multiplier, shift]` pairs to `s_out`: the integer output stage of the
+/// resampling layers and the encoder's convolutions.
+fn integer_bias_and_requant(
+    path: &impl Fn(Param) -> TensorPath,
+    b: &[f32],
+    offset: impl Fn(usize) -> f64,
+    (s_in, s_w, s_out): (f32, &[f32], f32),
+) -> Result<(Vec<i32>, Vec<i32>)> {
+    let (mut bias, mut requant) = (Vec::with_capacity(s_w.len()), Vec::with_capacity(2 * s_w.len()));
+    for (o, (&b, &s_w)) in b.iter().zip(s_w).enumerate() {
+        let acc_scale = s_in as f64 * s_w as f64;
+        let bq = ((b as f64 + offset(o)) / acc_scale).round();
+        if bq.abs() > i32::MAX as f64 {
+            let problem = format!("bias {b} overflows int32 at scale {acc_scale:e}");
+            return Err(ExportError::Tensor { name: path(Param::Bias).to_string(), problem });
+        }
+        bias.push(bq as i32);
+        let (m, shift) = fixed_point(acc_scale / s_out as f64).ok_or_else(|| ExportError::Tensor {
+            name: path(Param::Requant).to_string(),
+            problem: format!("requantisation factor {} cannot be represented", acc_scale / s_out as f64),
+        })?;
+        requant.extend([m, shift]);
+    }
+    Ok((bias, requant))
+}
+
 struct Quantizer<'b> {
     bundle: &'b Bundle,
     calib: &'b Calibration,
@@ -277,25 +296,7 @@ impl Quantizer<'_> {
             quantize_weights(w, cout, |i| i / (cin * k))
         };
         let b = self.f32_tensor(path(Param::Bias))?;
-        let mut bias = Vec::with_capacity(cout);
-        let mut requant = Vec::with_capacity(2 * cout);
-        for o in 0..cout {
-            let acc_scale = s_in as f64 * s_w[o] as f64;
-            let bq = (b[o] as f64 / acc_scale).round();
-            if bq.abs() > i32::MAX as f64 {
-                let name = path(Param::Bias).to_string();
-                return Err(ExportError::Tensor {
-                    name,
-                    problem: format!("bias {} overflows int32 at scale {acc_scale:e}", b[o]),
-                });
-            }
-            bias.push(bq as i32);
-            let (m, s) = fixed_point(acc_scale / s_out as f64).ok_or_else(|| ExportError::Tensor {
-                name: path(Param::Requant).to_string(),
-                problem: format!("requantisation factor {} cannot be represented", acc_scale / s_out as f64),
-            })?;
-            requant.extend([m, s]);
-        }
+        let (bias, requant) = integer_bias_and_requant(&path, b, |_| 0.0, (s_in, &s_w, s_out))?;
         self.put(path(Param::Weight), Shape::conv_weight(&conv, transposed), &q);
         self.put(path(Param::Bias), Shape::d1(cout as u32), &bias);
         self.put(path(Param::Requant), Shape::d2(cout as u32, 2), &requant);
@@ -315,24 +316,15 @@ impl Quantizer<'_> {
         let path = |p| layer.encoder_path(p);
         let w = self.f32_tensor(path(Param::Weight))?.to_vec();
         let (q, s_w) = quantize_weights(&w, cout, |i| i / per_channel);
-        let b = self.f32_tensor(path(Param::Bias))?.to_vec();
-        let (mut bias, mut requant) = (Vec::with_capacity(cout), Vec::with_capacity(2 * cout));
-        for o in 0..cout {
-            let offset =
-                if pixels { w[o * per_channel..][..per_channel].iter().sum::<f32>() as f64 / 255.0 } else { 0.0 };
-            let acc_scale = s_in as f64 * s_w[o] as f64;
-            let bq = ((b[o] as f64 + offset) / acc_scale).round();
-            if bq.abs() > i32::MAX as f64 {
-                let problem = format!("bias {} overflows int32 at scale {acc_scale:e}", b[o]);
-                return Err(ExportError::Tensor { name: path(Param::Bias).to_string(), problem });
+        let b = self.f32_tensor(path(Param::Bias))?;
+        let offset = |o: usize| {
+            if pixels {
+                w[o * per_channel..][..per_channel].iter().sum::<f32>() as f64 / 255.0
+            } else {
+                0.0
             }
-            bias.push(bq as i32);
-            let (m, sh) = fixed_point(acc_scale / s_out as f64).ok_or_else(|| ExportError::Tensor {
-                name: path(Param::Requant).to_string(),
-                problem: format!("requantisation factor {} cannot be represented", acc_scale / s_out as f64),
-            })?;
-            requant.extend([m, sh]);
-        }
+        };
+        let (bias, requant) = integer_bias_and_requant(&path, b, offset, (s_in, &s_w, s_out))?;
         self.put(path(Param::Weight), Shape::conv2d_weight(&s), &q);
         self.put(path(Param::Bias), Shape::d1(cout as u32), &bias);
         self.put(path(Param::Requant), Shape::d2(cout as u32, 2), &requant);

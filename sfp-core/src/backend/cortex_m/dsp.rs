@@ -710,14 +710,15 @@ fn each_output(emit: &mut impl FnMut(usize, usize, i64)) -> impl FnMut(usize, us
 /// output positions, each tap's four sources in the input plane (zero in the padding) written
 /// once in the `smlad` loop's pair layout ([`fill_columns`] over the `h·w` plane, `k·k` taps per
 /// channel), then every output channel's row through [`tile_row`], its four sums handed to
-/// `tile(o, p0, sums, n)` (`n` of them real): no intermediate columns, no second unrolling.
+/// `tile(o, p0, 1, sums, n)` (`n` of them real, as the 1-D tile loops hand them over): no
+/// intermediate columns, no second unrolling.
 #[inline(always)]
 fn conv2d_tiles<A: Activation>(
     s: &Conv2dShape,
     x: &[A],
     weight: &[i8],
     scratch: &mut [i16],
-    mut tile: impl FnMut(usize, usize, [i64; TILE], usize),
+    mut tile: impl FnMut(usize, usize, usize, [i64; TILE], usize),
 ) {
     let (k, (oh, ow)) = (s.kernel, s.out_size());
     let (taps, out_len, plane) = (s.cin * k * k, oh * ow, s.height * s.width);
@@ -755,7 +756,39 @@ fn conv2d_tiles<A: Activation>(
         });
         let n = TILE.min(out_len - p0);
         for (o, w) in weight.chunks_exact(stride).enumerate().take(s.cout) {
-            tile(o, p0, tile_row(&w[..taps], cols, taps), n);
+            tile(o, p0, 1, tile_row(&w[..taps], cols, taps), n);
+        }
+    }
+}
+
+/// The integer output stage of a tile loop's sums (`tile(o, first, step, sums, n)`, outputs
+/// `first + q·step` of channel `o` in `out`'s rows of `out_len`): in 32-bit arithmetic where
+/// `rq` admits the layer, else the definition, output by output; each result through `keep`
+/// (the encoder's ReLU; the identity for the resampling layers). The channel's parameters are
+/// fetched once per tile.
+#[inline(always)]
+fn requant_tiles<'o, A: Activation>(
+    rq: Option<RequantTiles<'o>>,
+    (bias, requant): (&'o [i32], &'o [i32]),
+    (out, out_len): (&'o mut [A], usize),
+    keep: impl Fn(A) -> A + 'o,
+) -> impl FnMut(usize, usize, usize, [i64; TILE], usize) + 'o {
+    move |o, first, step, sums, n| {
+        let Some(row) = out.get_mut(o * out_len..(o + 1) * out_len) else { return };
+        let outputs = sums.iter().enumerate().take(n).map(|(q, &sum)| (first + q * step, sum));
+        if let Some(params) = rq.as_ref().and_then(|rq| rq.channel(o)) {
+            for (p, sum) in outputs {
+                if let Some(v) = row.get_mut(p) {
+                    // Each sum at most 2^30 in magnitude (`RequantTiles::new`): exact as `i32`.
+                    *v = keep(requantize_sum(sum as i32, params));
+                }
+            }
+        } else if let (Some(&b), Some(&[m, shift])) = (bias.get(o), requant.get(2 * o..2 * o + 2)) {
+            for (p, sum) in outputs {
+                if let Some(v) = row.get_mut(p) {
+                    *v = keep(quant::requantize_accumulator(sum + b as i64, m, shift));
+                }
+            }
         }
     }
 }
@@ -987,16 +1020,11 @@ impl Kernels for CortexMDsp {
         scratch: &mut [i16],
         mut emit: impl FnMut(usize, usize, i64),
     ) {
-        conv2d_tiles(s, x, weight, scratch, |o, p0, sums, n| {
-            for (q, &acc) in sums.iter().enumerate().take(n) {
-                emit(o, p0 + q, acc);
-            }
-        });
+        conv2d_tiles(s, x, weight, scratch, each_output(&mut emit));
     }
 
-    /// `conv2d_tiles` with the output stage on each tile's four sums in 32-bit arithmetic
-    /// where `RequantTiles` admits the layer (every encoder convolution of up to 256 taps),
-    /// the channel's parameters fetched once per tile; else the definition, output by output.
+    /// `conv2d_tiles` with the resampling layers' output stage (`requant_tiles`), then the
+    /// ReLU where `relu`.
     fn conv2d_requant<A: Activation>(
         s: &Conv2dShape,
         x: &[A],
@@ -1006,24 +1034,9 @@ impl Kernels for CortexMDsp {
         out: &mut [A],
         scratch: &mut [i16],
     ) {
-        let out_len = s.out_len();
         let rq = RequantTiles::new(s.cout, s.cin * s.kernel * s.kernel, (bias, requant));
-        let floor = if relu { 0 } else { -A::MAX };
-        conv2d_tiles(s, x, weight, scratch, |o, p0, sums, n| {
-            let Some(row) = out.get_mut(o * out_len + p0..o * out_len + p0 + n) else { return };
-            if let Some(params) = rq.as_ref().and_then(|rq| rq.channel(o)) {
-                for (v, &sum) in row.iter_mut().zip(&sums) {
-                    // Each sum at most 2^30 in magnitude (`RequantTiles::new`): exact as `i32`.
-                    let q: A = requantize_sum(sum as i32, params);
-                    *v = if q.widen() < floor { A::default() } else { q };
-                }
-            } else if let (Some(&b), Some(&[m, shift])) = (bias.get(o), requant.get(2 * o..2 * o + 2)) {
-                for (v, &sum) in row.iter_mut().zip(&sums) {
-                    let q: A = quant::requantize_accumulator(sum + b as i64, m, shift);
-                    *v = if q.widen() < floor { A::default() } else { q };
-                }
-            }
-        });
+        let keep = move |q: A| if relu && q.widen() < 0 { A::default() } else { q };
+        conv2d_tiles(s, x, weight, scratch, requant_tiles(rq, (bias, requant), (out, s.out_len()), keep));
     }
 
     /// As `conv1d_acc`, with whole tiles of single-run rows (every convolution of the default
@@ -1095,24 +1108,7 @@ impl Kernels for CortexMDsp {
         // Out of those bounds, the definition, output by output (one loop for both keeps the
         // tile loops instantiated once: flash is the smaller parts' limit).
         let rq = RequantTiles::new(s.cout, taps, (bias, requant));
-        let tile = |o: usize, first: usize, step: usize, sums: [i64; TILE], n: usize| {
-            let Some(row) = out.get_mut(o * out_len..(o + 1) * out_len) else { return };
-            let outputs = sums.iter().enumerate().take(n).map(|(q, &sum)| (first + q * step, sum));
-            if let Some(params) = rq.as_ref().and_then(|rq| rq.channel(o)) {
-                for (p, sum) in outputs {
-                    if let Some(v) = row.get_mut(p) {
-                        // Each sum at most 2^30 in magnitude (`RequantTiles::new`): exact as `i32`.
-                        *v = requantize_sum(sum as i32, params);
-                    }
-                }
-            } else if let (Some(&b), Some(&[m, shift])) = (bias.get(o), requant.get(2 * o..2 * o + 2)) {
-                for (p, sum) in outputs {
-                    if let Some(v) = row.get_mut(p) {
-                        *v = quant::requantize_accumulator(sum + b as i64, m, shift);
-                    }
-                }
-            }
-        };
+        let tile = requant_tiles(rq, (bias, requant), (out, out_len), |q| q);
         if transposed {
             transposed_tiles(s, x, len, weight, scratch, tile);
         } else {
