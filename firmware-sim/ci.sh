@@ -68,7 +68,8 @@ runs=(
     # the golden file's noise injected.
     "sdp-streaming-f32|sdp/streaming_w8|||streaming_io.safetensors"
     "sdp-streaming-int8x16|sdp/streaming_w8|--quantize int8 --calib $fixtures/sdp/streaming_w8/calib.safetensors||streaming_io.safetensors"
-    # Camera policies (issue #30, docs/encoder.md): each step's frame sent in chunks, then its
+    # Camera policies (issue #30, docs/encoder.md): each step's frame taken by the emulated camera
+    # (FrameCapture of the file QEMU reads by semihosting; link frames: link-check below), then its
     # observation; the encoder runs on the frame the device holds. f32 and int8 (the DSP
     # conv2d tiles) on the M4, int8 activations on the mono fixture, Helium on the M55.
     "camera-rgb96-f32|encoder/rgb96_crop84||"

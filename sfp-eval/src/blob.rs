@@ -17,19 +17,26 @@ pub fn read_blob(path: &Path) -> Result<AlignedBytes> {
     Ok(bytes)
 }
 
-/// Checks that `model` takes `kind`'s observations and emits its actions.
+/// Checks that `model` takes `kind`'s observations (a camera policy: the task's state vector
+/// and frames of the task's camera shape) and emits its actions.
 pub fn check_shapes(model: &Model<'_>, kind: TaskKind) -> Result<()> {
     let task = kind.make();
     let cfg = model.config();
-    if cfg.obs_dim as usize != task.obs_dim() || cfg.action_dim as usize != task.action_dim() {
+    let state = cfg.normalized_obs_dim() as usize;
+    if state != task.obs_dim() || cfg.action_dim as usize != task.action_dim() {
         bail!(
             "the policy takes {} observation values and emits {} action values; task {} has {} and {}",
-            cfg.obs_dim,
+            state,
             cfg.action_dim,
             task.name(),
             task.obs_dim(),
             task.action_dim()
         );
+    }
+    let frame = cfg.encoder.map(|e| [e.height as usize, e.width as usize, e.channels as usize]);
+    if frame != task.camera() {
+        let show = |f: Option<[usize; 3]>| f.map_or("no frames".to_string(), |[h, w, c]| format!("{h}x{w}x{c} frames"));
+        bail!("the policy takes {}; task {} has {}", show(frame), task.name(), show(task.camera()));
     }
     Ok(())
 }

@@ -17,7 +17,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use plotters::coord::types::RangedCoordf32;
 use plotters::prelude::*;
 use sfp_core::{GaussianNoise, Model, Policy};
-use sfp_tasks::{Role, Shape, Snapshot, TaskKind};
+use sfp_tasks::{Frame, Role, Shape, Snapshot, TaskKind};
 
 use crate::run::episode_actions;
 use crate::window::window_rows;
@@ -225,6 +225,21 @@ pub fn window_picture(
     Ok(WindowPicture { episode_steps, success: task.success(), drawn_steps, rows })
 }
 
+/// A camera frame filling `area`, each pixel the frame's nearest one.
+fn draw_frame(area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>, frame: &Frame) -> Result<()> {
+    let (w, h) = area.dim_in_pixel();
+    for y in 0..h {
+        for x in 0..w {
+            let (fy, fx) = (y as usize * frame.height / h as usize, x as usize * frame.width / w as usize);
+            let at = (fy * frame.width + fx) * frame.channels;
+            let p = &frame.pixels[at..at + frame.channels];
+            let colour = if frame.channels >= 3 { RGBColor(p[0], p[1], p[2]) } else { RGBColor(p[0], p[0], p[0]) };
+            area.draw_pixel((x as i32, y as i32), &colour).map_err(draw_err)?;
+        }
+    }
+    Ok(())
+}
+
 /// `count` integers evenly spaced over `0 ..= last` (fewer if `last` is small).
 fn evenly_spaced(last: usize, count: usize) -> Vec<usize> {
     let mut out: Vec<usize> = if count <= 1 {
@@ -248,7 +263,9 @@ pub struct StripPicture {
 }
 
 /// One episode of `kind` from `seed` — of the host policy `model`, or of the expert if
-/// `None` — as `frames` (4–6) snapshots side by side, each `panel`×`panel` pixels.
+/// `None` — as `frames` (4–6) snapshots side by side, each `panel`×`panel` pixels; for a task
+/// seen through a camera a second row shows the frame the policy saw at each of those steps
+/// (scaled up, nearest pixel).
 pub fn strip_picture(
     kind: TaskKind,
     model: Option<&Model<'_>>,
@@ -268,9 +285,11 @@ pub fn strip_picture(
     task.reset(seed);
     let mut trail = vec![agent_position(&task.snapshot()).context("the task's snapshot has no agent")?];
     let mut snapshots = Vec::new();
+    let mut camera = Vec::new();
     for (step, action) in actions.iter().map(Some).chain([None]).enumerate() {
         if frame_steps.contains(&step) {
             snapshots.push((task.snapshot(), trail.clone()));
+            camera.extend(task.frame());
         }
         if let Some(action) = action {
             task.step(action)?;
@@ -278,9 +297,14 @@ pub fn strip_picture(
         }
     }
     let n = snapshots.len() as u32;
-    let root = BitMapBackend::new(out, (panel * n, panel)).into_drawing_area();
+    let rows = if camera.is_empty() { 1 } else { 2 };
+    let root = BitMapBackend::new(out, (panel * n, panel * rows)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err)?;
-    for (area, (snapshot, trail)) in root.split_evenly((1, n as usize)).iter().zip(&snapshots) {
+    let panels = root.split_evenly((rows as usize, n as usize));
+    for (area, frame) in panels[n as usize..].iter().zip(&camera) {
+        draw_frame(area, frame)?;
+    }
+    for (area, (snapshot, trail)) in panels.iter().zip(&snapshots) {
         let mut chart = chart_on(area, snapshot)?;
         draw_shapes(&mut chart, snapshot, true, 1.0)?;
         draw_trail(&mut chart, trail, 1)?;

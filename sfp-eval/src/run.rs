@@ -6,10 +6,12 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, Context, Result};
 use sfp_core::{GaussianNoise, Model, Policy, SamplerKind};
 use sfp_harness::device::AnyClient;
+use sfp_harness::golden::frame_shape;
 use sfp_harness::{with_device, Device};
+use sfp_link::camera::FrameShape;
 use sfp_tasks::eval::evaluate_reporting;
 use sfp_tasks::eval::{episode_seed, summarise};
-use sfp_tasks::{ClosedLoopPolicy, EpisodeResult, EvalSummary, Task, TaskKind};
+use sfp_tasks::{ClosedLoopPolicy, EpisodeResult, EvalSummary, Frame, Task, TaskKind};
 
 use crate::progress::Progress;
 use crate::record::{EpisodeRecord, Record};
@@ -126,10 +128,13 @@ impl ClosedLoopPolicy for HostPolicy<'_, '_, '_> {
         self.costs.push(EpisodeCost::default());
     }
 
-    fn act(&mut self, obs: &[f32]) -> Result<Vec<f32>, String> {
+    fn act(&mut self, obs: &[f32], frame: Option<&Frame>) -> Result<Vec<f32>, String> {
         let evaluations = self.policy.evaluations_next_step();
         let start = Instant::now();
-        let result = self.policy.step(obs, &mut self.noise, &mut self.action);
+        let result = match frame {
+            Some(frame) => self.policy.step_frame(&frame.pixels, obs, &mut self.noise, &mut self.action),
+            None => self.policy.step(obs, &mut self.noise, &mut self.action),
+        };
         self.step_time += start.elapsed();
         result.map_err(|e| e.to_string())?;
         let cost = self.costs.last_mut().ok_or("act before reset")?;
@@ -173,6 +178,8 @@ pub fn eval_host(
 struct McuPolicy<'c, 'a> {
     client: &'c mut AnyClient<'a>,
     config: sfp_core::ModelConfig,
+    /// A camera policy's frame shape on the link: each step's frame goes before its observation.
+    frame_shape: Option<FrameShape>,
     k: u32,
     costs: Vec<EpisodeCost>,
     failure: Option<String>,
@@ -182,8 +189,10 @@ impl ClosedLoopPolicy for McuPolicy<'_, '_> {
     fn reset(&mut self, seed: u64) {
         self.k = 0;
         self.costs.push(EpisodeCost::default());
+        // The link carries no encoder config (the blob holds it): compared without.
+        let expected = sfp_core::ModelConfig { encoder: None, ..self.config };
         self.failure = match self.client.reset(seed) {
-            Ok(info) if info.config != self.config => Some(format!(
+            Ok(info) if info.config != expected => Some(format!(
                 "the device runs a different policy: {:?}, the blob file says {:?}",
                 info.config, self.config
             )),
@@ -192,9 +201,17 @@ impl ClosedLoopPolicy for McuPolicy<'_, '_> {
         };
     }
 
-    fn act(&mut self, obs: &[f32]) -> Result<Vec<f32>, String> {
+    fn act(&mut self, obs: &[f32], frame: Option<&Frame>) -> Result<Vec<f32>, String> {
         if let Some(failure) = &self.failure {
             return Err(failure.clone());
+        }
+        match (self.frame_shape, frame) {
+            (Some(shape), Some(frame)) => {
+                self.client.deliver_frame(0, self.k, shape, &frame.pixels).map_err(|e| format!("{e:#}"))?;
+            }
+            (None, None) => {}
+            (Some(_), None) => return Err("a camera policy on a task without a camera".into()),
+            (None, Some(_)) => return Err("a task seen through a camera, but the policy takes no frames".into()),
         }
         let step = self.client.observe(self.k, obs).map_err(|e| format!("{e:#}"))?;
         let cost = self.costs.last_mut().ok_or("act before reset")?;
@@ -267,7 +284,14 @@ pub fn eval_mcu(
     let run_share = |(first, end): (usize, usize)| -> Result<(Vec<EpisodeResult>, Vec<EpisodeCost>)> {
         let mut task = kind.make();
         let (result, _opened) = with_device(&setup.device, blob_path, blob, setup.timeout, |client| {
-            let mut mcu = McuPolicy { client, config, k: 0, costs: Vec::with_capacity(end - first), failure: None };
+            let mut mcu = McuPolicy {
+                client,
+                config,
+                frame_shape: frame_shape(&config),
+                k: 0,
+                costs: Vec::with_capacity(end - first),
+                failure: None,
+            };
             let summary =
                 evaluate_reporting(task.as_mut(), &mut mcu, end - first, episode_seed(seed, first), &mut |r| {
                     progress.episode_done(r)
@@ -342,7 +366,11 @@ pub fn episode_actions(kind: TaskKind, model: Option<&Model<'_>>, seed: u64) -> 
     let mut action = vec![0.0; model.config().action_dim as usize];
     let mut actions = Vec::new();
     while !task.done() {
-        policy.step(&obs, &mut noise, &mut action).map_err(|e| anyhow!("step {}: {e}", task.steps()))?;
+        let stepped = match task.frame() {
+            Some(frame) => policy.step_frame(&frame.pixels, &obs, &mut noise, &mut action),
+            None => policy.step(&obs, &mut noise, &mut action),
+        };
+        stepped.map_err(|e| anyhow!("step {}: {e}", task.steps()))?;
         obs = task.step(&action)?.observation;
         actions.push(action.clone());
     }

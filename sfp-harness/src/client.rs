@@ -65,6 +65,9 @@ pub fn describe(code: ErrorCode, detail: u32) -> String {
         ErrorCode::FrameMismatch => {
             format!("the held frame is not the policy's camera frame ({detail} bytes, obs_encoder's width × height × channels)")
         }
+        ErrorCode::NoCameraSource => {
+            format!("camera {detail} of the device delivered no frame (no camera of its own, or its file is missing)")
+        }
         code => format!("device error {code:?} (detail {detail})"),
     }
 }
@@ -204,6 +207,33 @@ impl<T: Transport> Client<T> {
         self.send_frame_in_chunks(camera, k, shape, pixels, MAX_CHUNK_BYTES)
     }
 
+    /// Gives the device camera `camera`'s frame of step `k` by the fastest path it has: where
+    /// the transport names a camera file (QEMU's semihosting camera) the frame is written
+    /// there and taken with one `FrameCapture`, else it is sent over the link
+    /// ([`Client::send_frame`]). Either way the device then holds exactly `pixels` (its CRC
+    /// checked), the frame the next observation of step `k` takes.
+    pub fn deliver_frame(&mut self, camera: u8, k: u32, shape: FrameShape, pixels: &[u8]) -> Result<FrameInfo> {
+        let Some(file) = self.transport().camera_file(camera) else {
+            return self.send_frame(camera, k, shape, pixels);
+        };
+        if shape.bytes() != pixels.len() as u64 {
+            bail!(
+                "a {}×{} {:?} frame is {} bytes, not {}",
+                shape.width,
+                shape.height,
+                shape.format,
+                shape.bytes(),
+                pixels.len()
+            );
+        }
+        std::fs::write(&file, pixels).with_context(|| format!("cannot write the camera file {}", file.display()))?;
+        let info = frame_info(camera, k, shape, pixels);
+        match self.request(&Request::FrameCapture(info))? {
+            Response::FrameHeld(held) if held == info => Ok(held),
+            other => bail!("frame capture (camera {camera}, k {k}): {}", unexpected(other)),
+        }
+    }
+
     /// [`Client::send_frame`] in chunks of `chunk` bytes (1 to [`MAX_CHUNK_BYTES`]).
     pub fn send_frame_in_chunks(
         &mut self,
@@ -258,6 +288,7 @@ fn name(request: &Request) -> &'static str {
         Request::Profile => "Profile",
         Request::FrameBegin(_) => "FrameBegin",
         Request::FrameChunk { .. } => "FrameChunk",
+        Request::FrameCapture(_) => "FrameCapture",
     }
 }
 

@@ -54,6 +54,14 @@ impl GoldenRun {
     }
 }
 
+/// The link's shape of a camera policy's frames (`None` for a state policy).
+pub fn frame_shape(config: &ModelConfig) -> Option<FrameShape> {
+    config.encoder.map(|e| {
+        let format = if e.channels == 1 { PixelFormat::Gray8 } else { PixelFormat::Rgb888 };
+        FrameShape { width: e.width as u16, height: e.height as u16, format }
+    })
+}
+
 /// Drives one episode: `Reset`, then for each step the noise it will draw (taken in order
 /// from `roll.noise`: for the shifted sampler all `W` rows for the warm-up, then row `W+k-1`)
 /// and its observation, then `Stats`.
@@ -71,11 +79,9 @@ pub fn drive_rollout<T: Transport>(
     info.config.encoder = config.encoder;
     let sampler = info.sampler_kind()?;
     let (d, o) = (config.action_dim as usize, config.normalized_obs_dim() as usize);
-    // A camera policy's frame of each step, sent before its observation (docs/protocol.md).
-    let shape = config.encoder.map(|e| {
-        let format = if e.channels == 1 { PixelFormat::Gray8 } else { PixelFormat::Rgb888 };
-        FrameShape { width: e.width as u16, height: e.height as u16, format }
-    });
+    // A camera policy's frame of each step, delivered before its observation (over the link,
+    // or under QEMU through its semihosting camera: `Client::deliver_frame`, docs/protocol.md).
+    let shape = frame_shape(config);
     let mut steps = Vec::with_capacity(roll.steps);
     let mut at = 0;
     for (k, obs) in roll.obs.chunks_exact(o).enumerate() {
@@ -86,7 +92,7 @@ pub fn drive_rollout<T: Transport>(
             at += n;
         }
         if let Some(shape) = shape {
-            client.send_frame(0, k as u32, shape, roll.frame(k))?;
+            client.deliver_frame(0, k as u32, shape, roll.frame(k))?;
         }
         steps.push(client.observe(k as u32, obs)?);
     }

@@ -5,6 +5,11 @@
 //! which would swallow `0x01` bytes as its escape key). Semihosting, which the firmware uses
 //! only for fatal messages and exit, goes to a separate log file so it can never mix with the
 //! framed byte stream. `-icount shift=0` makes SysTick count instructions deterministically.
+//!
+//! QEMU runs in a working directory of its own, which also holds the emulator's camera files
+//! (`sfp-camera-<N>.bin`, [`Transport::camera_file`]): the firmware built with semihosting
+//! reads a `FrameCapture`'s frame from there in one call, because QEMU's UART moves one byte
+//! per handshake between its threads (17 KB/s measured: 1.6 s for a 96 × 96 RGB frame).
 
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, Command, Stdio};
@@ -37,13 +42,22 @@ pub struct Qemu {
     stdin: ChildStdin,
     reader: ByteReader,
     log: PathBuf,
+    /// QEMU's working directory (the log and the camera files); removed on drop.
+    dir: PathBuf,
 }
 
 impl Qemu {
     /// Starts QEMU with the firmware and the blob.
     pub fn start(options: &QemuOptions) -> Result<Self> {
-        let log = std::env::temp_dir().join(format!("sfp-semihosting-{}-{}.log", std::process::id(), unique()));
-        let mut child = Command::new(&options.qemu)
+        let dir = std::env::temp_dir().join(format!("sfp-qemu-{}-{}", std::process::id(), unique()));
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let log = dir.join("semihosting.log");
+        // QEMU runs in `dir`: the paths it is given must not depend on the working directory.
+        let absolute = |p: &PathBuf| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone());
+        let qemu = if options.qemu.components().count() > 1 { absolute(&options.qemu) } else { options.qemu.clone() };
+        let (firmware, blob) = (absolute(&options.firmware), absolute(&options.blob));
+        let mut child = Command::new(&qemu)
+            .current_dir(&dir)
             .args(["-machine", &options.machine, "-cpu", &options.cpu, "-display", "none", "-monitor", "none"])
             .args(["-icount", "shift=0"])
             .args(["-chardev", "stdio,id=uart0,signal=off", "-serial", "chardev:uart0"])
@@ -51,9 +65,9 @@ impl Qemu {
             .arg(format!("file,id=semihosting,path={}", log.display()))
             .args(["-semihosting-config", "enable=on,target=native,chardev=semihosting"])
             .arg("-kernel")
-            .arg(&options.firmware)
+            .arg(&firmware)
             .arg("-device")
-            .arg(format!("loader,file={},addr={:#x},force-raw=on", options.blob.display(), options.partition_base))
+            .arg(format!("loader,file={},addr={:#x},force-raw=on", blob.display(), options.partition_base))
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -61,7 +75,7 @@ impl Qemu {
             .with_context(|| format!("cannot start {}", options.qemu.display()))?;
         let stdin = child.stdin.take().context("QEMU stdin")?;
         let stdout = child.stdout.take().context("QEMU stdout")?;
-        Ok(Self { child, stdin, reader: ByteReader::spawn(stdout), log })
+        Ok(Self { child, stdin, reader: ByteReader::spawn(stdout), log, dir })
     }
 
     /// What the firmware printed through semihosting (fatal messages only).
@@ -103,12 +117,17 @@ impl Transport for Qemu {
             Err(Silence::Closed) => bail!("{}", self.exited()),
         }
     }
+
+    fn camera_file(&self, camera: u8) -> Option<PathBuf> {
+        // The firmware's name (`sfp-firmware`'s semihosting camera): one digit per camera.
+        (camera < 10).then(|| self.dir.join(format!("sfp-camera-{camera}.bin")))
+    }
 }
 
 impl Drop for Qemu {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
-        let _ = std::fs::remove_file(&self.log);
+        let _ = std::fs::remove_dir_all(&self.dir);
     }
 }

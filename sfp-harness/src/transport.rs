@@ -1,6 +1,7 @@
 //! Byte transports to a device: whatever carries the UART's bytes.
 
 use std::io::{Read, Write};
+use std::path::PathBuf;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::Instant;
 
@@ -12,6 +13,13 @@ pub trait Transport {
     fn send(&mut self, bytes: &[u8]) -> Result<()>;
     /// The next received byte, waiting no later than `deadline`.
     fn recv(&mut self, deadline: Instant) -> Result<u8>;
+    /// The file the device's own camera `camera` reads its frames from, where the host can
+    /// write them (QEMU's semihosting camera, [`crate::qemu`]); `None` for a device whose
+    /// frames come over the link.
+    fn camera_file(&self, camera: u8) -> Option<PathBuf> {
+        let _ = camera;
+        None
+    }
 }
 
 impl<T: Transport + ?Sized> Transport for &mut T {
@@ -21,6 +29,9 @@ impl<T: Transport + ?Sized> Transport for &mut T {
     fn recv(&mut self, deadline: Instant) -> Result<u8> {
         (**self).recv(deadline)
     }
+    fn camera_file(&self, camera: u8) -> Option<PathBuf> {
+        (**self).camera_file(camera)
+    }
 }
 
 impl<T: Transport + ?Sized> Transport for Box<T> {
@@ -29,6 +40,9 @@ impl<T: Transport + ?Sized> Transport for Box<T> {
     }
     fn recv(&mut self, deadline: Instant) -> Result<u8> {
         (**self).recv(deadline)
+    }
+    fn camera_file(&self, camera: u8) -> Option<PathBuf> {
+        (**self).camera_file(camera)
     }
 }
 

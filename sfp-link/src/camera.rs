@@ -265,11 +265,41 @@ impl<'f> FrameStore<'f> {
                 remaining: (total - open.received) as u32,
             });
         }
+        self.finish(open)
+    }
+
+    /// Fills the frame `begin` just opened with `fill` (the device's own camera) and finishes
+    /// it as the last chunk would: refused with [`ErrorCode::NoCameraSource`] when `fill`
+    /// delivers nothing, [`ErrorCode::FrameChecksum`] on a CRC mismatch; the open frame is
+    /// closed either way.
+    pub(crate) fn capture(
+        &mut self,
+        info: &FrameInfo,
+        fill: impl FnOnce(&mut [u8]) -> bool,
+    ) -> Result<Response, Refused> {
+        let Some(mut open) = self.open.take() else { return Err((ErrorCode::NoFrameOpen, 0)) };
+        let total = info.bytes as usize;
+        // In bounds: `begin` checked that the whole frame fits after the held ones.
+        let Some(dst) = self.buf.get_mut(open.offset..open.offset + total) else {
+            return Err((ErrorCode::FrameTooLarge, self.buf.len() as u32));
+        };
+        if !fill(dst) {
+            return Err((ErrorCode::NoCameraSource, info.camera as u32));
+        }
+        open.received = total;
+        self.finish(open)
+    }
+
+    /// A frame whose bytes are all in: held if its CRC matches, else refused with `self.open`
+    /// left as the caller has it (a chunk's frame stays open for the chunk to be sent again).
+    fn finish(&mut self, open: Open) -> Result<Response, Refused> {
+        let total = open.info.bytes as usize;
         let computed = CRC.checksum(&self.buf[open.offset..open.offset + total]);
         if computed != open.info.crc {
             return Err((ErrorCode::FrameChecksum, computed));
         }
         self.open = None;
+        let camera = open.info.camera;
         if let Some(slot) = self.held.get_mut(camera as usize) {
             *slot = Some(Held { info: open.info, offset: open.offset });
             // Within the buffer: its length is whole words and the frame fitted.

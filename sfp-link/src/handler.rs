@@ -26,6 +26,13 @@ pub trait Platform {
     fn instructions(&mut self) -> u64;
     /// Stack use so far; all zero where not measured.
     fn stack(&mut self) -> StackUse;
+    /// Fills `frame` (exactly one frame's bytes) from camera `camera` of the device itself,
+    /// for [`Request::FrameCapture`]; `false` where the device has no such camera (the default)
+    /// or it delivered nothing.
+    fn capture(&mut self, camera: u8, frame: &mut [u8]) -> bool {
+        let _ = (camera, frame);
+        false
+    }
 }
 
 /// A platform that measures nothing (the in-process host build).
@@ -180,6 +187,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             Request::Profile => Ok(Response::Profile { layers: self.profile.clone() }),
             Request::FrameBegin(info) => self.frame_begin(info),
             Request::FrameChunk { camera, seq, bytes } => self.frame_chunk(*camera, *seq, bytes),
+            Request::FrameCapture(info) => self.frame_capture(info),
         };
         result.unwrap_or_else(|r| Response::Error { code: r.code, detail: r.detail })
     }
@@ -218,6 +226,16 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             return Err(error(ErrorCode::OutOfOrder, expected));
         }
         self.frames.begin(info).map_err(|(code, detail)| error(code, detail))
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn frame_capture(&mut self, info: &FrameInfo) -> Result<Response, Refusal> {
+        self.frame_begin(info)?;
+        let platform = &mut self.platform;
+        self.frames
+            .capture(info, |frame| platform.capture(info.camera, frame))
+            .map_err(|(code, detail)| error(code, detail))
     }
 
     #[cold]

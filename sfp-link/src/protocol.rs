@@ -16,8 +16,9 @@ use sfp_core::{ModelConfig, SamplerKind};
 /// Version 3 added camera frames ([`Request::FrameBegin`], [`Request::FrameChunk`], their
 /// replies and error codes) and [`BlobInfo::frame_capacity_bytes`]. Version 4: a camera
 /// policy's observation takes the frame held for its step ([`ErrorCode::NoFrame`],
-/// [`ErrorCode::FrameMismatch`]).
-pub const PROTOCOL_VERSION: u16 = 4;
+/// [`ErrorCode::FrameMismatch`]). Version 5: a frame taken from the device's own camera
+/// ([`Request::FrameCapture`], [`ErrorCode::NoCameraSource`]).
+pub const PROTOCOL_VERSION: u16 = 5;
 
 /// Most values in one [`Request::Observation`] (`O`; Push-T uses 20).
 pub const MAX_OBS_VALUES: usize = 64;
@@ -156,6 +157,14 @@ pub enum Request {
         /// The frame's next bytes (1 to [`MAX_CHUNK_BYTES`]).
         bytes: Vec<u8, MAX_CHUNK_BYTES>,
     },
+    /// Take camera `camera`'s frame for step `k` from the device's own camera (a camera port
+    /// writing into the frame buffer; under QEMU the emulator's semihosting camera, a file the
+    /// host writes) instead of over the link. Checked as a [`Request::FrameBegin`] and its last
+    /// [`Request::FrameChunk`] are: shape, size, room, and the captured bytes' CRC against
+    /// `crc` (a host that cannot know the frame sends the CRC of the reply of an earlier
+    /// capture; a mismatch is [`ErrorCode::FrameChecksum`] with the computed CRC and leaves no
+    /// frame held). Answered with [`Response::FrameHeld`]. (Protocol version 5.)
+    FrameCapture(FrameInfo),
 }
 
 /// What the device found in its model partition.
@@ -364,6 +373,9 @@ pub enum ErrorCode {
     /// height and channels: `Gray8` for 1, `Rgb888` for 3). `detail`: the bytes the policy's
     /// frame has. The step was not taken. (Protocol version 4.)
     FrameMismatch,
+    /// A [`Request::FrameCapture`] on a device without a camera of its own (or a camera that
+    /// delivered nothing). `detail`: the camera. Nothing is held. (Protocol version 5.)
+    NoCameraSource,
 }
 
 /// Why the model partition could not be loaded (the `detail` of [`ErrorCode::NoModel`]).

@@ -500,7 +500,7 @@ fn a_frame_in_chunks_is_assembled_checked_and_held_per_camera() {
         other => panic!("{other:?}"),
     };
     assert_eq!(info.frame_capacity_bytes as usize, capacity);
-    assert_eq!(info.protocol_version, 4);
+    assert_eq!(info.protocol_version, 5);
 
     // A 40 x 30 RGB888 frame (3600 bytes) in chunks of 1000: FrameAwaiting names each next
     // chunk and what is left; the last one's reply is the frame held.
@@ -892,4 +892,63 @@ fn a_camera_policy_steps_on_the_held_frame_and_refuses_a_missing_or_wrong_one() 
             "step {k}"
         );
     }
+}
+
+/// A device with a camera of its own: `capture` copies `frame` (or reports nothing when it is
+/// empty), as the firmware's semihosting camera reads its file.
+struct OwnCamera {
+    frame: Vec<u8>,
+}
+
+impl sfp_link::Platform for OwnCamera {
+    fn instructions(&mut self) -> u64 {
+        0
+    }
+    fn stack(&mut self) -> sfp_link::protocol::StackUse {
+        sfp_link::protocol::StackUse::default()
+    }
+    fn capture(&mut self, _camera: u8, frame: &mut [u8]) -> bool {
+        if self.frame.len() != frame.len() {
+            return false;
+        }
+        frame.copy_from_slice(&self.frame);
+        true
+    }
+}
+
+#[test]
+fn a_captured_frame_is_checked_and_held_as_a_sent_one() {
+    let blob = blob();
+    let loaded = load(blob.as_bytes(), ARENA).unwrap();
+    let rgb = FrameShape { width: 40, height: 30, format: PixelFormat::Rgb888 };
+    let a = pixels(3600, 4);
+
+    // Without a camera of its own the device says so, and holds nothing.
+    let mut arena = vec![0.0; ARENA];
+    let mut h = Handler::new(Ok(&loaded), &mut arena, Unmeasured);
+    let info = frame_info(1, 0, rgb, &a);
+    assert_eq!(err(h.handle(&Request::FrameCapture(info))), (ErrorCode::NotReset, 0));
+    h.handle(&Request::Reset { seed: 1 });
+    assert_eq!(err(h.handle(&Request::FrameCapture(info))), (ErrorCode::NoCameraSource, 1));
+    assert!(h.frames().unwrap().held(1).is_none() && h.frames().unwrap().open().is_none());
+    drop(h);
+
+    let mut arena = vec![0.0; ARENA];
+    let mut h = Handler::new(Ok(&loaded), &mut arena, OwnCamera { frame: a.clone() });
+    h.handle(&Request::Reset { seed: 1 });
+    // The frame the camera delivers, held for its step as a frame sent in chunks is.
+    assert_eq!(h.handle(&Request::FrameCapture(info)), Response::FrameHeld(info));
+    assert_eq!(h.frames().unwrap().held(1).unwrap(), (info, &a[..]));
+    assert_eq!(h.camera(1).unwrap().capture(0).unwrap().pixels, &a[..]);
+    // Another frame than the host expects (its CRC): refused with the CRC computed, the
+    // camera's old frame released and nothing open.
+    let b = pixels(3600, 5);
+    let wrong = frame_info(1, 0, rgb, &b);
+    assert_eq!(err(h.handle(&Request::FrameCapture(wrong))), (ErrorCode::FrameChecksum, info.crc));
+    assert!(h.frames().unwrap().held(1).is_none() && h.frames().unwrap().open().is_none());
+    // The header is checked first: a wrong step, shape or camera changes nothing.
+    assert_eq!(err(h.handle(&Request::FrameCapture(frame_info(1, 3, rgb, &a)))), (ErrorCode::OutOfOrder, 0));
+    let bad_shape = FrameInfo { bytes: 3599, ..info };
+    assert_eq!(err(h.handle(&Request::FrameCapture(bad_shape))), (ErrorCode::FrameShape, 3600));
+    assert_eq!(h.handle(&Request::FrameCapture(info)), Response::FrameHeld(info));
 }

@@ -99,9 +99,10 @@ impl Device {
         Ok(d)
     }
 
-    /// Sends `pixels` (row-major, `width · height · bytes per pixel` bytes; `format` 0 gray, 1
-    /// RGB888, 2 RGB565) as camera `camera`'s frame of step `k`, in chunks; returns the frame
-    /// the device then holds. The policy reads no frame yet (no blob has an image input).
+    /// Gives the device `pixels` (row-major, `width · height · bytes per pixel` bytes; `format`
+    /// 0 gray, 1 RGB888, 2 RGB565) as camera `camera`'s frame of step `k` — over the link in
+    /// chunks, or under QEMU through its semihosting camera file (`Client::deliver_frame`);
+    /// returns the frame the device then holds.
     // The Python wrapper (`sfp.Device.send_frame`) passes the array's parts one by one.
     #[allow(clippy::too_many_arguments)]
     fn send_frame<'py>(
@@ -124,7 +125,7 @@ impl Device {
                 pixels.len()
             )));
         }
-        let held = self.client()?.send_frame(camera, k, shape, pixels).map_err(device_error)?;
+        let held = self.client()?.deliver_frame(camera, k, shape, pixels).map_err(device_error)?;
         let d = PyDict::new(py);
         d.set_item("camera", held.camera)?;
         d.set_item("k", held.k)?;

@@ -3,6 +3,7 @@
 //! around it. A task implements [`TaskModel`] (its start, its dynamics, its observation and
 //! picture); [`Task`] follows for every `TaskModel`.
 
+use crate::camera::Frame;
 use crate::geom::Pt;
 use crate::{checked_action, Snapshot, StepResult, Task, TaskError};
 
@@ -95,6 +96,8 @@ pub trait TaskModel {
     const MAX_STEPS: usize;
     /// Lower and upper bound of both action components.
     const ACTION_RANGE: [f32; 2];
+    /// The camera's frame shape `[H, W, C]`, for a task seen through one.
+    const CAMERA: Option<[usize; 3]> = None;
 
     /// The episode's bookkeeping.
     fn episode(&self) -> &EpisodeState;
@@ -108,6 +111,10 @@ pub trait TaskModel {
     fn observe(&self) -> Vec<f32>;
     /// Shapes to draw the current state.
     fn draw(&self) -> Snapshot;
+    /// The camera's current frame, for a task seen through one.
+    fn render(&self) -> Option<Frame> {
+        None
+    }
 }
 
 impl<T: TaskModel> Task for T {
@@ -163,5 +170,11 @@ impl<T: TaskModel> Task for T {
     }
     fn snapshot(&self) -> Snapshot {
         self.draw()
+    }
+    fn camera(&self) -> Option<[usize; 3]> {
+        T::CAMERA
+    }
+    fn frame(&self) -> Option<Frame> {
+        self.render()
     }
 }

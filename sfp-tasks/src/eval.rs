@@ -1,13 +1,14 @@
 //! Closed-loop evaluation of a policy on a [`Task`], and expert rollouts.
 
-use crate::{Expert, Task, TaskError};
+use crate::{Expert, Frame, Task, TaskError};
 
 /// A policy run closed-loop: reset once per episode, then one action per observation.
 pub trait ClosedLoopPolicy {
     /// Starts a new episode (clear observation history, reseed noise, ...).
     fn reset(&mut self, seed: u64);
-    /// The action for the current observation.
-    fn act(&mut self, obs: &[f32]) -> Result<Vec<f32>, String>;
+    /// The action for the current observation: the state vector, and the camera's frame for a
+    /// task seen through one ([`Task::frame`]).
+    fn act(&mut self, obs: &[f32], frame: Option<&Frame>) -> Result<Vec<f32>, String>;
 }
 
 /// A stateless policy as a closure: observation in, action (or an error) out.
@@ -20,7 +21,7 @@ struct FnPolicy<'a, E> {
 
 impl<E: std::fmt::Display> ClosedLoopPolicy for FnPolicy<'_, E> {
     fn reset(&mut self, _seed: u64) {}
-    fn act(&mut self, obs: &[f32]) -> Result<Vec<f32>, String> {
+    fn act(&mut self, obs: &[f32], _frame: Option<&Frame>) -> Result<Vec<f32>, String> {
         (self.f)(obs).map_err(|e| e.to_string())
     }
 }
@@ -139,8 +140,12 @@ pub fn evaluate_reporting<T: Task + ?Sized, P: ClosedLoopPolicy + ?Sized>(
         let mut obs = task.reset(s);
         policy.reset(s);
         while !task.done() {
-            let action =
-                policy.act(&obs).map_err(|message| EvalError::Policy { episode, step: task.steps(), message })?;
+            let frame = task.frame();
+            let action = policy.act(&obs, frame.as_ref()).map_err(|message| EvalError::Policy {
+                episode,
+                step: task.steps(),
+                message,
+            })?;
             obs = task.step(&action).map_err(|source| EvalError::Task { episode, source })?.observation;
         }
         let result = EpisodeResult { seed: s, success: task.success(), score: task.score(), steps: task.steps() };
@@ -184,6 +189,8 @@ pub struct Episode {
     pub observations: Vec<Vec<f32>>,
     /// Executed actions, one per step.
     pub actions: Vec<Vec<f32>>,
+    /// The camera's frames, one per step (`[H, W, C]` bytes); empty for a task without a camera.
+    pub frames: Vec<Vec<u8>>,
     /// Whether the episode succeeded.
     pub success: bool,
     /// Episode score.
@@ -197,14 +204,18 @@ pub fn run_expert_episode<T: Task, X: Expert<T>>(task: &mut T, expert: &mut X, s
     let (lo, hi) = task.action_bounds();
     let mut observations = Vec::new();
     let mut actions = Vec::new();
+    let mut frames = Vec::new();
     while !task.done() {
+        if let Some(frame) = task.frame() {
+            frames.push(frame.pixels);
+        }
         let raw = expert.act(task);
         let action: Vec<f32> = raw.iter().zip(lo.iter().zip(&hi)).map(|(&a, (&l, &h))| a.clamp(l, h)).collect();
         let next = task.step(&action).expect("experts emit valid actions").observation;
         observations.push(std::mem::replace(&mut obs, next));
         actions.push(action);
     }
-    Episode { seed, observations, actions, success: task.success(), score: task.score() }
+    Episode { seed, observations, actions, frames, success: task.success(), score: task.score() }
 }
 
 #[cfg(test)]

@@ -10,6 +10,8 @@
 //!   right, 50/50 per episode, so a policy that averages modes crashes.
 //! - [`pusht::PushT`]: diffusion_policy's Push-T on the rapier2d physics engine.
 //! - [`pushbox::PushBox`]: a simpler contact task (push a square to a goal position).
+//! - [`pusht_image::PushTImage`]: Push-T seen through its camera ([`camera`]): a 96 × 96 RGB
+//!   [`Frame`] per step beside the agent's position.
 //!
 //! ```
 //! use sfp_tasks::{reach::Reach, Task};
@@ -20,6 +22,7 @@
 //! assert_eq!(step.observation.len(), task.obs_dim());
 //! ```
 
+pub mod camera;
 pub mod demos;
 pub mod episode;
 pub mod eval;
@@ -28,9 +31,11 @@ pub mod physics;
 pub mod planner;
 pub mod pushbox;
 pub mod pusht;
+pub mod pusht_image;
 pub mod reach;
 pub mod rng;
 
+pub use camera::Frame;
 pub use eval::{
     evaluate, evaluate_fn, run_expert_episode, wilson_interval, ClosedLoopPolicy, Episode, EpisodeResult, EvalError,
     EvalSummary,
@@ -155,6 +160,16 @@ pub trait Task {
     fn steps(&self) -> usize;
     /// Shapes to draw the current state.
     fn snapshot(&self) -> Snapshot;
+    /// The frame shape `[H, W, C]` of the task's camera; `None` for a task seen as a state
+    /// vector only.
+    fn camera(&self) -> Option<[usize; 3]> {
+        None
+    }
+    /// What the camera sees now (a task with a [`Task::camera`] returns a frame of that shape
+    /// after every reset and step).
+    fn frame(&self) -> Option<Frame> {
+        None
+    }
 }
 
 /// A scripted expert for a task `T`: it sees the task's full state (privileged), not only the
@@ -187,6 +202,8 @@ pub enum TaskKind {
     Pusht,
     /// Push a square block to a goal position, orientation free (the `pushbox` module).
     Pushbox,
+    /// Push-T seen through its 96x96 RGB camera plus the agent's position (the `pusht_image` module).
+    PushtImage,
 }
 
 impl TaskKind {
@@ -198,6 +215,9 @@ impl TaskKind {
             TaskKind::Pushbox => {
                 run_expert_episode(&mut pushbox::PushBox::new(), &mut pushbox::PushBoxExpert::new(), seed)
             }
+            TaskKind::PushtImage => {
+                run_expert_episode(&mut pusht_image::PushTImage::new(), &mut pusht_image::PushTImageExpert::new(), seed)
+            }
         }
     }
 
@@ -207,6 +227,7 @@ impl TaskKind {
             TaskKind::Reach => Box::new(reach::Reach::new()),
             TaskKind::Pusht => Box::new(pusht::PushT::new()),
             TaskKind::Pushbox => Box::new(pushbox::PushBox::new()),
+            TaskKind::PushtImage => Box::new(pusht_image::PushTImage::new()),
         }
     }
 }

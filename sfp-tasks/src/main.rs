@@ -139,7 +139,8 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
             let proto = task.make();
-            let mut demos = Demos::from_episodes(proto.name(), proto.obs_dim(), proto.action_dim(), &kept);
+            let mut demos =
+                Demos::from_episodes(proto.name(), proto.obs_dim(), proto.action_dim(), proto.camera(), &kept);
             demos.extra.insert("episodes".into(), kept.len().to_string());
             demos.extra.insert("first_seed".into(), seed.to_string());
             demos.extra.insert("dropped_seeds".into(), format!("{dropped:?}"));

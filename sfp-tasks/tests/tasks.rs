@@ -272,7 +272,7 @@ impl ClosedLoopPolicy for ObsReach {
         self.side = if seed % 2 == 0 { 1.0 } else { -1.0 };
         self.stage = 0;
     }
-    fn act(&mut self, obs: &[f32]) -> Result<Vec<f32>, String> {
+    fn act(&mut self, obs: &[f32], _frame: Option<&sfp_tasks::Frame>) -> Result<Vec<f32>, String> {
         let wps = [[0.55 * self.side, -0.3], [0.55 * self.side, 0.3], [obs[2], obs[3]]];
         while self.stage < 2 && (obs[0] - wps[self.stage][0]).hypot(obs[1] - wps[self.stage][1]) < 0.1 {
             self.stage += 1;
@@ -350,4 +350,56 @@ fn demos_of_zero_episodes_is_a_usage_error() {
     assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--episodes"), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(!path.exists());
+}
+
+/// `pusht-image` is `pusht` seen through its camera: the same episode for the same actions,
+/// the agent's position as the state, and after every reset and step the frame
+/// `camera::pusht_frame` draws of the state underneath.
+#[test]
+fn pusht_image_is_pusht_through_its_camera() {
+    use sfp_tasks::camera::pusht_frame;
+    use sfp_tasks::pusht_image::PushTImage;
+    let mut seen = PushTImage::new();
+    let mut plain = PushT::new();
+    assert_eq!((seen.obs_dim(), seen.camera(), plain.camera()), (2, Some([96, 96, 3]), None));
+    assert!(plain.frame().is_none());
+    let mut obs = seen.reset(21);
+    let mut full = plain.reset(21);
+    let mut rng = Rng::new(5, 1);
+    for step in 0..30 {
+        assert_eq!(obs, full[18..20].to_vec(), "step {step}: the state is the agent's position");
+        let frame = seen.frame().unwrap();
+        assert_eq!((frame.height, frame.width, frame.channels, frame.pixels.len()), (96, 96, 3, 96 * 96 * 3));
+        assert_eq!(frame, pusht_frame(&plain.block_pose(), plain.agent(), &GOAL), "step {step}");
+        let a = [rng.range(100.0, 400.0) as f32, rng.range(100.0, 400.0) as f32];
+        obs = seen.step(&a).unwrap().observation;
+        full = plain.step(&a).unwrap().observation;
+        assert_eq!(seen.score(), plain.score());
+    }
+}
+
+/// Image demonstrations carry one frame per step, the frame the expert saw with that
+/// observation, through the file and back.
+#[test]
+fn image_demos_hold_the_frame_of_every_step() {
+    let episodes: Vec<_> = (0..2).map(|i| TaskKind::PushtImage.expert_episode(60 + i)).collect();
+    let task = TaskKind::PushtImage.make();
+    let demos = Demos::from_episodes(task.name(), 2, 2, task.camera(), &episodes);
+    let frames = demos.frames.as_ref().unwrap();
+    assert_eq!(frames.shape, [96, 96, 3]);
+    assert_eq!(frames.pixels.len(), demos.len() * 96 * 96 * 3);
+    // Replaying the first episode's actions shows the same frames.
+    let mut replay = TaskKind::PushtImage.make();
+    replay.reset(60);
+    for (t, a) in episodes[0].actions.iter().enumerate() {
+        let at = t * 96 * 96 * 3;
+        assert_eq!(replay.frame().unwrap().pixels, &frames.pixels[at..at + 96 * 96 * 3], "step {t}");
+        replay.step(a).unwrap();
+    }
+    let back = Demos::from_bytes(&demos.to_bytes().unwrap()).unwrap();
+    assert_eq!(back, demos);
+    // A frames tensor that does not hold one frame per step is refused.
+    let mut short = demos.clone();
+    short.frames.as_mut().unwrap().pixels.truncate(96 * 96 * 3 * (demos.len() - 1));
+    assert!(short.to_bytes().is_err() || Demos::from_bytes(&short.to_bytes().unwrap()).is_err());
 }

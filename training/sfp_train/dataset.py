@@ -54,6 +54,8 @@ class DemoWindows(Dataset):
             self.obs = normalizer.normalize("obs", demos.obs).detach().clone()
             self.action = normalizer.normalize("action", demos.action).detach().clone()
         self.action_idx, self.obs_idx = window_indices(demos.episode_ends, window, n_obs_steps)
+        # A camera policy's frames, u8 [N, C, H, W] (PyTorch's order, converted once).
+        self.frames = None if demos.frames is None else demos.frames.permute(0, 3, 1, 2).contiguous()
 
     def __len__(self) -> int:
         return int(self.action_idx.shape[0])
@@ -65,8 +67,15 @@ class DemoWindows(Dataset):
         """A batch `(obs [B, H, O], action [B, W, D])` for item indices `[B]`."""
         return self.obs[self.obs_idx[index]], self.action[self.action_idx[index]]
 
+    def gather_frames(self, index: torch.Tensor) -> torch.Tensor:
+        """The u8 frames `[B, H, C, Hf, Wf]` seen with the observation histories of items `[B]`."""
+        if self.frames is None:
+            raise ValueError("these demonstrations have no frames")
+        return self.frames[self.obs_idx[index].to(self.frames.device)]
+
     def to(self, device: torch.device | str) -> "DemoWindows":
-        """Move the (small) buffer and tables to `device` so batching never leaves it."""
+        """Move the (small) buffer and tables to `device` so batching never leaves it (frames
+        stay where they are: a batch's frames are gathered on the host and moved)."""
         for name in ("obs", "action", "action_idx", "obs_idx"):
             setattr(self, name, getattr(self, name).to(device))
         return self

@@ -4,7 +4,9 @@ Tensors:
 - `obs` f32 `[N, O]` — one observation per control step, episodes concatenated;
 - `action` f32 `[N, D]` — the action taken at that step;
 - `episode_ends` i64 `[E]` — exclusive cumulative end index of each episode (the last is N),
-  exactly diffusion_policy's `meta/episode_ends`.
+  exactly diffusion_policy's `meta/episode_ends`;
+- `frames` u8 `[N, H, W, C]` (a task seen through a camera only) — the frame seen with each
+  `obs` row, as the camera delivers it (docs/encoder.md); `obs` is then the state vector.
 
 Metadata (safetensors' string map): at least `task` and `control_hz`; anything else is kept
 as provenance. The Rust demo generator writes the same layout, so both sides read one format.
@@ -30,9 +32,24 @@ class Demos:
     action: torch.Tensor
     episode_ends: torch.Tensor
     metadata: dict[str, str] = field(default_factory=dict)
+    #: u8 `[N, H, W, C]`, one frame per step, for demonstrations seen through a camera.
+    frames: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         validate(self.obs, self.action, self.episode_ends)
+        if self.frames is not None:
+            f = self.frames
+            if f.dtype != torch.uint8 or f.ndim != 4 or f.shape[0] != self.obs.shape[0]:
+                raise ValueError(f"demos 'frames' must be u8 [N = {self.obs.shape[0]}, H, W, C], got "
+                                 f"{f.dtype} {list(f.shape)}")
+
+    @property
+    def image_shape(self) -> tuple[int, int, int] | None:
+        """`[C, H, W]` of the frames (the encoder's `image_shape`), or None without frames."""
+        if self.frames is None:
+            return None
+        _, h, w, c = self.frames.shape
+        return (int(c), int(h), int(w))
 
     @property
     def obs_dim(self) -> int:
@@ -121,10 +138,11 @@ def _load_safetensors(path: str | Path) -> Demos:
                 raise ValueError(f"demo file {path} has no '{name}' tensor")
         metadata = dict(f.metadata() or {})
         tensors = {name: f.get_tensor(name) for name in ("obs", "action", "episode_ends")}
+        frames = f.get_tensor("frames") if "frames" in names else None
     for key in REQUIRED_METADATA:
         if key not in metadata:
             raise ValueError(f"demo file {path} has no '{key}' metadata field")
-    demos = Demos(tensors["obs"], tensors["action"], tensors["episode_ends"], metadata)
+    demos = Demos(tensors["obs"], tensors["action"], tensors["episode_ends"], metadata, frames)
     check_metadata(demos, path)
     return demos
 
@@ -149,12 +167,15 @@ def save_demos(demos: Demos, path: str | Path) -> Path:
             raise ValueError(f"demos metadata needs a '{key}' field")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {
+        "obs": demos.obs.contiguous(),
+        "action": demos.action.contiguous(),
+        "episode_ends": demos.episode_ends.contiguous(),
+    }
+    if demos.frames is not None:
+        tensors["frames"] = demos.frames.contiguous()
     save_file(
-        {
-            "obs": demos.obs.contiguous(),
-            "action": demos.action.contiguous(),
-            "episode_ends": demos.episode_ends.contiguous(),
-        },
+        tensors,
         str(out),
         metadata={k: str(v) for k, v in demos.metadata.items()},
     )

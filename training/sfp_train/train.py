@@ -52,6 +52,7 @@ from .chunked import DEFAULT_EULER_STEPS, DEFAULT_EXECUTE, chunked_loss, chunked
 from .dp import DpPolicy, ddim_path_inputs, dp_loss
 from .sdp import chunks, regime_is_constant, sdp_loss, streaming_path_inputs
 from .config import SfpConfig
+from .encoder import EncoderConfig
 from .dataset import DemoWindows, EpochSampler, fit_normalizer
 from .demos import Demos, load_demos
 from . import distributed
@@ -65,6 +66,11 @@ CKPT_FILE = "latest.pt"
 LOG_FILE = "log.jsonl"
 SUMMARY_FILE = "train.json"
 MODES = ("sfp", "chunked", "dp", "sdp")
+#: A camera policy's encoder when the run names none: docs/encoder.md's small network (conv
+#: 5x5/2 x8, 3x3/2 x16, 3x3 x16, 3x3/2 x32, 16 keypoints, 32 features; 3.2 M MACs per 84x84 RGB
+#: frame), the crop 7/8 of the frame.
+DEFAULT_ENCODER: dict[str, Any] = {"image_key": "image", "conv": [[8, 5, 2], [16, 3, 2], [16, 3, 1], [32, 3, 2]],
+                                   "keypoints": 16, "features": 32}
 
 
 @dataclass
@@ -96,6 +102,10 @@ class TrainConfig:
     # calibration file
     calib_episodes: int = 8
     calib_steps: int | None = None  # default 2 * window
+    # A camera policy's observation encoder (docs/encoder.md): `image_key`, `crop`, `conv`,
+    # `keypoints`, `features`; `image_shape` and `state_dim` come from the demos. Demos with
+    # frames and no `obs_encoder` get DEFAULT_ENCODER.
+    obs_encoder: dict[str, Any] | None = None
     # run (may change on resume)
     ckpt_every: int = 500
     log_every: int = 50
@@ -130,11 +140,32 @@ class TrainConfig:
     def warmup_steps(self) -> int:
         return min(500, self.steps // 10) if self.warmup is None else self.warmup
 
+    def encoder_config(self, demos: Demos) -> EncoderConfig | None:
+        """The camera policy's encoder for these demos (None for state demos)."""
+        if demos.frames is None:
+            if self.obs_encoder is not None:
+                raise ValueError("obs_encoder is set but the demos have no frames (a 'frames' tensor)")
+            return None
+        if self.mode not in ("sfp", "chunked"):
+            raise ValueError(f"mode {self.mode!r} is not trained with a camera yet: use sfp or chunked")
+        fields = {**DEFAULT_ENCODER, **(self.obs_encoder or {})}
+        for name, actual in (("image_shape", list(demos.image_shape)), ("state_dim", demos.obs_dim)):
+            stated = fields.pop(name, actual)  # a bundle's config.json states them: they must agree
+            if (list(stated) if isinstance(stated, (list, tuple)) else stated) != actual:
+                raise ValueError(f"obs_encoder.{name} is {stated} but the demos have {actual}")
+        if "crop" not in (self.obs_encoder or {}):
+            _, h, w = demos.image_shape
+            fields["crop"] = [round(h * 0.875), round(w * 0.875)]  # diffusion_policy's 84 of 96
+        return EncoderConfig.from_dict({**fields, "image_shape": list(demos.image_shape),
+                                        "state_dim": demos.obs_dim})
+
     def sfp_config(self, demos: Demos) -> SfpConfig:
         # DP and SDP embed raw diffusion steps (sfp_train.dp, .sdp): their time scale is 1.
         scale = 1.0 if self.mode in ("dp", "sdp") else self.time_embed_scale
-        return SfpConfig(demos.action_dim, demos.obs_dim, self.n_obs_steps, self.window, self.down_dims,
-                         self.kernel_size, self.n_groups, self.dsed, scale)
+        encoder = self.encoder_config(demos)
+        obs_dim = demos.obs_dim if encoder is None else encoder.obs_dim
+        return SfpConfig(demos.action_dim, obs_dim, self.n_obs_steps, self.window, self.down_dims,
+                         self.kernel_size, self.n_groups, self.dsed, scale, encoder)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -209,7 +240,8 @@ def split_holdout(demos: Demos, holdout: int) -> tuple[Demos, list[int]]:
         raise ValueError(f"--holdout {holdout} leaves no training episode (the demos have {demos.n_episodes})")
     keep = demos.n_episodes - holdout
     end = int(demos.episode_ends[keep - 1])
-    kept = Demos(demos.obs[:end], demos.action[:end], demos.episode_ends[:keep].clone(), dict(demos.metadata))
+    frames = None if demos.frames is None else demos.frames[:end]
+    kept = Demos(demos.obs[:end], demos.action[:end], demos.episode_ends[:keep].clone(), dict(demos.metadata), frames)
     return kept, list(range(keep, demos.n_episodes))
 
 
@@ -235,12 +267,21 @@ class Trainer:
         self.data = DemoWindows(demos, cfg.window, cfg.n_obs_steps, self.policy.normalizer).to(device)
         self.sampler = EpochSampler(len(self.data), cfg.batch, cfg.seed + 1)
         self.noise_gen = torch.Generator(device=device).manual_seed(cfg.seed + 2)
+        # A camera policy's random crops (drawn on the host, where the frames are).
+        self.crop_gen = torch.Generator().manual_seed(cfg.seed + 4)
         self.ema = EmaModel(self.policy, power=cfg.ema_power, max_value=cfg.ema_max)
-        self.optimizer = torch.optim.AdamW(self.policy.model.parameters(), lr=cfg.lr, betas=(0.95, 0.999),
+        self.optimizer = torch.optim.AdamW(self.trainable(), lr=cfg.lr, betas=(0.95, 0.999),
                                            eps=1e-8, weight_decay=cfg.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, cosine_with_warmup(cfg.warmup_steps, cfg.steps))
         self.step = 0
+
+    def trainable(self) -> list[torch.nn.Parameter]:
+        """The denoiser's parameters and a camera policy's encoder's (the normaliser is fixed)."""
+        params = list(self.policy.model.parameters())
+        if self.policy.obs_encoder is not None:
+            params += list(self.policy.obs_encoder.parameters())
+        return params
 
     def loss(self, obs: torch.Tensor, action: torch.Tensor, noise: torch.Tensor,
              t: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
@@ -256,13 +297,20 @@ class Trainer:
 
     def train_step(self) -> tuple[float, dict[str, float]]:
         # The global batch and its noise, identical on every rank; then this rank's slice.
-        obs, action = self.data.gather(self.sampler.next().to(self.device))
+        index = self.sampler.next()
+        obs, action = self.data.gather(index.to(self.device))
         noise, t = self.policy.loss_inputs(action, None, None, self.noise_gen)
         obs, action, noise, t = distributed.shard(self.world, obs, action, noise, t)
+        if self.policy.obs_encoder is not None:
+            # [features; normalised state] per history step, the frames randomly cropped.
+            frames = distributed.shard(self.world, self.data.gather_frames(index))[0].to(self.device)
+            b, h = frames.shape[:2]
+            features = self.policy.obs_encoder(frames.reshape(b * h, *frames.shape[2:]), True, self.crop_gen)
+            obs = torch.cat([features.reshape(b, h, -1), obs], dim=-1)
         loss, parts = self.loss(obs, action, noise, t)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        distributed.average_gradients(self.world, self.policy.model.parameters())
+        distributed.average_gradients(self.world, self.trainable())
         self.optimizer.step()
         self.scheduler.step()
         self.ema.step(self.policy)
@@ -281,6 +329,7 @@ class Trainer:
             "scheduler": self.scheduler.state_dict(),
             "sampler": self.sampler.state_dict(),
             "noise_generator": self.noise_gen.get_state(),
+            "crop_generator": self.crop_gen.get_state(),
             "torch_rng": torch.get_rng_state(),
         }
         if self.device.type == "cuda":
@@ -301,6 +350,8 @@ class Trainer:
         self.scheduler.load_state_dict(state["scheduler"])
         self.sampler.load_state_dict(state["sampler"])
         self.noise_gen.set_state(state["noise_generator"])
+        if "crop_generator" in state:
+            self.crop_gen.set_state(state["crop_generator"])
         torch.set_rng_state(state["torch_rng"])
         if "cuda_rng" in state and self.device.type == "cuda":
             torch.cuda.set_rng_state(state["cuda_rng"], self.device)
@@ -338,6 +389,17 @@ def calib_observations(demos: Demos, n_episodes: int, steps: int) -> list[torch.
     return [demos.episode(int(e))[0][:steps].clone() for e in picks]
 
 
+def calib_frames(demos: Demos, n_episodes: int, steps: int) -> torch.Tensor:
+    """u8 `[N, H, W, C]`: the first `steps` frames of `n_episodes` episodes spread over the buffer,
+    episode after episode (what `calib_observations` picks, as frames)."""
+    assert demos.frames is not None
+    count = min(n_episodes, demos.n_episodes)
+    picks = torch.linspace(0, demos.n_episodes - 1, count).round().long().unique()
+    starts = demos.episode_starts()
+    return torch.cat([demos.frames[int(starts[e]):min(int(demos.episode_ends[e]), int(starts[e]) + steps)]
+                      for e in picks]).contiguous()
+
+
 def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
     """The bundle of the EMA weights, its sampler fields, and the sampler-path calibration file."""
     cfg = trainer.cfg
@@ -359,7 +421,17 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
         config["obs_limit"] = cfg.obs_limit
     if "input_features" in demos.metadata:  # the demos name the observation's parts: so does the bundle
         config["input_features"] = json.loads(demos.metadata["input_features"])
+    elif policy.obs_encoder is not None:  # the frame, then the state, LeRobot's convention
+        enc = policy.obs_encoder.config
+        config["input_features"] = {enc.image_key: {"type": "VISUAL", "shape": list(enc.image_shape)},
+                                    "observation.state": {"type": "STATE", "shape": [enc.state_dim]}}
     config_path.write_text(json.dumps(config, indent=2) + "\n")
+    if policy.obs_encoder is not None:
+        # The exporter walks the sampler itself over real frames (sfp-export convert --calib).
+        save_file({"calib.frames": calib_frames(demos, cfg.calib_episodes, cfg.calib_steps or 2 * cfg.window)},
+                  str(out / CALIB_FILE))
+        trainer.ema.averaged.to(trainer.device)
+        return out
     obs = calib_observations(demos, cfg.calib_episodes, cfg.calib_steps or 2 * cfg.window)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # batch-1 rollouts: a second thread only adds synchronisation
@@ -485,7 +557,7 @@ def _train(cfg: TrainConfig, demos: Demos, demos_path: Path, out: Path, resume: 
         "episodes": demos.n_episodes, "holdout_episodes": holdout_episodes or [], "samples": len(trainer.data), "device": str(device),
         "threads": torch.get_num_threads(), "step": trainer.step, "finished": result.finished,
         "this_run": {"steps": trainer.step - first_step, "seconds": elapsed, "steps_per_s": result.steps_per_s},
-        "params": sum(p.numel() for p in trainer.policy.model.parameters()),
+        "params": sum(p.numel() for p in trainer.trainable()),
         "processes": world.size,
     }
     if main_rank:

@@ -23,6 +23,8 @@ pub mod kernel_check;
 mod log;
 mod partition;
 mod platform;
+#[cfg(all(feature = "semihosting", feature = "camera"))]
+mod semihosting_camera;
 pub mod stack;
 pub mod stm32f4_clock;
 pub mod uart;

@@ -15,4 +15,10 @@ impl Platform for Mcu {
     fn stack(&mut self) -> StackUse {
         stack::usage()
     }
+
+    /// Under semihosting (QEMU) the emulator's camera file; a board without one has none.
+    #[cfg(all(feature = "semihosting", feature = "camera"))]
+    fn capture(&mut self, camera: u8, frame: &mut [u8]) -> bool {
+        crate::semihosting_camera::capture(camera, frame)
+    }
 }

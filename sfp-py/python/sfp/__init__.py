@@ -146,8 +146,10 @@ class Device:
         return np.asarray(self._device.step(state), dtype=np.float32)
 
     def send_frame(self, camera: int, k: int, image: object) -> dict[str, int]:
-        """Send camera `camera`'s image for step `k` (the next `step`'s: `next_k`) over the link,
-        in chunks: a uint8 `[height, width, 3]` array goes as RGB888, a 2-D one as 8-bit gray.
+        """Send camera `camera`'s image for step `k` (the next `step`'s: `next_k`): over the link in
+        chunks, or to an emulated device through QEMU's semihosting camera file (one call instead
+        of 1.6 s of emulated UART for 96x96 RGB); a uint8 `[height, width, 3]` array goes as
+        RGB888, a 2-D one as 8-bit gray.
         Returns the frame the device then holds (`camera`, `k`, `width`, `height`, `format`,
         `bytes`, `crc`). A camera policy's next `step` reads the frame of camera 0 held for its
         `k` (`step` with a dict observation sends it itself); other policies read none."""

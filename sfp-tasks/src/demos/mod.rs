@@ -4,8 +4,9 @@
 //!
 //! The safetensors layout: tensors `obs` f32 `[N, O]`, `action` f32 `[N, D]` (the action executed at that step),
 //! `episode_ends` i64 `[E]` (exclusive cumulative ends: episode `e` is rows
-//! `episode_ends[e−1]..episode_ends[e]`, with `episode_ends[−1] = 0`). Metadata: `task`,
-//! `control_hz` (`"10"`), `obs_dim`, `action_dim`, `episodes`, `seed`.
+//! `episode_ends[e−1]..episode_ends[e]`, with `episode_ends[−1] = 0`), and for a task seen
+//! through a camera `frames` u8 `[N, H, W, C]` (the frame seen with each `obs` row). Metadata:
+//! `task`, `control_hz` (`"10"`), `obs_dim`, `action_dim`, `episodes`, `seed`.
 
 pub mod lerobot;
 pub mod zarr;
@@ -29,6 +30,15 @@ pub enum Format {
     Zarr,
 }
 
+/// The frames of a demonstration set: `[N, H, W, C]` bytes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DemoFrames {
+    /// `[H, W, C]` of one frame.
+    pub shape: [usize; 3],
+    /// `N · H · W · C` bytes, row `i` the frame seen with observation row `i`.
+    pub pixels: Vec<u8>,
+}
+
 /// A loaded (or about to be written) demonstration set.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Demos {
@@ -44,13 +54,21 @@ pub struct Demos {
     pub action: Vec<f32>,
     /// Exclusive cumulative episode ends.
     pub episode_ends: Vec<i64>,
+    /// The camera's frames, one per step, for a task seen through one.
+    pub frames: Option<DemoFrames>,
     /// Other metadata (beyond `task`, `control_hz`, `obs_dim`, `action_dim`).
     pub extra: HashMap<String, String>,
 }
 
 impl Demos {
-    /// Concatenates episodes.
-    pub fn from_episodes(task: &str, obs_dim: usize, action_dim: usize, episodes: &[Episode]) -> Self {
+    /// Concatenates episodes (with their frames when `camera` names the frame shape `[H, W, C]`).
+    pub fn from_episodes(
+        task: &str,
+        obs_dim: usize,
+        action_dim: usize,
+        camera: Option<[usize; 3]>,
+        episodes: &[Episode],
+    ) -> Self {
         let mut demos = Demos {
             task: task.to_string(),
             obs_dim,
@@ -58,9 +76,18 @@ impl Demos {
             obs: Vec::new(),
             action: Vec::new(),
             episode_ends: Vec::new(),
+            frames: camera.map(|shape| DemoFrames { shape, pixels: Vec::new() }),
             extra: HashMap::new(),
         };
         for ep in episodes {
+            if let Some(frames) = &mut demos.frames {
+                let size: usize = frames.shape.iter().product();
+                assert_eq!(ep.frames.len(), ep.actions.len(), "episode {} has a frame per step", ep.seed);
+                for f in &ep.frames {
+                    assert_eq!(f.len(), size, "episode {} has frames of the wrong size", ep.seed);
+                    frames.pixels.extend_from_slice(f);
+                }
+            }
             for (o, a) in ep.observations.iter().zip(&ep.actions) {
                 assert_eq!((o.len(), a.len()), (obs_dim, action_dim), "episode {} has the wrong widths", ep.seed);
                 demos.obs.extend_from_slice(o);
@@ -97,6 +124,9 @@ impl Demos {
             Format::Safetensors => {
                 std::fs::write(path, self.to_bytes()?).with_context(|| format!("writing {}", path.display()))
             }
+            Format::Lerobot | Format::Zarr if self.frames.is_some() => {
+                bail!("{}: camera frames are written to safetensors demos only (--format safetensors)", self.task)
+            }
             Format::Lerobot => lerobot::write(self, path),
             Format::Zarr => zarr::write(self, path),
         }
@@ -108,11 +138,15 @@ impl Demos {
         let obs = f32_bytes(&self.obs);
         let action = f32_bytes(&self.action);
         let ends: Vec<u8> = self.episode_ends.iter().flat_map(|e| e.to_le_bytes()).collect();
-        let tensors = vec![
+        let mut tensors = vec![
             ("obs", TensorView::new(Dtype::F32, vec![n, self.obs_dim], &obs)?),
             ("action", TensorView::new(Dtype::F32, vec![n, self.action_dim], &action)?),
             ("episode_ends", TensorView::new(Dtype::I64, vec![self.episode_ends.len()], &ends)?),
         ];
+        if let Some(frames) = &self.frames {
+            let [h, w, c] = frames.shape;
+            tensors.push(("frames", TensorView::new(Dtype::U8, vec![n, h, w, c], &frames.pixels)?));
+        }
         let meta: HashMap<String, String> = self.metadata().into_iter().collect();
         Ok(safetensors::serialize(tensors, Some(meta))?)
     }
@@ -152,6 +186,15 @@ impl Demos {
         if prev as usize != n {
             bail!("the last episode ends at {prev}, but there are {n} steps");
         }
+        let frames = match st.tensor("frames") {
+            Err(_) => None,
+            Ok(t) => match (t.dtype(), t.shape()) {
+                (Dtype::U8, &[rows, h, w, c]) if rows == n => {
+                    Some(DemoFrames { shape: [h, w, c], pixels: t.data().to_vec() })
+                }
+                (dtype, shape) => bail!("frames must be u8 [{n}, H, W, C], got {dtype:?} {shape:?}"),
+            },
+        };
         Ok(Demos {
             task,
             obs_dim,
@@ -159,6 +202,7 @@ impl Demos {
             obs: f32_vec(obs_t.data()),
             action: f32_vec(act_t.data()),
             episode_ends,
+            frames,
             extra: meta,
         })
     }
