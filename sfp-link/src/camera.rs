@@ -272,6 +272,7 @@ impl<'f> FrameStore<'f> {
     /// it as the last chunk would: refused with [`ErrorCode::NoCameraSource`] when `fill`
     /// delivers nothing, [`ErrorCode::FrameChecksum`] on a CRC mismatch; the open frame is
     /// closed either way.
+    #[cfg(feature = "camera")]
     pub(crate) fn capture(
         &mut self,
         info: &FrameInfo,

@@ -187,6 +187,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
             Request::Profile => Ok(Response::Profile { layers: self.profile.clone() }),
             Request::FrameBegin(info) => self.frame_begin(info),
             Request::FrameChunk { camera, seq, bytes } => self.frame_chunk(*camera, *seq, bytes),
+            #[cfg(feature = "camera")]
             Request::FrameCapture(info) => self.frame_capture(info),
         };
         result.unwrap_or_else(|r| Response::Error { code: r.code, detail: r.detail })
@@ -228,6 +229,7 @@ impl<'m, 'w, P: Platform> Handler<'m, 'w, P> {
         self.frames.begin(info).map_err(|(code, detail)| error(code, detail))
     }
 
+    #[cfg(feature = "camera")]
     #[cold]
     #[inline(never)]
     fn frame_capture(&mut self, info: &FrameInfo) -> Result<Response, Refusal> {

@@ -163,7 +163,10 @@ pub enum Request {
     /// [`Request::FrameChunk`] are: shape, size, room, and the captured bytes' CRC against
     /// `crc` (a host that cannot know the frame sends the CRC of the reply of an earlier
     /// capture; a mismatch is [`ErrorCode::FrameChecksum`] with the computed CRC and leaves no
-    /// frame held). Answered with [`Response::FrameHeld`]. (Protocol version 5.)
+    /// frame held). Answered with [`Response::FrameHeld`]. (Protocol version 5.) Only a device
+    /// built with `camera` knows it (netduinoplus2 has no flash for the decoder: it answers
+    /// [`ErrorCode::Decode`], as to any unknown request; it runs no camera policy either).
+    #[cfg(feature = "camera")]
     FrameCapture(FrameInfo),
 }
 

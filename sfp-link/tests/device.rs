@@ -896,10 +896,12 @@ fn a_camera_policy_steps_on_the_held_frame_and_refuses_a_missing_or_wrong_one() 
 
 /// A device with a camera of its own: `capture` copies `frame` (or reports nothing when it is
 /// empty), as the firmware's semihosting camera reads its file.
+#[cfg(feature = "camera")]
 struct OwnCamera {
     frame: Vec<u8>,
 }
 
+#[cfg(feature = "camera")]
 impl sfp_link::Platform for OwnCamera {
     fn instructions(&mut self) -> u64 {
         0
@@ -916,6 +918,7 @@ impl sfp_link::Platform for OwnCamera {
     }
 }
 
+#[cfg(feature = "camera")]
 #[test]
 fn a_captured_frame_is_checked_and_held_as_a_sent_one() {
     let blob = blob();
