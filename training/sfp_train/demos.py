@@ -108,22 +108,27 @@ def validate(obs: torch.Tensor, action: torch.Tensor, episode_ends: torch.Tensor
                              f"±{MAX_DEMO_MAGNITUDE:.0e}: not a physical reading (uninitialised data or a wrong unit?)")
 
 
-def load_demos(path: str | Path, obs_key: str | None = None, action_key: str | None = None) -> Demos:
+def load_demos(path: str | Path, obs_key: str | None = None, action_key: str | None = None,
+               image_key: str | None = None, image_size: tuple[int, int] | None = None) -> Demos:
     """Read demonstrations: this project's safetensors file, a LeRobot dataset directory or a
     diffusion_policy Zarr replay buffer (`formats.detect` tells them apart). `obs_key` and
-    `action_key` pick the columns of the latter two (`formats.DEFAULT_KEYS` without them).
-    Missing tensors, columns or metadata fields raise ValueError naming them."""
+    `action_key` pick the columns of the latter two (`formats.DEFAULT_KEYS` without them),
+    `image_key` their camera frames, resized to `image_size` `(H, W)` when given (a
+    safetensors file's frames are its `frames` tensor). Missing tensors, columns or metadata
+    fields raise ValueError naming them."""
     from . import formats
 
     kind = formats.detect(path)
     if kind == "lerobot":
-        demos = formats.load_lerobot(path, obs_key, action_key)
+        demos = formats.load_lerobot(path, obs_key, action_key, image_key, image_size)
     elif kind == "zarr":
-        demos = formats.load_zarr(path, obs_key, action_key)
+        demos = formats.load_zarr(path, obs_key, action_key, image_key, image_size)
     else:
-        if obs_key not in (None, "obs") or action_key not in (None, "action"):
-            raise ValueError(f"demo file {path} is safetensors: its tensors are 'obs' and 'action', "
-                             "--obs-key / --action-key apply to LeRobot and Zarr datasets")
+        if obs_key not in (None, "obs") or action_key not in (None, "action") or image_key not in (None, "frames"):
+            raise ValueError(f"demo file {path} is safetensors: its tensors are 'obs', 'action' and 'frames', "
+                             "--obs-key / --action-key / --image-key apply to LeRobot and Zarr datasets")
+        if image_size is not None:
+            raise ValueError(f"demo file {path} is safetensors: its frames are used as stored (no --image-size)")
         return _load_safetensors(path)
     check_metadata(demos, path)
     return demos

@@ -11,6 +11,14 @@ Zarr replay buffers, read into (and written from) the same `Demos` the safetenso
 Observation keys: one name, or several separated by commas, each flattened to `[N, -1]` and
 concatenated in the order given (diffusion_policy's Push-T low-dim obs is `keypoint,state`).
 The libraries are imported on first use, so the safetensors path needs neither.
+
+Camera frames (`image_key`, a camera policy's input, docs/encoder.md): a LeRobot feature of
+`dtype: image` (a Parquet struct column of PNG/JPEG `bytes`, or a `path` under the dataset,
+decoded with Pillow) or `dtype: video` (v2.x: one MP4 per episode and camera at
+`info.json`'s `video_path`, decoded with PyAV, frame `i` of the file for `frame_index` i);
+a Zarr array `data/<key>` `[N, H, W, C]` (diffusion_policy's image replay buffers keep `img`
+as float32 in 0–255). Frames become u8 `[N, H, W, C]`, resized (bilinear) to `image_size`
+`(H, W)` when given: what the board's camera window would deliver.
 """
 
 from __future__ import annotations
@@ -70,8 +78,59 @@ def _to_f32(x: np.ndarray, name: str, source: Path) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x.reshape(x.shape[0], -1), dtype=np.float32))
 
 
-def load_lerobot(root: str | Path, obs_key: str | None = None, action_key: str | None = None) -> Demos:
-    """A local LeRobot dataset directory as `Demos`."""
+def _u8_frames(frames: np.ndarray, image_size: tuple[int, int] | None, name: str, source: Path) -> torch.Tensor:
+    """`[N, H, W, C]` (or `[N, H, W]`) frames as u8 `[N, H', W', C]`, resized to `image_size`."""
+    if frames.ndim == 3:
+        frames = frames[..., None]
+    if frames.ndim != 4 or frames.shape[-1] not in (1, 3):
+        raise ValueError(f"{source}: '{name}' frames must be [N, H, W, C] with 1 or 3 channels, got {list(frames.shape)}")
+    if frames.dtype != np.uint8:
+        if not np.issubdtype(frames.dtype, np.number):
+            raise ValueError(f"{source}: '{name}' is {frames.dtype}, not pixels")
+        frames = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
+    if image_size is not None and tuple(frames.shape[1:3]) != tuple(image_size):
+        from PIL import Image
+
+        h, w = image_size
+        mode = "L" if frames.shape[-1] == 1 else "RGB"
+        frames = np.stack([np.asarray(Image.fromarray(f.squeeze(-1) if mode == "L" else f, mode).resize(
+            (w, h), Image.BILINEAR)).reshape(h, w, -1) for f in frames])
+    return torch.from_numpy(np.ascontiguousarray(frames))
+
+
+def _decode_image(cell: dict | None, root: Path, name: str, row: int) -> np.ndarray:
+    """One LeRobot `dtype: image` cell (`{"bytes", "path"}`) as an array."""
+    import io
+
+    from PIL import Image
+
+    if not cell or (not cell.get("bytes") and not cell.get("path")):
+        raise ValueError(f"LeRobot dataset {root}: '{name}' row {row} holds no image")
+    source = io.BytesIO(cell["bytes"]) if cell.get("bytes") else root / str(cell["path"])
+    with Image.open(source) as image:
+        return np.asarray(image.convert("L" if image.mode in ("L", "I;16", "1") else "RGB"))
+
+
+def _decode_video(path: Path, frames: int, name: str) -> np.ndarray:
+    """The first `frames` frames of an MP4 (PyAV), as `[frames, H, W, 3]` u8."""
+    import av
+
+    if not path.is_file():
+        raise ValueError(f"LeRobot video '{name}' has no file {path}")
+    out = []
+    with av.open(str(path)) as container:
+        for frame in container.decode(video=0):
+            out.append(frame.to_ndarray(format="rgb24"))
+            if len(out) == frames:
+                break
+    if len(out) < frames:
+        raise ValueError(f"LeRobot video {path} has {len(out)} frames, its episode {frames}")
+    return np.stack(out)
+
+
+def load_lerobot(root: str | Path, obs_key: str | None = None, action_key: str | None = None,
+                 image_key: str | None = None, image_size: tuple[int, int] | None = None) -> Demos:
+    """A local LeRobot dataset directory as `Demos` (with the frames of `image_key`, module docs)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -88,13 +147,17 @@ def load_lerobot(root: str | Path, obs_key: str | None = None, action_key: str |
             f"LeRobot dataset {root}: meta/info.json 'sfp_metadata' is {json.dumps(sfp_metadata)}, not an object")
     obs_keys = _keys(obs_key, DEFAULT_KEYS["lerobot"][0])
     action_key = action_key or DEFAULT_KEYS["lerobot"][1]
-    for key in [*obs_keys, action_key, "episode_index", "frame_index"]:
+    for key in [*obs_keys, action_key, "episode_index", "frame_index", *([image_key] if image_key else [])]:
         if key not in features:
             raise ValueError(f"LeRobot dataset {root} has no feature {key!r}; it has {sorted(features)}")
+    image_dtype = features[image_key].get("dtype") if image_key else None
+    if image_key and image_dtype not in ("image", "video"):
+        raise ValueError(f"LeRobot dataset {root}: feature {image_key!r} is {image_dtype!r}, not image or video")
     files = sorted((root / "data").rglob("*.parquet"))
     if not files:
         raise ValueError(f"LeRobot dataset {root} has no Parquet files under data/")
-    columns = [*dict.fromkeys([*obs_keys, action_key, "episode_index", "frame_index"])]
+    columns = [*dict.fromkeys([*obs_keys, action_key, "episode_index", "frame_index",
+                               *([image_key] if image_dtype == "image" else [])])]
     table = pa.concat_tables([pq.read_table(f, columns=columns) for f in files])
 
     def column(name: str) -> np.ndarray:
@@ -114,6 +177,23 @@ def load_lerobot(root: str | Path, obs_key: str | None = None, action_key: str |
     metadata.setdefault("control_hz", str(info.get("fps", "unstated")))
     metadata.update({"format": f"lerobot {info.get('codebase_version', '?')}", "obs_keys": ",".join(obs_keys),
                      "action_key": action_key})
+    frames = None
+    if image_dtype == "image":
+        cells = table.column(image_key).to_pylist()
+        frames = np.stack([_decode_image(cells[i], root, image_key, int(i)) for i in order])
+    elif image_dtype == "video":
+        template = info.get("video_path")
+        if not isinstance(template, str):
+            raise ValueError(f"LeRobot dataset {root}: a video feature needs info.json's 'video_path'")
+        chunk = int(info.get("chunks_size", 1000))
+        lengths = torch.diff(ends, prepend=torch.zeros(1, dtype=torch.int64)).tolist()
+        episode_ids = np.unique(column("episode_index"))
+        frames = np.concatenate([_decode_video(
+            root / template.format(episode_chunk=int(e) // chunk, video_key=image_key, episode_index=int(e)),
+            n, image_key) for e, n in zip(episode_ids, lengths)])
+    if frames is not None:
+        metadata["image_key"] = image_key
+        return Demos(obs, action, ends, metadata, _u8_frames(frames, image_size, image_key, root))
     return Demos(obs, action, ends, metadata)
 
 
@@ -140,8 +220,10 @@ def _lerobot_task(root: Path) -> str | None:
     return None
 
 
-def load_zarr(path: str | Path, obs_key: str | None = None, action_key: str | None = None) -> Demos:
-    """A diffusion_policy Zarr replay buffer (directory or .zip) as `Demos`."""
+def load_zarr(path: str | Path, obs_key: str | None = None, action_key: str | None = None,
+              image_key: str | None = None, image_size: tuple[int, int] | None = None) -> Demos:
+    """A diffusion_policy Zarr replay buffer (directory or .zip) as `Demos` (with the frames of
+    `image_key`, module docs)."""
     import zarr
 
     path = Path(path)
@@ -153,7 +235,7 @@ def load_zarr(path: str | Path, obs_key: str | None = None, action_key: str | No
     data = root["data"]
     obs_keys = _keys(obs_key, DEFAULT_KEYS["zarr"][0])
     action_key = action_key or DEFAULT_KEYS["zarr"][1]
-    for key in [*obs_keys, action_key]:
+    for key in [*obs_keys, action_key, *([image_key] if image_key else [])]:
         if key not in data:
             raise ValueError(f"Zarr replay buffer {path} has no 'data/{key}'; it has {sorted(data.array_keys())}")
     if "episode_ends" not in root["meta"]:
@@ -165,6 +247,10 @@ def load_zarr(path: str | Path, obs_key: str | None = None, action_key: str | No
     metadata.setdefault("task", path.name)
     metadata.setdefault("control_hz", "unstated")
     metadata.update({"format": "zarr", "obs_keys": ",".join(obs_keys), "action_key": action_key})
+    if image_key:
+        metadata["image_key"] = image_key
+        frames = _u8_frames(np.asarray(data[image_key][...]), image_size, image_key, path)
+        return Demos(obs, action, ends, metadata, frames)
     return Demos(obs, action, ends, metadata)
 
 

@@ -148,7 +148,9 @@ class TrainConfig:
             return None
         if self.mode not in ("sfp", "chunked"):
             raise ValueError(f"mode {self.mode!r} is not trained with a camera yet: use sfp or chunked")
-        fields = {**DEFAULT_ENCODER, **(self.obs_encoder or {})}
+        # The frames' name in the dataset (a LeRobot feature, a Zarr array) names the bundle's too.
+        named = {"image_key": demos.metadata["image_key"]} if "image_key" in demos.metadata else {}
+        fields = {**DEFAULT_ENCODER, **named, **(self.obs_encoder or {})}
         for name, actual in (("image_shape", list(demos.image_shape)), ("state_dim", demos.obs_dim)):
             stated = fields.pop(name, actual)  # a bundle's config.json states them: they must agree
             if (list(stated) if isinstance(stated, (list, tuple)) else stated) != actual:
@@ -423,8 +425,9 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
         config["input_features"] = json.loads(demos.metadata["input_features"])
     elif policy.obs_encoder is not None:  # the frame, then the state, LeRobot's convention
         enc = policy.obs_encoder.config
+        state_key = demos.metadata.get("obs_keys", "observation.state")
         config["input_features"] = {enc.image_key: {"type": "VISUAL", "shape": list(enc.image_shape)},
-                                    "observation.state": {"type": "STATE", "shape": [enc.state_dim]}}
+                                    state_key: {"type": "STATE", "shape": [enc.state_dim]}}
     config_path.write_text(json.dumps(config, indent=2) + "\n")
     if policy.obs_encoder is not None:
         # The exporter walks the sampler itself over real frames (sfp-export convert --calib).
@@ -474,11 +477,13 @@ def check_demo_dims(demos: Demos, expected: dict[str, Any]) -> None:
 
 def train(cfg: TrainConfig, demos_path: str | Path, out: str | Path, resume: bool = False,
           ckpt: str | Path | None = None, obs_key: str | None = None, action_key: str | None = None,
-          expected_dims: dict[str, Any] | None = None) -> TrainResult:
+          expected_dims: dict[str, Any] | None = None, image_key: str | None = None,
+          image_size: tuple[int, int] | None = None) -> TrainResult:
     """Train (or continue, with `resume`) and, once `cfg.steps` are done, write the outputs.
 
     `demos_path` is a safetensors demo file, a LeRobot dataset or a Zarr replay buffer;
-    `obs_key` / `action_key` pick the latter's columns (`demos.load_demos`); `expected_dims`
+    `obs_key` / `action_key` pick the latter's columns and `image_key` / `image_size` their
+    camera frames (`demos.load_demos`); `expected_dims`
     (`obs_dim` / `action_dim` of a --config) must match the demos.
 
     `ckpt` names the checkpoint file (default `out/checkpoints/latest.pt`); `cfg.stop_after`
@@ -487,7 +492,7 @@ def train(cfg: TrainConfig, demos_path: str | Path, out: str | Path, resume: boo
     threads = torch.get_num_threads()
     world = distributed.launched_world()
     try:
-        demos, held = split_holdout(load_demos(demos_path, obs_key, action_key), cfg.holdout)
+        demos, held = split_holdout(load_demos(demos_path, obs_key, action_key, image_key, image_size), cfg.holdout)
         check_demo_dims(demos, expected_dims or {})
         return _train(cfg, demos, Path(demos_path), Path(out), resume, ckpt, world, held)
     finally:
@@ -566,6 +571,13 @@ def _train(cfg: TrainConfig, demos: Demos, demos_path: Path, out: Path, resume: 
 
 
 # ---- CLI -----------------------------------------------------------------------------------
+def _size(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() and int(p) > 0 for p in parts):
+        raise argparse.ArgumentTypeError(f"an image size is HxW, e.g. 96x96, not {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
 def _int_list(text: str) -> list[int]:
     return [int(x) for x in text.replace(",", " ").split()]
 
@@ -581,6 +593,10 @@ def parse_args(argv: Iterable[str] | None = None) -> tuple[TrainConfig, argparse
     p.add_argument("--obs-key", help="LeRobot / Zarr: the observation column(s), comma-separated to concatenate "
                                      "(default observation.state / obs)")
     p.add_argument("--action-key", help="LeRobot / Zarr: the action column (default action)")
+    p.add_argument("--image-key", help="LeRobot / Zarr: the camera feature (LeRobot dtype image or video, a Zarr "
+                                       "[N, H, W, C] array) that makes this a camera policy (docs/encoder.md)")
+    p.add_argument("--image-size", type=_size, help="resize the frames to HxW (e.g. 96x96), as the board's camera "
+                                                    "window would deliver them")
     p.add_argument("--out", type=Path, required=True, help="bundle directory to write")
     p.add_argument("--config", type=Path, help="JSON object of TrainConfig fields (a bundle config.json works)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint (see --ckpt)")
@@ -653,7 +669,8 @@ def main(argv: Iterable[str] | None = None) -> None:
     try:
         cfg, args = parse_args(argv)
         result = train(cfg, args.demos, args.out, resume=args.resume, ckpt=args.ckpt, obs_key=args.obs_key,
-                       action_key=args.action_key, expected_dims=args.expected_dims)
+                       action_key=args.action_key, expected_dims=args.expected_dims, image_key=args.image_key,
+                       image_size=args.image_size)
     except USER_ERRORS as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -119,3 +119,99 @@ def test_the_bundle_exports_and_runs_in_the_runtime(camera_demos: Path, tmp_path
         for k in range(6):
             a = p.step({"image": frames[k].numpy(), "state": obs[k].numpy()})
             assert a.shape == (2,) and bool(torch.isfinite(torch.as_tensor(a)).all())
+
+
+def _lerobot_with_camera(demos: Demos, root: Path, kind: str) -> Path:
+    """A LeRobot v2.1 dataset of `demos` written with pyarrow (and PyAV for video), its frames
+    under `observation.image` as `kind` ("image": PNG bytes in the Parquet column; "video": an
+    MP4 per episode), as LeRobot records them."""
+    import io
+
+    import av
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from PIL import Image
+
+    from sfp_train.formats import save_lerobot
+
+    state_only = Demos(demos.obs, demos.action, demos.episode_ends, dict(demos.metadata))
+    save_lerobot(state_only, root)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    info["features"]["observation.image"] = {"dtype": kind, "shape": [SIDE, SIDE, 3],
+                                             "names": ["height", "width", "channel"]}
+    starts = demos.episode_starts().tolist()
+    for e, (start, end) in enumerate(zip(starts, demos.episode_ends.tolist())):
+        frames = demos.frames[start:end].numpy()
+        if kind == "image":
+            path = root / "data" / "chunk-000" / f"episode_{e:06d}.parquet"
+            table = pq.read_table(path)
+            cells = []
+            for f in frames:
+                png = io.BytesIO()
+                Image.fromarray(f).save(png, format="PNG")
+                cells.append({"bytes": png.getvalue(), "path": None})
+            column = pa.array(cells, type=pa.struct([("bytes", pa.binary()), ("path", pa.string())]))
+            pq.write_table(table.append_column("observation.image", column), path)
+        else:
+            out = root / "videos" / "chunk-000" / "observation.image" / f"episode_{e:06d}.mp4"
+            out.parent.mkdir(parents=True, exist_ok=True)
+            with av.open(str(out), "w") as container:
+                stream = container.add_stream("libx264", rate=10)
+                stream.width = stream.height = SIDE
+                stream.pix_fmt = "yuv444p"
+                stream.options = {"crf": "0"}  # lossless in luma/chroma at 4:4:4
+                for f in frames:
+                    for packet in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                        container.mux(packet)
+                for packet in stream.encode():
+                    container.mux(packet)
+    if kind == "video":
+        info["video_path"] = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    return root
+
+
+@pytest.mark.parametrize("kind", ["image", "video"])
+def test_lerobot_camera_datasets_train_a_policy_that_exports(kind: str, camera_demos: Path, tmp_path: Path) -> None:
+    demos = load_demos(camera_demos)
+    root = _lerobot_with_camera(demos, tmp_path / f"lerobot-{kind}", kind)
+    loaded = load_demos(root, image_key="observation.image")
+    assert loaded.frames is not None and loaded.frames.shape == demos.frames.shape
+    err = (loaded.frames.int() - demos.frames.int()).abs()
+    if kind == "image":
+        assert int(err.max()) == 0  # PNG is lossless
+    else:
+        assert float(err.float().mean()) < 8.0  # the codec's colour conversion, not other frames
+    half = load_demos(root, image_key="observation.image", image_size=(SIDE // 2, SIDE // 2))
+    assert half.frames.shape[1:] == (SIDE // 2, SIDE // 2, 3)
+    with pytest.raises(ValueError, match="not image or video"):
+        load_demos(root, image_key="action")
+    res = train(tiny(steps=4), root, tmp_path / "b", image_key="observation.image")
+    assert res.finished
+    raw = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert raw["obs_encoder"]["image_key"] == "observation.image"
+    assert list(raw["input_features"]) == ["observation.image", "observation.state"]
+    exporter = Path(os.environ.get("SFP_EXPORT") or Path(__file__).resolve().parents[2] / "target/release/sfp-export")
+    sfp = pytest.importorskip("sfp")
+    if not exporter.exists():
+        pytest.skip("sfp-export is not built")
+    subprocess.run([str(exporter), "convert", str(tmp_path / "b"), "-o", str(tmp_path / "p.sfp"), "--quantize", "int8",
+                    "--calib", str(tmp_path / "b" / "calib.safetensors")], check=True, capture_output=True)
+    p = sfp.Policy(sfp.Blob.load(str(tmp_path / "p.sfp")), seed=0)
+    a = p.step({"observation.image": loaded.frames[0].numpy(), "observation.state": loaded.obs[0].numpy()})
+    assert a.shape == (2,)
+
+
+def test_a_diffusion_policy_image_replay_buffer_gives_frames(camera_demos: Path, tmp_path: Path) -> None:
+    """diffusion_policy's image replay buffers keep `data/img` as float32 in 0-255."""
+    import zarr
+
+    from sfp_train.formats import save_zarr
+
+    demos = load_demos(camera_demos)
+    path = save_zarr(Demos(demos.obs, demos.action, demos.episode_ends, dict(demos.metadata)), tmp_path / "r.zarr",
+                     obs_key="state")
+    zarr.open_group(str(path), mode="a")["data"].create_array("img", data=demos.frames.numpy().astype("float32"))
+    loaded = load_demos(path, obs_key="state", image_key="img")
+    assert loaded.frames.dtype == torch.uint8 and torch.equal(loaded.frames, demos.frames)
+    assert loaded.metadata["image_key"] == "img"
