@@ -10,7 +10,8 @@
 #
 #   scripts/results.sh [EPISODES [TASK...]]     # default: 50 episodes of every task
 #
-# Tasks: reach, pusht, pushbox (sfp-tasks, run by sfp-eval) and the arm tasks lift, stack,
+# Tasks: reach, pusht, pushbox, pusht-image (Push-T through its 96x96 camera: the policy sees
+# frames; sfp-tasks, run by sfp-eval) and the arm tasks lift, stack,
 # square, pickplacecan (robosuite in Python, run by `python -m sfp_train.arm eval`: the
 # simulator on the host, the policy on the host runtime or in QEMU over the serial link). Both
 # write the same records into the same JSON.
@@ -26,7 +27,7 @@ cd "$(dirname "$0")/.."
 episodes=${1:-50}
 shift || true
 tasks=("$@")
-[ ${#tasks[@]} -gt 0 ] || tasks=(reach pusht pushbox lift stack square pickplacecan)
+[ ${#tasks[@]} -gt 0 ] || tasks=(reach pusht pushbox pusht-image lift stack square pickplacecan)
 jobs=${SFP_RESULTS_JOBS:-$(nproc)}
 json=${SFP_RESULTS_JSON:-docs/results/results.json}
 out=out/results

@@ -162,3 +162,32 @@ def test_a_dataset_trains_a_policy_that_runs_closed_loop(fmt: str, tmp_path: Pat
     (row,) = json.loads(record.read_text())
     assert row["task"] == "reach" and row["episodes"] == 2 and row["evals_per_action"] >= 1.0, row
     assert [e["seed"] for e in row["per_episode"]] and all(e["steps"] > 0 for e in row["per_episode"])
+
+
+def test_sfp_tasks_writes_camera_frames_in_every_format(tmp_path: Path) -> None:
+    """pusht-image's frames: the safetensors `frames`, LeRobot's `observation.image` (PNG) and
+    the Zarr `data/img` hold the same bytes; a policy trained on the LeRobot one runs
+    closed-loop on the task (its frames from the task's camera)."""
+    exe = _binary("SFP_TASKS")
+    paths = {fmt: tmp_path / f"pti.{fmt}" for fmt in ("safetensors", "lerobot", "zarr")}
+    for fmt, path in paths.items():
+        _run([exe, "demos", "--task", "pusht-image", "-n", "2", "--format", fmt, "-o", path])
+    reference = load_demos(paths["safetensors"])
+    assert reference.frames is not None and reference.frames.shape[1:] == (96, 96, 3)
+    for fmt, key in (("lerobot", "observation.image"), ("zarr", "img")):
+        got = load_demos(paths[fmt], image_key=key)
+        assert_same(got, reference)
+        assert torch.equal(got.frames, reference.frames), fmt
+    info = json.loads((paths["lerobot"] / "meta" / "info.json").read_text())
+    assert info["features"]["observation.image"]["dtype"] == "image"
+    export, evaluate = _binary("SFP_EXPORT"), _binary("SFP_EVAL")
+    cfg = TrainConfig(window=8, n_obs_steps=2, down_dims=(8, 16), kernel_size=3, n_groups=4, dsed=8, steps=3,
+                      batch=8, warmup=1, calib_episodes=1, calib_steps=4, progress=False, threads=1,
+                      obs_encoder={"conv": [[4, 5, 4]], "keypoints": 4, "features": 4})
+    bundle = train(cfg, paths["lerobot"], tmp_path / "bundle", image_key="observation.image").out
+    blob = tmp_path / "pti.sfp"
+    _run([export, "convert", bundle, "-o", blob, "--quantize", "int8", "--calib", bundle / "calib.safetensors"])
+    record = tmp_path / "eval.json"
+    _run([evaluate, "run", "--task", "pusht-image", "--blob", blob, "-n", "1", "--target", "host", "--json", record])
+    (row,) = json.loads(record.read_text())
+    assert row["task"] == "pusht-image" and row["per_episode"][0]["steps"] > 0

@@ -11,7 +11,8 @@
 //!
 //! Columns: `observation.state` and `action` (lists of f32), `timestamp` (f32, `frame_index /
 //! fps`), `frame_index`, `episode_index`, `index` (the row across the dataset) and `task_index`
-//! (i64). The Parquet files are uncompressed. The demos' own metadata (seeds, dropped seeds)
+//! (i64); a camera task adds `observation.image` (`dtype: image`: LeRobot's struct of PNG
+//! `bytes` and a null `path`, one frame per row). The Parquet files are uncompressed. The demos' own metadata (seeds, dropped seeds)
 //! travels in `info.json` under `sfp_metadata`, which LeRobot ignores.
 
 use std::fs::{self, File};
@@ -19,7 +20,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use parquet::data_type::{FloatType, Int64Type};
+use parquet::data_type::{ByteArray, ByteArrayType, FloatType, Int64Type};
 use parquet::file::properties::WriterProperties;
 use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::parser::parse_message_type;
@@ -33,6 +34,8 @@ pub const CODEBASE_VERSION: &str = "v2.1";
 const CHUNKS_SIZE: usize = 1000;
 /// The observation column (LeRobot's name for a robot's low-dimensional state).
 pub const OBS_KEY: &str = "observation.state";
+/// The camera column of a task seen through one (LeRobot's name for a single camera).
+pub const IMAGE_KEY: &str = "observation.image";
 
 /// The Parquet schema of an episode file: two list columns, then the scalar ones, as
 /// `LeRobotDataset` writes them.
@@ -46,6 +49,18 @@ const SCHEMA: &str = "message lerobot_episode {
     REQUIRED INT64 task_index;
 }";
 
+/// [`SCHEMA`] with the camera column (LeRobot's `Image` feature: PNG bytes and a path, here null).
+const IMAGE_SCHEMA: &str = "message lerobot_episode {
+    REQUIRED group observation.state (LIST) { REPEATED group list { REQUIRED FLOAT element; } }
+    REQUIRED group action (LIST) { REPEATED group list { REQUIRED FLOAT element; } }
+    REQUIRED FLOAT timestamp;
+    REQUIRED INT64 frame_index;
+    REQUIRED INT64 episode_index;
+    REQUIRED INT64 index;
+    REQUIRED INT64 task_index;
+    REQUIRED group observation.image { OPTIONAL BYTE_ARRAY bytes; OPTIONAL BYTE_ARRAY path (UTF8); }
+}";
+
 /// One episode's rows, column by column.
 struct EpisodeColumns<'a> {
     obs: &'a [f32],
@@ -54,13 +69,18 @@ struct EpisodeColumns<'a> {
     frame_index: Vec<i64>,
     episode_index: Vec<i64>,
     index: Vec<i64>,
+    /// PNG files of the episode's frames (camera tasks).
+    pngs: Vec<Vec<u8>>,
+    /// The frames' bytes `[T, H, W, C]` and `C` (camera tasks; empty otherwise).
+    pixels: (&'a [u8], usize),
 }
 
 /// Writes `demos` as a LeRobot v2.1 dataset at `dir` (created).
 pub fn write(demos: &Demos, dir: &Path) -> Result<()> {
     let fps = crate::CONTROL_HZ;
     let (o, d) = (demos.obs_dim, demos.action_dim);
-    let schema = Arc::new(parse_message_type(SCHEMA).context("the episode schema")?);
+    let schema_text = if demos.frames.is_some() { IMAGE_SCHEMA } else { SCHEMA };
+    let schema = Arc::new(parse_message_type(schema_text).context("the episode schema")?);
     let props = Arc::new(WriterProperties::builder().build());
     let mut episodes = Vec::new();
     let mut stats = Vec::new();
@@ -75,6 +95,22 @@ pub fn write(demos: &Demos, dir: &Path) -> Result<()> {
             frame_index: (0..t as i64).collect(),
             episode_index: vec![e as i64; t],
             index: (start as i64..end as i64).collect(),
+            pixels: match &demos.frames {
+                None => (&[], 0),
+                Some(f) => {
+                    let size: usize = f.shape.iter().product();
+                    (&f.pixels[start * size..end * size], f.shape[2])
+                }
+            },
+            pngs: match &demos.frames {
+                None => Vec::new(),
+                Some(frames) => {
+                    let size: usize = frames.shape.iter().product();
+                    (start..end)
+                        .map(|i| png(&frames.pixels[i * size..(i + 1) * size], frames.shape))
+                        .collect::<Result<_>>()?
+                }
+            },
         };
         let path = dir.join(format!("data/chunk-{:03}/episode_{e:06}.parquet", e / CHUNKS_SIZE));
         fs::create_dir_all(path.parent().expect("a data file has a parent"))?;
@@ -86,6 +122,19 @@ pub fn write(demos: &Demos, dir: &Path) -> Result<()> {
     }
     let n_episodes = demos.episode_ends.len();
     let feature = |dtype: &str, shape: usize| json!({ "dtype": dtype, "shape": [shape], "names": null });
+    let mut features = json!({
+        OBS_KEY: feature("float32", o),
+        "action": feature("float32", d),
+        "timestamp": feature("float32", 1),
+        "frame_index": feature("int64", 1),
+        "episode_index": feature("int64", 1),
+        "index": feature("int64", 1),
+        "task_index": feature("int64", 1),
+    });
+    if let Some(frames) = &demos.frames {
+        let [h, w, c] = frames.shape;
+        features[IMAGE_KEY] = json!({ "dtype": "image", "shape": [h, w, c], "names": ["height", "width", "channel"] });
+    }
     let info = json!({
         "codebase_version": CODEBASE_VERSION,
         "robot_type": demos.task,
@@ -99,15 +148,7 @@ pub fn write(demos: &Demos, dir: &Path) -> Result<()> {
         "splits": { "train": format!("0:{n_episodes}") },
         "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
         "video_path": null,
-        "features": {
-            OBS_KEY: feature("float32", o),
-            "action": feature("float32", d),
-            "timestamp": feature("float32", 1),
-            "frame_index": feature("int64", 1),
-            "episode_index": feature("int64", 1),
-            "index": feature("int64", 1),
-            "task_index": feature("int64", 1),
-        },
+        "features": features,
         "sfp_metadata": demos.metadata(),
     });
     let meta = dir.join("meta");
@@ -143,7 +184,7 @@ fn write_episode(
             2 => {
                 column.typed::<FloatType>().write_batch(&cols.timestamp, None, None)?;
             }
-            _ => {
+            3..=6 => {
                 let values = match leaf {
                     3 => &cols.frame_index,
                     4 => &cols.episode_index,
@@ -152,6 +193,15 @@ fn write_episode(
                 };
                 column.typed::<Int64Type>().write_batch(values, None, None)?;
             }
+            7 => {
+                // The PNG bytes, present in every row (definition level 1).
+                let values: Vec<ByteArray> = cols.pngs.iter().map(|p| ByteArray::from(p.clone())).collect();
+                column.typed::<ByteArrayType>().write_batch(&values, Some(&vec![1i16; values.len()]), None)?;
+            }
+            _ => {
+                // The path, null in every row (definition level 0, no values).
+                column.typed::<ByteArrayType>().write_batch(&[], Some(&vec![0i16; cols.pngs.len()]), None)?;
+            }
         }
         column.close()?;
         leaf += 1;
@@ -159,6 +209,16 @@ fn write_episode(
     group.close()?;
     writer.close()?;
     Ok(())
+}
+
+/// A frame (`[H, W, C]` bytes, 1 or 3 channels) as a PNG file.
+fn png(pixels: &[u8], [h, w, c]: [usize; 3]) -> Result<Vec<u8>> {
+    let mut out = Vec::new();
+    let mut encoder = ::png::Encoder::new(&mut out, w as u32, h as u32);
+    encoder.set_color(if c == 1 { ::png::ColorType::Grayscale } else { ::png::ColorType::Rgb });
+    encoder.set_depth(::png::BitDepth::Eight);
+    encoder.write_header()?.write_image_data(pixels)?;
+    Ok(out)
 }
 
 /// LeRobot's per-episode statistics of every column (`min`, `max`, `mean`, `std` per element,
@@ -174,6 +234,19 @@ fn episode_stats(cols: &EpisodeColumns, o: usize, d: usize) -> Value {
     out.insert("episode_index".into(), column_stats(&as_f64(&cols.episode_index), 1));
     out.insert("index".into(), column_stats(&as_f64(&cols.index), 1));
     out.insert("task_index".into(), column_stats(&vec![0.0; t], 1));
+    let (pixels, channels) = cols.pixels;
+    if channels > 0 {
+        // LeRobot's image statistics: per channel, of values in [0, 1], shaped [C, 1, 1].
+        let values: Vec<f64> = pixels.iter().map(|&p| f64::from(p) / 255.0).collect();
+        let mut stats = column_stats(&values, channels);
+        for key in ["min", "max", "mean", "std"] {
+            stats[key] = Value::Array(
+                stats[key].as_array().cloned().unwrap_or_default().into_iter().map(|v| json!([[v]])).collect(),
+            );
+        }
+        stats["count"] = json!([t]);
+        out.insert(IMAGE_KEY.into(), stats);
+    }
     Value::Object(out)
 }
 

@@ -124,9 +124,6 @@ impl Demos {
             Format::Safetensors => {
                 std::fs::write(path, self.to_bytes()?).with_context(|| format!("writing {}", path.display()))
             }
-            Format::Lerobot | Format::Zarr if self.frames.is_some() => {
-                bail!("{}: camera frames are written to safetensors demos only (--format safetensors)", self.task)
-            }
             Format::Lerobot => lerobot::write(self, path),
             Format::Zarr => zarr::write(self, path),
         }

@@ -6,6 +6,7 @@
 //! data/.zgroup
 //! data/obs/.zarray   data/obs/0.0         f32 [N, O], one uncompressed chunk
 //! data/action/.zarray  data/action/0.0    f32 [N, D]
+//! data/img/.zarray  data/img/0.0.0.0     u8 [N, H, W, C], camera tasks only (diffusion_policy's image key)
 //! meta/.zgroup
 //! meta/episode_ends/.zarray  meta/episode_ends/0   i64 [E]
 //! ```
@@ -24,6 +25,9 @@ use super::Demos;
 /// The observation array's name under `data/` (diffusion_policy's low-dim datasets name theirs
 /// `state`, `keypoint`, ...; the trainer's `--obs-key` picks any of them).
 pub const OBS_KEY: &str = "obs";
+/// The camera frames' array under `data/` (diffusion_policy's image replay buffers' name;
+/// `--image-key img` for the trainer).
+pub const IMAGE_KEY: &str = "img";
 
 /// Writes `demos` as a Zarr replay buffer at `dir` (created; must not exist as a file).
 pub fn write(demos: &Demos, dir: &Path) -> Result<()> {
@@ -40,6 +44,10 @@ pub fn write(demos: &Demos, dir: &Path) -> Result<()> {
     let f32_le = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
     write_array(&dir.join("data").join(OBS_KEY), &[n, demos.obs_dim], "<f4", &f32_le(&demos.obs))?;
     write_array(&dir.join("data/action"), &[n, demos.action_dim], "<f4", &f32_le(&demos.action))?;
+    if let Some(frames) = &demos.frames {
+        let [h, w, c] = frames.shape;
+        write_array(&dir.join("data").join(IMAGE_KEY), &[n, h, w, c], "|u1", &frames.pixels)?;
+    }
     let ends: Vec<u8> = demos.episode_ends.iter().flat_map(|e| e.to_le_bytes()).collect();
     write_array(&dir.join("meta/episode_ends"), &[demos.episode_ends.len()], "<i8", &ends)?;
     Ok(())
