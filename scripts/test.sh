@@ -38,8 +38,12 @@ step "firmware golden runs in QEMU"
 firmware-sim/ci.sh
 step "the sfp Python package: host policy, typed errors, the emulated MCU bit-exact to the host, docs/python.md"
 SFP_FIRMWARE="$(firmware-sim/build-firmware)" .venv/bin/python -m pytest -q sfp-py/tests
-step "closed-loop episode on the emulated MCU (sfp-eval smoke)"
+step "closed-loop episode on the emulated MCU (sfp-eval smoke), and one of the bundled image Push-T policy (int8x16: its frames through the emulated camera)"
 sfp-eval/ci-smoke.sh
+target/release/sfp-export convert policies/pusht-image-chunked -o target/example/pusht-image-int8.sfp --quantize int8 \
+    --calib policies/pusht-image-chunked/calib.safetensors >/dev/null
+SFP_SMOKE_TASK=pusht-image SFP_SMOKE_SEED=1000 SFP_SMOKE_OUT=target/sfp-eval-smoke-image \
+    sfp-eval/ci-smoke.sh target/example/pusht-image-int8.sfp
 step "fuzz targets (blob load + steps, the device's serial server, config.json + bundles), 60 s each"
 scripts/fuzz.sh "${SFP_FUZZ_SECONDS:-60}"
 step "all checks passed"

@@ -10,7 +10,7 @@
 # device measured instructions. Without BLOB, a random-initialised f32 blob shaped for the task
 # is made with `sfp-eval random-blob`.
 #
-# Environment: SFP_SMOKE_TASK (reach, pusht or pushbox; default reach), SFP_SMOKE_EPISODES
+# Environment: SFP_SMOKE_TASK (reach, pusht, pushbox or pusht-image; default reach), SFP_SMOKE_EPISODES
 # (default 1), SFP_SMOKE_SEED (default 0), SFP_QEMU (default qemu-system-arm),
 # SFP_SMOKE_OUT (outputs; default target/sfp-eval-smoke), CARGO_TARGET_DIR (host).
 # Needs what run-golden needs: qemu-system-arm, gcc-arm-none-eabi, and rustup's

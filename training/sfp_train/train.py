@@ -61,6 +61,8 @@ from .ema import EmaModel
 from .policy import SfpPolicy
 
 CALIB_FILE = "calib.safetensors"
+#: A camera policy's calibration frames per episode when `calib_steps` is not given.
+CALIB_FRAMES_PER_EPISODE = 8
 CKPT_DIR = "checkpoints"
 CKPT_FILE = "latest.pt"
 LOG_FILE = "log.jsonl"
@@ -391,15 +393,16 @@ def calib_observations(demos: Demos, n_episodes: int, steps: int) -> list[torch.
     return [demos.episode(int(e))[0][:steps].clone() for e in picks]
 
 
-def calib_frames(demos: Demos, n_episodes: int, steps: int) -> torch.Tensor:
-    """u8 `[N, H, W, C]`: the first `steps` frames of `n_episodes` episodes spread over the buffer,
-    episode after episode (what `calib_observations` picks, as frames)."""
+def calib_frames(demos: Demos, n_episodes: int, per_episode: int) -> torch.Tensor:
+    """u8 `[N, H, W, C]`: `per_episode` frames evenly spaced over each of `n_episodes` episodes
+    spread over the buffer (what `calib_observations` picks), so the calibration sees starts,
+    pushes and finishes. The exporter walks its sampler over them in a cycle."""
     assert demos.frames is not None
     count = min(n_episodes, demos.n_episodes)
     picks = torch.linspace(0, demos.n_episodes - 1, count).round().long().unique()
-    starts = demos.episode_starts()
-    return torch.cat([demos.frames[int(starts[e]):min(int(demos.episode_ends[e]), int(starts[e]) + steps)]
-                      for e in picks]).contiguous()
+    starts, ends = demos.episode_starts(), demos.episode_ends
+    rows = [torch.linspace(int(starts[e]), int(ends[e]) - 1, per_episode).round().long() for e in picks]
+    return demos.frames[torch.cat(rows)].contiguous()
 
 
 def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
@@ -431,7 +434,8 @@ def write_outputs(trainer: Trainer, demos: Demos, out: Path) -> Path:
     config_path.write_text(json.dumps(config, indent=2) + "\n")
     if policy.obs_encoder is not None:
         # The exporter walks the sampler itself over real frames (sfp-export convert --calib).
-        save_file({"calib.frames": calib_frames(demos, cfg.calib_episodes, cfg.calib_steps or 2 * cfg.window)},
+        # Frames are large (27 KB at 96x96 RGB): 8 per episode unless calib_steps says otherwise.
+        save_file({"calib.frames": calib_frames(demos, cfg.calib_episodes, cfg.calib_steps or CALIB_FRAMES_PER_EPISODE)},
                   str(out / CALIB_FILE))
         trainer.ema.averaged.to(trainer.device)
         return out

@@ -418,9 +418,9 @@ pub fn conv2d_scratch(s: &Conv2dShape) -> usize {
     let taps = s.cin * s.kernel * s.kernel;
     let chunk = CONV2D_POSITIONS.min(s.out_len()).max(1);
     let inner = Conv1dShape { cin: taps, cout: s.cout, kernel: 1, stride: 1, padding: 0 };
-    // The Cortex-M DSP kernel's aligned copy of rows whose taps are not a multiple of 4.
-    let aligned_rows = (s.cout * taps.next_multiple_of(4)).div_ceil(2);
-    (taps * chunk + conv_scratch(&inner, chunk, false).columns).max(4 * taps + aligned_rows)
+    // The default composition's (every backend without its own 2-D kernel), then the
+    // Cortex-M DSP kernel's own, as `conv_scratch` asks each backend.
+    (taps * chunk + conv_scratch(&inner, chunk, false).columns).max(cortex_m::dsp::conv2d_scratch(s))
 }
 
 /// The scratch that covers every backend for one convolution of shape `s` over `len` inputs.

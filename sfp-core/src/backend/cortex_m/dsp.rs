@@ -56,6 +56,14 @@ pub(crate) fn scratch(s: &Conv1dShape, len: usize, transposed: bool) -> ConvScra
     }
 }
 
+/// Scratch (16-bit elements) of [`conv2d_tiles`] for one encoder convolution: one tile's
+/// columns, then room for the weight rows copied to 4-byte strides (where a row's taps are
+/// not a multiple of 4, or the weights are not word-aligned).
+pub(crate) fn conv2d_scratch(s: &crate::backend::Conv2dShape) -> usize {
+    let taps = s.cin * s.kernel * s.kernel;
+    TILE * taps + (s.cout * taps.next_multiple_of(GROUP)).div_ceil(2)
+}
+
 /// Where tap `t` of tile position `q` goes in a tile's columns of `taps` taps: the layout's
 /// definition, which the fast [`tap_slot`] + stride arithmetic is tested against.
 #[cfg(test)]
