@@ -2,7 +2,7 @@
 //! boards themselves, so a new board is its own three files (`firmware-sim/boards/<name>/`:
 //! `Cargo.toml`, `memory.x`, `src/main.rs`) and no row here: for each board directory with a
 //! `memory.x`, the lengths of its `MODEL` and `ARENA` regions, and from its `Cargo.toml`
-//! whether the default build has the `f32` feature and, under `[package.metadata.sfp]`, the
+//! whether the default build has the `f32` and `camera` features and, under `[package.metadata.sfp]`, the
 //! core (`target-cpu`, with `part` beside it where the board is a real part), the
 //! `instructions-per-mac` of a steady step (`int8x16`, and `f32` where it runs f32) and the
 //! part's `clock-hz`. A board whose files lack any of these fails the build, naming file and
@@ -56,9 +56,12 @@ fn row(name: &str, dir: &Path) -> String {
         keys.try_fold(first, |at, key| at.get(key))
     };
     let missing = |path: &str| -> ! { panic!("{}: no {path}", manifest_path.display()) };
-    let runs_f32 = field("features.default")
-        .and_then(|v| v.as_array())
-        .is_some_and(|features| features.iter().any(|f| f.as_str() == Some("f32")));
+    let default_has = |feature: &str| {
+        field("features.default")
+            .and_then(|v| v.as_array())
+            .is_some_and(|features| features.iter().any(|f| f.as_str() == Some(feature)))
+    };
+    let (runs_f32, runs_camera) = (default_has("f32"), default_has("camera"));
     let sfp = "package.metadata.sfp";
     let cpu = field(&format!("{sfp}.target-cpu")).and_then(|v| v.as_str()).unwrap_or_else(|| missing("target-cpu"));
     let cpu = match field(&format!("{sfp}.part")).and_then(|v| v.as_str()) {
@@ -81,7 +84,8 @@ fn row(name: &str, dir: &Path) -> String {
     };
     format!(
         "Board {{ name: {name:?}, cpu: {cpu:?}, partition_bytes: {partition}, arena_bytes: {arena}, \
-         runs_f32: {runs_f32}, instructions_per_mac: ({int8:?}, {f32:?}), clock_hz: {clock} }}"
+         runs_f32: {runs_f32}, runs_camera: {runs_camera}, instructions_per_mac: ({int8:?}, {f32:?}), \
+         clock_hz: {clock} }}"
     )
 }
 

@@ -33,6 +33,11 @@ fn bundled() -> Vec<PathBuf> {
 }
 
 fn int8_blob(bundle: &Bundle, dir: &Path) -> Vec<u8> {
+    if bundle.config.encoder.is_some() {
+        // A camera policy calibrates on its frames, along its own sampler path (`convert --calib`).
+        let calib = dir.join("calib.safetensors");
+        return sfp_export::convert_bundle(dir, sfp_core::blob::Precision::Int8x16, Some(&calib)).unwrap().blob;
+    }
     let blob_bytes = bundle.f32_blob().unwrap();
     let model = blob_bytes.model().unwrap();
     let calibration = Calibration::from_file(&model, &dir.join("calib.safetensors")).unwrap();
@@ -72,13 +77,20 @@ impl Task {
     }
 }
 
-/// The first action from `seed`'s start (the warm-up included).
+/// The first action from `seed`'s start (the warm-up included; a camera task's first frame).
 fn first_action(model: &Model<'_>, task: Task, seed: u64) -> Vec<f32> {
-    let obs = task.start(model, seed);
     let mut arena = vec![0.0f32; model.arena_len()];
     let mut policy = Policy::new(model, &mut arena).unwrap();
     let mut action = vec![0.0; model.config().action_dim as usize];
-    policy.step(&obs, &mut GaussianNoise::new(seed), &mut action).unwrap();
+    let mut noise = GaussianNoise::new(seed);
+    match task {
+        Task::Sim(kind) if kind.make().camera().is_some() => {
+            let mut sim = kind.make();
+            let obs = sim.reset(seed);
+            policy.step_frame(&sim.frame().unwrap().pixels, &obs, &mut noise, &mut action).unwrap();
+        }
+        _ => policy.step(&task.start(model, seed), &mut noise, &mut action).unwrap(),
+    }
     action
 }
 
@@ -122,11 +134,15 @@ fn every_bundled_policy_exports_and_its_int8_blob_follows_the_f32_one() {
         assert_eq!(sampler, expected, "{name}: sampler {:?}", f32_model.sampler());
         assert_eq!(int8_model.sampler(), f32_model.sampler(), "{name}");
         // Every bundled policy's int8 blob runs on every board, W = 32 included (the arena is
-        // the RAM each board's memory.x leaves; `sfp-export inspect` prints the same verdict).
+        // the RAM each board's memory.x leaves; `sfp-export inspect` prints the same verdict),
+        // a camera policy on every board built with camera support (not netduinoplus2).
         let summary = sfp_export::BlobSummary::new(int8_bytes.as_bytes()).unwrap();
+        let camera = f32_model.config().encoder.is_some();
         for board in &sfp_export::boards::BOARDS {
-            if let Err(why) = sfp_export::boards::verdict(board, &summary) {
-                panic!("{name} int8x16 does not fit {}: {why}", board.name);
+            match sfp_export::boards::verdict(board, &summary) {
+                Err(why) if camera && !board.runs_camera => assert!(why.contains("camera"), "{name}: {why}"),
+                Err(why) => panic!("{name} int8x16 does not fit {}: {why}", board.name),
+                Ok(()) => assert!(!camera || board.runs_camera, "{name} on {}", board.name),
             }
         }
 

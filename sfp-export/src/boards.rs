@@ -27,6 +27,9 @@ pub struct Board {
     pub arena_bytes: u64,
     /// Whether its default build runs f32 blobs (`netduinoplus2` is int8 only).
     pub runs_f32: bool,
+    /// Whether its default build runs camera policies (the `camera` feature: the mps boards;
+    /// `netduinoplus2` has no flash for it).
+    pub runs_camera: bool,
     /// Instructions per MAC of a steady step on the default policy (`firmware-sim/ci.sh`,
     /// 2026-12-22): (int8x16 on this board, f32 on `mps2-an386`, the only board whose CI runs
     /// the default f32 policy; 0 where the board runs no f32), the board's
@@ -48,6 +51,9 @@ pub fn verdict(board: &Board, summary: &BlobSummary) -> Result<(), String> {
     let mut why = Vec::new();
     if f32 && !board.runs_f32 {
         why.push("runs int8 blobs only (convert with --quantize int8)".to_string());
+    }
+    if summary.config.encoder.is_some() && !board.runs_camera {
+        why.push("its firmware is built without camera support: it runs no camera policy".to_string());
     }
     if summary.blob_bytes as u64 > board.partition_bytes {
         why.push(format!(
