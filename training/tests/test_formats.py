@@ -100,7 +100,7 @@ def test_bad_datasets_are_named(demos: Demos, tmp_path: Path) -> None:
     zarr_path = save_zarr(demos, tmp_path / "d.zarr")
     with pytest.raises(ValueError, match=r"no 'data/state'.*\['action', 'obs'\]"):
         load_demos(zarr_path, obs_key="state")
-    with pytest.raises(ValueError, match="--obs-key / --action-key apply to LeRobot and Zarr"):
+    with pytest.raises(ValueError, match="--obs-key / --action-key / --image-key apply to LeRobot and Zarr"):
         load_demos(save_demos(demos, tmp_path / "d.safetensors"), obs_key="state")
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="neither a LeRobot dataset"):
