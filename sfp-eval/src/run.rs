@@ -110,6 +110,20 @@ fn add_costs(record: &mut Record, costs: &[EpisodeCost], mcu: bool) {
     }
 }
 
+/// One host step: a camera task's frame and state, or a state task's observation.
+fn step(
+    policy: &mut Policy<'_, '_>,
+    obs: &[f32],
+    frame: Option<&Frame>,
+    noise: &mut GaussianNoise,
+    action: &mut [f32],
+) -> Result<(), sfp_core::Error> {
+    match frame {
+        Some(frame) => policy.step_frame(&frame.pixels, obs, noise, action),
+        None => policy.step(obs, noise, action),
+    }
+}
+
 /// The host policy as a [`ClosedLoopPolicy`]: `Policy::reset` and a fresh
 /// `GaussianNoise::new(seed)` per episode; evaluations counted with
 /// `Policy::evaluations_next_step`, and the wall time of `Policy::step` alone.
@@ -131,10 +145,7 @@ impl ClosedLoopPolicy for HostPolicy<'_, '_, '_> {
     fn act(&mut self, obs: &[f32], frame: Option<&Frame>) -> Result<Vec<f32>, String> {
         let evaluations = self.policy.evaluations_next_step();
         let start = Instant::now();
-        let result = match frame {
-            Some(frame) => self.policy.step_frame(&frame.pixels, obs, &mut self.noise, &mut self.action),
-            None => self.policy.step(obs, &mut self.noise, &mut self.action),
-        };
+        let result = step(self.policy, obs, frame, &mut self.noise, &mut self.action);
         self.step_time += start.elapsed();
         result.map_err(|e| e.to_string())?;
         let cost = self.costs.last_mut().ok_or("act before reset")?;
@@ -366,11 +377,8 @@ pub fn episode_actions(kind: TaskKind, model: Option<&Model<'_>>, seed: u64) -> 
     let mut action = vec![0.0; model.config().action_dim as usize];
     let mut actions = Vec::new();
     while !task.done() {
-        let stepped = match task.frame() {
-            Some(frame) => policy.step_frame(&frame.pixels, &obs, &mut noise, &mut action),
-            None => policy.step(&obs, &mut noise, &mut action),
-        };
-        stepped.map_err(|e| anyhow!("step {}: {e}", task.steps()))?;
+        step(&mut policy, &obs, task.frame().as_ref(), &mut noise, &mut action)
+            .map_err(|e| anyhow!("step {}: {e}", task.steps()))?;
         obs = task.step(&action)?.observation;
         actions.push(action.clone());
     }

@@ -216,18 +216,8 @@ impl<T: Transport> Client<T> {
         let Some(file) = self.transport().camera_file(camera) else {
             return self.send_frame(camera, k, shape, pixels);
         };
-        if shape.bytes() != pixels.len() as u64 {
-            bail!(
-                "a {}×{} {:?} frame is {} bytes, not {}",
-                shape.width,
-                shape.height,
-                shape.format,
-                shape.bytes(),
-                pixels.len()
-            );
-        }
+        let info = checked_frame_info(camera, k, shape, pixels)?;
         std::fs::write(&file, pixels).with_context(|| format!("cannot write the camera file {}", file.display()))?;
-        let info = frame_info(camera, k, shape, pixels);
         match self.request(&Request::FrameCapture(info))? {
             Response::FrameHeld(held) if held == info => Ok(held),
             other => bail!("frame capture (camera {camera}, k {k}): {}", unexpected(other)),
@@ -243,17 +233,7 @@ impl<T: Transport> Client<T> {
         pixels: &[u8],
         chunk: usize,
     ) -> Result<FrameInfo> {
-        if shape.bytes() != pixels.len() as u64 {
-            bail!(
-                "a {}×{} {:?} frame is {} bytes, not {}",
-                shape.width,
-                shape.height,
-                shape.format,
-                shape.bytes(),
-                pixels.len()
-            );
-        }
-        let info = frame_info(camera, k, shape, pixels);
+        let info = checked_frame_info(camera, k, shape, pixels)?;
         match self.request(&Request::FrameBegin(info))? {
             Response::FrameAwaiting { camera: c, seq: 0, remaining } if c == camera && remaining == info.bytes => {}
             other => bail!("frame begin (camera {camera}, k {k}): {}", unexpected(other)),
@@ -277,6 +257,22 @@ impl<T: Transport> Client<T> {
             other => bail!("profile: {}", unexpected(other)),
         }
     }
+}
+
+/// The header of `pixels` as camera `camera`'s frame of step `k`, refused when `pixels` is not
+/// one frame of `shape`.
+fn checked_frame_info(camera: u8, k: u32, shape: FrameShape, pixels: &[u8]) -> Result<FrameInfo> {
+    if shape.bytes() != pixels.len() as u64 {
+        bail!(
+            "a {}×{} {:?} frame is {} bytes, not {}",
+            shape.width,
+            shape.height,
+            shape.format,
+            shape.bytes(),
+            pixels.len()
+        );
+    }
+    Ok(frame_info(camera, k, shape, pixels))
 }
 
 fn name(request: &Request) -> &'static str {

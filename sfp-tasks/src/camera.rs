@@ -14,7 +14,7 @@
 //! 11-bit fixed-point weights can differ by one grey level). The picture the policy sees is the
 //! same scene at the same resolution, not the source's bytes.
 
-use crate::geom::{point_segment_distance, Pose, Pt};
+use crate::geom::{point_in_convex, point_segment_distance, Pose, Pt};
 
 /// A frame as a camera delivers it: `height × width × channels` bytes, rows top to bottom,
 /// channels interleaved (`[H, W, C]`, what gymnasium and LeRobot arrays hold).
@@ -78,19 +78,7 @@ impl Canvas {
 
     /// A filled convex polygon (either orientation).
     pub fn convex(&mut self, points: &[Pt], colour: Rgb) {
-        let area2: f64 = (0..points.len())
-            .map(|i| {
-                let (a, b) = (points[i], points[(i + 1) % points.len()]);
-                a[0] * b[1] - a[1] * b[0]
-            })
-            .sum();
-        let orient = area2.signum();
-        self.paint(bounds(points, 0.0), colour, |p| {
-            (0..points.len()).all(|i| {
-                let (a, b) = (points[i], points[(i + 1) % points.len()]);
-                orient * ((b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])) >= 0.0
-            })
-        });
+        self.paint(bounds(points, 0.0), colour, |p| point_in_convex(p, points));
     }
 
     /// A filled disc.

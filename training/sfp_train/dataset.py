@@ -54,8 +54,8 @@ class DemoWindows(Dataset):
             self.obs = normalizer.normalize("obs", demos.obs).detach().clone()
             self.action = normalizer.normalize("action", demos.action).detach().clone()
         self.action_idx, self.obs_idx = window_indices(demos.episode_ends, window, n_obs_steps)
-        # A camera policy's frames, u8 [N, C, H, W] (PyTorch's order, converted once).
-        self.frames = None if demos.frames is None else demos.frames.permute(0, 3, 1, 2).contiguous()
+        # A camera policy's frames as the demos hold them, u8 [N, H, W, C] (not copied).
+        self.frames = demos.frames
 
     def __len__(self) -> int:
         return int(self.action_idx.shape[0])
@@ -71,7 +71,8 @@ class DemoWindows(Dataset):
         """The u8 frames `[B, H, C, Hf, Wf]` seen with the observation histories of items `[B]`."""
         if self.frames is None:
             raise ValueError("these demonstrations have no frames")
-        return self.frames[self.obs_idx[index].to(self.frames.device)]
+        # PyTorch's order per batch: a batch's frames are megabytes, the buffer can be a gigabyte.
+        return self.frames[self.obs_idx[index].to(self.frames.device)].permute(0, 1, 4, 2, 3).contiguous()
 
     def to(self, device: torch.device | str) -> "DemoWindows":
         """Move the (small) buffer and tables to `device` so batching never leaves it (frames

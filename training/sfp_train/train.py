@@ -386,11 +386,15 @@ def _warn_if_contended(threads: int) -> None:
               file=sys.stderr)
 
 
+def calib_episodes(demos: Demos, n_episodes: int) -> list[int]:
+    """`n_episodes` episode indices spread evenly over the buffer (all of them if it has fewer)."""
+    count = min(n_episodes, demos.n_episodes)
+    return [int(e) for e in torch.linspace(0, demos.n_episodes - 1, count).round().long().unique()]
+
+
 def calib_observations(demos: Demos, n_episodes: int, steps: int) -> list[torch.Tensor]:
     """Observation sequences of `n_episodes` episodes spread over the buffer, truncated to `steps`."""
-    count = min(n_episodes, demos.n_episodes)
-    picks = torch.linspace(0, demos.n_episodes - 1, count).round().long().unique()
-    return [demos.episode(int(e))[0][:steps].clone() for e in picks]
+    return [demos.episode(e)[0][:steps].clone() for e in calib_episodes(demos, n_episodes)]
 
 
 def calib_frames(demos: Demos, n_episodes: int, per_episode: int) -> torch.Tensor:
@@ -398,10 +402,9 @@ def calib_frames(demos: Demos, n_episodes: int, per_episode: int) -> torch.Tenso
     spread over the buffer (what `calib_observations` picks), so the calibration sees starts,
     pushes and finishes. The exporter walks its sampler over them in a cycle."""
     assert demos.frames is not None
-    count = min(n_episodes, demos.n_episodes)
-    picks = torch.linspace(0, demos.n_episodes - 1, count).round().long().unique()
     starts, ends = demos.episode_starts(), demos.episode_ends
-    rows = [torch.linspace(int(starts[e]), int(ends[e]) - 1, per_episode).round().long() for e in picks]
+    rows = [torch.linspace(int(starts[e]), int(ends[e]) - 1, per_episode).round().long()
+            for e in calib_episodes(demos, n_episodes)]
     return demos.frames[torch.cat(rows)].contiguous()
 
 

@@ -98,13 +98,19 @@ def test_camera_settings_that_cannot_work_are_refused(camera_demos: Path, tmp_pa
         train(tiny(), state_only, tmp_path / "z")
 
 
+def _exporter() -> Path:
+    """`SFP_EXPORT`, else the workspace's release build; the test is skipped without one."""
+    exporter = Path(os.environ.get("SFP_EXPORT") or Path(__file__).resolve().parents[2] / "target/release/sfp-export")
+    if not exporter.exists():
+        pytest.skip("sfp-export is not built (cargo build --release -p sfp-export)")
+    return exporter
+
+
 def test_the_bundle_exports_and_runs_in_the_runtime(camera_demos: Path, tmp_path: Path) -> None:
     """f32 and int8 blobs of the trained bundle load and step on dict observations (the encoder's
     numerics against PyTorch: tests/tests/encoder.rs)."""
     sfp = pytest.importorskip("sfp")
-    exporter = Path(os.environ.get("SFP_EXPORT") or Path(__file__).resolve().parents[2] / "target/release/sfp-export")
-    if not exporter.exists():
-        pytest.skip("sfp-export is not built (cargo build --release -p sfp-export)")
+    exporter = _exporter()
     train(tiny(), camera_demos, tmp_path / "b")
     bundle = tmp_path / "b"
     for args, name in (([], "f32"), (["--quantize", "int8", "--calib", str(bundle / "calib.safetensors")], "int8")):
@@ -191,10 +197,8 @@ def test_lerobot_camera_datasets_train_a_policy_that_exports(kind: str, camera_d
     raw = json.loads((tmp_path / "b" / "config.json").read_text())
     assert raw["obs_encoder"]["image_key"] == "observation.image"
     assert list(raw["input_features"]) == ["observation.image", "observation.state"]
-    exporter = Path(os.environ.get("SFP_EXPORT") or Path(__file__).resolve().parents[2] / "target/release/sfp-export")
     sfp = pytest.importorskip("sfp")
-    if not exporter.exists():
-        pytest.skip("sfp-export is not built")
+    exporter = _exporter()
     subprocess.run([str(exporter), "convert", str(tmp_path / "b"), "-o", str(tmp_path / "p.sfp"), "--quantize", "int8",
                     "--calib", str(tmp_path / "b" / "calib.safetensors")], check=True, capture_output=True)
     p = sfp.Policy(sfp.Blob.load(str(tmp_path / "p.sfp")), seed=0)

@@ -37,29 +37,25 @@ pub const OBS_KEY: &str = "observation.state";
 /// The camera column of a task seen through one (LeRobot's name for a single camera).
 pub const IMAGE_KEY: &str = "observation.image";
 
-/// The Parquet schema of an episode file: two list columns, then the scalar ones, as
+/// The Parquet columns of an episode file: two list columns, then the scalar ones, as
 /// `LeRobotDataset` writes them.
-const SCHEMA: &str = "message lerobot_episode {
+const COLUMNS: &str = "
     REQUIRED group observation.state (LIST) { REPEATED group list { REQUIRED FLOAT element; } }
     REQUIRED group action (LIST) { REPEATED group list { REQUIRED FLOAT element; } }
     REQUIRED FLOAT timestamp;
     REQUIRED INT64 frame_index;
     REQUIRED INT64 episode_index;
     REQUIRED INT64 index;
-    REQUIRED INT64 task_index;
-}";
+    REQUIRED INT64 task_index;";
 
-/// [`SCHEMA`] with the camera column (LeRobot's `Image` feature: PNG bytes and a path, here null).
-const IMAGE_SCHEMA: &str = "message lerobot_episode {
-    REQUIRED group observation.state (LIST) { REPEATED group list { REQUIRED FLOAT element; } }
-    REQUIRED group action (LIST) { REPEATED group list { REQUIRED FLOAT element; } }
-    REQUIRED FLOAT timestamp;
-    REQUIRED INT64 frame_index;
-    REQUIRED INT64 episode_index;
-    REQUIRED INT64 index;
-    REQUIRED INT64 task_index;
-    REQUIRED group observation.image { OPTIONAL BYTE_ARRAY bytes; OPTIONAL BYTE_ARRAY path (UTF8); }
-}";
+/// The camera column after them (LeRobot's `Image` feature: PNG bytes and a path, here null).
+const IMAGE_COLUMN: &str = "
+    REQUIRED group observation.image { OPTIONAL BYTE_ARRAY bytes; OPTIONAL BYTE_ARRAY path (UTF8); }";
+
+/// The episode files' Parquet schema, with the camera column for a task seen through one.
+fn schema(camera: bool) -> String {
+    format!("message lerobot_episode {{{COLUMNS}{}\n}}", if camera { IMAGE_COLUMN } else { "" })
+}
 
 /// One episode's rows, column by column.
 struct EpisodeColumns<'a> {
@@ -69,18 +65,15 @@ struct EpisodeColumns<'a> {
     frame_index: Vec<i64>,
     episode_index: Vec<i64>,
     index: Vec<i64>,
-    /// PNG files of the episode's frames (camera tasks).
-    pngs: Vec<Vec<u8>>,
-    /// The frames' bytes `[T, H, W, C]` and `C` (camera tasks; empty otherwise).
-    pixels: (&'a [u8], usize),
+    /// The frames' bytes `[T, H, W, C]` and `[H, W, C]` (camera tasks).
+    frames: Option<(&'a [u8], [usize; 3])>,
 }
 
 /// Writes `demos` as a LeRobot v2.1 dataset at `dir` (created).
 pub fn write(demos: &Demos, dir: &Path) -> Result<()> {
     let fps = crate::CONTROL_HZ;
     let (o, d) = (demos.obs_dim, demos.action_dim);
-    let schema_text = if demos.frames.is_some() { IMAGE_SCHEMA } else { SCHEMA };
-    let schema = Arc::new(parse_message_type(schema_text).context("the episode schema")?);
+    let schema = Arc::new(parse_message_type(&schema(demos.frames.is_some())).context("the episode schema")?);
     let props = Arc::new(WriterProperties::builder().build());
     let mut episodes = Vec::new();
     let mut stats = Vec::new();
@@ -95,22 +88,10 @@ pub fn write(demos: &Demos, dir: &Path) -> Result<()> {
             frame_index: (0..t as i64).collect(),
             episode_index: vec![e as i64; t],
             index: (start as i64..end as i64).collect(),
-            pixels: match &demos.frames {
-                None => (&[], 0),
-                Some(f) => {
-                    let size: usize = f.shape.iter().product();
-                    (&f.pixels[start * size..end * size], f.shape[2])
-                }
-            },
-            pngs: match &demos.frames {
-                None => Vec::new(),
-                Some(frames) => {
-                    let size: usize = frames.shape.iter().product();
-                    (start..end)
-                        .map(|i| png(&frames.pixels[i * size..(i + 1) * size], frames.shape))
-                        .collect::<Result<_>>()?
-                }
-            },
+            frames: demos.frames.as_ref().map(|f| {
+                let size: usize = f.shape.iter().product();
+                (&f.pixels[start * size..end * size], f.shape)
+            }),
         };
         let path = dir.join(format!("data/chunk-{:03}/episode_{e:06}.parquet", e / CHUNKS_SIZE));
         fs::create_dir_all(path.parent().expect("a data file has a parent"))?;
@@ -194,13 +175,18 @@ fn write_episode(
                 column.typed::<Int64Type>().write_batch(values, None, None)?;
             }
             7 => {
-                // The PNG bytes, present in every row (definition level 1).
-                let values: Vec<ByteArray> = cols.pngs.iter().map(|p| ByteArray::from(p.clone())).collect();
+                // Each frame as a PNG file, present in every row (definition level 1).
+                let (pixels, shape) = cols.frames.context("a camera column without frames")?;
+                let values: Vec<ByteArray> = pixels
+                    .chunks_exact(shape.iter().product())
+                    .map(|frame| png(frame, shape).map(ByteArray::from))
+                    .collect::<Result<_>>()?;
                 column.typed::<ByteArrayType>().write_batch(&values, Some(&vec![1i16; values.len()]), None)?;
             }
             _ => {
                 // The path, null in every row (definition level 0, no values).
-                column.typed::<ByteArrayType>().write_batch(&[], Some(&vec![0i16; cols.pngs.len()]), None)?;
+                let rows = cols.frame_index.len();
+                column.typed::<ByteArrayType>().write_batch(&[], Some(&vec![0i16; rows]), None)?;
             }
         }
         column.close()?;
@@ -234,8 +220,7 @@ fn episode_stats(cols: &EpisodeColumns, o: usize, d: usize) -> Value {
     out.insert("episode_index".into(), column_stats(&as_f64(&cols.episode_index), 1));
     out.insert("index".into(), column_stats(&as_f64(&cols.index), 1));
     out.insert("task_index".into(), column_stats(&vec![0.0; t], 1));
-    let (pixels, channels) = cols.pixels;
-    if channels > 0 {
+    if let Some((pixels, [_, _, channels])) = cols.frames {
         // LeRobot's image statistics: per channel, of values in [0, 1], shaped [C, 1, 1].
         let values: Vec<f64> = pixels.iter().map(|&p| f64::from(p) / 255.0).collect();
         let mut stats = column_stats(&values, channels);
